@@ -1,0 +1,529 @@
+"""The asyncio adapter: drives the pure protocol machines over a :class:`MavlinkLink`.
+
+Like aioquic's ``asyncio/protocol.py`` over ``QuicConnection``: for one
+vehicle, :func:`run_machine` starts a machine, sends what it ``drain()``s,
+feeds it every message the link routes for that vehicle, and arms a
+``loop.call_later`` timer from ``next_timer()``; it returns the machine's
+``result`` when ``done``. The subscription and the timer are always removed,
+whether the machine finishes, the wait is cancelled or sending fails; on
+cancellation the machine's ``cancel(now)`` is called (which tells the vehicle,
+for a mission transfer) before the cancellation propagates.
+
+:class:`VehicleClient` offers the operations a ground station needs on one
+vehicle: mission upload / download / clear / upload-and-verify, arm, AUTO
+mode, mission start, return to launch, and telemetry (progress events,
+position, battery). :class:`FleetClient` fans operations out over many
+vehicles with a bound on concurrency.
+
+The machines' clock is the link's injected ``now`` (monotonic seconds).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from fleet_link.commands import (
+    CommandResult,
+    MissionProgress,
+    arm,
+    return_to_launch,
+    set_auto_mode,
+    start_mission_commands,
+)
+from fleet_link.errors import FleetLinkError, LinkError, VehicleNotFoundError
+from fleet_link.firmware import Flavor, PX4Flavor, VehicleKind, flavor_for_autopilot
+from fleet_link.link import MavlinkLink, Subscription
+from fleet_link.mission import (
+    MissionClear,
+    MissionDownload,
+    MissionItem,
+    MissionResult,
+    MissionUpload,
+    Timeouts,
+    missions_equal,
+)
+from fleet_link.registry import VehicleInfo, check_sysid
+
+__all__ = [
+    "ClientConfig",
+    "Position",
+    "Battery",
+    "VerifyResult",
+    "StartResult",
+    "VehicleClient",
+    "FleetClient",
+    "run_machine",
+]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ClientConfig:
+    """Timeouts and retry budgets of the client.
+
+    ``mission`` are the mission protocol's timeouts (spec defaults);
+    ``command_timeout``/``command_retries`` the COMMAND_LONG resend period and
+    budget; ``heartbeat_timeout`` how long :meth:`VehicleClient.connect` waits;
+    ``default_kind`` the kind assumed for a generic (type 0) autopilot.
+    """
+
+    mission: Timeouts = field(default_factory=Timeouts)
+    command_timeout: float = 1.0
+    command_retries: int = 3
+    heartbeat_timeout: float = 10.0
+    default_kind: VehicleKind = VehicleKind.COPTER
+
+
+@dataclass(frozen=True)
+class Position:
+    """From GLOBAL_POSITION_INT: degrees, metres (AMSL and relative), boot time ms."""
+
+    lat: float
+    lon: float
+    alt_m: float
+    relative_alt_m: float
+    time_boot_ms: int
+
+
+@dataclass(frozen=True)
+class Battery:
+    """From SYS_STATUS: volts, amps (None if unknown), remaining percent (None if unknown)."""
+
+    voltage_v: float | None
+    current_a: float | None
+    remaining_pct: int | None
+
+
+@dataclass(frozen=True)
+class VerifyResult:
+    """Upload followed by a download-and-compare."""
+
+    ok: bool
+    upload: MissionResult
+    download: MissionResult | None
+    error: str | None
+
+
+@dataclass(frozen=True)
+class StartResult:
+    """Outcome of starting a mission: the commands run, in order, with their results."""
+
+    ok: bool
+    steps: tuple[tuple[str, CommandResult], ...]
+    error: str | None
+
+
+async def run_machine(link: MavlinkLink, sysid: int, machine: Any) -> Any:
+    """Drive ``machine`` to completion against vehicle ``sysid``; return ``machine.result``.
+
+    Raises :class:`~fleet_link.errors.LinkError` if sending fails (e.g. the
+    link closed). Always removes its subscription and timer.
+    """
+    loop = asyncio.get_running_loop()
+    fut: asyncio.Future = loop.create_future()
+    timer: asyncio.TimerHandle | None = None
+
+    def flush() -> None:
+        nonlocal timer
+        if fut.done():
+            return
+        try:
+            for msg in machine.drain():
+                link.send_to_vehicle(sysid, msg)
+        except FleetLinkError as exc:
+            fut.set_exception(exc)
+            return
+        if timer is not None:
+            timer.cancel()
+            timer = None
+        if machine.done:
+            fut.set_result(machine.result)
+            return
+        due = machine.next_timer()
+        if due is not None:
+            timer = loop.call_later(max(0.0, due - link.now()), on_timer)
+
+    def on_timer() -> None:
+        nonlocal timer
+        timer = None
+        machine.handle_timer(link.now())
+        flush()
+
+    def on_msg(msg: Any, _peer: Any) -> None:
+        if fut.done():
+            return
+        machine.receive(msg, link.now())
+        flush()
+
+    sub = link.subscribe(sysid, on_msg)
+    try:
+        machine.start(link.now())
+        flush()
+        return await fut
+    except asyncio.CancelledError:
+        cancel = getattr(machine, "cancel", None)
+        if cancel is not None and not machine.done:
+            cancel(link.now())
+            with contextlib.suppress(FleetLinkError):
+                for msg in machine.drain():
+                    link.send_to_vehicle(sysid, msg)
+        raise
+    finally:
+        sub.close()
+        if timer is not None:
+            timer.cancel()
+        if not fut.done():
+            fut.cancel()
+        elif not fut.cancelled():
+            fut.exception()  # mark retrieved
+
+
+class VehicleClient:
+    """Operations on one vehicle over a shared link.
+
+    ``flavor``/``kind`` default to what the vehicle's HEARTBEAT says (PX4
+    behaviour for a generic autopilot such as MAVSDK's). Mission transfers on
+    one vehicle are serialised by a lock (the protocol has one transfer at a
+    time per vehicle). Telemetry is tracked from construction until
+    :meth:`close`.
+    """
+
+    def __init__(
+        self,
+        link: MavlinkLink,
+        sysid: int,
+        *,
+        compid: int = 1,
+        flavor: Flavor | None = None,
+        kind: VehicleKind | None = None,
+        config: ClientConfig | None = None,
+    ) -> None:
+        self.link = link
+        self.sysid = check_sysid(sysid)
+        self.compid = compid
+        self.config = config or ClientConfig()
+        self._flavor = flavor
+        self._kind = kind
+        self._lock = asyncio.Lock()
+        self.progress = MissionProgress(sysid, compid)
+        self.position: Position | None = None
+        self.battery: Battery | None = None
+        self._listeners: dict[int, Callable[[Any], None]] = {}
+        self._next_listener = 0
+        self._telemetry: Subscription | None = link.subscribe(sysid, self._on_telemetry)
+
+    # -------------------------------------------------------------- identity
+    @property
+    def info(self) -> VehicleInfo | None:
+        """The registry record of this vehicle (None before its first heartbeat)."""
+        return self.link.registry.get(self.sysid, self.compid)
+
+    @property
+    def flavor(self) -> Flavor:
+        """The firmware flavour (explicit, else from HEARTBEAT.autopilot, else PX4)."""
+        if self._flavor is not None:
+            return self._flavor
+        info = self.info
+        autopilot = info.autopilot if info is not None else 0
+        return flavor_for_autopilot(autopilot, default=PX4Flavor())
+
+    @property
+    def kind(self) -> VehicleKind:
+        """COPTER or ROVER (explicit, else from HEARTBEAT.type, else the configured default)."""
+        if self._kind is not None:
+            return self._kind
+        info = self.info
+        if info is not None and info.vehicle_kind is not None:
+            return info.vehicle_kind
+        return self.config.default_kind
+
+    async def connect(self, timeout: float | None = None) -> VehicleInfo:
+        """Wait for this vehicle's heartbeat (raises VehicleNotFoundError on timeout)."""
+        t = self.config.heartbeat_timeout if timeout is None else timeout
+        info = await self.link.wait_for_vehicle(self.sysid, timeout=t)
+        if info.compid != self.compid:
+            raise VehicleNotFoundError(
+                f"sysid {self.sysid} heartbeats from compid {info.compid}, not {self.compid}"
+            )
+        return info
+
+    def close(self) -> None:
+        """Stop tracking telemetry. Idempotent."""
+        if self._telemetry is not None:
+            self._telemetry.close()
+            self._telemetry = None
+        self._listeners.clear()
+
+    # ------------------------------------------------------------- telemetry
+    def add_listener(self, callback: Callable[[Any], None]) -> Subscription:
+        """Call ``callback(event)`` for MissionEvent, Position and Battery updates."""
+        self._next_listener += 1
+        key = self._next_listener
+        self._listeners[key] = callback
+        return Subscription(lambda: self._listeners.pop(key, None))
+
+    def _emit(self, event: Any) -> None:
+        for cb in list(self._listeners.values()):
+            try:
+                cb(event)
+            except Exception:
+                log.exception("vehicle %d listener failed", self.sysid)
+
+    def _on_telemetry(self, msg: Any, _peer: Any) -> None:
+        mtype = msg.get_type()
+        if mtype in ("MISSION_CURRENT", "MISSION_ITEM_REACHED"):
+            for event in self.progress.receive(msg, self.link.now()):
+                self._emit(event)
+        elif mtype == "GLOBAL_POSITION_INT" and msg.get_srcComponent() == self.compid:
+            self.position = Position(
+                msg.lat / 1e7,
+                msg.lon / 1e7,
+                msg.alt / 1000.0,
+                msg.relative_alt / 1000.0,
+                int(msg.time_boot_ms),
+            )
+            self._emit(self.position)
+        elif mtype == "SYS_STATUS" and msg.get_srcComponent() == self.compid:
+            self.battery = Battery(
+                None if msg.voltage_battery == 65535 else msg.voltage_battery / 1000.0,
+                None if msg.current_battery == -1 else msg.current_battery / 100.0,
+                None if msg.battery_remaining == -1 else int(msg.battery_remaining),
+            )
+            self._emit(self.battery)
+
+    # --------------------------------------------------------------- mission
+    def _gcs(self) -> dict[str, int]:
+        return {
+            "gcs_system": self.link.config.source_system,
+            "gcs_component": self.link.config.source_component,
+        }
+
+    async def upload_mission(
+        self,
+        items: Sequence[MissionItem],
+        *,
+        home: tuple[float, float, float] | None = None,
+        prepare: bool = True,
+        mission_type: int = 0,
+        confirm_unacked: bool = True,
+    ) -> MissionResult:
+        """Upload user-level ``items`` (shaped by the flavour unless ``prepare=False``).
+
+        When every item went out but the vehicle's final MISSION_ACK never
+        arrived (``stage == "ack"``: on a lossy link the single ACK is easily
+        lost), the vehicle may or may not hold the new mission. With
+        ``confirm_unacked`` (default) the client then downloads the mission:
+        if it is exactly what was sent, the result is success with
+        ``ack=None`` and ``stage="verified"``; otherwise the original failure
+        is returned.
+        """
+        shaped = self.flavor.prepare_upload(items, home) if prepare else tuple(items)
+        machine = MissionUpload(
+            self.sysid,
+            self.compid,
+            shaped,
+            mission_type=mission_type,
+            timeouts=self.config.mission,
+            **self._gcs(),
+        )
+        async with self._lock:
+            result = await run_machine(self.link, self.sysid, machine)
+            if not result.ok and result.stage == "ack" and confirm_unacked:
+                result = await self._confirm_by_download(result, shaped, mission_type)
+        if result.ok and mission_type == 0:
+            self.progress.set_count(len(shaped))
+        return result
+
+    async def _confirm_by_download(
+        self, failed: MissionResult, shaped: Sequence[MissionItem], mission_type: int
+    ) -> MissionResult:
+        """After an un-ACKed upload: success iff the vehicle now holds exactly ``shaped``."""
+        machine = MissionDownload(
+            self.sysid,
+            self.compid,
+            mission_type=mission_type,
+            timeouts=self.config.mission,
+            **self._gcs(),
+        )
+        down = await run_machine(self.link, self.sysid, machine)
+        if down.ok and down.items is not None and missions_equal(tuple(shaped), down.items):
+            log.info("vehicle %d: upload un-ACKed but confirmed by download", self.sysid)
+            return replace(
+                failed,
+                ok=True,
+                error=None,
+                items=tuple(shaped),
+                stage="verified",
+                retries=failed.retries + down.retries,
+            )
+        return failed
+
+    async def download_mission(self, *, strip: bool = True, mission_type: int = 0) -> MissionResult:
+        """Download the mission; ``strip`` returns it in user terms (no ArduPilot home)."""
+        machine = MissionDownload(
+            self.sysid,
+            self.compid,
+            mission_type=mission_type,
+            timeouts=self.config.mission,
+            **self._gcs(),
+        )
+        async with self._lock:
+            result = await run_machine(self.link, self.sysid, machine)
+        if result.ok and strip and result.items is not None:
+            result = replace(result, items=self.flavor.strip_download(result.items))
+        return result
+
+    async def clear_mission(self, *, mission_type: int = 0) -> MissionResult:
+        """MISSION_CLEAR_ALL until ACKed."""
+        machine = MissionClear(
+            self.sysid,
+            self.compid,
+            mission_type=mission_type,
+            timeouts=self.config.mission,
+            **self._gcs(),
+        )
+        async with self._lock:
+            return await run_machine(self.link, self.sysid, machine)
+
+    async def upload_and_verify(
+        self, items: Sequence[MissionItem], *, home: tuple[float, float, float] | None = None
+    ) -> VerifyResult:
+        """Upload, then download and compare with the items (in user terms)."""
+        up = await self.upload_mission(items, home=home)
+        if not up.ok:
+            return VerifyResult(False, up, None, up.error)
+        down = await self.download_mission()
+        if not down.ok or down.items is None:
+            return VerifyResult(False, up, down, f"verify download failed: {down.error}")
+        user = tuple(items)
+        if not missions_equal(user, down.items):
+            return VerifyResult(
+                False,
+                up,
+                down,
+                f"vehicle holds {len(down.items)} items that differ from the {len(user)} uploaded",
+            )
+        return VerifyResult(True, up, down, None)
+
+    # -------------------------------------------------------------- commands
+    def _cmd_kw(self) -> dict[str, Any]:
+        return {
+            "timeout": self.config.command_timeout,
+            "retries": self.config.command_retries,
+            **self._gcs(),
+        }
+
+    async def _command(self, machine: Any) -> CommandResult:
+        return await run_machine(self.link, self.sysid, machine)
+
+    async def arm(self, *, force: bool = False) -> CommandResult:
+        """MAV_CMD_COMPONENT_ARM_DISARM (arm)."""
+        return await self._command(arm(self.sysid, self.compid, force=force, **self._cmd_kw()))
+
+    async def set_mode_auto(self) -> CommandResult:
+        """MAV_CMD_DO_SET_MODE to the firmware's AUTO/Mission mode for this vehicle kind."""
+        return await self._command(
+            set_auto_mode(self.sysid, self.compid, self.flavor, self.kind, **self._cmd_kw())
+        )
+
+    async def return_to_launch(self) -> CommandResult:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+        return await self._command(return_to_launch(self.sysid, self.compid, **self._cmd_kw()))
+
+    async def start_mission(self, *, arm_first: bool = True) -> StartResult:
+        """Arm (unless already armed or ``arm_first=False``), then the flavour's start steps.
+
+        PX4/generic: set AUTO.MISSION; ArduPilot Copter: AUTO then
+        MISSION_START; ArduPilot Rover: AUTO. Stops at the first refusal.
+        """
+        steps: list[tuple[str, CommandResult]] = []
+        info = self.info
+        if arm_first and not (info is not None and info.armed):
+            res = await self.arm()
+            steps.append(("arm", res))
+            if not res.ok:
+                return StartResult(False, tuple(steps), res.error)
+        for machine in start_mission_commands(
+            self.sysid, self.compid, self.flavor, self.kind, **self._cmd_kw()
+        ):
+            res = await self._command(machine)
+            steps.append((machine.name, res))
+            if not res.ok:
+                return StartResult(False, tuple(steps), res.error)
+        return StartResult(True, tuple(steps), None)
+
+
+class FleetClient:
+    """Many vehicles behind one link, with bounded fan-out.
+
+    ``max_concurrency`` bounds how many vehicles are served at once (an
+    :class:`asyncio.Semaphore`); each vehicle still runs one transfer at a time.
+    """
+
+    def __init__(
+        self,
+        link: MavlinkLink,
+        *,
+        max_concurrency: int = 8,
+        config: ClientConfig | None = None,
+    ) -> None:
+        if max_concurrency < 1:
+            raise ValueError("max_concurrency must be >= 1")
+        self.link = link
+        self.config = config or ClientConfig()
+        self._sem = asyncio.Semaphore(max_concurrency)
+        self._vehicles: dict[int, VehicleClient] = {}
+
+    def vehicle(self, sysid: int, **kw: Any) -> VehicleClient:
+        """The (cached) client for ``sysid``."""
+        client = self._vehicles.get(sysid)
+        if client is None:
+            client = VehicleClient(self.link, sysid, config=self.config, **kw)
+            self._vehicles[sysid] = client
+        return client
+
+    async def _bounded(self, coro_fn: Callable[[], Any]) -> Any:
+        async with self._sem:
+            return await coro_fn()
+
+    async def upload_many(
+        self,
+        missions: Mapping[int, Sequence[MissionItem]],
+        *,
+        verify: bool = False,
+        home: tuple[float, float, float] | None = None,
+        connect_timeout: float | None = None,
+    ) -> dict[int, MissionResult | VerifyResult | FleetLinkError]:
+        """Upload ``{sysid: items}`` concurrently; each vehicle gets only its own mission.
+
+        Returns ``{sysid: result}``; a link problem for one vehicle (e.g. no
+        heartbeat) is returned as its exception rather than raised.
+        """
+
+        async def one(sysid: int, items: Sequence[MissionItem]) -> Any:
+            client = self.vehicle(sysid)
+            try:
+                await client.connect(connect_timeout)
+                if verify:
+                    return await client.upload_and_verify(items, home=home)
+                return await client.upload_mission(items, home=home)
+            except LinkError as exc:
+                return exc
+
+        sysids = list(missions)
+        results = await asyncio.gather(
+            *(self._bounded(lambda s=s: one(s, missions[s])) for s in sysids)
+        )
+        return dict(zip(sysids, results, strict=True))
+
+    def close(self) -> None:
+        """Close every vehicle client (telemetry subscriptions)."""
+        for client in self._vehicles.values():
+            client.close()
+        self._vehicles.clear()

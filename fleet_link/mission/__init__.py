@@ -1,0 +1,32 @@
+"""The MAVLink mission protocol as pure state machines (see :mod:`fleet_link.mission_protocol`).
+
+* :mod:`fleet_link.mission.items` -- MissionItem, Timeouts, MissionResult, missions_equal.
+* :mod:`fleet_link.mission.ground` -- MissionUpload, MissionDownload, MissionClear.
+* :mod:`fleet_link.mission.vehicle` -- VehicleMissionServer (PX4 / ArduPilot behaviour).
+"""
+
+from fleet_link.mission.ground import MissionClear, MissionDownload, MissionUpload
+from fleet_link.mission.items import (
+    MissionItem,
+    MissionResult,
+    Timeouts,
+    ack_name,
+    missions_equal,
+    normalize_frame,
+    renumber,
+)
+from fleet_link.mission.vehicle import VehicleMissionServer
+
+__all__ = [
+    "MissionClear",
+    "MissionDownload",
+    "MissionItem",
+    "MissionResult",
+    "MissionUpload",
+    "Timeouts",
+    "VehicleMissionServer",
+    "ack_name",
+    "missions_equal",
+    "normalize_frame",
+    "renumber",
+]

@@ -1,0 +1,209 @@
+"""The round logic as a pure, synchronous core (Algorithm 2, steps 1-10).
+
+:class:`RoundPlanner` holds the belief and answers four questions, in this
+order each round:
+
+1. :meth:`~RoundPlanner.sensing_plan`: given beliefs, where the UAVs go;
+2. :meth:`~RoundPlanner.ingest_readings`: given the readings, update;
+3. :meth:`~RoundPlanner.cleaning_plan`: given beliefs, where the UGVs go;
+4. :meth:`~RoundPlanner.ingest_reports`: given the UGVs' reports, update.
+
+It does no I/O, reads no clock and owns no global randomness: the headless
+engine and the asyncio service over MAVLink call exactly this code. Each plan
+may be asked for a subset of the fleet (the vehicles still alive).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from planner.beliefs import (
+    BeliefParams,
+    BeliefState,
+    CleanReport,
+    Reading,
+)
+from planner.errors import PlannerError
+from planner.routing import (
+    CleaningProblem,
+    Plan,
+    SensingProblem,
+    SolverSettings,
+    solve_cleaning,
+    solve_sensing,
+)
+from planner.scenario import Scenario
+from planner.strategies import ScoreContext, SensingStrategy, distance_adjusted_score
+
+log = logging.getLogger(__name__)
+
+_RANDOM_STREAM = 0x52414E44  # "RAND"
+_SENSING, _CLEANING = 1, 2
+
+
+def uav_names(n: int) -> tuple[str, ...]:
+    return tuple(f"uav{i + 1}" for i in range(n))
+
+
+def ugv_names(n: int) -> tuple[str, ...]:
+    return tuple(f"ugv{i + 1}" for i in range(n))
+
+
+def belief_params(scenario: Scenario) -> BeliefParams:
+    b = scenario.belief
+    return BeliefParams(
+        prior_mean=b.prior_mean, prior_variance=b.prior_variance, noise_std=b.noise_std,
+        decay=b.decay, variance_growth=b.variance_growth,
+        gradient_smoothing=b.gradient_smoothing, max_variance=b.max_variance,
+        residual_boost=b.residual_boost, mean_anchor=b.mean_anchor,
+    )
+
+
+def solver_seed(seed: int, round_index: int, phase: int) -> int:
+    """The PyVRP seed of one solve: a fixed function of (run seed, round, phase)."""
+    ss = np.random.SeedSequence([seed, round_index, phase])
+    return int(ss.generate_state(1, np.uint32)[0] & 0x7FFFFFFF)
+
+
+@dataclass(frozen=True)
+class CleaningVisit:
+    """One planned UGV visit: which vehicle, which site, what load, how far along the route."""
+
+    vehicle: str
+    site: int
+    planned: float
+    arrival_km: float
+
+
+class RoundPlanner:
+    """Beliefs plus the four round steps. One instance per mission (or experiment run)."""
+
+    def __init__(
+        self,
+        positions_km: np.ndarray,
+        scenario: Scenario,
+        strategy: SensingStrategy,
+        seed: int,
+        uavs: Sequence[str] | None = None,
+        ugvs: Sequence[str] | None = None,
+    ):
+        self.positions_km = np.asarray(positions_km, dtype=float)
+        if self.positions_km.ndim != 2 or self.positions_km.shape[1] != 2:
+            raise PlannerError(f"positions_km must be (n, 2), got {self.positions_km.shape}")
+        self.scenario = scenario
+        self.strategy = strategy
+        self.seed = int(seed)
+        self.uavs = tuple(uavs) if uavs is not None else uav_names(scenario.fleet.uavs)
+        self.ugvs = tuple(ugvs) if ugvs is not None else ugv_names(scenario.fleet.ugvs)
+        n = len(self.positions_km)
+        self.belief = BeliefState(n, belief_params(scenario))
+        self.sensing_counts = np.zeros(n, dtype=int)
+        self.depot_km = np.sqrt((self.positions_km**2).sum(axis=1))  # d_i, depot at origin
+
+    @property
+    def n_sites(self) -> int:
+        return len(self.positions_km)
+
+    def _truth(self, truth: np.ndarray | None) -> np.ndarray | None:
+        if self.strategy.uses_truth:
+            if truth is None:
+                raise PlannerError(f"strategy {self.strategy.name} needs the true hazards")
+            self.belief.set_truth(truth)
+        return truth
+
+    def _settings(self, round_index: int, phase: int) -> SolverSettings:
+        r = self.scenario.routing
+        iters = r.sensing_iterations if phase == _SENSING else r.cleaning_iterations
+        return SolverSettings(
+            iterations=iters, seed=solver_seed(self.seed, round_index, phase),
+            num_neighbours=r.num_neighbours, history_length=r.history_length,
+        )
+
+    # -- step 1-3 ------------------------------------------------------------------------
+    def sensing_scores(self, round_index: int, truth: np.ndarray | None = None) -> np.ndarray:
+        """``S~_i`` for every site (0 for resolved sites)."""
+        truth = self._truth(truth)
+        sc = self.scenario
+        rng = np.random.default_rng(
+            np.random.SeedSequence([self.seed, _RANDOM_STREAM, round_index])
+        )
+        ctx = ScoreContext(
+            round=round_index, belief=self.belief, sensing_counts=self.sensing_counts, rng=rng,
+            beta=sc.scoring.beta, score_scale=sc.scoring.baseline_score_scale,
+            carrying_capacity=sc.hazard.carrying_capacity, truth=truth,
+        )
+        raw = np.maximum(np.asarray(self.strategy.scores(ctx), dtype=float), 0.0)
+        adjusted = distance_adjusted_score(raw, self.depot_km, sc.scoring.distance_penalty_per_km)
+        adjusted[self.belief.resolved] = 0.0
+        return adjusted
+
+    def sensing_plan(
+        self, round_index: int, truth: np.ndarray | None = None,
+        vehicles: Sequence[str] | None = None,
+    ) -> Plan:
+        """Steps 1-3: score the sites and solve the sensing VRPP for ``vehicles``."""
+        vehicles = self.uavs if vehicles is None else tuple(vehicles)
+        values = self.sensing_scores(round_index, truth)
+        if not vehicles:
+            return Plan("sensing", (), 0.0, True, round_index)
+        problem = SensingProblem(
+            self.positions_km, values, vehicles, self.scenario.fleet.uav_max_distance_km,
+            self.scenario.routing.cost_per_km,
+        )
+        return solve_sensing(problem, self._settings(round_index, _SENSING), round_index)
+
+    # -- step 4-6 ------------------------------------------------------------------------
+    def ingest_readings(self, round_index: int, readings: Iterable[Reading]) -> np.ndarray:
+        """Steps 5-6: Bayesian update of the sensed sites, propagation of the rest."""
+        readings = list(readings)
+        if self.strategy.uses_truth:
+            observed = np.zeros(self.n_sites, dtype=bool)
+            for r in readings:
+                observed[r.site] = True
+        else:
+            observed = self.belief.update(round_index, readings)
+        self.sensing_counts[observed] += 1
+        return observed
+
+    # -- step 7-8 ------------------------------------------------------------------------
+    def cleaning_plan(
+        self, round_index: int, truth: np.ndarray | None = None,
+        vehicles: Sequence[str] | None = None,
+    ) -> Plan:
+        """Steps 7-8: cleaning values from the belief and the cleaning VRPP for ``vehicles``."""
+        self._truth(truth)
+        vehicles = self.ugvs if vehicles is None else tuple(vehicles)
+        if not vehicles:
+            return Plan("cleaning", (), 0.0, True, round_index)
+        mu = np.where(self.belief.resolved, 0.0, self.belief.mu)
+        sc = self.scenario
+        problem = CleaningProblem(
+            self.positions_km, mu, vehicles, sc.fleet.ugv_capacity, sc.cleaning.unit_removal,
+            sc.routing.cost_per_km, copy_prize=sc.cleaning.copy_prize,
+        )
+        return solve_cleaning(problem, self._settings(round_index, _CLEANING), round_index)
+
+    def cleaning_visits(self, plan: Plan) -> list[CleaningVisit]:
+        """The plan's visits in the order vehicles of equal speed reach them.
+
+        Sorted by distance along the route, ties by vehicle order: the order in
+        which the ground truth sees the visits when several UGVs serve one site.
+        """
+        visits = []
+        for v_index, route in enumerate(plan.routes):
+            here, km = np.zeros(2), 0.0
+            for site, load in zip(route.sites, route.loads):
+                km += float(np.linalg.norm(self.positions_km[site] - here))
+                here = self.positions_km[site]
+                visits.append((km, v_index, CleaningVisit(route.vehicle, site, load, km)))
+        visits.sort(key=lambda item: (item[0], item[1]))
+        return [v for _, _, v in visits]
+
+    # -- step 9-10 -----------------------------------------------------------------------
+    def ingest_reports(self, round_index: int, reports: Iterable[CleanReport]) -> None:
+        """Steps 9-10: resolve clean sites, lower the others' means, boost residues."""
+        self.belief.apply_cleaning(round_index, reports)

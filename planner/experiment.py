@@ -1,0 +1,151 @@
+"""The paper's experiment: many headless runs in parallel, written to CSV and JSON.
+
+Every (scenario, strategy, seed, rho_max) is one task, run by
+:func:`planner.headless.run_episode` in a worker process (spawn start method;
+forked children of a process with a Zenoh session hang). Results are written
+in task order, so the files do not depend on which worker finished first.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import logging
+import math
+import multiprocessing
+import statistics
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from planner.headless import EpisodeMetrics, EpisodeResult, RoundTrace, run_episode
+from planner.paper import paper_termination
+from planner.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+RUN_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [
+    f.name for f in fields(EpisodeMetrics)
+]
+ROUND_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [f.name for f in fields(RoundTrace)]
+METRICS = ("termination_round", "cumulative_hazard", "cleaning_rate", "final_mae")
+
+
+@dataclass(frozen=True)
+class Task:
+    scenario: Scenario
+    strategy: str
+    seed: int
+    rho_max: float | None  # None: the scenario's own growth_rate_max
+
+
+def make_tasks(
+    scenarios: Sequence[Scenario], strategies: Sequence[str], seeds: Sequence[int],
+    rho_max: Sequence[float | None] = (None,),
+) -> list[Task]:
+    return [
+        Task(sc, strategy, seed, rho)
+        for sc in scenarios for rho in rho_max for strategy in strategies for seed in seeds
+    ]
+
+
+def _run(task: Task) -> EpisodeResult:
+    return run_episode(task.scenario, task.strategy, task.seed, task.rho_max)
+
+
+def run_tasks(
+    tasks: Sequence[Task], workers: int = 1,
+    on_done: Callable[[EpisodeResult], None] | None = None,
+) -> list[EpisodeResult]:
+    """Run every task; ``workers > 1`` uses spawned worker processes. Results in task order."""
+    results: list[EpisodeResult | None] = [None] * len(tasks)
+    if workers <= 1:
+        for i, task in enumerate(tasks):
+            results[i] = _run(task)
+            if on_done:
+                on_done(results[i])
+        return results  # type: ignore[return-value]
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        futures = {pool.submit(_run, task): i for i, task in enumerate(tasks)}
+        for future in as_completed(futures):
+            i = futures[future]
+            results[i] = future.result()
+            if on_done:
+                on_done(results[i])
+    return results  # type: ignore[return-value]
+
+
+def _stats(values: list[float]) -> dict[str, float]:
+    return {
+        "median": float(statistics.median(values)),
+        "mean": float(statistics.fmean(values)),
+        "std": float(statistics.stdev(values)) if len(values) > 1 else 0.0,
+    }
+
+
+def summarise(results: Sequence[EpisodeResult]) -> list[dict]:
+    """One entry per (scenario, strategy, rho_max), in first-seen order."""
+    groups: dict[tuple[str, str, float], list[EpisodeResult]] = {}
+    for r in results:
+        groups.setdefault((r.scenario, r.strategy, r.rho_max), []).append(r)
+    summary = []
+    for (scenario, strategy, rho), runs in groups.items():
+        entry = {"scenario": scenario, "strategy": strategy, "rho_max": rho, "n": len(runs),
+                 "cleared_fraction": sum(r.metrics.cleared for r in runs) / len(runs)}
+        for name in METRICS:
+            entry[name] = _stats([float(getattr(r.metrics, name)) for r in runs])
+        summary.append(entry)
+    return summary
+
+
+def _csv_value(value):
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else str(value)
+    return value
+
+
+def write_outputs(out: Path, results: Sequence[EpisodeResult]) -> list[dict]:
+    """Write runs.csv, rounds.csv and summary.json into ``out``; return the summary."""
+    out.mkdir(parents=True, exist_ok=True)
+    with (out / "runs.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, RUN_COLUMNS)
+        w.writeheader()
+        for r in results:
+            w.writerow({k: _csv_value(v) for k, v in r.run_row().items()})
+    with (out / "rounds.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, ROUND_COLUMNS)
+        w.writeheader()
+        for r in results:
+            for row in r.round_rows():
+                w.writerow({k: _csv_value(v) for k, v in row.items()})
+    summary = summarise(results)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def format_summary(summary: Sequence[dict]) -> str:
+    """The summary in the paper's form, median (mean +- std), beside the paper's numbers."""
+    cols = [("scenario", 10), ("strategy", 15), ("rho_max", 7), ("n", 4), ("cleared", 7),
+            ("termination round", 22), ("paper", 20), ("cum. hazard", 11),
+            ("cleaning rate", 13), ("final MAE", 9)]
+
+    def row(values) -> str:
+        return "  ".join(f"{v:<{w}}" for v, (_, w) in zip(values, cols)).rstrip()
+
+    lines = [row(name for name, _ in cols)]
+    lines.append("-" * len(lines[0]))
+    for e in summary:
+        t = e["termination_round"]
+        lines.append(row([
+            e["scenario"], e["strategy"], f"{e['rho_max']:g}", e["n"],
+            f"{100 * e['cleared_fraction']:.0f}%",
+            f"{t['median']:g} ({t['mean']:.2f} +- {t['std']:.2f})",
+            paper_termination(e["scenario"], e["strategy"], e["rho_max"]),
+            f"{e['cumulative_hazard']['mean']:.0f}", f"{e['cleaning_rate']['mean']:.2f}",
+            f"{e['final_mae']['mean']:.3f}",
+        ]))
+    return "\n".join(lines)

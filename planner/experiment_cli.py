@@ -1,0 +1,136 @@
+"""``hazfleet experiment``: the paper's table, headless, in parallel worker processes."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+from planner.errors import PlannerError, ScenarioError
+from planner.experiment import format_summary, make_tasks, run_tasks, write_outputs
+from planner.scenario import load_scenario
+from planner.strategies import STRATEGIES
+
+log = logging.getLogger(__name__)
+
+DEFAULT_STRATEGIES = "bucb,point_estimate,random,round_robin,oracle"
+
+
+def _strategies(text: str) -> list[str]:
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("give at least one strategy")
+    for name in names:
+        if name not in STRATEGIES:
+            raise argparse.ArgumentTypeError(
+                f"unknown strategy {name!r} (known: {', '.join(STRATEGIES)})"
+            )
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"a strategy is named twice in {text!r}")
+    return names
+
+
+def _rhos(text: str) -> list[float]:
+    try:
+        values = [float(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a comma-separated list of numbers: {text!r}") from None
+    if not values or any(not 0 <= v <= 10 for v in values):
+        raise argparse.ArgumentTypeError(f"rho_max values must be in [0, 10]: {text!r}")
+    return values
+
+
+def _number(kind: type, minimum: float, inclusive: bool = True):
+    """An argparse type: a number of ``kind`` that is >= (or >) ``minimum``."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not {'an integer' if kind is int else 'a number'}: "
+                                             f"{text!r}") from None
+        if value < minimum or (not inclusive and value == minimum):
+            raise argparse.ArgumentTypeError(
+                f"must be {'>=' if inclusive else '>'} {minimum} (got {value})")
+        return value
+
+    return parse
+
+
+_positive_int = _number(int, 1)
+_non_negative_int = _number(int, 0)
+_positive_float = _number(float, 0.0, inclusive=False)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "experiment", help="run the paper's experiment headless",
+        description="Run every (scenario, strategy, seed, rho_max) headless and write "
+        "DIR/runs.csv, DIR/rounds.csv and DIR/summary.json.",
+    )
+    p.add_argument("scenarios", nargs="+", type=Path, metavar="SCENARIO",
+                   help="scenario TOML files (e.g. missions/scenario1.toml)")
+    p.add_argument("--strategies", type=_strategies, default=_strategies(DEFAULT_STRATEGIES),
+                   help=f"comma-separated (default {DEFAULT_STRATEGIES})")
+    p.add_argument("--seeds", type=_positive_int, default=100, help="seeds per cell (100)")
+    p.add_argument("--seed-start", type=_non_negative_int, default=0, help="first seed (0)")
+    p.add_argument("--rho-max", type=_rhos, default=None,
+                   help="comma-separated growth-rate maxima (default: the scenario's)")
+    p.add_argument("--baseline-score-scale", type=_positive_float, default=None,
+                   help="multiply the baselines' 0-1 scores (METHOD.md: 1 = paper, 200)")
+    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
+                   help="worker processes (default: one per core)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        scenarios = [load_scenario(path) for path in args.scenarios]
+        if args.baseline_score_scale is not None:
+            scenarios = [
+                s.with_overrides(scoring={"baseline_score_scale": args.baseline_score_scale})
+                for s in scenarios
+            ]
+    except ScenarioError as error:
+        print(f"hazfleet experiment: error: {error}", file=sys.stderr)
+        return 2
+    names = [s.name for s in scenarios]
+    if len(set(names)) != len(names):
+        print(f"hazfleet experiment: error: two scenario files share a name: {names}",
+              file=sys.stderr)
+        return 2
+    if args.out.exists() and not args.out.is_dir():
+        print(f"hazfleet experiment: error: --out {args.out} exists and is not a directory",
+              file=sys.stderr)
+        return 2
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
+    tasks = make_tasks(scenarios, args.strategies, seeds, args.rho_max or [None])
+    started = time.perf_counter()
+    try:
+        results = _run_with_progress(tasks, args.workers)
+    except PlannerError as error:
+        print(f"hazfleet experiment: error: {error}", file=sys.stderr)
+        return 1
+    summary = write_outputs(args.out, results)
+    elapsed = time.perf_counter() - started
+    print(format_summary(summary))
+    print(f"\n{len(tasks)} runs in {elapsed:.1f} s with {args.workers} worker(s); "
+          f"wrote {args.out}/runs.csv, rounds.csv, summary.json")
+    return 0
+
+
+def _run_with_progress(tasks, workers):
+    if not sys.stderr.isatty():
+        return run_tasks(tasks, workers)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
+               TimeRemainingColumn())
+    with Progress(*columns, transient=True) as progress:
+        bar = progress.add_task("runs", total=len(tasks))
+        return run_tasks(tasks, workers, on_done=lambda _: progress.advance(bar))

@@ -1,0 +1,496 @@
+"""The two vehicle routing problems with profits, solved with PyVRP (METHOD.md, VRPP).
+
+Objective of both: ``max sum_i pi_i x_i - c sum_ij d_ij z_ij``; every route
+starts and ends at the depot (the origin).
+
+* Sensing (UAVs): visit value ``S~_i``, at most one vehicle per site, route
+  length at most ``D_m``.
+* Cleaning (UGVs): visit value ``mu_i R_i`` and demand ``R_i`` against the
+  capacity ``Q_m``. A site with ``mu_i > Q_unit`` may be served by several
+  UGVs: it becomes copies with decreasing demand
+  ``min(Q_unit, mu_i - (k-1) Q_unit)``. No UGV may take two copies of one site:
+  each copy of a multi-copy site belongs to one UGV, and each UGV routes in its
+  own PyVRP profile where the copies of other UGVs are unreachable
+  (notes/PYVRP.md). A single-copy site is reachable by every UGV.
+
+Problems are frozen dataclasses validated on construction (precise errors);
+:func:`solve_sensing` and :func:`solve_cleaning` are pure functions of the
+problem and :class:`SolverSettings` (iteration-based stops and a seed, so the
+same input gives the same routes in any process).
+
+PyVRP works in integers: distances are scaled by :data:`DIST_SCALE` per km and
+rounded up (an integer-feasible route is feasible in km), prizes by the same
+factor over the cost per km, loads by :data:`LOAD_SCALE` (demands up, capacity down).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from pyvrp import Client, Depot, Location, ProblemData, SolveParams, VehicleType, solve
+from pyvrp import Route as PyVRPRoute
+from pyvrp import Solution as PyVRPSolution
+from pyvrp.IteratedLocalSearch import IteratedLocalSearchParams
+from pyvrp.PenaltyManager import PenaltyParams
+from pyvrp.search import NeighbourhoodParams
+from pyvrp.stop import MaxIterations, MaxRuntime, MultipleCriteria, NoImprovement
+from scipy.optimize import Bounds, LinearConstraint, milp
+from scipy.sparse import coo_matrix
+
+from planner.errors import RoutingError
+
+log = logging.getLogger(__name__)
+
+DIST_SCALE = 10_000  # integer distance units per km
+LOAD_SCALE = 1_000  # integer load units per hazard unit
+_UNREACHABLE = 10**12  # distance of an edge a vehicle's profile may not use
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """How PyVRP is run. ``iterations`` (reproducible) or ``runtime_s`` (not, under load)."""
+
+    iterations: int | None = 1000
+    runtime_s: float | None = None
+    seed: int = 0
+    num_neighbours: int = 10
+    no_improvement: int | None = None  # also stop after this many iterations without gain
+    history_length: int = 100  # ILS acceptance history (PyVRP's default 300 suits long runs)
+    load_penalty_factor: float = 2.0  # cleaning: max load penalty / best prize per load unit
+
+    def __post_init__(self):
+        if (self.iterations is None) == (self.runtime_s is None):
+            raise RoutingError("give exactly one of iterations and runtime_s")
+        if self.iterations is not None and self.iterations < 1:
+            raise RoutingError(f"iterations must be >= 1 (got {self.iterations})")
+        if self.runtime_s is not None and not self.runtime_s > 0:
+            raise RoutingError(f"runtime_s must be > 0 (got {self.runtime_s})")
+        if self.history_length < 1:
+            raise RoutingError(f"history_length must be >= 1 (got {self.history_length})")
+        if self.num_neighbours < 1:
+            raise RoutingError(f"num_neighbours must be >= 1 (got {self.num_neighbours})")
+
+    def stop(self):
+        main = (MaxIterations(self.iterations) if self.iterations is not None
+                else MaxRuntime(self.runtime_s))
+        if self.no_improvement is None:
+            return main
+        return MultipleCriteria([main, NoImprovement(self.no_improvement)])
+
+
+@dataclass(frozen=True)
+class Route:
+    """One vehicle's route: the ordered sites it visits (depot to depot)."""
+
+    vehicle: str
+    sites: tuple[int, ...]
+    distance_km: float
+    loads: tuple[float, ...] = ()  # cleaning: planned load per visit, same order as sites
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A solved VRPP: routes per vehicle, the objective and whether it is feasible."""
+
+    phase: Literal["sensing", "cleaning"]
+    routes: tuple[Route, ...]
+    objective: float  # sum of collected visit values - c * total km
+    feasible: bool
+    round: int = 0
+
+    def route_of(self, vehicle: str) -> Route:
+        for route in self.routes:
+            if route.vehicle == vehicle:
+                return route
+        raise KeyError(vehicle)
+
+    @property
+    def visited(self) -> tuple[int, ...]:
+        """Every site visited by any vehicle, in vehicle order (with repeats for copies)."""
+        return tuple(s for r in self.routes for s in r.sites)
+
+
+def _as_points(name: str, values, n: int | None = None) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise RoutingError(f"{name} must have shape (n, 2), got {arr.shape}")
+    if n is not None and arr.shape[0] != n:
+        raise RoutingError(f"{name} has {arr.shape[0]} rows, expected {n}")
+    if not np.all(np.isfinite(arr)):
+        raise RoutingError(f"{name} contains a non-finite coordinate")
+    return arr
+
+
+def _as_values(name: str, values, n: int) -> np.ndarray:
+    arr = np.asarray(values, dtype=float)
+    if arr.shape != (n,):
+        raise RoutingError(f"{name} must have shape ({n},), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise RoutingError(f"{name} contains a non-finite value")
+    if np.any(arr < 0):
+        i = int(np.flatnonzero(arr < 0)[0])
+        raise RoutingError(f"{name}[{i}] is negative ({arr[i]})")
+    return arr
+
+
+def _check_vehicles(vehicles: tuple[str, ...]) -> None:
+    if not vehicles:
+        raise RoutingError("at least one vehicle is needed")
+    if len(set(vehicles)) != len(vehicles):
+        raise RoutingError(f"vehicle names must be unique: {vehicles}")
+
+
+@dataclass(frozen=True)
+class SensingProblem:
+    """The UAV sensing VRPP. Sites with value 0 are not offered to the solver."""
+
+    positions_km: np.ndarray  # (N, 2), depot at the origin
+    values: np.ndarray  # (N,) visit values S~_i >= 0
+    vehicles: tuple[str, ...]
+    max_distance_km: float  # D_m
+    cost_per_km: float = 1.0  # c
+    depot_km: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self):
+        pos = _as_points("positions_km", self.positions_km)
+        object.__setattr__(self, "positions_km", pos)
+        object.__setattr__(self, "values", _as_values("values", self.values, len(pos)))
+        object.__setattr__(self, "vehicles", tuple(self.vehicles))
+        _check_vehicles(self.vehicles)
+        if not self.max_distance_km > 0:
+            raise RoutingError(f"max_distance_km must be > 0 (got {self.max_distance_km})")
+        if not self.cost_per_km > 0:
+            raise RoutingError(f"cost_per_km must be > 0 (got {self.cost_per_km})")
+
+
+@dataclass(frozen=True)
+class CleaningProblem:
+    """The UGV cleaning VRPP, from the belief means ``mu`` (0 = not offered)."""
+
+    positions_km: np.ndarray  # (N, 2)
+    mu: np.ndarray  # (N,) belief means
+    vehicles: tuple[str, ...]
+    capacity: float  # Q_m
+    unit_removal: float  # Q_unit
+    cost_per_km: float = 1.0
+    copy_prize: Literal["site", "remaining"] = "site"
+    depot_km: tuple[float, float] = (0.0, 0.0)
+    copies: tuple[CleaningCopy, ...] = field(init=False, repr=False)
+
+    def __post_init__(self):
+        pos = _as_points("positions_km", self.positions_km)
+        object.__setattr__(self, "positions_km", pos)
+        object.__setattr__(self, "mu", _as_values("mu", self.mu, len(pos)))
+        object.__setattr__(self, "vehicles", tuple(self.vehicles))
+        _check_vehicles(self.vehicles)
+        for name in ("capacity", "unit_removal", "cost_per_km"):
+            if not getattr(self, name) > 0:
+                raise RoutingError(f"{name} must be > 0 (got {getattr(self, name)})")
+        object.__setattr__(self, "copies", tuple(self._make_copies()))
+
+    def _make_copies(self):
+        n_veh = len(self.vehicles)
+        q = self.unit_removal
+        for site in np.flatnonzero(self.mu > 0):
+            mu = float(self.mu[site])
+            n_copies = min(n_veh, math.ceil(mu / q))
+            for k in range(1, n_copies + 1):
+                demand = min(q, mu - (k - 1) * q)  # decreasing demand
+                if demand <= 0:
+                    break
+                mean = mu if self.copy_prize == "site" else mu - (k - 1) * q
+                owner = None if n_copies == 1 else (site + k - 1) % n_veh
+                yield CleaningCopy(int(site), k, demand, mean * demand, owner)
+
+
+@dataclass(frozen=True)
+class CleaningCopy:
+    """Copy ``k`` of a site: planned load (demand), visit value, owning vehicle (None = any)."""
+
+    site: int
+    k: int
+    demand: float
+    value: float
+    owner: int | None
+
+
+def _distance_matrix(points: np.ndarray) -> np.ndarray:
+    diff = points[:, None, :] - points[None, :, :]
+    return np.sqrt((diff**2).sum(axis=-1))
+
+
+def _int_distances(km: np.ndarray) -> np.ndarray:
+    return np.ceil(km * DIST_SCALE - 1e-9).astype(np.int64)
+
+
+def _prize(value: float, cost_per_km: float) -> int:
+    return max(int(round(value / cost_per_km * DIST_SCALE)), 0)
+
+
+def _params(settings: SolverSettings, penalty: PenaltyParams | None = None) -> SolveParams:
+    kwargs = {
+        "neighbourhood": NeighbourhoodParams(num_neighbours=settings.num_neighbours),
+        "ils": IteratedLocalSearchParams(history_length=settings.history_length),
+    }
+    if penalty is not None:
+        kwargs["penalty"] = penalty
+    return SolveParams(**kwargs)
+
+
+def _route_km(points: np.ndarray, sequence: list[int], depot: np.ndarray) -> float:
+    if not sequence:
+        return 0.0
+    path = np.vstack([depot, points[sequence], depot])
+    return float(np.sqrt((np.diff(path, axis=0) ** 2).sum(axis=1)).sum())
+
+
+@dataclass(frozen=True)
+class Instance:
+    """A VRPP as PyVRP sees it, with the way back from a PyVRP solution to a :class:`Plan`."""
+
+    data: ProblemData
+    decode: Callable[[PyVRPSolution], Plan]
+    params: SolveParams
+    initial: PyVRPSolution | None = None
+
+    def solve(self, settings: SolverSettings) -> Plan:
+        result = solve(self.data, settings.stop(), seed=settings.seed, collect_stats=False,
+                       params=self.params, initial_solution=self.initial)
+        return self.decode(result.best)
+
+
+def sensing_instance(
+    problem: SensingProblem, settings: SolverSettings, round_index: int = 0
+) -> Instance | None:
+    """The sensing VRPP in PyVRP's terms, or None when no site is worth offering."""
+    offered = np.flatnonzero(problem.values > 0)
+    depot = np.asarray(problem.depot_km, dtype=float)
+    pts = problem.positions_km[offered]
+    # drop sites no vehicle can reach and return from within the range
+    reach = 2 * np.sqrt(((pts - depot) ** 2).sum(axis=1)) <= problem.max_distance_km
+    offered, pts = offered[reach], pts[reach]
+    if not offered.size:
+        return None
+    all_pts = np.vstack([depot, pts])
+    dist = _int_distances(_distance_matrix(all_pts))
+    clients = [
+        Client(location=i + 1, prize=_prize(problem.values[s], problem.cost_per_km), required=False)
+        for i, s in enumerate(offered)
+    ]
+    max_dist = int(math.floor(problem.max_distance_km * DIST_SCALE + 1e-9))
+    data = ProblemData(
+        locations=[Location(float(x), float(y)) for x, y in all_pts], clients=clients,
+        depots=[Depot(location=0)],
+        vehicle_types=[VehicleType(num_available=len(problem.vehicles), max_distance=max_dist)],
+        distance_matrices=[dist], duration_matrices=[np.zeros_like(dist)],
+    )
+
+    def decode(sol: PyVRPSolution) -> Plan:
+        routes = [[int(offered[a.idx]) for a in r if a.is_client()] for r in sol.routes()]
+        routes += [[] for _ in range(len(problem.vehicles) - len(routes))]
+        out = tuple(
+            Route(v, tuple(seq), _route_km(problem.positions_km, seq, depot))
+            for v, seq in zip(problem.vehicles, routes)
+        )
+        collected = sum(float(problem.values[s]) for r in out for s in r.sites)
+        km = sum(r.distance_km for r in out)
+        feasible = bool(sol.is_feasible()) and all(
+            r.distance_km <= problem.max_distance_km + 1e-9 for r in out
+        )
+        return Plan("sensing", out, collected - problem.cost_per_km * km, feasible, round_index)
+
+    return Instance(data, decode, _params(settings))
+
+
+def solve_sensing(problem: SensingProblem, settings: SolverSettings, round_index: int = 0) -> Plan:
+    """Solve the sensing VRPP. Pure: same problem and settings, same plan."""
+    instance = sensing_instance(problem, settings, round_index)
+    if instance is None:
+        empty = tuple(Route(v, (), 0.0) for v in problem.vehicles)
+        return Plan("sensing", empty, 0.0, True, round_index)
+    return instance.solve(settings)
+
+
+def assign_loads_mip(
+    copies: tuple[CleaningCopy, ...], capacity: float, n_veh: int,
+    rel_gap: float = 2e-4, node_limit: int = 200,
+) -> np.ndarray | None:
+    """Which UGV takes which copy, as a multiple-knapsack MIP (HiGHS via scipy).
+
+    ``max sum value_c x_cv`` s.t. each copy at most once, each tank within
+    ``capacity``, copies only on the UGV that may take them. Travel is left
+    out (a unit of load is worth ~25 km of travel); PyVRP adds the routes.
+    Deterministic (a node limit, no time limit). Returns the owner per copy
+    (-1 = none), or None if HiGHS found no solution.
+    """
+    pairs = [(c, v) for c, cp in enumerate(copies) for v in range(n_veh) if cp.owner in (None, v)]
+    cols = np.arange(len(pairs))
+    copy_of = np.array([c for c, _ in pairs])
+    veh_of = np.array([v for _, v in pairs])
+    demand = np.array([copies[c].demand for c in copy_of])
+    a = coo_matrix(
+        (np.concatenate([demand, np.ones(len(pairs))]),
+         (np.concatenate([veh_of, n_veh + copy_of]), np.concatenate([cols, cols]))),
+        shape=(n_veh + len(copies), len(pairs)),
+    ).tocsr()
+    upper = np.concatenate([np.full(n_veh, capacity), np.ones(len(copies))])
+    res = milp(
+        -np.array([copies[c].value for c in copy_of]), integrality=np.ones(len(pairs)),
+        bounds=Bounds(0, 1), constraints=LinearConstraint(a, -np.inf, upper),
+        options={"mip_rel_gap": rel_gap, "node_limit": node_limit, "disp": False},
+    )
+    if res.x is None:
+        return None
+    owner = np.full(len(copies), -1)
+    taken = np.round(res.x).astype(bool)
+    owner[copy_of[taken]] = veh_of[taken]
+    return owner
+
+
+def knapsack(values: np.ndarray, weights: np.ndarray, capacity: int) -> list[int]:
+    """Indices of a 0/1 knapsack optimum (integer weights), by dynamic programming."""
+    best = np.zeros(capacity + 1)
+    take = np.zeros((len(values), capacity + 1), dtype=bool)
+    for i, (v, w) in enumerate(zip(values, weights)):
+        if w > capacity:
+            continue
+        cand = np.full(capacity + 1, -np.inf)
+        cand[w:] = best[: capacity + 1 - w] + v
+        take[i] = cand > best + 1e-9
+        best = np.where(take[i], cand, best)
+    chosen, c = [], capacity
+    for i in range(len(values) - 1, -1, -1):
+        if take[i, c]:
+            chosen.append(i)
+            c -= int(weights[i])
+    return chosen[::-1]
+
+
+def assign_loads_greedy(copies: tuple[CleaningCopy, ...], capacity: float, n_veh: int) -> np.ndarray:
+    """The fallback assignment: each tank filled by knapsack in turn, then refilled once."""
+    resolution = 100  # knapsack weights in 1/100 load units, rounded up
+    weights = np.array([math.ceil(c.demand * resolution - 1e-9) for c in copies])
+    values = np.array([c.value for c in copies])
+    cap = int(math.floor(capacity * resolution + 1e-9))
+    owner_ok = np.array([[c.owner in (None, v) for c in copies] for v in range(n_veh)])
+    assigned = np.full(len(copies), -1)
+    for _ in range(2):
+        for v in range(n_veh):
+            assigned[assigned == v] = -1
+            allowed = np.flatnonzero((assigned < 0) & owner_ok[v])
+            chosen = [int(allowed[i]) for i in knapsack(values[allowed], weights[allowed], cap)]
+            assigned[chosen] = v
+    return assigned
+
+
+def _warm_start_cleaning(
+    copies: tuple[CleaningCopy, ...], capacity: float, n_veh: int, points: np.ndarray,
+) -> list[list[int]]:
+    """A warm start for PyVRP: the loads per UGV, each route by cheapest insertion.
+
+    Cleaning prizes dwarf travel costs, so the cleaning VRPP is nearly a
+    multiple knapsack, and PyVRP's local search alone packs the tanks poorly
+    within a short budget (about 1% off after 150 iterations, measured; the
+    knapsack start brings it within 0.02%). PyVRP then improves the routes.
+    """
+    owner = assign_loads_mip(copies, capacity, n_veh)
+    if owner is None:
+        log.warning("cleaning MIP found no solution; using the greedy knapsack start")
+        owner = assign_loads_greedy(copies, capacity, n_veh)
+    routes: list[list[int]] = []
+    for v in range(n_veh):
+        seq: list[int] = []
+        for c in (int(c) for c in np.flatnonzero(owner == v)):
+            p = points[c + 1]
+            stops = [points[0]] + [points[i + 1] for i in seq] + [points[0]]
+            extra = [np.hypot(*(a - p)) + np.hypot(*(p - b)) - np.hypot(*(a - b))
+                     for a, b in zip(stops[:-1], stops[1:])]
+            seq.insert(int(np.argmin(extra)), c)
+        routes.append(seq)
+    return routes
+
+
+def cleaning_instance(
+    problem: CleaningProblem, settings: SolverSettings, round_index: int = 0,
+    warm_start: bool = True,
+) -> Instance | None:
+    """The cleaning VRPP in PyVRP's terms (per-UGV profiles), or None with nothing to clean."""
+    depot = np.asarray(problem.depot_km, dtype=float)
+    n_veh = len(problem.vehicles)
+    copies = problem.copies
+    if not copies:
+        return None
+    sites = np.array([c.site for c in copies])
+    all_pts = np.vstack([depot, problem.positions_km[sites]])
+    base = _int_distances(_distance_matrix(all_pts))
+    matrices = []
+    for v in range(n_veh):
+        m = base.copy()
+        blocked = [i + 1 for i, c in enumerate(copies) if c.owner is not None and c.owner != v]
+        if blocked:
+            m[blocked, :] = _UNREACHABLE
+            m[:, blocked] = _UNREACHABLE
+            m[blocked, blocked] = 0
+        matrices.append(m)
+    demands = [int(math.ceil(c.demand * LOAD_SCALE - 1e-9)) for c in copies]
+    prizes = [_prize(c.value, problem.cost_per_km) for c in copies]
+    clients = [
+        Client(location=i + 1, delivery=[d], prize=p, required=False)
+        for i, (d, p) in enumerate(zip(demands, prizes))
+    ]
+    cap = int(math.floor(problem.capacity * LOAD_SCALE + 1e-9))
+    data = ProblemData(
+        locations=[Location(float(x), float(y)) for x, y in all_pts], clients=clients,
+        depots=[Depot(location=0)],
+        vehicle_types=[VehicleType(num_available=1, capacity=[cap], profile=v)
+                       for v in range(n_veh)],
+        distance_matrices=matrices,
+        duration_matrices=[np.zeros_like(base) for _ in range(n_veh)],
+    )
+    # a load penalty a little above the best prize per unit of load keeps the
+    # search near feasibility (notes/PYVRP.md)
+    ratio = max(p / d for p, d in zip(prizes, demands) if d > 0)
+    penalty = PenaltyParams(max_penalty=max(settings.load_penalty_factor * ratio, 1.0))
+    initial = None
+    if warm_start:
+        warm = _warm_start_cleaning(copies, problem.capacity, n_veh, all_pts)
+        initial = PyVRPSolution(
+            data, [PyVRPRoute(data, seq, v) for v, seq in enumerate(warm) if seq]
+        )
+
+    def decode(sol: PyVRPSolution) -> Plan:
+        per_vehicle: list[list[int]] = [[] for _ in range(n_veh)]
+        for r in sol.routes():
+            per_vehicle[r.vehicle_type()] = [a.idx for a in r if a.is_client()]
+        out = []
+        feasible = bool(sol.is_feasible())
+        collected = 0.0
+        for v, seq in enumerate(per_vehicle):
+            seq_sites = [copies[c].site for c in seq]
+            if any(copies[c].owner not in (None, v) for c in seq) or len(set(seq_sites)) != len(seq):
+                feasible = False  # a blocked copy or two copies of one site: never accept it
+            loads = tuple(copies[c].demand for c in seq)
+            if sum(loads) > problem.capacity + 1e-9:
+                feasible = False
+            collected += sum(copies[c].value for c in seq)
+            out.append(Route(problem.vehicles[v], tuple(seq_sites),
+                             _route_km(problem.positions_km, seq_sites, depot), loads))
+        km = sum(r.distance_km for r in out)
+        return Plan("cleaning", tuple(out), collected - problem.cost_per_km * km, feasible,
+                    round_index)
+
+    return Instance(data, decode, _params(settings, penalty), initial)
+
+
+def solve_cleaning(problem: CleaningProblem, settings: SolverSettings, round_index: int = 0) -> Plan:
+    """Solve the cleaning VRPP: knapsack-MIP warm start, then PyVRP. Pure: same input, same plan."""
+    instance = cleaning_instance(problem, settings, round_index)
+    if instance is None:
+        empty = tuple(Route(v, (), 0.0, ()) for v in problem.vehicles)
+        return Plan("cleaning", empty, 0.0, True, round_index)
+    return instance.solve(settings)
