@@ -191,7 +191,17 @@ def _run(args: argparse.Namespace, coro_fn: Any) -> int:
 
 
 def _vehicle_name(client: VehicleClient) -> str:
-    return f"vehicle {client.sysid} ({client.flavor.name})"
+    info = client.info
+    firmware = info.firmware.value if info is not None else "unknown"
+    if firmware == client.flavor.name:
+        return f"vehicle {client.sysid} ({firmware})"
+    return f"vehicle {client.sysid} ({firmware}, {client.flavor.name} behaviour)"
+
+
+def _ack_text(res: Any) -> str:
+    if getattr(res, "stage", "") == "verified":
+        return "final ACK lost, mission confirmed by download"
+    return f"ACK {res.ack_name}"
 
 
 # ----------------------------------------------------------------- commands
@@ -217,11 +227,11 @@ def _cmd_upload(args: argparse.Namespace) -> int:
                 if not res.ok:
                     ack = res.upload.ack_name
                     raise _Outcome(EXIT_FAILED, f"failed: upload to {_vehicle_name(client)}: {res.error} (ACK {ack})")
-                return f"uploaded {n} items to {_vehicle_name(client)}: ACK {res.upload.ack_name}, verified by download"
+                return f"uploaded {n} items to {_vehicle_name(client)}: {_ack_text(res.upload)}, verified by download"
             res = await client.upload_mission(mission.items, home=home)
             if not res.ok:
                 raise _Outcome(EXIT_FAILED, f"failed: upload to {_vehicle_name(client)}: {res.error} (ACK {res.ack_name})")
-            return f"uploaded {n} items to {_vehicle_name(client)}: ACK {res.ack_name}"
+            return f"uploaded {n} items to {_vehicle_name(client)}: {_ack_text(res)}"
 
         return await _with_vehicle(args, action)
 

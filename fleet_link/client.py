@@ -35,7 +35,7 @@ from fleet_link.commands import (
     set_auto_mode,
     start_mission_commands,
 )
-from fleet_link.errors import FleetLinkError, LinkError, VehicleNotFoundError
+from fleet_link.errors import FleetLinkError, LinkError, RouteError, VehicleNotFoundError
 from fleet_link.firmware import Flavor, PX4Flavor, VehicleKind, flavor_for_autopilot
 from fleet_link.link import MavlinkLink, Subscription
 from fleet_link.mission import (
@@ -47,7 +47,9 @@ from fleet_link.mission import (
     Timeouts,
     missions_equal,
 )
+from fleet_link.readings import ReadingCollector
 from fleet_link.registry import VehicleInfo, check_sysid
+from fleet_link.routes import RouteMission
 
 __all__ = [
     "ClientConfig",
@@ -58,6 +60,7 @@ __all__ = [
     "VehicleClient",
     "FleetClient",
     "run_machine",
+    "attach_reading_collector",
 ]
 
 log = logging.getLogger(__name__)
@@ -70,7 +73,9 @@ class ClientConfig:
     ``mission`` are the mission protocol's timeouts (spec defaults);
     ``command_timeout``/``command_retries`` the COMMAND_LONG resend period and
     budget; ``heartbeat_timeout`` how long :meth:`VehicleClient.connect` waits;
-    ``default_kind`` the kind assumed for a generic (type 0) autopilot.
+    ``default_kind`` the kind assumed for a generic (type 0) autopilot;
+    ``confirm_attempts`` how many downloads may confirm an upload whose final
+    ACK was lost.
     """
 
     mission: Timeouts = field(default_factory=Timeouts)
@@ -78,6 +83,7 @@ class ClientConfig:
     command_retries: int = 3
     heartbeat_timeout: float = 10.0
     default_kind: VehicleKind = VehicleKind.COPTER
+    confirm_attempts: int = 3
 
 
 @dataclass(frozen=True)
@@ -343,25 +349,36 @@ class VehicleClient:
     async def _confirm_by_download(
         self, failed: MissionResult, shaped: Sequence[MissionItem], mission_type: int
     ) -> MissionResult:
-        """After an un-ACKed upload: success iff the vehicle now holds exactly ``shaped``."""
-        machine = MissionDownload(
-            self.sysid,
-            self.compid,
-            mission_type=mission_type,
-            timeouts=self.config.mission,
-            **self._gcs(),
-        )
-        down = await run_machine(self.link, self.sysid, machine)
-        if down.ok and down.items is not None and missions_equal(tuple(shaped), down.items):
-            log.info("vehicle %d: upload un-ACKed but confirmed by download", self.sysid)
-            return replace(
-                failed,
-                ok=True,
-                error=None,
-                items=tuple(shaped),
-                stage="verified",
-                retries=failed.retries + down.retries,
+        """After an un-ACKed upload: success iff the vehicle now holds exactly ``shaped``.
+
+        Up to ``config.confirm_attempts`` downloads are tried (a download can
+        itself run out of retries on a very lossy link); a download that
+        completes and differs ends the attempts at once.
+        """
+        retries = failed.retries
+        for _ in range(self.config.confirm_attempts):
+            machine = MissionDownload(
+                self.sysid,
+                self.compid,
+                mission_type=mission_type,
+                timeouts=self.config.mission,
+                **self._gcs(),
             )
+            down = await run_machine(self.link, self.sysid, machine)
+            retries += down.retries
+            if not down.ok or down.items is None:
+                continue
+            if missions_equal(tuple(shaped), down.items):
+                log.info("vehicle %d: upload un-ACKed but confirmed by download", self.sysid)
+                return replace(
+                    failed,
+                    ok=True,
+                    error=None,
+                    items=tuple(shaped),
+                    stage="verified",
+                    retries=retries,
+                )
+            break
         return failed
 
     async def download_mission(self, *, strip: bool = True, mission_type: int = 0) -> MissionResult:
@@ -410,6 +427,35 @@ class VehicleClient:
                 f"vehicle holds {len(down.items)} items that differ from the {len(user)} uploaded",
             )
         return VerifyResult(True, up, down, None)
+
+    async def upload_route(
+        self,
+        route: RouteMission,
+        *,
+        collector: ReadingCollector | None = None,
+        verify: bool = True,
+    ) -> MissionResult | VerifyResult:
+        """Upload a route's mission and, on success, register it with ``collector``.
+
+        The route must have been built for this vehicle's firmware
+        (``route_to_mission(..., flavor=client.flavor)``) so that its seq -> site
+        map matches what the vehicle will report; otherwise RouteError.
+        """
+        shaped = tuple(self.flavor.prepare_upload(route.items, route.home_tuple))
+        if shaped != tuple(route.upload_items):
+            raise RouteError(
+                f"route was built for another firmware than vehicle {self.sysid}'s "
+                f"({self.flavor.name}); rebuild it with flavor=client.flavor"
+            )
+        if verify:
+            result: MissionResult | VerifyResult = await self.upload_and_verify(
+                route.items, home=route.home_tuple
+            )
+        else:
+            result = await self.upload_mission(route.items, home=route.home_tuple)
+        if result.ok and collector is not None:
+            collector.register_mission(self.sysid, route.mission_id, route.seq_to_site)
+        return result
 
     # -------------------------------------------------------------- commands
     def _cmd_kw(self) -> dict[str, Any]:
@@ -527,3 +573,18 @@ class FleetClient:
         for client in self._vehicles.values():
             client.close()
         self._vehicles.clear()
+
+
+def attach_reading_collector(link: MavlinkLink, collector: ReadingCollector) -> Subscription:
+    """Feed every routable DEBUG_FLOAT_ARRAY on ``link`` to ``collector``.
+
+    The link only routes messages from the peer owning their sysid, and the
+    collector attributes by that sysid, so a reading can never be credited to
+    another vehicle. Close the returned subscription to stop.
+    """
+
+    def on_msg(msg: Any, _peer: Any) -> None:
+        if msg.get_type() == "DEBUG_FLOAT_ARRAY":
+            collector.accept_message(msg)
+
+    return link.subscribe(None, on_msg)

@@ -68,10 +68,6 @@ class VehicleNotFoundError(LinkError):
     """No heartbeat from the wanted vehicle arrived within the timeout."""
 
 
-class VehicleLinkLostError(LinkError):
-    """The vehicle's heartbeats stopped while an operation was waiting on it."""
-
-
 class ReplyTimeoutError(LinkError, TimeoutError):
     """An awaited reply (matched message) did not arrive in time."""
 
@@ -135,7 +131,6 @@ __all__ += [
     "InvalidSystemIdError",
     "LinkClosedError",
     "VehicleNotFoundError",
-    "VehicleLinkLostError",
     "ReplyTimeoutError",
     "GeoError",
     "MissionValidationError",

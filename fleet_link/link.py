@@ -151,7 +151,8 @@ class LinkCounters:
     datagrams_received: int = 0
     bytes_received: int = 0
     messages_received: int = 0
-    parse_errors: int = 0  # bad CRC, unknown message ids, junk bytes, parser exceptions
+    parse_errors: int = 0  # bad CRC, junk bytes, truncated packets, parser exceptions
+    unknown_messages: int = 0  # valid packets whose message id is not in the common dialect
     messages_sent: int = 0
     send_errors: int = 0
     callback_errors: int = 0
@@ -310,8 +311,13 @@ class MavlinkLink:
             except Exception:  # pragma: no cover - defensive
                 self.counters.parse_errors += 1
                 continue
-            if mtype in ("BAD_DATA", "UNKNOWN") or mtype.startswith("UNKNOWN_"):
+            if mtype == "BAD_DATA":
                 self.counters.parse_errors += 1
+                continue
+            if mtype.startswith("UNKNOWN"):
+                # A valid packet of a message outside the common dialect (e.g.
+                # ArduPilot's ardupilotmega extras): not an error, not routed.
+                self.counters.unknown_messages += 1
                 continue
             self.counters.messages_received += 1
             if self.tlog is not None:

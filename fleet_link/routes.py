@@ -113,7 +113,8 @@ class RouteMission:
 
     ``items`` are the user-level items (seq 0..); ``upload_items`` are what is
     sent (after the flavour's ``prepare_upload``; equal to ``items`` without a
-    flavour). ``seq_to_site`` maps the seq of each site's NAV item in
+    flavour). ``home`` is the geodetic home the mission was built around.
+    ``seq_to_site`` maps the seq of each site's NAV item in
     ``upload_items`` to its site id. ``mission_id`` identifies the mission in
     readings (see :mod:`fleet_link.readings`).
     """
@@ -124,6 +125,12 @@ class RouteMission:
     mission_id: int
     kind: VehicleKind
     route: tuple[int, ...]
+    home: GeoPoint
+
+    @property
+    def home_tuple(self) -> tuple[float, float, float]:
+        """``home`` as the (lat, lon, alt) tuple the firmware flavours take."""
+        return (self.home.lat, self.home.lon, self.home.alt)
 
 
 def _position(site: Site | GeoPoint) -> GeoPoint:
@@ -202,28 +209,34 @@ def route_to_mission(
     validate_items(upload, cfg.limits)
     seq_to_site = _align(user_items, upload, site_at)
     mid = mission_id if mission_id is not None else mission_id_for_items(upload)
-    return RouteMission(user_items, upload, seq_to_site, mid, kind, route)
+    return RouteMission(user_items, upload, seq_to_site, mid, kind, route, home)
 
 
 def _align(
     user: Sequence[MissionItem], upload: Sequence[MissionItem], site_at: Mapping[int, int]
 ) -> dict[int, int]:
-    """Map site items of ``user`` to their seq in ``upload`` (which may insert/alter items)."""
-    out: dict[int, int] = {}
-    j = 0
+    """Map site items of ``user`` to their seq in ``upload``.
+
+    Flavours renumber, may change frames (PX4: DO/RTL to MAV_FRAME_MISSION) and
+    may prepend items (ArduPilot's home at seq 0) but never reorder or drop:
+    the user's items must be the tail of the upload, in order, with the same
+    command, position, altitude and params. Anything else raises RouteError
+    rather than risk a wrong seq -> site map.
+    """
+    offset = len(upload) - len(user)
+    if offset < 0:
+        raise RouteError("flavor.prepare_upload dropped mission items")
     for i, item in enumerate(user):
-        while j < len(upload) and not (
-            upload[j].command == item.command
-            and upload[j].x == item.x
-            and upload[j].y == item.y
-        ):
-            j += 1
-        if j == len(upload):
-            raise RouteError("flavor.prepare_upload dropped or reordered mission items")
-        if i in site_at:
-            out[upload[j].seq] = site_at[i]
-        j += 1
-    return out
+        got = upload[offset + i]
+        same = (got.command, got.x, got.y, got.z, got.param1, got.param2, got.param3, got.param4) == (
+            item.command, item.x, item.y, item.z, item.param1, item.param2, item.param3, item.param4
+        )
+        if not same:
+            raise RouteError(
+                f"flavor.prepare_upload changed user item {i} (command {item.command}); "
+                "cannot map seq to sites safely"
+            )
+    return {upload[offset + i].seq: sid for i, sid in site_at.items()}
 
 
 def validate_items(items: Sequence[MissionItem], limits: MissionLimits | None = None) -> None:

@@ -9,6 +9,8 @@ returning the process exit status.
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import logging
 import sys
 from collections.abc import Sequence
@@ -24,16 +26,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _load_subcommand_modules() -> list:
-    from planner import experiment_cli
+# modules that register a subcommand, in help order; a module not built yet is skipped,
+# but an error inside one that exists is not hidden
+_SUBCOMMANDS = ("planner.experiment_cli", "fleet_link.cli", "sitl_sim.cli", "planner.service_cli")
 
-    modules = [experiment_cli]
-    try:
-        from fleet_link import cli as fleet_cli
-    except ImportError:  # pragma: no cover - fleet_link CLI not built yet
-        pass
-    else:
-        modules.append(fleet_cli)
+
+def _load_subcommand_modules() -> list:
+    modules = []
+    for name in _SUBCOMMANDS:
+        if importlib.util.find_spec(name) is not None:
+            modules.append(importlib.import_module(name))
     return modules
 
 

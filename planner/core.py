@@ -135,6 +135,7 @@ class RoundPlanner:
             round=round_index, belief=self.belief, sensing_counts=self.sensing_counts, rng=rng,
             beta=sc.scoring.beta, score_scale=sc.scoring.baseline_score_scale,
             carrying_capacity=sc.hazard.carrying_capacity, truth=truth,
+            point_estimate_top=sc.scoring.point_estimate_top,
         )
         raw = np.maximum(np.asarray(self.strategy.scores(ctx), dtype=float), 0.0)
         adjusted = distance_adjusted_score(raw, self.depot_km, sc.scoring.distance_penalty_per_km)

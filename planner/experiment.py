@@ -13,6 +13,7 @@ import json
 import logging
 import math
 import multiprocessing
+import os
 import statistics
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -29,7 +30,8 @@ RUN_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [
     f.name for f in fields(EpisodeMetrics)
 ]
 ROUND_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [f.name for f in fields(RoundTrace)]
-METRICS = ("termination_round", "cumulative_hazard", "cleaning_rate", "final_mae")
+METRICS = ("termination_round", "cumulative_hazard", "cleaning_rate", "final_mae",
+           "final_mae_before_cleaning")
 
 
 @dataclass(frozen=True)
@@ -54,20 +56,27 @@ def _run(task: Task) -> EpisodeResult:
     return run_episode(task.scenario, task.strategy, task.seed, task.rho_max)
 
 
+def _quiet_worker() -> None:
+    """Workers report through pickled results only; silence their stdout.
+
+    HiGHS (the cleaning MIP) now and then prints a debug line with a raw
+    printf that no option turns off; in a worker it would cut into the
+    progress bar and the summary table.
+    """
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.close(devnull)
+
+
 def run_tasks(
     tasks: Sequence[Task], workers: int = 1,
     on_done: Callable[[EpisodeResult], None] | None = None,
 ) -> list[EpisodeResult]:
-    """Run every task; ``workers > 1`` uses spawned worker processes. Results in task order."""
+    """Run every task in ``workers`` spawned processes. Results come back in task order."""
     results: list[EpisodeResult | None] = [None] * len(tasks)
-    if workers <= 1:
-        for i, task in enumerate(tasks):
-            results[i] = _run(task)
-            if on_done:
-                on_done(results[i])
-        return results  # type: ignore[return-value]
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
+                             initializer=_quiet_worker) as pool:
         futures = {pool.submit(_run, task): i for i, task in enumerate(tasks)}
         for future in as_completed(futures):
             i = futures[future]

@@ -70,6 +70,9 @@ class EpisodeMetrics:
     cumulative_hazard: float
     cleaning_rate: float
     final_mae: float
+    # the other reading of the final MAE: beliefs as they stood before the final
+    # round's cleaning (METHOD.md's reading, above, gives 0 for most cleaned sites)
+    final_mae_before_cleaning: float
 
 
 @dataclass(frozen=True)
@@ -113,7 +116,7 @@ def run_episode(
     cumulative, removed_total = 0.0, 0.0
     traces: list[RoundTrace] = []
     t_end, cleared = t_max, False
-    mu_final = planner.belief.mu.copy()
+    mu_final = mu_before = planner.belief.mu.copy()
     for t in range(1, t_max + 1):
         hazard_start = world.hazard
         cumulative += float(hazard_start.sum())
@@ -173,6 +176,7 @@ def run_episode(
         termination_round=t_end, cleared=cleared, cumulative_hazard=cumulative,
         cleaning_rate=removed_total / t_end,
         final_mae=final_mae(mu_final, world.hazard),
+        final_mae_before_cleaning=final_mae(mu_before, world.hazard),
     )
     return EpisodeResult(
         scenario=scenario.name, strategy=strategy, seed=int(seed),

@@ -317,7 +317,7 @@ def solve_sensing(problem: SensingProblem, settings: SolverSettings, round_index
 
 
 def assign_loads_mip(
-    copies: tuple[CleaningCopy, ...], capacity: float, n_veh: int,
+    copies: tuple[CleaningCopy, ...], weights: np.ndarray, capacity: int, n_veh: int,
     rel_gap: float = 2e-4, node_limit: int = 200,
 ) -> np.ndarray | None:
     """Which UGV takes which copy, as a multiple-knapsack MIP (HiGHS via scipy).
@@ -332,13 +332,13 @@ def assign_loads_mip(
     cols = np.arange(len(pairs))
     copy_of = np.array([c for c, _ in pairs])
     veh_of = np.array([v for _, v in pairs])
-    demand = np.array([copies[c].demand for c in copy_of])
+    demand = np.asarray(weights, dtype=float)[copy_of]
     a = coo_matrix(
         (np.concatenate([demand, np.ones(len(pairs))]),
          (np.concatenate([veh_of, n_veh + copy_of]), np.concatenate([cols, cols]))),
         shape=(n_veh + len(copies), len(pairs)),
     ).tocsr()
-    upper = np.concatenate([np.full(n_veh, capacity), np.ones(len(copies))])
+    upper = np.concatenate([np.full(n_veh, float(capacity)), np.ones(len(copies))])
     res = milp(
         -np.array([copies[c].value for c in copy_of]), integrality=np.ones(len(pairs)),
         bounds=Bounds(0, 1), constraints=LinearConstraint(a, -np.inf, upper),
@@ -349,6 +349,33 @@ def assign_loads_mip(
     owner = np.full(len(copies), -1)
     taken = np.round(res.x).astype(bool)
     owner[copy_of[taken]] = veh_of[taken]
+    return owner
+
+
+def assign_all_if_they_fit(
+    copies: tuple[CleaningCopy, ...], weights: np.ndarray, capacity: int, n_veh: int
+) -> np.ndarray | None:
+    """Every copy on some UGV by first-fit decreasing, or None if that fails.
+
+    When every copy fits, taking them all is the knapsack optimum, and the MIP
+    is not needed (common in the last rounds, when only small residues remain).
+    """
+    room = np.full(n_veh, int(capacity), dtype=np.int64)
+    owner = np.full(len(copies), -1)
+    for c, cp in enumerate(copies):  # owned copies can only go to their owner
+        if cp.owner is not None:
+            room[cp.owner] -= weights[c]
+            owner[c] = cp.owner
+    if (room < 0).any():
+        return None
+    shared = sorted((c for c, cp in enumerate(copies) if cp.owner is None),
+                    key=lambda c: (-weights[c], c))
+    for c in shared:
+        v = int(np.argmax(room))
+        if room[v] < weights[c]:
+            return None
+        room[v] -= weights[c]
+        owner[c] = v
     return owner
 
 
@@ -389,7 +416,8 @@ def assign_loads_greedy(copies: tuple[CleaningCopy, ...], capacity: float, n_veh
 
 
 def _warm_start_cleaning(
-    copies: tuple[CleaningCopy, ...], capacity: float, n_veh: int, points: np.ndarray,
+    copies: tuple[CleaningCopy, ...], weights: list[int], capacity: int, n_veh: int,
+    points: np.ndarray,
 ) -> list[list[int]]:
     """A warm start for PyVRP: the loads per UGV, each route by cheapest insertion.
 
@@ -398,10 +426,13 @@ def _warm_start_cleaning(
     within a short budget (about 1% off after 150 iterations, measured; the
     knapsack start brings it within 0.02%). PyVRP then improves the routes.
     """
-    owner = assign_loads_mip(copies, capacity, n_veh)
+    weights = np.asarray(weights, dtype=np.int64)  # PyVRP's integer loads: same feasibility
+    owner = assign_all_if_they_fit(copies, weights, capacity, n_veh)
+    if owner is None:
+        owner = assign_loads_mip(copies, weights, capacity, n_veh)
     if owner is None:
         log.warning("cleaning MIP found no solution; using the greedy knapsack start")
-        owner = assign_loads_greedy(copies, capacity, n_veh)
+        owner = assign_loads_greedy(copies, capacity / LOAD_SCALE, n_veh)
     routes: list[list[int]] = []
     for v in range(n_veh):
         seq: list[int] = []
@@ -458,7 +489,7 @@ def cleaning_instance(
     penalty = PenaltyParams(max_penalty=max(settings.load_penalty_factor * ratio, 1.0))
     initial = None
     if warm_start:
-        warm = _warm_start_cleaning(copies, problem.capacity, n_veh, all_pts)
+        warm = _warm_start_cleaning(copies, demands, cap, n_veh, all_pts)
         initial = PyVRPSolution(
             data, [PyVRPRoute(data, seq, v) for v, seq in enumerate(warm) if seq]
         )

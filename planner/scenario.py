@@ -41,13 +41,28 @@ class SitesConfig(_Section):
     half_width_km: PositiveFloat = 0.5  # map [-0.5, 0.5]^2 km, depot at the origin
 
 
+class HomeConfig(_Section):
+    """The depot's geodetic position: sites' local east/north km are around it."""
+
+    lat: Annotated[float, Field(ge=-90, le=90)] = 47.397742
+    lon: Annotated[float, Field(ge=-180, le=180)] = 8.545594
+    alt: Annotated[float, Field(ge=-500, le=9000)] = 488.0  # metres above WGS84 ellipsoid
+
+
 class FleetConfig(_Section):
-    """Vehicles and their limits (Table 3)."""
+    """Vehicles and their limits (Table 3), and how they move (not in the paper)."""
 
     uavs: Annotated[int, Field(ge=1, le=64)] = 2
     ugvs: Annotated[int, Field(ge=1, le=64)] = 2
     uav_max_distance_km: PositiveFloat = 1.5  # D_m
     ugv_capacity: PositiveFloat = 100.0  # Q_m
+    uav_speed_mps: PositiveFloat = 10.0
+    ugv_speed_mps: PositiveFloat = 2.0
+    survey_altitude_m: Annotated[float, Field(gt=0, le=500)] = 30.0
+    sensing_dwell_s: NonNegativeFloat = 5.0
+    cleaning_dwell_s: NonNegativeFloat = 30.0
+    uav_flavor: Literal["px4", "ardupilot"] = "px4"
+    ugv_flavor: Literal["px4", "ardupilot"] = "ardupilot"
 
 
 class HazardConfig(_Section):
@@ -84,6 +99,9 @@ class ScoringConfig(_Section):
     beta: NonNegativeFloat = 20.0  # exploration weight of BUCB
     distance_penalty_per_km: NonNegativeFloat = 0.1  # kappa
     baseline_score_scale: PositiveFloat = 1.0  # METHOD.md: paper's 0-1 scores; 200 = BUCB range
+    # Point-Estimate's "unvisited sites are prioritized": sites never observed
+    # (literal), or also sites whose latest reading is 0 (a clipped reading)
+    point_estimate_top: Literal["never_observed", "zero_reading"] = "never_observed"
 
 
 class CleaningConfig(_Section):
@@ -114,6 +132,7 @@ class Scenario(_Section):
     name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")]
     description: str = ""
     sites: SitesConfig = SitesConfig()
+    home: HomeConfig = HomeConfig()
     fleet: FleetConfig = FleetConfig()
     hazard: HazardConfig = HazardConfig()
     belief: BeliefConfig = BeliefConfig()

@@ -34,6 +34,7 @@ class ScoreContext:
     score_scale: float
     carrying_capacity: float
     truth: np.ndarray | None = None  # only the Oracle gets it
+    point_estimate_top: str = "never_observed"  # or "zero_reading"
 
 
 class SensingStrategy(Protocol):
@@ -67,16 +68,21 @@ class BUCB:
 
 
 class PointEstimate:
-    """The latest reading only; never-observed sites get the top score."""
+    """The latest reading only; never-observed sites get the top score.
+
+    With ``point_estimate_top="zero_reading"`` a site whose latest reading is
+    0 counts as unvisited too (otherwise a clipped zero reading is final).
+    """
 
     name: ClassVar[str] = "point_estimate"
     uses_truth: ClassVar[bool] = False
 
     def scores(self, ctx: ScoreContext) -> np.ndarray:
         latest = ctx.belief.last_y
-        score = np.where(
-            np.isnan(latest), 1.0, np.clip(latest / ctx.carrying_capacity, 0.0, 1.0)
-        )
+        top = np.isnan(latest)
+        if ctx.point_estimate_top == "zero_reading":
+            top |= latest <= 0.0
+        score = np.where(top, 1.0, np.clip(latest / ctx.carrying_capacity, 0.0, 1.0))
         return ctx.score_scale * score
 
 

@@ -167,3 +167,31 @@ def test_script_no_heartbeat_exits_1():
     assert proc.stdout == "" and proc.stderr.splitlines() == [
         "failed: no heartbeat from any vehicle within 0.3 s"
     ]
+
+
+def _free_udp_port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.mark.asyncio
+async def test_upload_and_start_on_mavsdk_vehicle(tmp_path, capsys, mavsdk_vehicles):
+    """CLI on udpin: a MAVSDK (generic) vehicle gets the .waypoints mission; start exits 0."""
+    port = _free_udp_port()
+    veh = await mavsdk_vehicles(17, port)
+    path = tmp_path / "m.waypoints"
+    write_waypoints(path, MissionFile(items=_items(3), home=HOME))
+    conn = ["--connect", f"udpin:127.0.0.1:{port}", "--heartbeat-timeout", "5"]
+    code, out, err = await _cli(capsys, "upload", *conn, str(path))
+    assert code == 0, err
+    assert out == [
+        "uploaded 3 items to vehicle 17 (generic, px4 behaviour): ACK MAV_MISSION_ACCEPTED"
+    ]
+    await veh.wait_for(lambda: len(veh.incoming) == 1)
+    assert [it.x for it in veh.incoming[0].mission_items] == [it.x for it in _items(3)]
+    code, out, err = await _cli(capsys, "start", *conn, "--sysid", "17")
+    assert code == 0, err
+    assert out[0].startswith("started the mission on vehicle 17")

@@ -1,19 +1,34 @@
 """The asyncio client against MAVSDK 4.1 acting as the vehicle (mission_raw_server, compid 1).
 
 Each MAVSDK vehicle is its own in-process ``Mavsdk`` instance that udpouts to
-our ``udpin:127.0.0.1:0`` link; everything is stopped by the fixtures.
+our ``udpin:127.0.0.1:0`` link; everything is stopped by the fixtures. The last
+tests run the same client against helper-1's PX4/ArduPilot vehicle models
+behind a UDP shim (conftest.UdpVehicle) for firmware-specific behaviour.
 """
 
 import asyncio
 
 import pytest
 import pytest_asyncio
+from pymavlink.dialects.v20 import common as m2
 
-from fleet_link.client import FleetClient, VehicleClient, run_machine
+from fleet_link.client import (
+    Battery,
+    ClientConfig,
+    FleetClient,
+    Position,
+    VehicleClient,
+    attach_reading_collector,
+    run_machine,
+)
 from fleet_link.commands import MissionEvent
-from fleet_link.errors import VehicleNotFoundError
+from fleet_link.errors import RouteError, VehicleNotFoundError
+from fleet_link.firmware import ArduPilotFlavor, PX4Flavor, VehicleKind
+from fleet_link.geo import GeoPoint, sites_from_local_km
 from fleet_link.link import open_link
-from fleet_link.mission import MissionItem, MissionUpload, missions_equal
+from fleet_link.mission import MissionItem, MissionUpload, Timeouts, missions_equal
+from fleet_link.readings import Reading, ReadingCollector, ReadingKind, encode_reading
+from fleet_link.routes import route_to_mission
 
 pytestmark = pytest.mark.asyncio
 
@@ -140,3 +155,98 @@ async def test_absent_vehicle_times_out_and_cancel_cleans_up(link, mavsdk_vehicl
         await task
     assert link.subscription_count == base
     assert veh.incoming == []
+
+
+# --- the same client against helper-1's vehicle models on UDP (conftest.UdpVehicle) ---
+
+
+async def test_ardupilot_rover_verify_strips_home_and_modes(link, udp_vehicles):
+    """ArduPilot rover: upload_and_verify compares without the home item; AUTO is mode 10."""
+    veh = await udp_vehicles(21, ArduPilotFlavor(), link.local_address, mav_type=10)
+    client = VehicleClient(link, 21)
+    try:
+        await client.connect(3.0)
+        assert client.kind is VehicleKind.ROVER and client.flavor.name == "ardupilot"
+        res = await client.upload_and_verify(_items(4), home=(47.0, 8.0, 400.0))
+        assert res.ok, res.error
+        stored = veh.server.items()
+        assert len(stored) == 5 and stored[0].frame == 0  # home placeholder at seq 0
+        assert (await client.set_mode_auto()).ok
+        assert (veh.commands[-1].command, veh.commands[-1].param2) == (176, 10.0)
+        started = await client.start_mission()  # rover: arm, then AUTO starts it
+        assert started.ok and [n for n, _ in started.steps] == ["arm", "MAV_CMD_DO_SET_MODE"]
+    finally:
+        client.close()
+
+
+async def test_lossy_link_upload_exact_or_clean_failure(link, udp_vehicles):
+    """At 20% seeded loss each way a PX4 upload completes with the exact items (atomic slot)."""
+    veh = await udp_vehicles(22, PX4Flavor(), link.local_address, loss=0.2, seed=5)
+    veh.server.load(_items(2, lat=10.0))
+    cfg = ClientConfig(mission=Timeouts(message=0.3, item=0.1, max_retries=8))
+    client = VehicleClient(link, 22, config=cfg)
+    try:
+        await client.connect(3.0)
+        items = _items(12)
+        res = await client.upload_mission(items)
+        stored = veh.server.items()
+        if res.ok:
+            assert missions_equal(items, stored)
+        else:  # a clean failure leaves the old mission whole
+            assert missions_equal(_items(2, lat=10.0), stored) or missions_equal(items, stored)
+        assert res.ok, res.error
+    finally:
+        client.close()
+
+
+async def test_telemetry_position_battery_and_rtl(link, udp_vehicles):
+    """GLOBAL_POSITION_INT and SYS_STATUS become Position/Battery; RTL is ACKed."""
+    veh = await udp_vehicles(23, PX4Flavor(), link.local_address)
+    client = VehicleClient(link, 23)
+    seen = []
+    client.add_listener(seen.append)
+    try:
+        await client.connect(3.0)
+        veh.send(m2.MAVLink_global_position_int_message(1000, 473977420, 85455940, 510000, 22000, 0, 0, 0, 0))
+        veh.send(m2.MAVLink_sys_status_message(0, 0, 0, 0, 15800, 1250, 76, 0, 0, 0, 0, 0, 0))
+        veh.send(m2.MAVLink_sys_status_message(0, 0, 0, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0))
+        await asyncio.sleep(0.1)
+        assert client.position == Position(47.397742, 8.545594, 510.0, 22.0, 1000)
+        batteries = [e for e in seen if isinstance(e, Battery)]
+        assert batteries == [Battery(15.8, 12.5, 76), Battery(None, None, None)]
+        assert (await client.return_to_launch()).ok
+        assert veh.commands[-1].command == 20
+    finally:
+        client.close()
+
+
+async def test_route_upload_and_readings_attributed_end_to_end(link, udp_vehicles):
+    """A route flown by an ArduPilot UAV: readings over UDP land on the right sites only."""
+    home = GeoPoint(47.397742, 8.545594, 488.0)
+    sites = sites_from_local_km({31: (0.0, 1.0), 32: (1.0, 0.0)}, home)
+    uav = await udp_vehicles(24, ArduPilotFlavor(), link.local_address, mav_type=2)
+    other = await udp_vehicles(25, ArduPilotFlavor(), link.local_address, mav_type=2)
+    client = VehicleClient(link, 24)
+    collector = ReadingCollector()
+    sub = attach_reading_collector(link, collector)
+    try:
+        await client.connect(3.0)
+        with pytest.raises(RouteError):  # built for PX4, flown by ArduPilot: refused
+            await client.upload_route(route_to_mission([31, 32], sites, home, VehicleKind.COPTER))
+        route = route_to_mission([32, 31], sites, home, VehicleKind.COPTER, flavor=client.flavor)
+        assert route.seq_to_site == {2: 32, 3: 31}  # home at 0, takeoff at 1
+        res = await client.upload_route(route, collector=collector)
+        assert res.ok, res.error
+        for seq, site in route.seq_to_site.items():
+            r = Reading(ReadingKind.HAZARD, route.mission_id, seq, site, 0, site / 100)
+            uav.send(encode_reading(r))
+            uav.send(encode_reading(r))  # duplicate
+            # the other vehicle claims the same mission id: not its mission
+            other.send(encode_reading(r))
+        await asyncio.sleep(0.1)
+        got = {a.site_id: (a.sysid, a.reading.value) for a in collector.readings}
+        assert got == {32: (24, pytest.approx(0.32)), 31: (24, pytest.approx(0.31))}
+        assert collector.counters.duplicates == 2 and collector.counters.unknown_mission == 2
+    finally:
+        sub.close()
+        client.close()

@@ -197,3 +197,15 @@ async def test_link_loss_event_over_udp():
     finally:
         veh.close()
         await link.close()
+
+
+def test_foreign_dialect_message_counted_not_an_error():
+    """A valid ardupilotmega-only packet is counted as unknown, not as a parse error, not routed."""
+    from pymavlink.dialects.v20 import ardupilotmega as apm
+
+    link = MavlinkLink("udpin:127.0.0.1:0")
+    link.feed_datagram(_hb(5, autopilot=3), A)
+    enc = apm.MAVLink(None, srcSystem=5, srcComponent=1)
+    pkt = apm.MAVLink_ahrs_message(0, 0, 0, 0, 0, 0, 0).pack(enc)
+    assert link.feed_datagram(pkt, A) == []
+    assert link.counters.unknown_messages == 1 and link.counters.parse_errors == 0

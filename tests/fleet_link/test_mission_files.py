@@ -1,6 +1,7 @@
 """Tests for fleet_link.mission_files: QGC .plan and WPL 110 files."""
 
 import json
+from pathlib import Path
 
 import pytest
 from pymavlink import mavwp
@@ -161,3 +162,22 @@ def test_unknown_suffix_rejected(tmp_path):
         write_mission_file(tmp_path / "m.kml", _mission())
     with pytest.raises(MissionFileError, match="cannot read"):
         read_mission_file(tmp_path / "missing.plan")
+
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "missions" / "examples"
+
+
+def test_example_missions_load_validate_and_agree():
+    """The shipped example files read, validate, and each .plan matches its .waypoints twin."""
+    from fleet_link.routes import validate_items
+
+    files = sorted(EXAMPLES.iterdir())
+    assert len(files) >= 4
+    loaded = {f.name: read_mission_file(f) for f in files}
+    for mission in loaded.values():
+        validate_items(mission.items)
+        assert mission.home == HOME
+    assert loaded["uav_survey_px4.plan"].items == loaded["uav_survey.waypoints"].items
+    assert loaded["rover_cleaning_ardupilot.plan"].items == loaded["rover_cleaning.waypoints"].items
+    assert loaded["uav_survey_px4.plan"].items[0].command == 22
+    assert {it.command for it in loaded["rover_cleaning.waypoints"].items} == {16, 183, 20}

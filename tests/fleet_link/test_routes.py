@@ -105,3 +105,23 @@ def test_validate_items_precise_errors():
         validate_items([good.replace(seq=5)])
     with pytest.raises(AltitudeOutOfRangeError):
         validate_items([good.replace(z=-1.0)])
+
+
+def test_rover_site_at_home_still_maps_past_ardupilot_home_item():
+    """A rover site exactly at home is not confused with ArduPilot's home item at seq 0."""
+    sites = {7: HOME, 8: SITES[1]}
+    m = route_to_mission([7, 8], sites, HOME, VehicleKind.ROVER, flavor=ArduPilotFlavor(),
+                         config=RouteConfig(cleaning_dwell_s=0.0, acceptance_radius_m=0.0))
+    assert m.seq_to_site == {1: 7, 3: 8}
+    assert m.upload_items[1].x == m.upload_items[0].x  # same position as the home item
+
+
+def test_flavor_that_reorders_is_refused():
+    """A flavour that reorders items makes route_to_mission refuse to guess the seq map."""
+
+    class Reversing:
+        def prepare_upload(self, items, home):
+            return [it.replace(seq=i) for i, it in enumerate(reversed(items))]
+
+    with pytest.raises(RouteError, match="cannot map"):
+        route_to_mission([1, 2], SITES, HOME, VehicleKind.COPTER, flavor=Reversing())

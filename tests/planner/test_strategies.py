@@ -48,6 +48,18 @@ def test_point_estimate_uses_latest_reading_and_puts_unseen_first():
     assert pe.scores(_ctx(b, scale=200.0)) == pytest.approx([20.0, 200.0, 200.0])
 
 
+def test_point_estimate_zero_reading_option_treats_zero_readings_as_unseen():
+    """point_estimate_top='zero_reading': a clipped 0 reading gets the top score again."""
+    b = BeliefState(2, BeliefParams())
+    b.update(1, [Reading(0, 0.0, 1), Reading(1, 40.0, 1)])
+    pe = make_strategy("point_estimate")
+    assert pe.scores(_ctx(b)) == pytest.approx([0.0, 0.2])
+    ctx = ScoreContext(round=1, belief=b, sensing_counts=np.zeros(2, int),
+                       rng=np.random.default_rng(0), beta=20.0, score_scale=1.0,
+                       carrying_capacity=200.0, point_estimate_top="zero_reading")
+    assert pe.scores(ctx) == pytest.approx([1.0, 0.2])
+
+
 def test_round_robin_prefers_the_least_sensed_relative_to_the_most_sensed():
     """1 - n_i / (n_max + 1) with counts 0, 1, 3."""
     b = BeliefState(3, BeliefParams())

@@ -1,0 +1,111 @@
+"""`hazfleet experiment`: output files, reruns, and clean errors for bad input."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIO1 = str(ROOT / "missions" / "scenario1.toml")
+
+
+def hazfleet(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "planner.cli", *args], capture_output=True, text=True,
+        cwd=cwd or ROOT, timeout=300,
+    )
+
+
+def _assert_one_line_error(proc, *needles):
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert lines, "no error message"
+    assert all(n in lines[-1] for n in needles), lines[-1]
+
+
+def test_missing_scenario_file_exits_2_with_one_line(tmp_path):
+    """A scenario path that does not exist: exit 2, the path named, no traceback."""
+    proc = hazfleet("experiment", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o"))
+    _assert_one_line_error(proc, "nope.toml", "no such scenario file")
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "body, needles",
+    [
+        ('name = "bad"\n[fleet]\nugv_capacity = -1\n', ("fleet.ugv_capacity", "greater than 0")),
+        ('name = "bad"\n[fleet]\nuav_max_distance_km = 0\n', ("fleet.uav_max_distance_km",)),
+        ('name = "bad"\n[fleet]\nrotors = 4\n', ("fleet.rotors", "unknown key")),
+    ],
+)
+def test_invalid_scenario_exits_2_naming_the_field(tmp_path, body, needles):
+    """Negative capacity, zero range, unknown key: one line naming the field, exit 2."""
+    path = tmp_path / "bad.toml"
+    path.write_text(body)
+    proc = hazfleet("experiment", str(path), "--out", str(tmp_path / "o"))
+    _assert_one_line_error(proc, "bad.toml", *needles)
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(
+    "extra, needle",
+    [
+        (["--strategies", "bucb,greedy"], "unknown strategy 'greedy'"),
+        (["--seeds", "0"], "must be >= 1"),
+        (["--rho-max", "0,x"], "not a comma-separated list"),
+        (["--workers", "two"], "not an integer"),
+    ],
+)
+def test_bad_arguments_exit_2(tmp_path, extra, needle):
+    """Bad option values are refused by the parser with exit 2 and a precise reason."""
+    proc = hazfleet("experiment", SCENARIO1, "--out", str(tmp_path / "o"), *extra)
+    _assert_one_line_error(proc, needle)
+
+
+def test_experiment_writes_runs_rounds_and_summary_identically_on_rerun(tmp_path):
+    """Two seeds x two strategies x two rho_max in 2 spawned workers; a rerun is byte-identical."""
+    args = ["experiment", SCENARIO1, "--strategies", "bucb,oracle", "--seeds", "2",
+            "--seed-start", "5", "--rho-max", "0,0.05", "--workers", "2"]
+    first = hazfleet(*args, "--out", str(tmp_path / "a"))
+    assert first.returncode == 0, first.stderr
+    second = hazfleet(*args, "--out", str(tmp_path / "b"))
+    assert second.returncode == 0, second.stderr
+    for name in ("runs.csv", "rounds.csv", "summary.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+
+    runs = list(csv.DictReader((tmp_path / "a" / "runs.csv").open()))
+    assert len(runs) == 8
+    need = ["scenario", "strategy", "seed", "rho_max", "termination_round", "cleared",
+            "cumulative_hazard", "cleaning_rate", "final_mae"]
+    assert list(runs[0])[: len(need)] == need
+    assert {r["scenario"] for r in runs} == {"scenario1"}
+    assert {r["strategy"] for r in runs} == {"bucb", "oracle"}
+    assert {r["seed"] for r in runs} == {"5", "6"}
+    assert {float(r["rho_max"]) for r in runs} == {0.0, 0.05}
+    assert {r["cleared"] for r in runs} <= {"true", "false"}
+
+    rounds = list(csv.DictReader((tmp_path / "a" / "rounds.csv").open()))
+    per_run = {}
+    for row in rounds:
+        per_run.setdefault((row["strategy"], row["seed"], row["rho_max"]), []).append(row)
+    for r in runs:
+        trace = per_run[(r["strategy"], r["seed"], r["rho_max"])]
+        assert len(trace) == int(r["termination_round"])
+        assert {"mae", "mean_variance", "sensing_ratio", "removed_per_ugv",
+                "sensing_routes", "cleaning_routes"} <= set(trace[0])
+
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert len(summary) == 4
+    for entry in summary:
+        assert entry["n"] == 2 and 0.0 <= entry["cleared_fraction"] <= 1.0
+        for metric in ("termination_round", "cumulative_hazard", "cleaning_rate", "final_mae"):
+            assert set(entry[metric]) == {"median", "mean", "std"}
+    # the printed table shows our cells beside the paper's (BUCB at rho_max 0: mean 7.03)
+    bucb_rho0 = [line for line in first.stdout.splitlines()
+                 if line.startswith("scenario1") and " bucb " in line and " 0 " in line]
+    assert len(bucb_rho0) == 1 and "mean 7.03" in bucb_rho0[0] and "+-" in bucb_rho0[0]
