@@ -31,6 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
+import highspy
 import numpy as np
 from pyvrp import Client, Depot, Location, ProblemData, SolveParams, VehicleType, solve
 from pyvrp import Route as PyVRPRoute
@@ -39,8 +40,6 @@ from pyvrp.IteratedLocalSearch import IteratedLocalSearchParams
 from pyvrp.PenaltyManager import PenaltyParams
 from pyvrp.search import NeighbourhoodParams
 from pyvrp.stop import MaxIterations, MaxRuntime, MultipleCriteria, NoImprovement
-from scipy.optimize import Bounds, LinearConstraint, milp
-from scipy.sparse import coo_matrix
 
 from planner.errors import RoutingError
 
@@ -320,34 +319,43 @@ def assign_loads_mip(
     copies: tuple[CleaningCopy, ...], weights: np.ndarray, capacity: int, n_veh: int,
     rel_gap: float = 2e-4, node_limit: int = 200,
 ) -> np.ndarray | None:
-    """Which UGV takes which copy, as a multiple-knapsack MIP (HiGHS via scipy).
+    """Which UGV takes which copy, as a multiple-knapsack MIP solved by HiGHS.
 
     ``max sum value_c x_cv`` s.t. each copy at most once, each tank within
-    ``capacity``, copies only on the UGV that may take them. Travel is left
-    out (a unit of load is worth ~25 km of travel); PyVRP adds the routes.
-    Deterministic (a node limit, no time limit). Returns the owner per copy
-    (-1 = none), or None if HiGHS found no solution.
+    ``capacity`` (integer loads, as PyVRP sees them), copies only on the UGV
+    that may take them. Travel is left out (a unit of load is worth ~25 km of
+    travel); PyVRP adds the routes. Deterministic: one thread, a node limit and
+    no time limit. Returns the UGV per copy (-1 = none), or None if HiGHS found
+    no solution.
     """
     pairs = [(c, v) for c, cp in enumerate(copies) for v in range(n_veh) if cp.owner in (None, v)]
-    cols = np.arange(len(pairs))
+    n = len(pairs)
     copy_of = np.array([c for c, _ in pairs])
     veh_of = np.array([v for _, v in pairs])
-    demand = np.asarray(weights, dtype=float)[copy_of]
-    a = coo_matrix(
-        (np.concatenate([demand, np.ones(len(pairs))]),
-         (np.concatenate([veh_of, n_veh + copy_of]), np.concatenate([cols, cols]))),
-        shape=(n_veh + len(copies), len(pairs)),
-    ).tocsr()
-    upper = np.concatenate([np.full(n_veh, float(capacity)), np.ones(len(copies))])
-    res = milp(
-        -np.array([copies[c].value for c in copy_of]), integrality=np.ones(len(pairs)),
-        bounds=Bounds(0, 1), constraints=LinearConstraint(a, -np.inf, upper),
-        options={"mip_rel_gap": rel_gap, "node_limit": node_limit, "disp": False},
-    )
-    if res.x is None:
+    h = highspy.Highs()
+    for option, value in (("output_flag", False), ("threads", 1), ("mip_rel_gap", rel_gap),
+                          ("mip_max_nodes", node_limit)):
+        h.setOptionValue(option, value)
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = n, n_veh + len(copies)
+    lp.sense_ = highspy.ObjSense.kMaximize
+    lp.col_cost_ = np.array([copies[c].value for c in copy_of], dtype=float)
+    lp.col_lower_, lp.col_upper_ = np.zeros(n), np.ones(n)
+    lp.row_lower_ = np.full(lp.num_row_, -highspy.kHighsInf)
+    lp.row_upper_ = np.concatenate([np.full(n_veh, float(capacity)), np.ones(len(copies))])
+    # column j has two entries: its load in its UGV's tank row, 1 in its copy's row
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kColwise
+    lp.a_matrix_.start_ = np.arange(0, 2 * n + 1, 2, dtype=np.int32)
+    lp.a_matrix_.index_ = np.column_stack([veh_of, n_veh + copy_of]).ravel().astype(np.int32)
+    lp.a_matrix_.value_ = np.column_stack(
+        [np.asarray(weights, dtype=float)[copy_of], np.ones(n)]).ravel()
+    lp.integrality_ = [highspy.HighsVarType.kInteger] * n
+    h.passModel(lp)
+    h.run()
+    if h.getInfo().primal_solution_status != 2:  # 2 = kSolutionStatusFeasible
         return None
+    taken = np.round(np.array(h.getSolution().col_value)).astype(bool)
     owner = np.full(len(copies), -1)
-    taken = np.round(res.x).astype(bool)
     owner[copy_of[taken]] = veh_of[taken]
     return owner
 
