@@ -65,6 +65,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+_DENIED = 14  # MAV_MISSION_DENIED: the vehicle is busy with another transfer
+
 
 @dataclass(frozen=True)
 class ClientConfig:
@@ -75,7 +77,9 @@ class ClientConfig:
     budget; ``heartbeat_timeout`` how long :meth:`VehicleClient.connect` waits;
     ``default_kind`` the kind assumed for a generic (type 0) autopilot;
     ``confirm_attempts`` how many downloads may confirm an upload whose final
-    ACK was lost.
+    ACK was lost; ``confirm_busy_wait`` how long to wait before the next one
+    when the vehicle answered DENIED (still busy with the transfer: ArduPilot
+    gives up on an unfinished upload only after 8 s).
     """
 
     mission: Timeouts = field(default_factory=Timeouts)
@@ -83,7 +87,8 @@ class ClientConfig:
     command_retries: int = 3
     heartbeat_timeout: float = 10.0
     default_kind: VehicleKind = VehicleKind.COPTER
-    confirm_attempts: int = 3
+    confirm_attempts: int = 4
+    confirm_busy_wait: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -352,11 +357,15 @@ class VehicleClient:
         """After an un-ACKed upload: success iff the vehicle now holds exactly ``shaped``.
 
         Up to ``config.confirm_attempts`` downloads are tried (a download can
-        itself run out of retries on a very lossy link); a download that
-        completes and differs ends the attempts at once.
+        itself run out of retries on a very lossy link, or be DENIED while the
+        vehicle still waits for the upload's last item); a download that
+        completes and differs ends the attempts at once. Missions are compared
+        in user terms (ArduPilot's seq 0 is the vehicle's own home).
         """
         retries = failed.retries
+        sent = tuple(self.flavor.strip_download(tuple(shaped)))
         for _ in range(self.config.confirm_attempts):
+
             machine = MissionDownload(
                 self.sysid,
                 self.compid,
@@ -367,8 +376,10 @@ class VehicleClient:
             down = await run_machine(self.link, self.sysid, machine)
             retries += down.retries
             if not down.ok or down.items is None:
+                if down.ack == _DENIED:
+                    await asyncio.sleep(self.config.confirm_busy_wait)
                 continue
-            if missions_equal(tuple(shaped), down.items):
+            if missions_equal(sent, tuple(self.flavor.strip_download(down.items))):
                 log.info("vehicle %d: upload un-ACKed but confirmed by download", self.sysid)
                 return replace(
                     failed,

@@ -325,7 +325,10 @@ class MissionUpload(_GroundTransfer):
         if self._held_error is not None:
             self._fail_ack(self._held_error)
             return
-        if self._stage_retries >= self.timeouts.max_retries:
+        budget = self.timeouts.max_retries
+        if self.stage == "ack":
+            budget = min(budget, self.timeouts.final_ack_windows - 1)
+        if self._stage_retries >= budget:
             if self.stage == "count":
                 error = (
                     f"count: no MISSION_REQUEST after sending MISSION_COUNT "

@@ -338,14 +338,23 @@ class Timeouts:
             MISSION_REQUEST_INT during a download before re-requesting it.
         max_retries: resends (or silent windows) allowed per stage; the
             counter resets whenever the peer makes progress.
+        final_ack_windows: silent windows to wait for the MISSION_ACK once the
+            last item is out. The vehicle re-requests a lost last item well
+            within one window (PX4 250 ms, ArduPilot 1 s), so a longer silence
+            almost always means the ACK itself was lost: the upload then ends
+            with ``stage == "ack"`` and the caller verifies by download instead
+            of waiting out the whole stage budget (9 s per lossy upload).
     """
 
     message: float = 1.5
     item: float = 0.25
     max_retries: int = 5
+    final_ack_windows: int = 2
 
     def __post_init__(self) -> None:
-        if self.message <= 0 or self.item <= 0 or self.max_retries < 0:
+        if self.message <= 0 or self.item <= 0 or self.max_retries < 0 or (
+            self.final_ack_windows < 1
+        ):
             raise ValueError(f"invalid timeouts: {self}")
 
     @property

@@ -1,0 +1,979 @@
+"""The hazfleet Zenoh bus: session config, key space, the planner's and the monitors' sides.
+
+The planner service opens a :class:`PlannerBus` (a Zenoh *peer* listening on
+``tcp/127.0.0.1:7447`` by default) and publishes the mission's state on the
+key space of ``docs/bus.md``; a ``hazfleet monitor`` opens a
+:class:`MonitorBus` (a Zenoh *client* connecting to the planner), subscribes
+to everything under ``hazfleet/<mission>/``, asks the snapshot queryable for
+the current state once on join, and follows liveliness tokens. No router is
+needed (see ``../shared/notes/ZENOH.md``).
+
+Threading: Zenoh runs callbacks on its own threads. :class:`PlannerBus` keeps
+its snapshot behind a lock; :class:`MonitorBus` hands every sample to its
+asyncio loop with ``loop.call_soon_threadsafe`` and never calls Zenoh from a
+callback.
+
+Close every session: an unclosed session with callback subscribers hangs the
+interpreter at exit. Both classes are context managers and ``close()`` is
+idempotent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import logging
+import math
+import re
+import socket
+import threading
+import time
+from collections import deque
+from collections.abc import AsyncIterator, Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import zenoh
+from pydantic import ValidationError
+
+from planner.bus_messages import (
+    NAME_PATTERN,
+    SCHEMA_VERSION,
+    BeliefMessage,
+    BusMessage,
+    EventLevel,
+    EventMessage,
+    PayloadError,
+    Phase,
+    PlanSummary,
+    RoundMessage,
+    RouteMessage,
+    RoutePhase,
+    SiteBelief,
+    SnapshotMessage,
+    VehicleKind,
+    VehicleMessage,
+    VehicleStatus,
+    parse_payload,
+)
+from planner.errors import PlannerError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_PORT = 7447
+DEFAULT_ENDPOINT = f"tcp/127.0.0.1:{DEFAULT_PORT}"
+
+_NAME = re.compile(NAME_PATTERN)
+_ENDPOINT = re.compile(r"^[a-z][a-z0-9\-]*/\S+$")
+
+Mode = Literal["peer", "client"]
+
+
+class BusError(PlannerError):
+    """Base of the bus's errors; ``str()`` is one line fit for a person."""
+
+
+class BusConfigError(BusError):
+    """A bus configuration is invalid (bad mission name, endpoint, mode)."""
+
+
+class BusConnectError(BusError):
+    """A session could not be opened: nothing listens there, or the port is taken."""
+
+
+class BusMessageError(BusError):
+    """A ``publish_*`` call was given content that does not fit its payload model."""
+
+
+class BusClosedError(BusError):
+    """The bus was used after ``close()``."""
+
+
+# ----------------------------------------------------------------------------- configuration
+
+
+def check_name(name: str, what: str = "name") -> str:
+    """Return ``name`` if it can be one Zenoh key chunk (see NAME_PATTERN), else raise."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise BusConfigError(f"invalid {what} {name!r}: use 1-64 letters, digits, '_', '.' or "
+                             "'-', starting with a letter or digit")
+    return name
+
+
+def check_endpoint(endpoint: str) -> str:
+    """Return ``endpoint`` if it looks like a Zenoh locator (``tcp/HOST:PORT``), else raise."""
+    if not isinstance(endpoint, str) or not _ENDPOINT.match(endpoint):
+        hint = f" (did you mean tcp/{endpoint}?)" if isinstance(endpoint, str) and \
+            re.match(r"^\S+:\d+$", endpoint) else ""
+        raise BusConfigError(f"invalid Zenoh endpoint {endpoint!r}: expected PROTO/HOST:PORT, "
+                             f"e.g. {DEFAULT_ENDPOINT}{hint}")
+    return endpoint
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """Where a bus session listens and connects.
+
+    ``mode="peer"`` is the planner: it listens on ``listen`` (default
+    ``tcp/127.0.0.1:7447``) and may also connect to other peers.
+    ``mode="client"`` is a monitor: it connects to ``connect`` (default
+    ``tcp/127.0.0.1:7447``) and listens nowhere. Multicast and gossip scouting
+    are off unless ``multicast_scouting`` is set; shared memory is off.
+
+    ``connect_timeout_s`` bounds a client's open (it fails when nothing listens);
+    ``block_timeout_s`` bounds how long a planner put may block on a stalled
+    monitor before Zenoh closes that monitor's link (it reconnects by itself).
+    """
+
+    mission: str
+    mode: Mode = "peer"
+    listen: tuple[str, ...] | None = None
+    connect: tuple[str, ...] | None = None
+    multicast_scouting: bool = False
+    connect_timeout_s: float = 3.0
+    block_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        check_name(self.mission, "mission name")
+        if self.mode not in ("peer", "client"):
+            raise BusConfigError(f"invalid bus mode {self.mode!r}: expected 'peer' or 'client'")
+        listen = self.listen
+        connect = self.connect
+        if listen is None:
+            listen = (DEFAULT_ENDPOINT,) if self.mode == "peer" else ()
+        if connect is None:
+            connect = () if self.mode == "peer" else (DEFAULT_ENDPOINT,)
+        listen, connect = tuple(listen), tuple(connect)
+        for endpoint in (*listen, *connect):
+            check_endpoint(endpoint)
+        if self.mode == "client" and listen:
+            raise BusConfigError("a client session does not listen: give --zenoh-connect only")
+        if not listen and not connect and not self.multicast_scouting:
+            raise BusConfigError("a session with no listen or connect endpoint sees nobody")
+        if not (self.connect_timeout_s > 0 and math.isfinite(self.connect_timeout_s)):
+            raise BusConfigError(f"connect_timeout_s must be > 0 (got {self.connect_timeout_s})")
+        if not (self.block_timeout_s > 0 and math.isfinite(self.block_timeout_s)):
+            raise BusConfigError(f"block_timeout_s must be > 0 (got {self.block_timeout_s})")
+        object.__setattr__(self, "listen", listen)
+        object.__setattr__(self, "connect", connect)
+
+    @property
+    def keys(self) -> KeySpace:
+        return KeySpace(self.mission)
+
+    def describe(self) -> str:
+        """One line: mode and endpoints, for logs and error messages."""
+        parts = []
+        if self.listen:
+            parts.append("listening on " + ", ".join(self.listen))
+        if self.connect:
+            parts.append("connecting to " + ", ".join(self.connect))
+        return f"{self.mode} " + " and ".join(parts or ["with scouting only"])
+
+
+def zenoh_config(cfg: BusConfig) -> zenoh.Config:
+    """The ``zenoh.Config`` of ``cfg`` (built with ``insert_json5``)."""
+    z = zenoh.Config()
+    z.insert_json5("mode", json.dumps(cfg.mode))
+    z.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    z.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    z.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    z.insert_json5("scouting/gossip/enabled", json.dumps(cfg.multicast_scouting))
+    z.insert_json5("transport/shared_memory/enabled", "false")
+    if cfg.mode == "client":  # a client's open fails at once when nothing listens yet
+        z.insert_json5("connect/timeout_ms", json.dumps(max(1, int(cfg.connect_timeout_s * 1000))))
+    z.insert_json5("connect/retry",
+                   "{period_init_ms: 200, period_max_ms: 1000, period_increase_factor: 2}")
+    # microseconds; default 5 s: a SIGSTOPped monitor would block every put that long
+    z.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close",
+                   json.dumps(max(1000, int(cfg.block_timeout_s * 1e6))))
+    return z
+
+
+def free_local_endpoint() -> str:
+    """``tcp/127.0.0.1:PORT`` for a port free right now (Zenoh does not report port 0's)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def _endpoint_arg(text: str) -> str:
+    try:
+        return check_endpoint(text)
+    except BusConfigError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, listen: bool = True) -> None:
+    """Add ``--zenoh-connect`` (repeatable) and, if ``listen``, ``--zenoh-listen``."""
+    group = parser.add_argument_group("Zenoh bus")
+    group.add_argument("--zenoh-connect", action="append", type=_endpoint_arg, default=None,
+                       metavar="ENDPOINT",
+                       help=f"connect to a Zenoh endpoint (repeatable; a monitor's default is "
+                       f"{DEFAULT_ENDPOINT})")
+    if listen:
+        group.add_argument("--zenoh-listen", action="append", type=_endpoint_arg, default=None,
+                           metavar="ENDPOINT",
+                           help=f"listen on a Zenoh endpoint (repeatable; default "
+                           f"{DEFAULT_ENDPOINT}; use tcp/0.0.0.0:{DEFAULT_PORT} to span machines)")
+    group.add_argument("--zenoh-multicast", action="store_true",
+                       help="enable multicast scouting (off by default: loopback only)")
+
+
+def bus_config_from_args(args: argparse.Namespace, mission: str, mode: Mode) -> BusConfig:
+    """The :class:`BusConfig` of the options added by :func:`add_zenoh_arguments`."""
+    connect = getattr(args, "zenoh_connect", None)
+    listen = getattr(args, "zenoh_listen", None)
+    return BusConfig(
+        mission=mission, mode=mode,
+        listen=tuple(listen) if listen else None,
+        connect=tuple(connect) if connect else None,
+        multicast_scouting=bool(getattr(args, "zenoh_multicast", False)),
+    )
+
+
+# ----------------------------------------------------------------------------- key space
+
+Topic = Literal["round", "belief", "route", "vehicle", "event", "snapshot"]
+Role = Literal["planner", "link", "monitor"]
+
+
+@dataclass(frozen=True)
+class KeySpace:
+    """The keys of one mission (documented in ``docs/bus.md``)."""
+
+    mission: str
+
+    def __post_init__(self) -> None:
+        check_name(self.mission, "mission name")
+
+    @property
+    def prefix(self) -> str:
+        return f"hazfleet/{self.mission}"
+
+    @property
+    def all(self) -> str:
+        return f"{self.prefix}/**"
+
+    @property
+    def round(self) -> str:
+        return f"{self.prefix}/round"
+
+    @property
+    def belief(self) -> str:
+        return f"{self.prefix}/belief"
+
+    @property
+    def events(self) -> str:
+        return f"{self.prefix}/events"
+
+    @property
+    def snapshot(self) -> str:
+        return f"{self.prefix}/snapshot"
+
+    def route(self, vehicle: str) -> str:
+        return f"{self.prefix}/routes/{check_name(vehicle, 'vehicle name')}"
+
+    def vehicle_state(self, vehicle: str) -> str:
+        return f"{self.prefix}/vehicles/{check_name(vehicle, 'vehicle name')}/state"
+
+    @property
+    def alive_all(self) -> str:
+        return f"{self.prefix}/alive/**"
+
+    @property
+    def alive_planner(self) -> str:
+        return f"{self.prefix}/alive/planner"
+
+    def alive_link(self, vehicle: str) -> str:
+        return f"{self.prefix}/alive/links/{check_name(vehicle, 'vehicle name')}"
+
+    def alive_monitor(self, monitor_id: str) -> str:
+        return f"{self.prefix}/alive/monitors/{check_name(monitor_id, 'monitor id')}"
+
+    def classify(self, key: str) -> tuple[Topic, str | None] | None:
+        """``(topic, vehicle)`` of a data key of this mission, or None if it is not one."""
+        head = self.prefix + "/"
+        if not key.startswith(head):
+            return None
+        parts = key[len(head):].split("/")
+        match parts:
+            case ["round"]:
+                return "round", None
+            case ["belief"]:
+                return "belief", None
+            case ["events"]:
+                return "event", None
+            case ["snapshot"]:
+                return "snapshot", None
+            case ["routes", name] if _NAME.match(name):
+                return "route", name
+            case ["vehicles", name, "state"] if _NAME.match(name):
+                return "vehicle", name
+        return None
+
+    def classify_alive(self, key: str) -> tuple[Role, str] | None:
+        """``(role, name)`` of a liveliness key of this mission, or None."""
+        head = self.prefix + "/alive/"
+        if not key.startswith(head):
+            return None
+        parts = key[len(head):].split("/")
+        match parts:
+            case ["planner"]:
+                return "planner", "planner"
+            case ["links", name] if _NAME.match(name):
+                return "link", name
+            case ["monitors", name] if _NAME.match(name):
+                return "monitor", name
+        return None
+
+
+# ----------------------------------------------------------------------------- planner side
+
+
+def _one_line(error: ValidationError, what: str) -> str:
+    first = error.errors()[0]
+    where = ".".join(str(p) for p in first.get("loc", ())) or what
+    return f"{what}: {where}: {first.get('msg', 'invalid')}"
+
+
+class PlannerBus:
+    """The planner's side of the bus: publishers, liveliness tokens, the snapshot queryable.
+
+    ``with PlannerBus(cfg) as bus:`` opens a Zenoh peer session (raises
+    :class:`BusConnectError` if it cannot listen). Each ``publish_*`` method
+    validates its content into the payload model (raising
+    :class:`BusMessageError` if it does not fit), stores it in the in-memory
+    snapshot, puts its JSON (``congestion_control=BLOCK``) and returns the
+    message. Puts take microseconds on loopback, so the asyncio service may call
+    these from its event loop; a stalled monitor can block one put for at most
+    ``cfg.block_timeout_s`` before Zenoh drops that monitor's link. Methods are
+    thread-safe.
+
+    Puts are not delayed until a subscriber matches: a monitor declares its
+    subscriber before it queries the snapshot, so a put it missed while its
+    declaration was in flight is already in the snapshot it gets.
+
+    ``now`` gives the ``time`` field of every message (wall clock by default;
+    inject a simulated clock in SITL and tests). ``events_kept`` is how many
+    recent events the snapshot carries.
+    """
+
+    def __init__(self, cfg: BusConfig, *, now: Callable[[], float] = time.time,
+                 events_kept: int = 50) -> None:
+        if cfg.mode != "peer":
+            raise BusConfigError("the planner's bus must be a peer session (mode='peer')")
+        if events_kept < 1:
+            raise BusConfigError(f"events_kept must be >= 1 (got {events_kept})")
+        self.cfg = cfg
+        self.keys = cfg.keys
+        self._now = now
+        self._lock = threading.RLock()
+        self._session: zenoh.Session | None = None
+        self._closed = False
+        self._run = ""
+        self._seq = 0
+        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._link_tokens: dict[str, zenoh.LivelinessToken] = {}
+        self._links_seen: set[str] = set()
+        self._planner_token: zenoh.LivelinessToken | None = None
+        self._queryable: zenoh.Queryable | None = None
+        self._round: RoundMessage | None = None
+        self._belief: BeliefMessage | None = None
+        self._routes: dict[str, RouteMessage] = {}
+        self._vehicles: dict[str, VehicleMessage] = {}
+        self._events: deque[EventMessage] = deque(maxlen=events_kept)
+        self.queries_answered = 0
+
+    # -- lifecycle
+
+    def open(self) -> PlannerBus:
+        with self._lock:
+            if self._closed:
+                raise BusClosedError("this PlannerBus was closed; make a new one")
+            if self._session is not None:
+                return self
+            try:
+                session = zenoh.open(zenoh_config(self.cfg))
+            except zenoh.ZError as error:
+                raise BusConnectError(
+                    f"cannot open the planner's Zenoh session ({self.cfg.describe()}): "
+                    f"{str(error).split(' at ')[0]}") from None
+            self._session = session
+            try:
+                self._run = str(session.zid())
+                self._planner_token = session.liveliness().declare_token(self.keys.alive_planner)
+                self._queryable = session.declare_queryable(
+                    self.keys.snapshot, self._on_query, complete=True)
+            except BaseException:
+                self.close()
+                raise
+        log.info("bus open: mission %s, %s, run %s", self.cfg.mission, self.cfg.describe(),
+                 self._run)
+        return self
+
+    def close(self) -> None:
+        """Undeclare every token, publisher and queryable and close the session (idempotent)."""
+        with self._lock:
+            self._closed = True
+            session, self._session = self._session, None
+            if session is None:
+                return
+            entities: list[Any] = [*self._link_tokens.values(), *self._publishers.values()]
+            if self._planner_token is not None:
+                entities.append(self._planner_token)
+            if self._queryable is not None:
+                entities.append(self._queryable)
+            self._link_tokens.clear()
+            self._publishers.clear()
+            self._planner_token = self._queryable = None
+        for entity in entities:
+            try:
+                entity.undeclare()
+            except Exception as error:  # a broken entity must not keep the session open
+                log.debug("undeclare failed: %s", error)
+        session.close()
+        log.info("bus closed: mission %s", self.cfg.mission)
+
+    def __enter__(self) -> PlannerBus:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None
+
+    @property
+    def run(self) -> str:
+        """This run's id (the session's Zenoh id), as in every message's ``run``."""
+        return self._run
+
+    @property
+    def seq(self) -> int:
+        """The ``seq`` of the last message published."""
+        return self._seq
+
+    # -- publishing
+
+    def _session_or_raise(self) -> zenoh.Session:
+        if self._session is None:
+            raise BusClosedError("the planner bus is not open" if not self._closed
+                                 else "the planner bus is closed")
+        return self._session
+
+    def _publisher(self, key: str) -> zenoh.Publisher:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            publisher = self._session_or_raise().declare_publisher(
+                key, encoding=zenoh.Encoding.APPLICATION_JSON,
+                congestion_control=zenoh.CongestionControl.BLOCK)
+            self._publishers[key] = publisher
+        return publisher
+
+    def _publish(self, key: str, model: type[BusMessage], fields: dict[str, Any],
+                 store: Callable[[Any], None]) -> Any:
+        with self._lock:
+            self._session_or_raise()
+            seq = self._seq + 1
+            try:
+                message = model(schema=SCHEMA_VERSION, seq=seq, run=self._run,
+                                time=float(self._now()), **fields)
+            except ValidationError as error:
+                raise BusMessageError(_one_line(error, key)) from None
+            self._seq = seq
+            store(message)
+            self._publisher(key).put(message.to_json())
+        return message
+
+    def publish_round(
+        self, round_index: int, phase: Phase, *,
+        started_at: float | None = None, phase_started_at: float | None = None,
+        total_rounds: int | None = None,
+        sensing: PlanSummary | Mapping[str, Any] | None = None,
+        cleaning: PlanSummary | Mapping[str, Any] | None = None,
+    ) -> RoundMessage:
+        """Publish ``hazfleet/M/round``.
+
+        ``started_at`` defaults to the previous message's if the round is the
+        same, else now; ``phase_started_at`` likewise per (round, phase). A
+        plan summary left out is carried over from the previous message of the
+        same round (so publishing the cleaning phase keeps the sensing plan).
+        """
+        now = float(self._now())
+        with self._lock:
+            last = self._round
+            same_round = last is not None and last.round == round_index
+            same_phase = same_round and last.phase == phase
+            fields = dict(
+                round=round_index, phase=phase,
+                started_at=started_at if started_at is not None
+                else (last.started_at if same_round else now),
+                phase_started_at=phase_started_at if phase_started_at is not None
+                else (last.phase_started_at if same_phase else now),
+                total_rounds=total_rounds if total_rounds is not None
+                else (last.total_rounds if last is not None else None),
+                sensing=sensing if sensing is not None
+                else (last.sensing if same_round else None),
+                cleaning=cleaning if cleaning is not None
+                else (last.cleaning if same_round else None),
+            )
+            return self._publish(self.keys.round, RoundMessage, fields,
+                                 lambda m: setattr(self, "_round", m))
+
+    def publish_belief(
+        self, round_index: int, mu: Sequence[float], sigma: Sequence[float],
+        resolved: Sequence[bool], *, site_ids: Sequence[int] | None = None,
+    ) -> BeliefMessage:
+        """Publish ``hazfleet/M/belief`` from per-site arrays (numpy arrays are fine).
+
+        Site ids default to the array index; ``remaining`` is computed (sum of
+        mu over unresolved sites).
+        """
+        mu_list = [float(x) for x in mu]
+        sigma_list = [float(x) for x in sigma]
+        resolved_list = [bool(x) for x in resolved]
+        ids = list(range(len(mu_list))) if site_ids is None else [int(i) for i in site_ids]
+        if not len(mu_list) == len(sigma_list) == len(resolved_list) == len(ids):
+            raise BusMessageError(
+                f"{self.keys.belief}: mu, sigma, resolved and site_ids differ in length "
+                f"({len(mu_list)}, {len(sigma_list)}, {len(resolved_list)}, {len(ids)})")
+        try:
+            sites = tuple(SiteBelief(id=i, mu=m, sigma=s, resolved=r)
+                          for i, m, s, r in zip(ids, mu_list, sigma_list, resolved_list))
+        except ValidationError as error:
+            raise BusMessageError(_one_line(error, self.keys.belief)) from None
+        remaining = math.fsum(s.mu for s in sites if not s.resolved)
+        return self._publish(self.keys.belief, BeliefMessage,
+                             dict(round=round_index, sites=sites, remaining=remaining),
+                             lambda m: setattr(self, "_belief", m))
+
+    def publish_route(
+        self, vehicle: str, round_index: int, phase: RoutePhase, sites: Sequence[int],
+        distance_km: float, *, loads: Sequence[float] | None = None,
+    ) -> RouteMessage:
+        """Publish ``hazfleet/M/routes/<vehicle>``: the ordered site ids (depot excluded)."""
+        key = self._key(self.keys.route, vehicle)
+        fields = dict(vehicle=vehicle, round=round_index, phase=phase,
+                      sites=tuple(int(s) for s in sites), distance_km=float(distance_km),
+                      loads=None if loads is None else tuple(float(x) for x in loads))
+        return self._publish(key, RouteMessage, fields,
+                             lambda m: self._routes.__setitem__(vehicle, m))
+
+    def publish_vehicle(
+        self, vehicle: str, *, sysid: int, kind: VehicleKind, status: VehicleStatus,
+        flavor: str = "", task: str = "", round_index: int | None = None,
+        progress: float | None = None, reached: int = 0, total: int = 0,
+        lat: float | None = None, lon: float | None = None, battery: float | None = None,
+    ) -> VehicleMessage:
+        """Publish ``hazfleet/M/vehicles/<vehicle>/state``.
+
+        ``progress`` defaults to ``reached / total`` (0 when total is 0).
+        """
+        key = self._key(self.keys.vehicle_state, vehicle)
+        if progress is None:
+            progress = reached / total if total > 0 else 0.0
+        fields = dict(vehicle=vehicle, sysid=sysid, kind=kind, flavor=flavor, status=status,
+                      task=task, round=round_index, progress=float(progress), reached=reached,
+                      total=total, lat=lat, lon=lon, battery=battery)
+        return self._publish(key, VehicleMessage, fields,
+                             lambda m: self._vehicles.__setitem__(vehicle, m))
+
+    def publish_event(
+        self, kind: str, message: str = "", *, level: EventLevel = "info",
+        round_index: int | None = None, vehicle: str | None = None,
+    ) -> EventMessage:
+        """Publish on ``hazfleet/M/events``; ``round_index`` defaults to the current round."""
+        with self._lock:
+            if round_index is None and self._round is not None:
+                round_index = self._round.round
+            fields = dict(kind=kind, message=message, level=level, round=round_index,
+                          vehicle=vehicle)
+            return self._publish(self.keys.events, EventMessage, fields, self._events.append)
+
+    def _key(self, make: Callable[[str], str], vehicle: str) -> str:
+        try:
+            return make(vehicle)
+        except BusConfigError as error:
+            raise BusMessageError(str(error)) from None
+
+    # -- liveliness
+
+    def link_alive(self, vehicle: str) -> None:
+        """Declare ``hazfleet/M/alive/links/<vehicle>`` (no-op if already declared)."""
+        key = self._key(self.keys.alive_link, vehicle)
+        with self._lock:
+            if vehicle not in self._link_tokens:
+                self._link_tokens[vehicle] = \
+                    self._session_or_raise().liveliness().declare_token(key)
+                self._links_seen.add(vehicle)
+
+    def link_lost(self, vehicle: str) -> None:
+        """Undeclare the vehicle's link token (no-op if it has none)."""
+        with self._lock:
+            token = self._link_tokens.pop(vehicle, None)
+        if token is not None:
+            token.undeclare()
+
+    @property
+    def links(self) -> dict[str, bool]:
+        """Every vehicle whose link was declared: whether its token is declared now."""
+        with self._lock:
+            return {v: v in self._link_tokens for v in sorted(self._links_seen)}
+
+    # -- snapshot
+
+    def snapshot(self) -> SnapshotMessage:
+        """The current state as the snapshot queryable replies it."""
+        with self._lock:
+            return SnapshotMessage(
+                schema=SCHEMA_VERSION, seq=self._seq, run=self._run or "-",
+                time=float(self._now()), mission=self.cfg.mission, round=self._round,
+                belief=self._belief, routes=dict(self._routes), vehicles=dict(self._vehicles),
+                events=tuple(self._events), links=self.links,
+            )
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        # on a Zenoh thread: build under the lock, serialize and reply outside it
+        with query:
+            try:
+                payload = self.snapshot().to_json()
+                query.reply(self.keys.snapshot, payload,
+                            encoding=zenoh.Encoding.APPLICATION_JSON)
+                self.queries_answered += 1
+            except Exception:
+                log.exception("snapshot query failed")
+
+
+# ----------------------------------------------------------------------------- monitor side
+
+
+@dataclass(frozen=True)
+class MessageUpdate:
+    """A validated message from a data key (or the snapshot reply)."""
+
+    key: str
+    topic: Topic
+    name: str | None
+    message: BusMessage
+
+
+@dataclass(frozen=True)
+class LivelinessUpdate:
+    """A liveliness token of the planner, a link or a monitor appeared or vanished."""
+
+    key: str
+    role: Role
+    name: str
+    alive: bool
+
+
+@dataclass(frozen=True)
+class RejectedUpdate:
+    """A payload that did not validate (or a key outside the key space); ignored."""
+
+    key: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class SnapshotDone:
+    """The snapshot query finished; ``received`` tells whether a planner answered."""
+
+    received: bool
+
+
+BusUpdate = MessageUpdate | LivelinessUpdate | RejectedUpdate | SnapshotDone
+
+
+@dataclass
+class MonitorStats:
+    received: int = 0
+    rejected: int = 0
+    dropped: int = 0
+    snapshots: int = 0
+
+
+def decode_sample(keys: KeySpace, key: str, payload: bytes) -> MessageUpdate | RejectedUpdate:
+    """Validate one data sample of ``keys``'s mission (pure; used on Zenoh threads)."""
+    where = keys.classify(key)
+    if where is None:
+        return RejectedUpdate(key, "not a key of the hazfleet key space")
+    topic, name = where
+    try:
+        message = parse_payload(topic, payload)
+    except PayloadError as error:
+        return RejectedUpdate(key, str(error))
+    vehicle = getattr(message, "vehicle", None)
+    if name is not None and vehicle != name:
+        return RejectedUpdate(key, f"payload is about {vehicle!r}, the key about {name!r}")
+    if isinstance(message, SnapshotMessage) and message.mission != keys.mission:
+        return RejectedUpdate(key, f"snapshot of mission {message.mission!r}")
+    return MessageUpdate(key, topic, name, message)
+
+
+class _PendingOpen:
+    """A ``zenoh.open`` running in a worker thread whose awaiting task may be cancelled."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._abandoned = False
+        self._session: zenoh.Session | None = None
+
+    def run(self, config: zenoh.Config) -> zenoh.Session | None:
+        session = zenoh.open(config)
+        with self._lock:
+            if self._abandoned:
+                session.close()
+                return None
+            self._session = session
+            return session
+
+    def abandon(self) -> None:
+        with self._lock:
+            self._abandoned = True
+            session, self._session = self._session, None
+        if session is not None:
+            session.close()
+
+
+async def open_session(cfg: BusConfig) -> zenoh.Session:
+    """Open a session off the event loop; a cancelled open closes its session when it lands."""
+    pending = _PendingOpen()
+    try:
+        session = await asyncio.to_thread(pending.run, zenoh_config(cfg))
+    except asyncio.CancelledError:
+        pending.abandon()
+        raise
+    except zenoh.ZError as error:
+        raise BusConnectError(f"no Zenoh session ({cfg.describe()}): "
+                              f"{str(error).split(' at ')[0]}") from None
+    if session is None:  # pragma: no cover - only when abandoned, which raised above
+        raise asyncio.CancelledError
+    return session
+
+
+class MonitorBus:
+    """A monitor's side of the bus (asyncio).
+
+    ``async with MonitorBus(cfg) as bus:`` opens a client session (raises
+    :class:`BusConnectError` when no planner listens within
+    ``cfg.connect_timeout_s``), declares ``hazfleet/M/alive/monitors/<id>``,
+    subscribes to ``hazfleet/M/**`` and ``hazfleet/M/alive/**`` (with history)
+    and asks the snapshot queryable once. ``async for update in bus.updates()``
+    then yields :data:`BusUpdate` items in arrival order: the snapshot reply, a
+    :class:`SnapshotDone`, live messages, liveliness changes and rejected
+    payloads. When the planner's token reappears after vanishing (a restart,
+    or a link Zenoh closed) the snapshot is asked again.
+
+    Payloads are validated on Zenoh's threads and handed to the loop; at most
+    ``queue_size`` updates wait, newer ones are dropped and counted in
+    ``stats.dropped``. Nothing here ever publishes to the planner's keys, so
+    joining and leaving cannot disturb it.
+    """
+
+    def __init__(self, cfg: BusConfig, *, snapshot_timeout_s: float = 2.0,
+                 queue_size: int = 10_000) -> None:
+        if cfg.mode != "client":
+            raise BusConfigError("a monitor's bus must be a client session (mode='client')")
+        self.cfg = cfg
+        self.keys = cfg.keys
+        self.snapshot_timeout_s = snapshot_timeout_s
+        self.queue_size = queue_size
+        self.stats = MonitorStats()
+        self.monitor_id = ""
+        self._session: zenoh.Session | None = None
+        self._entities: list[Any] = []
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._queue: asyncio.Queue[BusUpdate | None] = asyncio.Queue()
+        self._closed = False
+        self._planner_alive: bool | None = None
+
+    async def __aenter__(self) -> MonitorBus:
+        if self._closed or self._session is not None:
+            raise BusClosedError("a MonitorBus opens once")
+        self._loop = asyncio.get_running_loop()
+        self._session = await open_session(self.cfg)
+        try:
+            session = self._session
+            self.monitor_id = str(session.zid())
+            self._entities.append(session.declare_subscriber(self.keys.all, self._on_sample))
+            self._entities.append(session.liveliness().declare_subscriber(
+                self.keys.alive_all, self._on_alive, history=True))
+            self._entities.append(
+                session.liveliness().declare_token(self.keys.alive_monitor(self.monitor_id)))
+            self.request_snapshot()
+        except BaseException:
+            self.close()
+            raise
+        log.info("monitor %s joined mission %s (%s)", self.monitor_id, self.cfg.mission,
+                 self.cfg.describe())
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Undeclare everything and close the session (idempotent); ends ``updates()``."""
+        if self._closed:
+            return
+        self._closed = True
+        session, self._session = self._session, None
+        for entity in reversed(self._entities):
+            try:
+                entity.undeclare()
+            except Exception as error:
+                log.debug("undeclare failed: %s", error)
+        self._entities.clear()
+        if session is not None:
+            session.close()
+        self._queue.put_nowait(None)
+
+    def request_snapshot(self) -> None:
+        """Ask the snapshot queryable; the reply and a :class:`SnapshotDone` arrive as updates."""
+        if self._session is None:
+            raise BusClosedError("the monitor bus is not open")
+        received = [False]
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            sample = reply.ok
+            if sample is None:
+                self._hand(RejectedUpdate(self.keys.snapshot, f"query error: {reply.err}"))
+                return
+            update = decode_sample(self.keys, str(sample.key_expr), sample.payload.to_bytes())
+            if isinstance(update, MessageUpdate) and update.topic == "snapshot":
+                received[0] = True
+            self._hand(update)
+
+        def on_done() -> None:
+            self._hand(SnapshotDone(received[0]))
+
+        self._session.get(self.keys.snapshot, zenoh.handlers.Callback(on_reply, on_done),
+                          timeout=self.snapshot_timeout_s)
+
+    def pending(self) -> list[BusUpdate]:
+        """Take the updates already waiting, without blocking."""
+        taken: list[BusUpdate] = []
+        while not self._queue.empty():
+            update = self._queue.get_nowait()
+            if update is None:  # closed: keep the end marker for updates()
+                self._queue.put_nowait(None)
+                break
+            taken.append(update)
+        return taken
+
+    async def updates(self) -> AsyncIterator[BusUpdate]:
+        """Yield updates until the bus is closed."""
+        while True:
+            update = await self._queue.get()
+            if update is None:
+                return
+            yield update
+
+    # -- Zenoh threads
+
+    def _hand(self, update: BusUpdate) -> None:
+        loop = self._loop
+        if loop is None or self._closed:
+            return
+        try:
+            loop.call_soon_threadsafe(self._enqueue, update)
+        except RuntimeError:  # the loop is closed: we are shutting down
+            pass
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        try:
+            key = str(sample.key_expr)
+            if sample.kind != zenoh.SampleKind.PUT:
+                return
+            self._hand(decode_sample(self.keys, key, sample.payload.to_bytes()))
+        except Exception:
+            log.exception("monitor sample callback failed")
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        try:
+            key = str(sample.key_expr)
+            where = self.keys.classify_alive(key)
+            if where is None:
+                self._hand(RejectedUpdate(key, "not a liveliness key of the key space"))
+                return
+            self._hand(LivelinessUpdate(key, where[0], where[1],
+                                        sample.kind == zenoh.SampleKind.PUT))
+        except Exception:
+            log.exception("monitor liveliness callback failed")
+
+    # -- loop thread
+
+    def _enqueue(self, update: BusUpdate) -> None:
+        if self._closed:
+            return
+        if isinstance(update, RejectedUpdate):
+            self.stats.rejected += 1
+            log.debug("rejected payload on %s: %s", update.key, update.reason)
+        elif isinstance(update, MessageUpdate):
+            self.stats.received += 1
+            if update.topic == "snapshot":
+                self.stats.snapshots += 1
+        elif isinstance(update, LivelinessUpdate) and update.role == "planner":
+            came_back = update.alive and self._planner_alive is False
+            self._planner_alive = update.alive
+            if came_back:
+                log.info("planner of %s is back: asking the snapshot again", self.cfg.mission)
+                try:
+                    self.request_snapshot()
+                except (BusClosedError, zenoh.ZError) as error:
+                    log.warning("cannot ask the snapshot again: %s", error)
+        if self._queue.qsize() >= self.queue_size:
+            self.stats.dropped += 1
+            if self.stats.dropped == 1:
+                log.warning("monitor is falling behind: dropping updates")
+            return
+        self._queue.put_nowait(update)
+
+
+async def discover_missions(connect: Sequence[str], *, timeout_s: float = 3.0,
+                            multicast_scouting: bool = False) -> list[str]:
+    """The missions whose planner is alive behind ``connect`` (liveliness query).
+
+    Raises :class:`BusConnectError` if nothing listens there.
+    """
+    cfg = BusConfig(mission="discovery", mode="client", connect=tuple(connect),
+                    multicast_scouting=multicast_scouting, connect_timeout_s=timeout_s)
+    session = await open_session(cfg)
+    try:
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[None] = loop.create_future()
+        found: set[str] = set()
+        pattern = re.compile(r"^hazfleet/([^/]+)/alive/planner$")
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                match = pattern.match(str(reply.ok.key_expr))
+                if match:
+                    found.add(match.group(1))
+
+        def on_done() -> None:
+            try:
+                loop.call_soon_threadsafe(lambda: done.done() or done.set_result(None))
+            except RuntimeError:
+                pass
+
+        session.liveliness().get("hazfleet/*/alive/planner",
+                                 zenoh.handlers.Callback(on_reply, on_done), timeout=timeout_s)
+        await asyncio.wait_for(done, timeout_s + 1.0)
+        return sorted(found)
+    finally:
+        session.close()
+
+
+__all__ = [
+    "DEFAULT_ENDPOINT", "DEFAULT_PORT", "BusClosedError", "BusConfig", "BusConfigError",
+    "BusConnectError", "BusError", "BusMessageError", "BusUpdate", "KeySpace",
+    "LivelinessUpdate", "MessageUpdate", "MonitorBus", "MonitorStats", "PlannerBus",
+    "RejectedUpdate", "SnapshotDone", "add_zenoh_arguments", "bus_config_from_args",
+    "check_endpoint", "check_name", "decode_sample", "discover_missions", "free_local_endpoint",
+    "open_session", "zenoh_config",
+]
+

@@ -1,0 +1,99 @@
+"""``hazfleet monitor``: join a running mission over Zenoh and show it in the terminal."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from dataclasses import replace
+
+from planner.bus import (
+    DEFAULT_ENDPOINT,
+    BusConfigError,
+    BusConnectError,
+    add_zenoh_arguments,
+    bus_config_from_args,
+    check_name,
+    discover_missions,
+)
+
+
+def _mission(text: str) -> str:
+    try:
+        return check_name(text, "mission name")
+    except BusConfigError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0 < value <= 600:
+        raise argparse.ArgumentTypeError(f"must be in (0, 600] seconds (got {value:g})")
+    return value
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "monitor", help="watch a running mission over Zenoh",
+        description="A terminal dashboard of a running mission: round, remaining belief, each "
+        "site's mean and sigma, each vehicle's state, task and progress, recent events. It "
+        "joins late (from the planner's snapshot) and leaves without disturbing anything.",
+    )
+    p.add_argument("--mission", type=_mission, default=None, metavar="M",
+                   help="mission name (the scenario's name; default: the only mission whose "
+                   "planner is alive at the endpoint)")
+    add_zenoh_arguments(p, listen=False)
+    p.add_argument("--once", action="store_true",
+                   help="print one snapshot and exit: 0 if a planner answered, 1 if none did")
+    p.add_argument("--timeout", type=_timeout, default=3.0, metavar="S",
+                   help="with --once: how long to wait for a planner (default 3 s)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        return asyncio.run(_main(args))
+    except KeyboardInterrupt:
+        return 0
+
+
+def _err(text: str) -> None:
+    print(f"hazfleet monitor: {text}", file=sys.stderr)
+
+
+async def _main(args: argparse.Namespace) -> int:
+    from rich.console import Console
+
+    connect = tuple(args.zenoh_connect or (DEFAULT_ENDPOINT,))
+    console = Console()
+    mission = args.mission
+    while mission is None:
+        try:
+            found = await discover_missions(connect, timeout_s=min(args.timeout, 3.0),
+                                            multicast_scouting=args.zenoh_multicast)
+        except BusConnectError:
+            found = []
+        if len(found) == 1:
+            mission = found[0]
+        elif len(found) > 1:
+            _err(f"several missions are running ({', '.join(found)}): pick one with --mission")
+            return 2
+        elif args.once:
+            _err(f"no planner answered at {', '.join(connect)} within {args.timeout:g} s")
+            return 1
+        else:
+            console.print(f"waiting for a planner at {', '.join(connect)} (Ctrl-C to quit)",
+                          style="yellow", highlight=False)
+            await asyncio.sleep(1.0)
+    try:
+        cfg = replace(bus_config_from_args(args, mission, "client"),
+                      connect_timeout_s=args.timeout)
+    except BusConfigError as error:
+        _err(str(error))
+        return 2
+    from planner.monitor import run_monitor  # rich and the app load only for this command
+
+    return await run_monitor(cfg, once=args.once, timeout_s=args.timeout, console=console)

@@ -1,0 +1,124 @@
+"""``hazfleet sim SCENARIO``: run a scenario's simulated fleet until interrupted.
+
+Registered into the ``hazfleet`` command line by :func:`register` (called by
+``planner.cli``)::
+
+    hazfleet sim SCENARIO [--flavor px4|ardupilot] [--base-port P] [--speedup X]
+                          [--loss P] [--latency S] [--seed N]
+
+Prints one line per vehicle, then one for the world component, and flushes::
+
+    sysid=1 kind=uav flavor=px4 connect=udpout:127.0.0.1:14541
+    ...
+    sysid=250 kind=world connect=udpout:127.0.0.1:14540
+
+Vehicle ``sysid`` binds ``127.0.0.1:base_port + sysid`` and the world binds
+``base_port`` (``--base-port 0``: OS-chosen ports, as printed); each waits for
+a ground station. Runs until SIGINT/SIGTERM, then closes every socket and
+exits 0. A bad scenario or option: one line on stderr, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+from typing import Any
+
+from planner.errors import ScenarioError
+from planner.scenario import load_scenario
+from sitl_sim.errors import SimError
+from sitl_sim.fleet import FleetOptions, SimFleet
+
+__all__ = ["register", "run", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+DEFAULT_BASE_PORT = 14540
+
+
+def register(sub: Any) -> None:
+    """Add the ``sim`` subcommand to ``sub``."""
+    p = sub.add_parser("sim", help="run a scenario's simulated fleet (SITL) until interrupted",
+                       description=__doc__.splitlines()[0])
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file")
+    p.add_argument("--flavor", choices=("px4", "ardupilot"), default=None,
+                   help="firmware of every vehicle (default: the scenario's per kind)")
+    p.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT, metavar="P",
+                   help=f"vehicle N binds P+N, the world P (0: OS-chosen; default {DEFAULT_BASE_PORT})")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    p.add_argument("--speedup", type=float, default=1.0, metavar="X",
+                   help="sim time per real time, 1..1000 (default 1)")
+    p.add_argument("--loss", type=float, default=0.0, metavar="P",
+                   help="packet loss probability on every vehicle link, both ways (default 0)")
+    p.add_argument("--latency", type=float, default=0.0, metavar="S",
+                   help="one-way link latency in seconds (default 0)")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="world layout, sensor noise and link faults seed (default 0)")
+    p.set_defaults(func=run)
+
+
+def _fail(line: str, code: int) -> int:
+    sys.stderr.write(line + "\n")
+    sys.stderr.flush()
+    return code
+
+
+def _options(args: argparse.Namespace) -> FleetOptions:
+    if not 1.0 <= args.speedup <= 1000.0:
+        raise SimError(f"--speedup must be in 1..1000, got {args.speedup:g}")
+    if not 0.0 <= args.loss < 1.0:
+        raise SimError(f"--loss must be in [0, 1), got {args.loss:g}")
+    if not args.latency >= 0:
+        raise SimError(f"--latency must be >= 0, got {args.latency:g}")
+    if args.base_port and not 1 <= args.base_port <= 65535 - 255:
+        raise SimError(f"--base-port must be 0 or 1..{65535 - 255}, got {args.base_port}")
+    return FleetOptions(flavor=args.flavor, host=args.host, base_port=args.base_port,
+                        speedup=args.speedup, loss=args.loss, latency_s=args.latency,
+                        seed=args.seed)
+
+
+async def _serve(fleet: SimFleet, stop: asyncio.Event) -> None:
+    await fleet.start()
+    try:
+        for info in fleet.endpoints():
+            sys.stdout.write(info.line() + "\n")
+        sys.stdout.flush()
+        await stop.wait()
+    finally:
+        await fleet.stop()
+
+
+async def _main(fleet: SimFleet) -> None:
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    installed = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        with contextlib.suppress(ValueError, NotImplementedError, RuntimeError):
+            loop.add_signal_handler(sig, stop.set)
+            installed.append(sig)
+    try:
+        await _serve(fleet, stop)
+    finally:
+        for sig in installed:
+            loop.remove_signal_handler(sig)
+
+
+def run(args: argparse.Namespace) -> int:
+    """The ``sim`` subcommand: exit 0 after SIGINT/SIGTERM, 1 if a socket cannot bind, 2 on bad input."""
+    try:
+        scenario = load_scenario(args.scenario)
+        options = _options(args)
+        fleet = SimFleet(scenario, options)
+    except (ScenarioError, SimError) as exc:
+        return _fail(f"error: {exc}", EXIT_USAGE)
+    try:
+        asyncio.run(_main(fleet))
+    except OSError as exc:
+        return _fail(f"failed: cannot bind the fleet's sockets: {exc}", EXIT_FAILED)
+    except KeyboardInterrupt:  # a SIGINT before the handlers were installed
+        return EXIT_OK
+    return EXIT_OK

@@ -1,0 +1,239 @@
+"""A scenario's simulated fleet: vehicles + world component on UDP, and the truth API.
+
+:class:`SimFleet` builds from a :class:`planner.scenario.Scenario`:
+
+* ``fleet.uavs`` multicopters, sysids 1..U, flavour ``fleet.uav_flavor``;
+  ``fleet.ugvs`` rovers, sysids U+1..U+R, flavour ``fleet.ugv_flavor``
+  (``FleetOptions.flavor`` overrides both), homed at the scenario's depot,
+  moving at ``uav_speed_mps`` / ``ugv_speed_mps``, UAV range
+  ``uav_max_distance_km``, rover tank ``ugv_capacity``;
+* the ground truth :class:`~sitl_sim.truth.SimWorld` from the scenario and
+  seed (the planner's layout), and the world component (sysid 250);
+* each vehicle on ``host:base_port + sysid`` and the world on ``host:base_port``
+  (``base_port`` 0: every port OS-chosen).
+
+In-process truth for metrics: :meth:`SimFleet.truth` (hazards, resolved,
+removed totals), :attr:`SimFleet.world` (readings/cleanings logs).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal
+
+from fleet_link.firmware import VehicleKind
+from sitl_sim.clock import ScaledClock, SimClock
+from sitl_sim.config import FlavorName, LinkFaults, VehicleConfig, VehicleFaults
+from sitl_sim.errors import SimConfigError
+from sitl_sim.runtime import EndpointCounters, EndpointSpec, SimRuntime
+from sitl_sim.truth import WORLD_SYSID, SimWorld, Truth, WorldComponent
+from sitl_sim.vehicle import SimVehicle
+
+if TYPE_CHECKING:
+    from planner.scenario import Scenario
+
+__all__ = ["FleetOptions", "EndpointInfo", "SimFleet", "vehicle_configs"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FleetOptions:
+    """How to run a scenario's fleet.
+
+    ``speedup`` is used when no clock is given to :class:`SimFleet`. ``loss``,
+    ``latency_s`` and ``jitter_s`` apply to every vehicle's link (both ways)
+    unless ``link_faults`` has an entry for its sysid; ``vehicle_faults``
+    schedules deaths, silences and battery faults per sysid. ``remote``: every
+    node also sends to this fixed address from the start (udpout style).
+    """
+
+    flavor: FlavorName | None = None
+    host: str = "127.0.0.1"
+    base_port: int = 0
+    speedup: float = 1.0
+    loss: float = 0.0
+    latency_s: float = 0.0
+    jitter_s: float = 0.0
+    seed: int = 0
+    rho_max: float | None = None
+    position_hz: float = 10.0
+    remote: tuple[str, int] | None = None
+    world_sysid: int = WORLD_SYSID
+    world_link_faults: bool = False  # apply loss/latency to the world component too
+    site_tolerance_m: float = 5.0
+    range_policy: Literal["refuse", "rtl"] = "refuse"
+    evolve_period_s: float | None = None
+    uav_battery_endurance_s: float | None = None
+    vehicle_faults: Mapping[int, VehicleFaults] = field(default_factory=dict)
+    link_faults: Mapping[int, LinkFaults] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.flavor not in (None, "px4", "ardupilot"):
+            raise SimConfigError(f"unknown flavour {self.flavor!r}")
+        if not 0 <= self.base_port <= 65535:
+            raise SimConfigError(f"base port must be 0..65535, got {self.base_port}")
+        if not 0.0 <= self.loss < 1.0:
+            raise SimConfigError(f"loss must be in [0, 1), got {self.loss}")
+        if not 1 <= self.world_sysid <= 255:
+            raise SimConfigError("world_sysid must be 1..255")
+
+
+@dataclass(frozen=True)
+class EndpointInfo:
+    """One node of the running fleet and where a ground station connects."""
+
+    sysid: int
+    kind: str  # "uav", "ugv" or "world"
+    flavor: str | None
+    host: str
+    port: int
+
+    @property
+    def connect(self) -> str:
+        """The ground station's connection string (``udpout:HOST:PORT``)."""
+        return f"udpout:{self.host}:{self.port}"
+
+    def line(self) -> str:
+        """``sysid=1 kind=uav flavor=px4 connect=udpout:127.0.0.1:14541``."""
+        flavor = f" flavor={self.flavor}" if self.flavor else ""
+        return f"sysid={self.sysid} kind={self.kind}{flavor} connect={self.connect}"
+
+
+def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
+                    *, link_time_scale: float = 1.0) -> list[VehicleConfig]:
+    """The vehicle configurations of ``scenario`` (UAVs first, then rovers)."""
+    opts = options or FleetOptions()
+    fl = scenario.fleet
+    home = (scenario.home.lat, scenario.home.lon, scenario.home.alt)
+    out: list[VehicleConfig] = []
+    range_m = fl.uav_max_distance_km * 1000.0
+    uav_endurance = opts.uav_battery_endurance_s or (2.0 * range_m / fl.uav_speed_mps + 900.0)
+    for i in range(fl.uavs):
+        sysid = 1 + i
+        out.append(VehicleConfig(
+            sysid=sysid, kind=VehicleKind.COPTER, flavor=opts.flavor or fl.uav_flavor, home=home,
+            cruise_speed_mps=fl.uav_speed_mps, max_distance_m=range_m,
+            range_policy=opts.range_policy, battery_endurance_s=uav_endurance,
+            position_hz=opts.position_hz, link_time_scale=link_time_scale,
+            faults=opts.vehicle_faults.get(sysid, VehicleFaults()),
+        ))
+    for j in range(fl.ugvs):
+        sysid = 1 + fl.uavs + j
+        out.append(VehicleConfig(
+            sysid=sysid, kind=VehicleKind.ROVER, flavor=opts.flavor or fl.ugv_flavor, home=home,
+            cruise_speed_mps=fl.ugv_speed_mps, tank_capacity=fl.ugv_capacity,
+            battery_endurance_s=4 * 3600.0, position_hz=opts.position_hz,
+            link_time_scale=link_time_scale,
+            faults=opts.vehicle_faults.get(sysid, VehicleFaults()),
+        ))
+    if opts.world_sysid in {c.sysid for c in out}:
+        raise SimConfigError(f"world sysid {opts.world_sysid} clashes with a vehicle")
+    return out
+
+
+class SimFleet:
+    """The scenario's vehicles and world on UDP (see the module docstring).
+
+    Use as ``async with SimFleet(scenario, FleetOptions(...)) as fleet: ...``.
+    ``clock`` defaults to ``ScaledClock(options.speedup)`` (created at start).
+    """
+
+    def __init__(self, scenario: Scenario, options: FleetOptions | None = None,
+                 *, clock: SimClock | None = None) -> None:
+        self.scenario = scenario
+        self.options = options or FleetOptions()
+        self._clock = clock
+        self.world = SimWorld.from_scenario(
+            scenario, self.options.seed, rho_max=self.options.rho_max,
+            site_tolerance_m=self.options.site_tolerance_m,
+            evolve_period_s=self.options.evolve_period_s,
+        )
+        self.vehicles: dict[int, SimVehicle] = {}
+        self.world_component: WorldComponent | None = None
+        self.runtime: SimRuntime | None = None
+
+    @property
+    def clock(self) -> SimClock:
+        if self._clock is None:
+            raise SimConfigError("the fleet's clock exists once it is started")
+        return self._clock
+
+    async def start(self) -> SimFleet:
+        """Build the nodes, bind the sockets and start the clock."""
+        opts = self.options
+        if self._clock is None:
+            self._clock = ScaledClock(opts.speedup)
+        clock = self._clock
+        t0 = clock.now()
+        runtime = SimRuntime(clock, seed=opts.seed)
+        default_faults = LinkFaults.symmetric(opts.loss, opts.latency_s, opts.jitter_s)
+        base = opts.base_port
+        for cfg in vehicle_configs(self.scenario, opts, link_time_scale=clock.scale):
+            vehicle = SimVehicle(cfg, self.world, start=t0)
+            self.vehicles[cfg.sysid] = vehicle
+            spec = EndpointSpec(opts.host, base + cfg.sysid if base else 0, opts.remote)
+            runtime.add(vehicle, spec, opts.link_faults.get(cfg.sysid, default_faults))
+        self.world_component = WorldComponent(self.world, system_id=opts.world_sysid, start=t0)
+        runtime.add(self.world_component, EndpointSpec(opts.host, base, opts.remote),
+                    default_faults if opts.world_link_faults else LinkFaults())
+        self.runtime = runtime
+        await runtime.start()
+        for info in self.endpoints():
+            log.info("%s", info.line())
+        return self
+
+    async def stop(self) -> None:
+        """Close every socket. Idempotent."""
+        if self.runtime is not None:
+            await self.runtime.stop()
+
+    async def __aenter__(self) -> SimFleet:
+        return await self.start()
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    # ------------------------------------------------------------- queries
+    def _rt(self) -> SimRuntime:
+        if self.runtime is None:
+            raise SimConfigError("the fleet is not started")
+        return self.runtime
+
+    def endpoints(self) -> list[EndpointInfo]:
+        """Vehicles in sysid order, then the world component."""
+        rt = self._rt()
+        out = []
+        for sysid, v in sorted(self.vehicles.items()):
+            host, port = rt.address(sysid)
+            kind = "uav" if v.kind is VehicleKind.COPTER else "ugv"
+            out.append(EndpointInfo(sysid, kind, v.flavor_name, host, port))
+        host, port = rt.address(self.options.world_sysid)
+        out.append(EndpointInfo(self.options.world_sysid, "world", None, host, port))
+        return out
+
+    def address(self, sysid: int) -> tuple[str, int]:
+        return self._rt().address(sysid)
+
+    def connect(self, sysid: int) -> str:
+        """``udpout:HOST:PORT`` of node ``sysid``."""
+        host, port = self.address(sysid)
+        return f"udpout:{host}:{port}"
+
+    def counters(self, sysid: int) -> EndpointCounters:
+        return self._rt().counters(sysid)
+
+    def truth(self) -> Truth:
+        """The ground truth now (hazards, resolved, removed totals, round)."""
+        return self.world.truth()
+
+    # -------------------------------------------------------------- control
+    def kill(self, sysid: int) -> None:
+        """Vehicle ``sysid`` dies now: silent for good, frozen in place."""
+        self.vehicles[sysid].kill(self.clock.now())
+        self._rt().poke(sysid)
+
+    def set_link_faults(self, sysid: int, faults: LinkFaults) -> None:
+        self._rt().set_faults(sysid, faults)

@@ -1,0 +1,440 @@
+"""The thin asyncio adapter: UDP endpoints, MAVLink 2 coding, one clock-driven scheduler.
+
+:class:`SimRuntime` runs any number of pure *nodes* (objects with ``system_id``,
+``component_id``, ``receive(msg, now)``, ``handle_timer(now)``,
+``next_timer()``, ``drain()`` -- :class:`~sitl_sim.vehicle.SimVehicle` and
+:class:`~sitl_sim.truth.WorldComponent`) in one process, each on its own UDP
+socket:
+
+* **Sockets.** A node binds ``EndpointSpec.host:port`` (port 0: OS-chosen) and,
+  like PX4 SITL, waits for a ground station: it sends to every peer heard from
+  in the last ``peer_timeout_s`` link seconds, plus the optional fixed
+  ``remote`` address (udpout style, used by benchmarks).
+* **Coding.** Outgoing messages are packed with pymavlink's MAVLink 2 encoder
+  under the node's sysid/compid; incoming bytes go to one robust parser per
+  peer address. Junk, bad CRCs and truncated packets are counted
+  (:class:`EndpointCounters`), never raised.
+* **Scheduling.** One timer on the :class:`~sitl_sim.clock.SimClock` for the
+  whole fleet: a heap of the nodes' ``next_timer()`` values. Due nodes run in
+  order of their due sim time (``handle_timer(due)``), and every incoming
+  datagram first catches the fleet up to ``now``, so events of different
+  vehicles (two rovers cleaning one site) apply in sim-time order.
+* **Faults.** Per-node :class:`~sitl_sim.config.LinkFaults`: seeded loss and
+  latency/jitter (link seconds) in both directions, from a
+  ``numpy.random.Generator`` per node keyed by (seed, sysid).
+
+With a :class:`~sitl_sim.clock.VirtualClock` nothing happens until the test
+advances the clock (datagrams are still delivered as they arrive).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import heapq
+import itertools
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from sitl_sim.clock import SimClock, TimerHandle
+from sitl_sim.config import LinkFaults
+from sitl_sim.errors import SimConfigError, SimStateError
+
+__all__ = ["SimNode", "EndpointSpec", "EndpointCounters", "SimRuntime"]
+
+log = logging.getLogger(__name__)
+
+Peer = tuple[str, int]
+_LINK_STREAM = 0x4C_49_4E_4B  # "LINK"
+
+
+class SimNode(Protocol):
+    """What the runtime drives (see the module docstring)."""
+
+    system_id: int
+    component_id: int
+
+    def receive(self, msg: Any, now: float) -> None: ...
+
+    def handle_timer(self, now: float) -> None: ...
+
+    def next_timer(self) -> float | None: ...
+
+    def drain(self) -> list[Any]: ...
+
+
+@dataclass(frozen=True)
+class EndpointSpec:
+    """Where a node's socket binds, and an optional fixed destination."""
+
+    host: str = "127.0.0.1"
+    port: int = 0
+    remote: Peer | None = None
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.port <= 65535:
+            raise SimConfigError(f"port must be 0..65535, got {self.port}")
+
+
+@dataclass
+class EndpointCounters:
+    """Traffic of one node's socket."""
+
+    datagrams_in: int = 0
+    messages_in: int = 0
+    parse_errors: int = 0
+    lost_in: int = 0  # dropped by the loss fault, towards the vehicle
+    datagrams_out: int = 0
+    lost_out: int = 0  # dropped by the loss fault, from the vehicle
+    send_errors: int = 0
+    socket_errors: int = 0
+
+
+class _Protocol(asyncio.DatagramProtocol):
+    def __init__(self, port: _Port) -> None:
+        self.port = port
+
+    def datagram_received(self, data: bytes, addr: Any) -> None:
+        self.port.runtime._on_datagram(self.port, data, (addr[0], addr[1]))
+
+    def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
+        self.port.counters.socket_errors += 1
+
+
+class _Port:
+    """One node's socket, codec, peers and fault generator."""
+
+    def __init__(self, runtime: SimRuntime, node: SimNode, spec: EndpointSpec,
+                 faults: LinkFaults, rng: np.random.Generator) -> None:
+        self.runtime = runtime
+        self.node = node
+        self.spec = spec
+        self.faults = faults
+        self.rng = rng
+        self.counters = EndpointCounters()
+        self.encoder = mavlink2.MAVLink(None, srcSystem=node.system_id,
+                                        srcComponent=node.component_id)
+        self.parsers: dict[Peer, mavlink2.MAVLink] = {}
+        self.peers: dict[Peer, float] = {}  # peer -> link time last heard
+        self.transport: asyncio.DatagramTransport | None = None
+        self.address: Peer | None = None
+        self.scheduled: float | None = None
+
+    def parser_for(self, peer: Peer) -> mavlink2.MAVLink:
+        parser = self.parsers.get(peer)
+        if parser is None:
+            if len(self.parsers) >= 64:
+                self.parsers.pop(next(iter(self.parsers)))
+            parser = mavlink2.MAVLink(None)
+            parser.robust_parsing = True
+            self.parsers[peer] = parser
+        return parser
+
+
+class SimRuntime:
+    """Nodes on UDP driven by one sim clock (see the module docstring).
+
+    Args:
+        clock: the sim clock (:class:`ScaledClock` or :class:`VirtualClock`).
+        seed: seeds every node's fault generator (with its sysid).
+        peer_timeout_s: link seconds after which a silent ground station is forgotten.
+    """
+
+    def __init__(self, clock: SimClock, *, seed: int = 0, peer_timeout_s: float = 10.0) -> None:
+        self.clock = clock
+        self.seed = int(seed)
+        self.peer_timeout_s = float(peer_timeout_s)
+        self._ports: dict[int, _Port] = {}
+        self._heap: list[tuple[float, int, int]] = []
+        self._counter = itertools.count()
+        self._armed: TimerHandle | None = None
+        self._armed_at: float | None = None
+        self._delayed: set[TimerHandle] = set()
+        self._started = False
+        self._closed = False
+        self._in_run = False
+
+    # ------------------------------------------------------------- set-up
+    def add(self, node: SimNode, spec: EndpointSpec | None = None,
+            faults: LinkFaults | None = None) -> None:
+        """Register a node (before :meth:`start`); its sysid must be unique."""
+        if self._started:
+            raise SimStateError("add nodes before start()")
+        sysid = int(node.system_id)
+        if sysid in self._ports:
+            raise SimConfigError(f"two nodes with sysid {sysid}")
+        rng = np.random.default_rng([self.seed, sysid, _LINK_STREAM])
+        self._ports[sysid] = _Port(self, node, spec or EndpointSpec(), faults or LinkFaults(), rng)
+
+    async def start(self) -> None:
+        """Bind every socket and start the scheduler. A failure closes what was opened."""
+        if self._started:
+            raise SimStateError("runtime already started")
+        self._started = True
+        loop = asyncio.get_running_loop()
+        try:
+            for port in self._ports.values():
+                transport, _ = await loop.create_datagram_endpoint(
+                    lambda port=port: _Protocol(port), local_addr=(port.spec.host, port.spec.port)
+                )
+                port.transport = transport  # type: ignore[assignment]
+                sock = transport.get_extra_info("sockname")
+                port.address = (sock[0], sock[1])
+        except BaseException:
+            await self.stop()
+            raise
+        for sysid in self._ports:
+            self._reschedule(sysid)
+        self._arm()
+        log.info("sim runtime: %d nodes up", len(self._ports))
+
+    async def stop(self) -> None:
+        """Cancel timers and close every socket. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._armed is not None:
+            self._armed.cancel()
+            self._armed = None
+        for handle in list(self._delayed):
+            handle.cancel()
+        self._delayed.clear()
+        for port in self._ports.values():
+            if port.transport is not None:
+                port.transport.close()
+                port.transport = None
+        await asyncio.sleep(0)  # let the transports finish closing
+
+    async def __aenter__(self) -> SimRuntime:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.stop()
+
+    # ------------------------------------------------------------- queries
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def nodes(self) -> Iterable[SimNode]:
+        return (p.node for p in self._ports.values())
+
+    def node(self, sysid: int) -> SimNode:
+        return self._port(sysid).node
+
+    def address(self, sysid: int) -> Peer:
+        """The (host, port) node ``sysid`` is bound to (after start)."""
+        addr = self._port(sysid).address
+        if addr is None:
+            raise SimStateError(f"sysid {sysid} is not bound yet")
+        return addr
+
+    def counters(self, sysid: int) -> EndpointCounters:
+        return self._port(sysid).counters
+
+    def set_faults(self, sysid: int, faults: LinkFaults) -> None:
+        """Change a node's link faults at run time."""
+        self._port(sysid).faults = faults
+
+    def poke(self, sysid: int | None = None) -> None:
+        """Re-read ``next_timer()`` after a node was changed from outside (e.g. killed)."""
+        for sid in ([sysid] if sysid is not None else list(self._ports)):
+            self._flush(self._port(sid))
+            self._reschedule(sid)
+        self._arm()
+
+    def _port(self, sysid: int) -> _Port:
+        try:
+            return self._ports[sysid]
+        except KeyError:
+            raise SimStateError(f"no node with sysid {sysid}") from None
+
+    # ------------------------------------------------------------ scheduler
+    def _reschedule(self, sysid: int) -> None:
+        port = self._ports[sysid]
+        due = port.node.next_timer()
+        if due != port.scheduled:
+            port.scheduled = due
+            if due is not None:
+                heapq.heappush(self._heap, (due, next(self._counter), sysid))
+
+    def _top(self) -> float | None:
+        heap = self._heap
+        while heap:
+            due, _, sysid = heap[0]
+            if self._ports[sysid].scheduled == due:
+                return due
+            heapq.heappop(heap)  # stale
+        return None
+
+    def _arm(self) -> None:
+        if self._closed or not self._started:
+            return
+        due = self._top()
+        if due == self._armed_at and self._armed is not None:
+            return
+        if self._armed is not None:
+            self._armed.cancel()
+            self._armed = None
+        self._armed_at = due
+        if due is not None:
+            self._armed = self.clock.call_at(due, self._on_timer)
+
+    def _on_timer(self) -> None:
+        self._armed = None
+        self._armed_at = None
+        if self._closed:
+            return
+        self._run_due(self.clock.now())
+        self._arm()
+
+    def _run_due(self, now: float) -> None:
+        """Run every node whose timer is due by ``now``, earliest first."""
+        if self._in_run:
+            return
+        self._in_run = True
+        try:
+            for _ in range(200_000):
+                due = self._top()
+                if due is None or due > now:
+                    return
+                _, _, sysid = heapq.heappop(self._heap)
+                port = self._ports[sysid]
+                port.scheduled = None
+                try:
+                    port.node.handle_timer(due)
+                except Exception:
+                    log.exception("sysid %d: handle_timer failed", sysid)
+                self._flush(port)
+                self._reschedule(sysid)
+            log.error("sim runtime: too many timer events at t=%.3f; deferring", now)
+        finally:
+            self._in_run = False
+
+    # ---------------------------------------------------------------- input
+    def _link_now(self) -> float:
+        return self.clock.now() / self.clock.scale
+
+    def _on_datagram(self, port: _Port, data: bytes, peer: Peer) -> None:
+        if self._closed:
+            return
+        port.counters.datagrams_in += 1
+        faults = port.faults
+        if faults.loss_to_vehicle and port.rng.random() < faults.loss_to_vehicle:
+            port.counters.lost_in += 1
+            return
+        delay = self._delay(port)
+        if delay > 0:
+            self._later(delay, lambda: self._deliver(port, data, peer))
+        else:
+            self._deliver(port, data, peer)
+
+    def _deliver(self, port: _Port, data: bytes, peer: Peer) -> None:
+        if self._closed:
+            return
+        port.peers[peer] = self._link_now()
+        parser = port.parser_for(peer)
+        try:
+            messages = parser.parse_buffer(bytes(data)) or []
+        except Exception as exc:  # pymavlink may raise on pathological input
+            port.counters.parse_errors += 1
+            port.parsers.pop(peer, None)
+            log.debug("sysid %d: parser error from %s: %s", port.node.system_id, peer, exc)
+            return
+        if parser.buf_len() > 0:  # a truncated packet at the end of the datagram
+            port.counters.parse_errors += 1
+            port.parsers.pop(peer, None)
+        now = self.clock.now()
+        self._run_due(now)
+        for msg in messages:
+            try:
+                mtype = msg.get_type()
+            except Exception:  # pragma: no cover - defensive
+                port.counters.parse_errors += 1
+                continue
+            if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
+                port.counters.parse_errors += 1
+                continue
+            port.counters.messages_in += 1
+            try:
+                port.node.receive(msg, now)
+            except Exception:
+                log.exception("sysid %d: receive failed", port.node.system_id)
+        self._flush(port)
+        self._reschedule(port.node.system_id)
+        self._arm()
+
+    # --------------------------------------------------------------- output
+    def _destinations(self, port: _Port) -> list[Peer]:
+        dests: list[Peer] = [] if port.spec.remote is None else [port.spec.remote]
+        if port.peers:
+            cutoff = self._link_now() - self.peer_timeout_s
+            for peer, heard in list(port.peers.items()):
+                if heard < cutoff:
+                    del port.peers[peer]
+                elif peer not in dests:
+                    dests.append(peer)
+        return dests
+
+    def _flush(self, port: _Port) -> None:
+        messages = port.node.drain()
+        if not messages or port.transport is None:
+            return
+        dests = self._destinations(port)
+        enc = port.encoder
+        for msg in messages:
+            try:
+                buf = msg.pack(enc)
+            except Exception:
+                log.exception("sysid %d: cannot pack %r", port.node.system_id, msg)
+                port.counters.send_errors += 1
+                continue
+            enc.seq = (enc.seq + 1) % 256
+            for dest in dests:
+                self._send(port, buf, dest)
+
+    def _send(self, port: _Port, buf: bytes, dest: Peer) -> None:
+        faults = port.faults
+        if faults.loss_from_vehicle and port.rng.random() < faults.loss_from_vehicle:
+            port.counters.lost_out += 1
+            return
+        delay = self._delay(port)
+        if delay > 0:
+            self._later(delay, lambda: self._sendto(port, buf, dest))
+        else:
+            self._sendto(port, buf, dest)
+
+    def _sendto(self, port: _Port, buf: bytes, dest: Peer) -> None:
+        if port.transport is None:
+            return
+        try:
+            port.transport.sendto(buf, dest)
+            port.counters.datagrams_out += 1
+        except (OSError, ValueError) as exc:
+            port.counters.send_errors += 1
+            log.debug("sysid %d: sendto %s failed: %s", port.node.system_id, dest, exc)
+
+    # --------------------------------------------------------------- delays
+    def _delay(self, port: _Port) -> float:
+        """A link delay (link seconds) for one datagram."""
+        f = port.faults
+        if not (f.latency_s or f.jitter_s):
+            return 0.0
+        return f.latency_s + (float(port.rng.uniform(0.0, f.jitter_s)) if f.jitter_s else 0.0)
+
+    def _later(self, delay_link_s: float, callback: Any) -> None:
+        holder: list[TimerHandle] = []
+
+        def fire() -> None:
+            self._delayed.discard(holder[0])
+            if not self._closed:
+                callback()
+
+        handle = self.clock.call_at(self.clock.now() + delay_link_s * self.clock.scale, fire)
+        holder.append(handle)
+        self._delayed.add(handle)
