@@ -35,6 +35,7 @@ import pyvrp  # noqa: E402
 from pyvrp.stop import MaxRuntime  # noqa: E402
 
 import planner.core as core  # noqa: E402
+from planner.core import CLEANING, SENSING, solver_settings  # noqa: E402
 from planner.headless import run_episode  # noqa: E402
 from planner.routing import (  # noqa: E402
     CleaningProblem,
@@ -241,13 +242,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=3, help="BUCB runs to capture instances from")
     args = ap.parse_args(argv)
     sc1 = load_scenario(MISSIONS / "scenario1.toml")
-    r = sc1.routing
-    s_settings = SolverSettings(iterations=r.sensing_iterations, num_neighbours=r.num_neighbours,
-                                history_length=r.history_length)
-    c_settings = SolverSettings(iterations=r.cleaning_iterations, num_neighbours=r.num_neighbours,
-                                history_length=r.history_length)
-    print(f"our settings: sensing {s_settings.iterations} iterations, cleaning "
-          f"{c_settings.iterations} iterations, num_neighbours {s_settings.num_neighbours}")
+    s_settings = solver_settings(sc1, SENSING)
+    c_settings = solver_settings(sc1, CLEANING)
+    print(f"our settings: sensing {s_settings}; cleaning {c_settings}")
     rng = random.Random(0)
     for label, file in (("20 sites", "scenario1.toml"), ("50 sites", "scenario2.toml")):
         sensing, cleaning = capture(file, range(args.seeds))

@@ -6,7 +6,11 @@ Carrier: DEBUG_FLOAT_ARRAY (id 350) -- see ``docs/mavlink-conventions.md``.
 * ``array_id`` = 1 for a hazard reading, 2 for a cleaning report
 * ``time_usec`` = the vehicle's timestamp of the measurement
 * ``data[0..6]`` = ``[version, mission_id, mission_seq, site_id, round, value, visit]``,
-  the rest zero. ``version`` is 1.
+  ``data[7..8]`` = the value's float32 residuals (optional: zero from a sender that
+  does not fill them), the rest zero. ``version`` is 1. The value read is
+  ``data[5] + data[7] + data[8]`` in double precision: a double split into three
+  float32 parts comes back exactly, so a reading's value survives the float32
+  carrier bit for bit (a plain float32 would perturb beliefs in the 8th digit).
 
 ``mission_id`` identifies the uploaded mission (an integer 1..2**24-1, exact
 in float32); :func:`mission_id_for_items` derives one from the items so a
@@ -96,6 +100,23 @@ def _exact_f32_int(value: int, what: str, hi: int) -> float:
     return float(value)
 
 
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def _split_f32(value: float) -> tuple[float, float, float]:
+    """``value`` as three float32 parts whose double-precision sum is ``value`` (exact
+    for doubles well inside float32's range, as readings are)."""
+    try:
+        hi = _f32(value)
+    except OverflowError:  # beyond float32: let the message encoder complain as before
+        return value, 0.0, 0.0
+    r1 = value - hi
+    mid = _f32(r1)
+    lo = _f32(r1 - mid)
+    return hi, mid, lo
+
+
 def encode_reading(reading: Reading, target_system: int = 0, target_component: int = 0):
     """The DEBUG_FLOAT_ARRAY message carrying ``reading`` (for vehicles and the simulator).
 
@@ -110,7 +131,7 @@ def encode_reading(reading: Reading, target_system: int = 0, target_component: i
     data[4] = _exact_f32_int(reading.round, "round", MAX_MISSION_ID)
     if not math.isfinite(reading.value):
         raise ReadingDecodeError(f"value must be finite, got {reading.value!r}")
-    data[5] = float(reading.value)
+    data[5], data[7], data[8] = _split_f32(float(reading.value))
     data[6] = _exact_f32_int(reading.visit, "visit", 65535)
     return mavlink2.MAVLink_debug_float_array_message(
         time_usec=int(reading.time_usec),
@@ -153,6 +174,8 @@ def decode_reading(msg) -> Reading:
     if version != READING_VERSION:
         raise ReadingDecodeError(f"unsupported reading version {version}")
     value = float(data[5])
+    if len(data) >= 9:
+        value = value + float(data[7]) + float(data[8])
     if not math.isfinite(value):
         raise ReadingDecodeError(f"value is not finite: {value!r}")
     return Reading(

@@ -42,7 +42,7 @@ from planner.strategies import ScoreContext, SensingStrategy, distance_adjusted_
 log = logging.getLogger(__name__)
 
 _RANDOM_STREAM = 0x52414E44  # "RAND"
-_SENSING, _CLEANING = 1, 2
+SENSING, CLEANING = 1, 2  # solve phases (seeds and settings)
 
 
 def uav_names(n: int) -> tuple[str, ...]:
@@ -67,6 +67,18 @@ def solver_seed(seed: int, round_index: int, phase: int) -> int:
     """The PyVRP seed of one solve: a fixed function of (run seed, round, phase)."""
     ss = np.random.SeedSequence([seed, round_index, phase])
     return int(ss.generate_state(1, np.uint32)[0] & 0x7FFFFFFF)
+
+
+def solver_settings(scenario: Scenario, phase: int, seed: int = 0) -> SolverSettings:
+    """The scenario's PyVRP settings for the sensing (1) or cleaning (2) phase."""
+    r = scenario.routing
+    if phase == SENSING:
+        return SolverSettings(iterations=r.sensing_iterations, seed=seed,
+                              num_neighbours=r.sensing_neighbours,
+                              max_perturbations=r.sensing_max_perturbations,
+                              history_length=r.history_length)
+    return SolverSettings(iterations=r.cleaning_iterations, seed=seed,
+                          num_neighbours=r.cleaning_neighbours, history_length=r.history_length)
 
 
 @dataclass(frozen=True)
@@ -116,12 +128,7 @@ class RoundPlanner:
         return truth
 
     def _settings(self, round_index: int, phase: int) -> SolverSettings:
-        r = self.scenario.routing
-        iters = r.sensing_iterations if phase == _SENSING else r.cleaning_iterations
-        return SolverSettings(
-            iterations=iters, seed=solver_seed(self.seed, round_index, phase),
-            num_neighbours=r.num_neighbours, history_length=r.history_length,
-        )
+        return solver_settings(self.scenario, phase, solver_seed(self.seed, round_index, phase))
 
     # -- step 1-3 ------------------------------------------------------------------------
     def sensing_scores(self, round_index: int, truth: np.ndarray | None = None) -> np.ndarray:
@@ -155,7 +162,7 @@ class RoundPlanner:
             self.positions_km, values, vehicles, self.scenario.fleet.uav_max_distance_km,
             self.scenario.routing.cost_per_km,
         )
-        return solve_sensing(problem, self._settings(round_index, _SENSING), round_index)
+        return solve_sensing(problem, self._settings(round_index, SENSING), round_index)
 
     # -- step 4-6 ------------------------------------------------------------------------
     def ingest_readings(self, round_index: int, readings: Iterable[Reading]) -> np.ndarray:
@@ -186,7 +193,7 @@ class RoundPlanner:
             self.positions_km, mu, vehicles, sc.fleet.ugv_capacity, sc.cleaning.unit_removal,
             sc.routing.cost_per_km, copy_prize=sc.cleaning.copy_prize,
         )
-        return solve_cleaning(problem, self._settings(round_index, _CLEANING), round_index)
+        return solve_cleaning(problem, self._settings(round_index, CLEANING), round_index)
 
     def cleaning_visits(self, plan: Plan) -> list[CleaningVisit]:
         """The plan's visits in the order vehicles of equal speed reach them.

@@ -38,7 +38,7 @@ from pyvrp import Route as PyVRPRoute
 from pyvrp import Solution as PyVRPSolution
 from pyvrp.IteratedLocalSearch import IteratedLocalSearchParams
 from pyvrp.PenaltyManager import PenaltyParams
-from pyvrp.search import NeighbourhoodParams
+from pyvrp.search import NeighbourhoodParams, PerturbationParams
 from pyvrp.stop import MaxIterations, MaxRuntime, MultipleCriteria, NoImprovement
 
 from planner.errors import RoutingError
@@ -60,6 +60,7 @@ class SolverSettings:
     num_neighbours: int = 10
     no_improvement: int | None = None  # also stop after this many iterations without gain
     history_length: int = 100  # ILS acceptance history (PyVRP's default 300 suits long runs)
+    max_perturbations: int = 25  # PyVRP's default; larger escapes poor basins in orienteering
     load_penalty_factor: float = 2.0  # cleaning: max load penalty / best prize per load unit
 
     def __post_init__(self):
@@ -69,6 +70,8 @@ class SolverSettings:
             raise RoutingError(f"iterations must be >= 1 (got {self.iterations})")
         if self.runtime_s is not None and not self.runtime_s > 0:
             raise RoutingError(f"runtime_s must be > 0 (got {self.runtime_s})")
+        if self.max_perturbations < 1:
+            raise RoutingError(f"max_perturbations must be >= 1 (got {self.max_perturbations})")
         if self.history_length < 1:
             raise RoutingError(f"history_length must be >= 1 (got {self.history_length})")
         if self.num_neighbours < 1:
@@ -235,6 +238,7 @@ def _params(settings: SolverSettings, penalty: PenaltyParams | None = None) -> S
     kwargs = {
         "neighbourhood": NeighbourhoodParams(num_neighbours=settings.num_neighbours),
         "ils": IteratedLocalSearchParams(history_length=settings.history_length),
+        "perturbation": PerturbationParams(1, settings.max_perturbations),
     }
     if penalty is not None:
         kwargs["penalty"] = penalty

@@ -60,6 +60,11 @@ class FleetOptions:
     seed: int = 0
     rho_max: float | None = None
     position_hz: float = 10.0
+    # telemetry rates (sim time) of every vehicle (and, for heartbeat_hz, the world):
+    # a rehearsal at a high speedup lowers them so the ground keeps up in real time
+    heartbeat_hz: float = 1.0
+    status_hz: float = 1.0
+    mission_current_hz: float = 1.0
     remote: tuple[str, int] | None = None
     world_sysid: int = WORLD_SYSID
     world_link_faults: bool = False  # apply loss/latency to the world component too
@@ -67,6 +72,7 @@ class FleetOptions:
     range_policy: Literal["refuse", "rtl"] = "refuse"
     evolve_period_s: float | None = None
     uav_battery_endurance_s: float | None = None
+    ugv_battery_endurance_s: float | None = None  # None: 4 h
     vehicle_faults: Mapping[int, VehicleFaults] = field(default_factory=dict)
     link_faults: Mapping[int, LinkFaults] = field(default_factory=dict)
 
@@ -118,6 +124,8 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
             cruise_speed_mps=fl.uav_speed_mps, max_distance_m=range_m,
             range_policy=opts.range_policy, battery_endurance_s=uav_endurance,
             position_hz=opts.position_hz, link_time_scale=link_time_scale,
+            heartbeat_hz=opts.heartbeat_hz, status_hz=opts.status_hz,
+            mission_current_hz=opts.mission_current_hz,
             faults=opts.vehicle_faults.get(sysid, VehicleFaults()),
         ))
     for j in range(fl.ugvs):
@@ -125,8 +133,9 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
         out.append(VehicleConfig(
             sysid=sysid, kind=VehicleKind.ROVER, flavor=opts.flavor or fl.ugv_flavor, home=home,
             cruise_speed_mps=fl.ugv_speed_mps, tank_capacity=fl.ugv_capacity,
-            battery_endurance_s=4 * 3600.0, position_hz=opts.position_hz,
-            link_time_scale=link_time_scale,
+            battery_endurance_s=opts.ugv_battery_endurance_s or 4 * 3600.0, position_hz=opts.position_hz,
+            link_time_scale=link_time_scale, heartbeat_hz=opts.heartbeat_hz,
+            status_hz=opts.status_hz, mission_current_hz=opts.mission_current_hz,
             faults=opts.vehicle_faults.get(sysid, VehicleFaults()),
         ))
     if opts.world_sysid in {c.sysid for c in out}:
@@ -176,7 +185,8 @@ class SimFleet:
             self.vehicles[cfg.sysid] = vehicle
             spec = EndpointSpec(opts.host, base + cfg.sysid if base else 0, opts.remote)
             runtime.add(vehicle, spec, opts.link_faults.get(cfg.sysid, default_faults))
-        self.world_component = WorldComponent(self.world, system_id=opts.world_sysid, start=t0)
+        self.world_component = WorldComponent(self.world, system_id=opts.world_sysid,
+                                              heartbeat_hz=opts.heartbeat_hz, start=t0)
         runtime.add(self.world_component, EndpointSpec(opts.host, base, opts.remote),
                     default_faults if opts.world_link_faults else LinkFaults())
         self.runtime = runtime

@@ -87,10 +87,11 @@ def test_planner_can_plan_for_the_vehicles_still_alive():
 
 
 def test_planner_core_never_imports_sitl_sim():
-    """Only planner/headless.py (the experiment runner) may import sitl_sim."""
+    """Only planner/headless.py (the experiment runner) and planner/rehearsal.py (the SITL
+    rehearsal) may import sitl_sim."""
     offenders = []
     for path in (ROOT / "planner").rglob("*.py"):
-        if path.name == "headless.py":
+        if path.name in ("headless.py", "rehearsal.py"):
             continue
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):

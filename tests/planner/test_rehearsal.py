@@ -1,0 +1,239 @@
+"""The SITL rehearsal end to end: SimFleet over real UDP, the service, real Zenoh sessions.
+
+Default suite: one seed of the headless equivalence (with two monitors joining in
+round 3), a killed UAV, a lossy round, and the ``hazfleet rehearse`` subprocess.
+``HAZFLEET_SLOW=1`` adds seeds 0-4 of the equivalence and the full lossy mission.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.bus import BusConfig, MessageUpdate, MonitorBus
+from planner.bus_messages import EventMessage
+from planner.headless import run_episode
+from planner.monitor import MonitorState
+from planner.rehearsal import RehearsalOptions, rehearse
+from planner.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+SC1 = ROOT / "missions" / "scenario1.toml"
+SLOW = pytest.mark.skipif(not os.environ.get("HAZFLEET_SLOW"),
+                          reason="slow: set HAZFLEET_SLOW=1")
+FAST = 1000.0  # the highest speedup the sim keeps (telemetry lowered by the rehearsal)
+
+
+def _client(bus_cfg: BusConfig) -> BusConfig:
+    return BusConfig(bus_cfg.mission, "client", connect=bus_cfg.listen, connect_timeout_s=3.0)
+
+
+def _assert_equivalent(result, ref) -> None:
+    assert result.summary["termination_round"] == ref.metrics.termination_round
+    assert result.summary["cleared"] is ref.metrics.cleared
+    got = [(r["sensing_routes"], r["cleaning_routes"]) for r in result.rows]
+    want = [(r.sensing_routes, r.cleaning_routes) for r in ref.rounds]
+    assert got == want
+    assert [r["hazard_start"] for r in result.rows] == [r.hazard_start for r in ref.rounds]
+    assert result.summary["cumulative_hazard"] == ref.metrics.cumulative_hazard
+    # the world sums removals in arrival order, the engine per round: last-ulp differences
+    assert math.isclose(result.summary["cleaning_rate"], ref.metrics.cleaning_rate,
+                        rel_tol=1e-12)
+    # readings travel as float32 (DEBUG_FLOAT_ARRAY): beliefs agree to ~1e-7
+    assert result.summary["final_mae"] == pytest.approx(ref.metrics.final_mae, abs=1e-5)
+    assert result.summary["retries"] == 0 and result.summary["readings_lost"] == 0
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
+async def test_rehearsal_matches_headless_and_late_monitors_see_the_current_round():
+    """Scenario 1, seed 3, BUCB, no loss: the rehearsal over MAVLink and Zenoh gives the
+    headless engine's termination round and routes in every round. Two monitors that
+    join when round 3 starts show round >= 3 within a second of joining, and both end
+    with the same belief, equal to the planner's final belief."""
+    sc = load_scenario(SC1)
+    ref = run_episode(sc, "bucb", 3)
+    watchers: list[asyncio.Task] = []
+
+    async def watch(bus_cfg: BusConfig) -> tuple[float, MonitorState]:
+        loop = asyncio.get_running_loop()
+        state = MonitorState(bus_cfg.mission)
+        t0 = loop.time()
+        joined = math.inf
+        async with MonitorBus(_client(bus_cfg)) as bus:
+            async for update in bus.updates():
+                state.apply(update)
+                if joined == math.inf and state.round is not None and state.round.round >= 3 \
+                        and state.belief is not None and state.vehicles:
+                    joined = loop.time() - t0
+                if state.planner_alive is False:  # the planner closed its session
+                    break
+        return joined, state
+
+    def on_start(service, _fleet, bus_cfg):
+        def on_event(kind, info):
+            if kind == "round_started" and info["round"] == 3:
+                watchers.extend(asyncio.get_running_loop().create_task(watch(bus_cfg))
+                                for _ in range(2))
+        service.add_listener(on_event)
+
+    result = await rehearse(sc, RehearsalOptions(seed=3, speedup=FAST), on_start=on_start)
+    _assert_equivalent(result, ref)
+    (t_a, a), (t_b, b) = await asyncio.wait_for(asyncio.gather(*watchers), 10)
+    assert t_a < 1.0 and t_b < 1.0, (t_a, t_b)
+    final_mu = result.outcome.rounds[-1].mu_after
+    for state in (a, b):
+        assert state.belief is not None and state.belief.round == ref.metrics.termination_round
+        assert np.allclose([s.mu for s in state.belief.sites], final_mu)
+    assert a.belief.seq == b.belief.seq
+    assert a.round.round == b.round.round == ref.metrics.termination_round
+
+
+@SLOW
+@pytest.mark.asyncio
+@pytest.mark.timeout(400)
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+async def test_rehearsal_matches_headless_for_seeds_0_to_4(seed):
+    """Scenario 1, BUCB, seeds 0-4, no loss: same termination round and routes per round."""
+    sc = load_scenario(SC1)
+    result = await rehearse(sc, RehearsalOptions(seed=seed, speedup=FAST))
+    _assert_equivalent(result, run_episode(sc, "bucb", seed))
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
+async def test_killed_uav_is_dropped_the_mission_goes_on_and_its_readings_are_kept():
+    """uav1 is killed in round 2 after two readings: the events topic says vehicle_lost
+    for uav1, round 3 senses with uav2 only, and every reading uav1 made before dying
+    (the sim's own log) is in round 2's ingested readings, as are uav2's."""
+    sc = load_scenario(SC1).with_overrides(run={"max_rounds": 3})
+    events: list[EventMessage] = []
+    tasks: list[asyncio.Task] = []
+    seen: list[int] = []
+    world_log = {}
+
+    async def collect(bus_cfg: BusConfig) -> None:
+        async with MonitorBus(_client(bus_cfg)) as bus:
+            async for update in bus.updates():
+                if isinstance(update, MessageUpdate) and isinstance(update.message,
+                                                                    EventMessage):
+                    events.append(update.message)
+                    if update.message.kind == "mission_finished":
+                        return
+
+    def on_start(service, fleet, bus_cfg):
+        tasks.append(asyncio.get_running_loop().create_task(collect(bus_cfg)))
+        world_log["fleet"] = fleet
+
+        def on_event(kind, info):
+            if kind == "reading" and info["round"] == 2 and info["vehicle"] == "uav1":
+                seen.append(info["site"])
+                if len(seen) == 2:
+                    fleet.kill(1)
+        service.add_listener(on_event)
+
+    result = await rehearse(sc, RehearsalOptions(seed=0, speedup=FAST), on_start=on_start)
+    await asyncio.wait_for(asyncio.gather(*tasks), 10)
+    fleet = world_log["fleet"]
+    rounds = result.outcome.rounds
+    assert len(rounds) == 3 and result.summary["vehicles_lost"] == 1
+    lost = [e for e in events if e.kind == "vehicle_lost"]
+    assert [(e.vehicle, e.round) for e in lost] == [("uav1", 2)]
+    r2 = rounds[1]
+    assert {o.vehicle: o.status for o in r2.sensing} == {"uav1": "lost", "uav2": "finished"}
+    made = {(rec.sysid, rec.site) for rec in fleet.world.readings if rec.round == 2}
+    by_uav1 = {s for sysid, s in made if sysid == 1}
+    ingested = {r.site for r in r2.readings}
+    assert set(seen[:2]) <= by_uav1  # what it sent before dying ...
+    assert len(by_uav1) < len(r2.sensing_plan.route_of("uav1").sites)  # (it died en route)
+    assert {s for _, s in made} <= ingested  # ... and every reading made reached the belief
+    assert [r.vehicle for r in rounds[2].sensing_plan.routes] == ["uav2"]
+    assert len(rounds[2].readings) > 0
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
+async def test_a_lossy_round_is_counted_not_fatal():
+    """20% loss on every link (vehicles and world), one round of scenario 1: every flight
+    finishes, and the summary counts protocol retries and lost readings/reports."""
+    sc = load_scenario(SC1).with_overrides(run={"max_rounds": 1})
+    result = await rehearse(sc, RehearsalOptions(seed=1, speedup=FAST, loss=0.2))
+    s = result.summary
+    rec = result.outcome.rounds[0]
+    assert all(o.status == "finished" for o in rec.sensing + rec.cleaning)
+    assert s["retries"] > 0
+    assert s["readings_lost"] + s["reports_lost"] > 0
+    assert s["readings_received"] + s["readings_lost"] == sum(
+        len(r.sites) for r in rec.sensing_plan.routes)
+
+
+@SLOW
+@pytest.mark.asyncio
+@pytest.mark.timeout(600)
+async def test_with_20_percent_loss_the_rehearsal_still_clears_every_site():
+    """20% loss on every link: scenario 1 still clears every site; retries and lost
+    readings are counted in the summary."""
+    sc = load_scenario(SC1)
+    result = await rehearse(sc, RehearsalOptions(seed=1, speedup=FAST, loss=0.2))
+    s = result.summary
+    assert s["cleared"] is True and s["termination_round"] < sc.run.max_rounds
+    assert s["retries"] > 0 and s["readings_lost"] > 0
+
+
+@pytest.mark.timeout(120)
+def test_hazfleet_rehearse_subprocess_writes_the_files_and_exits(tmp_path):
+    """``hazfleet rehearse missions/scenario1.toml --monitor none --out DIR`` (at 1000x,
+    seed 3) exits 0 without hanging, and writes summary.json with the engine's metric
+    fields and rounds.csv with one row per round."""
+    out = tmp_path / "out"
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, "-m", "planner.cli", "rehearse", str(SC1), "--monitor", "none",
+         "--out", str(out), "--speedup", "1000", "--seed", "3"],
+        cwd=ROOT, capture_output=True, text=True, timeout=100)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("termination_round", "cleared", "cumulative_hazard", "cleaning_rate",
+                "final_mae", "retries", "readings_lost"):
+        assert key in summary
+    assert summary["cleared"] is True
+    rows = list(csv.DictReader((out / "rounds.csv").open()))
+    assert len(rows) == summary["termination_round"]
+    assert rows[0]["sensing_routes"].startswith("uav1:")
+    assert "mission ended after round" in proc.stdout
+    assert time.monotonic() - t0 < 100
+
+
+def _sockets() -> int:
+    fd_dir = Path("/proc/self/fd")
+    count = 0
+    for fd in fd_dir.iterdir():
+        try:
+            count += os.readlink(fd).startswith("socket:")
+        except OSError:
+            pass
+    return count
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(60)
+async def test_a_rehearsal_closes_every_socket_it_opened():
+    """After a rehearsal (UDP links, the sim's sockets, the Zenoh session) the process
+    holds no more sockets than before it (baseline taken after a first rehearsal, as
+    Zenoh's runtime starts once per process)."""
+    sc = load_scenario(SC1).with_overrides(run={"max_rounds": 1})
+    await rehearse(sc, RehearsalOptions(seed=0, speedup=FAST))
+    before = _sockets()
+    result = await rehearse(sc, RehearsalOptions(seed=0, speedup=FAST))
+    assert len(result.outcome.rounds) == 1
+    assert _sockets() == before
