@@ -73,7 +73,11 @@ class VehicleConfig:
 
     Battery: 100 % lasts ``battery_endurance_s`` of moving (or hovering);
     armed and still on the ground drains ``battery_idle_fraction`` of that.
-    At ``battery_failsafe_pct`` the vehicle returns to launch.
+    At ``battery_failsafe_pct`` the vehicle returns to launch. With
+    ``battery_swap_at_home`` the pack is swapped for a full one whenever the
+    vehicle disarms on the ground within 5 m of home, as a field team does
+    between sorties (a pack that failed by an injected fault is not: the
+    vehicle stays grounded).
 
     Telemetry rates are in Hz of sim time. ``reached_repeats`` copies of each
     MISSION_ITEM_REACHED are sent ``reached_repeat_interval_s`` apart (``None``:
@@ -96,6 +100,7 @@ class VehicleConfig:
     range_tolerance_m: float = 1.0
     tank_capacity: float = 0.0
     battery_endurance_s: float = 1800.0
+    battery_swap_at_home: bool = False  # a fresh pack when disarmed at home (not after a fault)
     battery_idle_fraction: float = 0.05
     battery_failsafe_pct: float = 20.0
     battery_start_pct: float = 100.0

@@ -73,6 +73,7 @@ class FleetOptions:
     evolve_period_s: float | None = None
     uav_battery_endurance_s: float | None = None
     ugv_battery_endurance_s: float | None = None  # None: 4 h
+    battery_swap: bool = True  # fresh packs at home between sorties (VehicleConfig)
     vehicle_faults: Mapping[int, VehicleFaults] = field(default_factory=dict)
     link_faults: Mapping[int, LinkFaults] = field(default_factory=dict)
 
@@ -123,6 +124,7 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
             sysid=sysid, kind=VehicleKind.COPTER, flavor=opts.flavor or fl.uav_flavor, home=home,
             cruise_speed_mps=fl.uav_speed_mps, max_distance_m=range_m,
             range_policy=opts.range_policy, battery_endurance_s=uav_endurance,
+            battery_swap_at_home=opts.battery_swap,
             position_hz=opts.position_hz, link_time_scale=link_time_scale,
             heartbeat_hz=opts.heartbeat_hz, status_hz=opts.status_hz,
             mission_current_hz=opts.mission_current_hz,
@@ -134,6 +136,7 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
             sysid=sysid, kind=VehicleKind.ROVER, flavor=opts.flavor or fl.ugv_flavor, home=home,
             cruise_speed_mps=fl.ugv_speed_mps, tank_capacity=fl.ugv_capacity,
             battery_endurance_s=opts.ugv_battery_endurance_s or 4 * 3600.0, position_hz=opts.position_hz,
+            battery_swap_at_home=opts.battery_swap,
             link_time_scale=link_time_scale, heartbeat_hz=opts.heartbeat_hz,
             status_hz=opts.status_hz, mission_current_hz=opts.mission_current_hz,
             faults=opts.vehicle_faults.get(sysid, VehicleFaults()),

@@ -665,6 +665,16 @@ class SimVehicle:
             self.armed = False
             self._auto_armed = False
             self._record("disarmed", "landed")
+            self._swap_battery_at_home()
+
+    def _swap_battery_at_home(self) -> None:
+        """A full pack for a vehicle disarmed on the ground at home (if configured)."""
+        if (not self.config.battery_swap_at_home or self._battery_fault_done or self.in_air
+                or math.hypot(self.pos[0], self.pos[1]) > 5.0):
+            return
+        self.battery_pct = float(self.config.battery_start_pct)
+        self.failsafe = False
+        self._record("battery_swapped")
 
     # ---------------------------------------------------------------- mission
     def _first_seq(self) -> int:
@@ -1042,6 +1052,7 @@ class SimVehicle:
         self.armed = False
         self._auto_armed = False
         self._record("disarmed", "command")
+        self._swap_battery_at_home()
         return _M.MAV_RESULT_ACCEPTED
 
     def _cmd_set_mode(self, msg: Any, *_: float) -> int:

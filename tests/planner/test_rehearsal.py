@@ -237,3 +237,39 @@ async def test_a_rehearsal_closes_every_socket_it_opened():
     result = await rehearse(sc, RehearsalOptions(seed=0, speedup=FAST))
     assert len(result.outcome.rounds) == 1
     assert _sockets() == before
+
+
+@pytest.mark.timeout(240)
+def test_hazfleet_run_drives_a_hazfleet_sim_fleet_to_the_headless_result(tmp_path):
+    """`hazfleet run` against a separate `hazfleet sim` process (UDP, both CLIs as a user
+    runs them): the mission ends with every site resolved, in the headless engine's
+    termination round, and writes its summary."""
+    sim = subprocess.Popen(
+        [sys.executable, "-m", "planner.cli", "sim", str(SC1), "--base-port", "0",
+         "--speedup", "500", "--seed", "1"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+    )
+    try:
+        lines = [sim.stdout.readline().strip() for _ in range(5)]
+        connects = [ln.split("connect=")[1] for ln in lines if "connect=" in ln]
+        assert len(connects) == 5, lines
+        args = [a for c in connects for a in ("--connect", c)]
+        run = subprocess.run(
+            [sys.executable, "-m", "planner.cli", "run", str(SC1), "--seed", "1", *args,
+             "--time-scale", "500", "--zenoh-listen", "tcp/127.0.0.1:0",
+             "--out", str(tmp_path / "run")],
+            capture_output=True, text=True, cwd=ROOT, timeout=200,
+        )
+        assert run.returncode == 0, run.stderr[-2000:]
+        summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+        ref = run_episode(load_scenario(SC1), "bucb", 1)
+        assert summary["finished"] is True
+        assert summary["termination_round"] == ref.metrics.termination_round
+    finally:
+        sim.terminate()
+        try:
+            sim.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.wait()
+    assert sim.returncode == 0

@@ -244,6 +244,29 @@ def test_battery_drains_while_flying_and_triggers_failsafe_by_itself():
     assert v.mode.value == "rtl"
 
 
+def test_battery_is_swapped_at_home_between_sorties_but_not_after_a_fault():
+    """battery_swap_at_home: a copter that flew its pack low lands at home with a full one
+    and may arm again; a pack that failed by an injected fault is not swapped."""
+    cfg = copter(battery_endurance_s=60.0, battery_swap_at_home=True)
+    bus, v, g = rig(cfg, items=uav_mission([(0, 2000)], hold=0.0))
+    start_px4(bus, g)
+    bus.run_until(bus.now + 300, stop=lambda: v.failsafe)
+    assert v.failsafe and v.battery_pct < 25
+    bus.run_until(bus.now + 300, stop=lambda: not v.armed and not v.in_air)
+    assert any(e.what == "battery_swapped" for e in v.events)
+    assert v.battery_pct == 100.0 and not v.failsafe
+    bus.send(g, command(1, ARM, 1))
+    assert acks(g, ARM)[-1] == m2.MAV_RESULT_ACCEPTED
+
+    cfg = copter(faults=VehicleFaults(battery_fails_at=20.0), battery_swap_at_home=True)
+    bus, v, g = rig(cfg, items=uav_mission([(0, 300), (300, 300)], hold=1.0))
+    start_px4(bus, g)
+    bus.run_until(200, stop=lambda: not v.armed and v.now > 21)
+    assert not any(e.what == "battery_swapped" for e in v.events)
+    bus.send(g, command(1, ARM, 1))
+    assert acks(g, ARM)[-1] == m2.MAV_RESULT_DENIED
+
+
 def test_vehicle_that_dies_goes_silent_for_good():
     """faults.dies_at: nothing at all is sent after the time of death (no heartbeat, no
     acks), next_timer() is None and the vehicle stops where it was."""
