@@ -65,6 +65,7 @@ from planner.beliefs import CleanReport, Reading
 from planner.bus import BusError, PlannerBus
 from planner.core import CleaningVisit, RoundPlanner
 from planner.errors import PlannerError
+from planner.layout import draw_positions, layout_generator
 from planner.routing import Plan
 from planner.scenario import Scenario
 from planner.strategies import make_strategy
@@ -94,7 +95,6 @@ __all__ = [
 ROUND_COMMAND = 31010
 #: default system id of the simulator's world component
 WORLD_SYSID = 250
-_WORLD_STREAM = 0x574F524C44  # "WORLD": the simulator's layout stream (sitl_sim/world.py)
 _AUTOPILOT_INVALID = 8
 #: ``hazfleet rehearse``'s default speedup (sim seconds per real second): scenario 1
 #: (UAV 10 m/s, rover 2 m/s, 1 km square, ~1300 sim s per round) in about a minute here
@@ -111,13 +111,12 @@ class ServiceError(PlannerError):
 def site_positions(scenario: Scenario, seed: int) -> np.ndarray:
     """The scenario's seeded site layout (km east/north of the depot), shape (n, 2).
 
-    The same draw as the simulator's ``sitl_sim.world.draw_layout`` (positions
-    are its first draw), so ``hazfleet run`` against ``hazfleet sim`` and the
+    The same draw as the simulator's ``sitl_sim.world.draw_layout``
+    (:mod:`planner.layout`), so ``hazfleet run`` against ``hazfleet sim`` and the
     headless engine agree on where every site is.
     """
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), _WORLD_STREAM]))
-    hw = scenario.sites.half_width_km
-    return rng.uniform(-hw, hw, size=(scenario.sites.count, 2))
+    return draw_positions(layout_generator(seed), scenario.sites.count,
+                          scenario.sites.half_width_km)
 
 
 @dataclass(frozen=True)

@@ -20,9 +20,10 @@ from typing import Literal
 
 import numpy as np
 
+from planner.layout import draw_positions, layout_generator
+
 log = logging.getLogger(__name__)
 
-_WORLD_STREAM = 0x57_4F_52_4C_44  # "WORLD"
 _NOISE_STREAM = 0x4E_4F_49_53_45  # "NOISE"
 
 
@@ -58,9 +59,8 @@ class Layout:
 
 def draw_layout(n_sites: int, params: WorldParams, seed: int) -> Layout:
     """Sites uniform in the square, ``H_i ~ U(0, initial_max)``, ``rho_i ~ U(0, rho_max)``."""
-    rng = np.random.default_rng(np.random.SeedSequence([seed, _WORLD_STREAM]))
-    hw = params.half_width_km
-    positions = rng.uniform(-hw, hw, size=(n_sites, 2))
+    rng = layout_generator(seed)
+    positions = draw_positions(rng, n_sites, params.half_width_km)
     initial = rng.uniform(0.0, params.initial_max, size=n_sites)
     growth = rng.uniform(0.0, 1.0, size=n_sites) * params.growth_rate_max
     return Layout(positions, initial, growth)

@@ -39,16 +39,7 @@ class Bus:
 
     def _pump(self, src: Node) -> None:
         for msg in src.machine.drain():
-            buf = msg.pack(src.encoder)
-            src.encoder.seq = (src.encoder.seq + 1) % 256
-            for dst in self.nodes:
-                if dst is src:
-                    continue
-                for got in dst.parser.parse_buffer(buf) or []:
-                    dst.log.append((self.now, got))
-                    if hasattr(dst.machine, "receive"):
-                        dst.machine.receive(got, self.now)
-                self._pump(dst)
+            self.send(src, msg)
 
     def send(self, src: Node, msg: Any) -> None:
         """Inject ``msg`` from ``src`` now (then deliver what it triggers)."""
