@@ -27,6 +27,9 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import sys
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
@@ -48,6 +51,42 @@ log = logging.getLogger(__name__)
 DIST_SCALE = 10_000  # integer distance units per km
 LOAD_SCALE = 1_000  # integer load units per hazard unit
 _UNREACHABLE = 10**12  # distance of an edge a vehicle's profile may not use
+
+_highs_banner_lock = threading.Lock()
+_highs_banner_done = False
+
+
+def _new_highs() -> highspy.Highs:
+    """A HiGHS instance, without the copyright banner HiGHS writes to fd 1.
+
+    HiGHS prints the banner from C++ the first time a process constructs an
+    instance, before any option (``output_flag``) can be set, so the first
+    construction runs with file descriptor 1 pointed at /dev/null (about 0.2 ms).
+    Later constructions print nothing.
+    """
+    global _highs_banner_done
+    with _highs_banner_lock:
+        if _highs_banner_done:
+            return highspy.Highs()
+        try:
+            sys.stdout.flush()
+        except (AttributeError, ValueError):  # no stdout, or closed
+            pass
+        try:
+            saved = os.dup(1)
+        except OSError:  # no fd 1 at all: nothing to protect
+            _highs_banner_done = True
+            return highspy.Highs()
+        try:
+            with open(os.devnull, "wb") as devnull:
+                os.dup2(devnull.fileno(), 1)
+                try:
+                    return highspy.Highs()
+                finally:
+                    os.dup2(saved, 1)
+        finally:
+            os.close(saved)
+            _highs_banner_done = True
 
 
 @dataclass(frozen=True)
@@ -336,7 +375,7 @@ def assign_loads_mip(
     n = len(pairs)
     copy_of = np.array([c for c, _ in pairs])
     veh_of = np.array([v for _, v in pairs])
-    h = highspy.Highs()
+    h = _new_highs()
     for option, value in (("output_flag", False), ("threads", 1), ("mip_rel_gap", rel_gap),
                           ("mip_max_nodes", node_limit)):
         h.setOptionValue(option, value)

@@ -116,7 +116,7 @@ class RoutingConfig(_Section):
 
     cost_per_km: PositiveFloat = 1.0  # c
     # measured by benchmarks/routing.py against 30-s PyVRP runs (see README)
-    sensing_iterations: Annotated[int, Field(ge=1)] = 800
+    sensing_iterations: Annotated[int, Field(ge=1)] = 750
     sensing_neighbours: Annotated[int, Field(ge=1)] = 15
     sensing_max_perturbations: Annotated[int, Field(ge=1)] = 40
     cleaning_iterations: Annotated[int, Field(ge=1)] = 50

@@ -142,3 +142,23 @@ def test_cleaning_problem_and_settings_validate_at_once():
         SolverSettings(iterations=10, runtime_s=1.0)
     with pytest.raises(RoutingError, match="iterations must be >= 1"):
         SolverSettings(iterations=0)
+
+
+def test_a_cleaning_solve_writes_nothing_to_stdout_in_a_fresh_process():
+    """HiGHS's first-instance banner is kept off fd 1 (the TUI and piped output stay clean)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np\n"
+        "from planner.routing import CleaningProblem, SolverSettings, solve_cleaning\n"
+        "rng = np.random.default_rng(3)\n"
+        "pos = rng.uniform(-0.5, 0.5, (30, 2)); mu = rng.uniform(10, 100, 30)\n"
+        "plan = solve_cleaning(CleaningProblem(pos, mu, ('g1', 'g2'), 100.0, 25.0),\n"
+        "                      SolverSettings(iterations=20, seed=0))\n"
+        "import sys; sys.stderr.write(f'feasible={plan.feasible}\\n')\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "feasible=True" in done.stderr  # the MIP path ran (30 sites cannot all fit in 200)
+    assert done.stdout == ""
