@@ -9,7 +9,8 @@ Layers (bottom up):
 * :mod:`fleet_link.client` -- drives the machines over a link (one vehicle or a fleet).
 * :mod:`fleet_link.geo`, :mod:`fleet_link.routes` -- sites and routes to mission items.
 * :mod:`fleet_link.mission_files` -- QGroundControl .plan and QGC WPL 110 files.
-* :mod:`fleet_link.readings` -- hazard readings / cleaning reports in DEBUG_FLOAT_ARRAY.
+* :mod:`fleet_link.readings` -- hazard readings / cleaning reports in DEBUG_FLOAT_ARRAY;
+  :mod:`fleet_link.status` -- STATUSTEXT lines (the vehicle's reasons).
 * :mod:`fleet_link.tlog` -- .tlog telemetry logs; :mod:`fleet_link.cli` -- ``hazfleet mission``.
 
 All errors derive from :class:`fleet_link.errors.FleetLinkError`.

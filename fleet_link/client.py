@@ -50,6 +50,7 @@ from fleet_link.mission import (
 from fleet_link.readings import ReadingCollector
 from fleet_link.registry import VehicleInfo, check_sysid
 from fleet_link.routes import RouteMission
+from fleet_link.status import StatusText, StatusTextAssembler
 
 __all__ = [
     "ClientConfig",
@@ -66,6 +67,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _DENIED = 14  # MAV_MISSION_DENIED: the vehicle is busy with another transfer
+_WARNING = 4  # MAV_SEVERITY_WARNING: status texts this severe or worse explain a refusal
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,9 @@ class ClientConfig:
     ``confirm_attempts`` how many downloads may confirm an upload whose final
     ACK was lost; ``confirm_busy_wait`` how long to wait before the next one
     when the vehicle answered DENIED (still busy with the transfer: ArduPilot
-    gives up on an unfinished upload only after 8 s).
+    gives up on an unfinished upload only after 8 s); ``status_grace`` how long
+    a refused start waits for the vehicle's STATUSTEXT reason if none came
+    with the refusal.
     """
 
     mission: Timeouts = field(default_factory=Timeouts)
@@ -89,6 +93,7 @@ class ClientConfig:
     default_kind: VehicleKind = VehicleKind.COPTER
     confirm_attempts: int = 4
     confirm_busy_wait: float = 3.0
+    status_grace: float = 0.25
 
 
 @dataclass(frozen=True)
@@ -123,11 +128,17 @@ class VerifyResult:
 
 @dataclass(frozen=True)
 class StartResult:
-    """Outcome of starting a mission: the commands run, in order, with their results."""
+    """Outcome of starting a mission: the commands run, in order, with their results.
+
+    ``status_texts`` are the vehicle's STATUSTEXT lines of severity WARNING or
+    worse heard while starting (e.g. PX4's "Arming denied: ..." or a range
+    refusal); on a refusal ``error`` ends with them.
+    """
 
     ok: bool
     steps: tuple[tuple[str, CommandResult], ...]
     error: str | None
+    status_texts: tuple[StatusText, ...] = ()
 
 
 async def run_machine(link: MavlinkLink, sysid: int, machine: Any) -> Any:
@@ -499,21 +510,47 @@ class VehicleClient:
         PX4/generic: set AUTO.MISSION; ArduPilot Copter: AUTO then
         MISSION_START; ArduPilot Rover: AUTO. Stops at the first refusal.
         """
+        texts: list[StatusText] = []
+        heard = asyncio.Event()
+        assembler = StatusTextAssembler()
+
+        def on_msg(msg: Any, _peer: Any) -> None:
+            if msg.get_type() != "STATUSTEXT" or int(getattr(msg, "severity", 6)) > _WARNING:
+                return
+            line = assembler.receive(msg)
+            if line is not None:
+                texts.append(line)
+                heard.set()
+
+        with self.link.subscribe(self.sysid, on_msg):
+            ok, steps, error = await self._start_steps(arm_first)
+            refused = bool(steps) and steps[-1][1].result is not None  # answered, not timed out
+            if not ok and refused and not texts and self.config.status_grace > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(heard.wait(), self.config.status_grace)
+        if not ok and texts:
+            said = "; ".join(f'"{t.text}"' for t in texts)
+            error = f"{error}; vehicle says {said}"
+        return StartResult(ok, steps, error, tuple(texts))
+
+    async def _start_steps(
+        self, arm_first: bool
+    ) -> tuple[bool, tuple[tuple[str, CommandResult], ...], str | None]:
         steps: list[tuple[str, CommandResult]] = []
         info = self.info
         if arm_first and not (info is not None and info.armed):
             res = await self.arm()
             steps.append(("arm", res))
             if not res.ok:
-                return StartResult(False, tuple(steps), res.error)
+                return False, tuple(steps), res.error
         for machine in start_mission_commands(
             self.sysid, self.compid, self.flavor, self.kind, **self._cmd_kw()
         ):
             res = await self._command(machine)
             steps.append((machine.name, res))
             if not res.ok:
-                return StartResult(False, tuple(steps), res.error)
-        return StartResult(True, tuple(steps), None)
+                return False, tuple(steps), res.error
+        return True, tuple(steps), None
 
 
 class FleetClient:

@@ -11,11 +11,13 @@ import signal
 import sys
 from pathlib import Path
 
+import pymap3d
 import pytest
 
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor
-from fleet_link.mission import missions_equal
-from fleet_link.mission_files import read_mission_file
+from fleet_link.geo import GeoPoint
+from fleet_link.mission import MissionItem, missions_equal
+from fleet_link.mission_files import MissionFile, read_mission_file, write_plan
 from planner.cli import main as hazfleet_main
 from sitl_sim.fleet import FleetOptions, SimFleet
 from tests.sitl_sim.helpers import scenario
@@ -52,6 +54,41 @@ async def test_mission_upload_cli_against_the_sim(capsys, flavor, kind, filename
         fl = PX4Flavor() if flavor == "px4" else ArduPilotFlavor()
         stored = fl.strip_download(fleet.vehicles[sysid].server.items())
         assert missions_equal(read_mission_file(path).items, stored)
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+async def test_mission_start_refused_for_range_names_the_vehicles_reason(tmp_path, capsys, flavor):
+    """A mission beyond the UAV's range uploads, but ``hazfleet mission start`` exits 1
+    with one line carrying the vehicle's own STATUSTEXT reason; a mission in range starts."""
+    async with SimFleet(scenario("[fleet]\nuavs = 1\nugvs = 1\n"),
+                        FleetOptions(flavor=flavor, speedup=10.0)) as fleet:
+        home = fleet.vehicles[1].home
+        lat, lon, _ = pymap3d.enu2geodetic(0.0, 1200.0, 0.0, *home)  # 2.4 km out and back
+        far = (MissionItem.waypoint(0, home[0], home[1], 20.0, command=22),
+               MissionItem.waypoint(1, float(lat), float(lon), 20.0),
+               MissionItem(seq=2, frame=2, command=20))
+        path = tmp_path / "far.plan"
+        write_plan(path, MissionFile(items=far, home=GeoPoint(*home)))
+        code, out, err = await _upload(capsys, fleet.connect(1), 1, path)
+        assert code == 0, err
+        argv = ["mission", "start", "--connect", fleet.connect(1), "--sysid", "1",
+                "--heartbeat-timeout", "5"]
+        code = await asyncio.to_thread(hazfleet_main, argv)
+        out, err = capsys.readouterr()
+        assert code == 1 and out == "" and len(err.splitlines()) == 1, err
+        assert "MAV_RESULT_DENIED" in err and 'vehicle says "Mission exceeds range, rejected"' in err
+        assert not fleet.vehicles[1].in_air
+
+        lat, lon, _ = pymap3d.enu2geodetic(0.0, 300.0, 0.0, *home)
+        near = far[:1] + (MissionItem.waypoint(1, float(lat), float(lon), 20.0),) + far[2:]
+        write_plan(path, MissionFile(items=near, home=GeoPoint(*home)))
+        code, out, err = await _upload(capsys, fleet.connect(1), 1, path)
+        assert code == 0, err
+        code = await asyncio.to_thread(hazfleet_main, argv)
+        out, err = capsys.readouterr()
+        assert code == 0, err
+        assert out.startswith("started the mission on vehicle 1") and "says" not in out
 
 
 def test_sim_bad_scenario_is_one_line_and_exit_2(tmp_path, capsys):
