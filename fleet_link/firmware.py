@@ -40,6 +40,8 @@ frames reported back       _INT twins (5, 6)              legacy numbers (0, 3, 
 AUTO mode (HEARTBEAT)      custom_mode = 4<<16 | 4<<24    Copter 3, Rover 10
 mission start              mode switch to Mission (also   Copter: AUTO + MISSION_START;
                            accepts MAV_CMD_MISSION_START) Rover: AUTO
+mission message to         ignored (CHECK_SYSID_COMPID_   handled (MAVLink_routing treats
+target_system 0            MISSION wants its own sysid)   0 as broadcast, for us too)
 ========================== ============================== ===================================
 
 Documented simplifications of the vehicle models: PX4 answers a second
@@ -143,6 +145,8 @@ class Flavor:
     accepted_frames: ClassVar[frozenset[int]] = frozenset({0, 2, 3, 5, 6})
     #: Largest mission accepted (MISSION_COUNT beyond: NO_SPACE).
     max_items: ClassVar[int] = 500
+    #: True: mission messages to target_system 0 (broadcast) are handled as addressed to us.
+    accepts_broadcast_system: ClassVar[bool] = False
 
     def __init__(self, *, legacy_requests: bool = False) -> None:
         #: Vehicle side: request items with legacy MISSION_REQUEST instead of _INT.
@@ -351,6 +355,7 @@ class ArduPilotFlavor(Flavor):
     atomic_upload = False
     seq0_is_home = True
     reack_last_item = False
+    accepts_broadcast_system = True
     accepted_frames = frozenset(
         {
             _M.MAV_FRAME_GLOBAL,

@@ -6,9 +6,11 @@ ground machines: ``receive(msg, now)``, ``handle_timer(now)``, ``next_timer()``,
 from a :class:`fleet_link.firmware.Flavor` (see the table there). It is used by
 the in-memory protocol tests and by the in-repo SITL simulator.
 
-It answers only messages addressed to its ``system_id`` with target_component
-equal to its ``component_id``, 0 (broadcast) or 190 (MAV_COMP_ID_MISSIONPLANNER);
-replies go to the (sysid, compid) found in the incoming message's header.
+It answers only messages addressed to its ``system_id`` (or to system 0, the
+broadcast, when the flavour's ``accepts_broadcast_system`` says so, as
+ArduPilot does) with target_component equal to its ``component_id``, 0
+(broadcast) or 190 (MAV_COMP_ID_MISSIONPLANNER); replies go to the (sysid,
+compid) found in the incoming message's header.
 """
 
 from __future__ import annotations
@@ -165,7 +167,8 @@ class VehicleMissionServer:
         return MissionItem.waypoint(0, lat, lon, alt, frame=_M.MAV_FRAME_GLOBAL)
 
     def _addressed_to_us(self, msg: Any) -> bool:
-        if getattr(msg, "target_system", None) != self.system_id:
+        target = getattr(msg, "target_system", None)
+        if target != self.system_id and not (target == 0 and self.flavor.accepts_broadcast_system):
             return False
         return getattr(msg, "target_component", 0) in (
             self.component_id,

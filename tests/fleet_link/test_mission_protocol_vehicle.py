@@ -419,6 +419,20 @@ def test_target_component_filter():
         assert bool(v.drain()) is answered
 
 
+@pytest.mark.parametrize("flavor_cls, answered", [
+    pytest.param(PX4Flavor, False, id="px4"), pytest.param(ArduPilotFlavor, True, id="ardupilot")])
+def test_target_system_zero_is_for_ardupilot_but_not_for_px4(flavor_cls, answered):
+    """A mission message to system 0 (broadcast, as MAVProxy sends before it has seen the
+    vehicle): ArduPilot handles it (its routing treats 0 as for us), PX4 ignores it
+    (CHECK_SYSID_COMPID_MISSION wants its own sysid); another sysid is ignored by both."""
+    v = VehicleMissionServer(7, 1, flavor_cls())
+    v.receive(g(M.MAVLink_mission_count_message(0, 0, 3, 0)), 0.0)
+    assert out_types(v) == ([("MISSION_REQUEST_INT", 0)] if answered else [])
+    v = VehicleMissionServer(7, 1, flavor_cls())
+    v.receive(g(M.MAVLink_mission_count_message(8, 0, 3, 0)), 0.0)
+    assert out_types(v) == []
+
+
 def test_change_notification_and_set_current():
     """on_mission_changed fires on a completed PX4 upload; MISSION_SET_CURRENT answers MISSION_CURRENT."""
     seen = []
