@@ -1,11 +1,11 @@
 """Benchmark: upload a 50-item mission to each of 8 vehicles at once on loopback UDP.
 
-The vehicles are helper-1's pure ``VehicleMissionServer`` (PX4 or ArduPilot
-behaviour) behind a small asyncio UDP shim that heartbeats and drops packets
-with a seeded RNG, in both directions. The ground side is one
-``fleet_link`` link (``udpin:127.0.0.1:0``) and a ``FleetClient`` fanning out
-to all 8 vehicles at once. Each scenario is run for a few seeds; figures are
-printed, nothing is asserted.
+The vehicles are the simulator's (``sitl_sim.SimFleet``: PX4 or ArduPilot
+behaviour, heartbeats and telemetry as an autopilot sends them), pointed at
+one ground link (``udpin:127.0.0.1:0``) the way SITL vehicles are pointed at
+a ground station, with the simulator's seeded packet loss in both
+directions. A ``FleetClient`` fans out to all 8 at once. Each scenario is run
+for a few seeds; figures are printed, nothing is asserted.
 
 Run: ``.venv/bin/python benchmarks/mission_upload.py [--vehicles 8] [--items 50]``
 """
@@ -14,96 +14,17 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import logging
-import random
 import statistics
 import time
-from typing import Any
-
-from pymavlink.dialects.v20 import common as m2
 
 from fleet_link.client import ClientConfig, FleetClient
-from fleet_link.firmware import ArduPilotFlavor, Flavor, PX4Flavor
 from fleet_link.link import open_link
-from fleet_link.mission import MissionItem, VehicleMissionServer, missions_equal
+from fleet_link.mission import MissionItem, missions_equal
+from planner.scenario import parse_scenario
+from sitl_sim.fleet import FleetOptions, SimFleet
 
-
-class _Proto(asyncio.DatagramProtocol):
-    def __init__(self, vehicle: ShimVehicle) -> None:
-        self.vehicle = vehicle
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.vehicle.on_datagram(data)
-
-
-class ShimVehicle:
-    """VehicleMissionServer on a UDP socket, heartbeating to ``gcs``, with seeded loss."""
-
-    def __init__(self, sysid: int, flavor: Flavor, gcs: tuple[str, int], loss: float, seed: int):
-        self.sysid = sysid
-        self.flavor = flavor
-        self.gcs = gcs
-        self.loss = loss
-        self.rng = random.Random(seed)
-        self.server = VehicleMissionServer(sysid, 1, flavor)
-        self.codec = m2.MAVLink(None, srcSystem=sysid, srcComponent=1)
-        self.parser = m2.MAVLink(None)
-        self.parser.robust_parsing = True
-        self.transport: asyncio.DatagramTransport | None = None
-        self.timer: asyncio.TimerHandle | None = None
-        self.task: asyncio.Task | None = None
-        self.loop = asyncio.get_running_loop()
-
-    async def start(self) -> None:
-        self.transport, _ = await self.loop.create_datagram_endpoint(
-            lambda: _Proto(self), local_addr=("127.0.0.1", 0)
-        )
-        self.task = asyncio.create_task(self._heartbeat())
-
-    async def stop(self) -> None:
-        if self.task is not None:
-            self.task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await self.task
-        if self.timer is not None:
-            self.timer.cancel()
-        if self.transport is not None:
-            self.transport.close()
-
-    def send(self, msg: Any) -> None:
-        buf = msg.pack(self.codec)
-        self.codec.seq = (self.codec.seq + 1) % 256
-        if self.transport is not None and self.rng.random() >= self.loss:
-            self.transport.sendto(buf, self.gcs)
-
-    async def _heartbeat(self) -> None:
-        while True:
-            self.send(m2.MAVLink_heartbeat_message(2, self.flavor.autopilot, 0, 0, 4, 3))
-            await asyncio.sleep(0.2)
-
-    def on_datagram(self, data: bytes) -> None:
-        if self.rng.random() < self.loss:
-            return
-        for msg in self.parser.parse_buffer(data) or []:
-            if msg.get_type() != "BAD_DATA":
-                self.server.receive(msg, self.loop.time())
-        self.pump()
-
-    def pump(self) -> None:
-        for out in self.server.drain():
-            self.send(out)
-        if self.timer is not None:
-            self.timer.cancel()
-            self.timer = None
-        due = self.server.next_timer()
-        if due is not None:
-            self.timer = self.loop.call_later(max(0.0, due - self.loop.time()), self.on_timer)
-
-    def on_timer(self) -> None:
-        self.timer = None
-        self.server.handle_timer(self.loop.time())
-        self.pump()
+FLAVORS = ("px4", "ardupilot")
 
 
 def mission(n: int, sysid: int) -> tuple[MissionItem, ...]:
@@ -115,58 +36,57 @@ def mission(n: int, sysid: int) -> tuple[MissionItem, ...]:
 
 
 async def run_once(
-    n_vehicles: int, n_items: int, loss: float, seed: int, flavor_cls: type[Flavor]
+    n_vehicles: int, n_items: int, loss: float, seed: int, flavor: str
 ) -> tuple[float, int, int]:
     """Upload to all vehicles at once; return (seconds, vehicles ok, total retries)."""
+    uavs = max(1, n_vehicles // 2)
+    sc = parse_scenario(f'name = "upload"\n[fleet]\nuavs = {uavs}\nugvs = {n_vehicles - uavs}\n')
     link = await open_link("udpin:127.0.0.1:0")
-    vehicles = [
-        ShimVehicle(s, flavor_cls(), link.local_address, loss, seed * 1000 + s)
-        for s in range(1, n_vehicles + 1)
-    ]
-    for v in vehicles:
-        await v.start()
+    opts = FleetOptions(flavor=flavor, loss=loss, seed=seed, remote=link.local_address)
     fleet = FleetClient(link, max_concurrency=n_vehicles, config=ClientConfig())
     try:
-        await asyncio.gather(*(fleet.vehicle(v.sysid).connect(10.0) for v in vehicles))
-        missions = {v.sysid: mission(n_items, v.sysid) for v in vehicles}
-        t0 = time.perf_counter()
-        results = await fleet.upload_many(missions)
-        elapsed = time.perf_counter() - t0
-        ok = 0
-        retries = 0
-        for v in vehicles:
-            r = results[v.sysid]
-            retries += getattr(r, "retries", 0)
-            stored = v.server.items()
-            if getattr(r, "ok", False) and missions_equal(
-                v.flavor.prepare_upload(missions[v.sysid]), stored
-            ):
-                ok += 1
-        return elapsed, ok, retries
+        async with SimFleet(sc, opts) as sim:
+            sysids = sorted(sim.vehicles)
+            await asyncio.gather(*(fleet.vehicle(s).connect(10.0) for s in sysids))
+            missions = {s: mission(n_items, s) for s in sysids}
+            t0 = time.perf_counter()
+            results = await fleet.upload_many(missions)
+            elapsed = time.perf_counter() - t0
+            ok = 0
+            retries = 0
+            for s in sysids:
+                r = results[s]
+                retries += getattr(r, "retries", 0)
+                vehicle = sim.vehicles[s]
+                stored = vehicle.server.items()
+                # in user terms: ArduPilot keeps its own home at seq 0
+                if getattr(r, "ok", False) and missions_equal(
+                    missions[s], vehicle.flavor.strip_download(stored)
+                ):
+                    ok += 1
+            return elapsed, ok, retries
     finally:
         fleet.close()
-        for v in vehicles:
-            await v.stop()
         await link.close()
 
 
 async def main(n_vehicles: int, n_items: int, seeds: int) -> None:
     logging.basicConfig(level=logging.ERROR)
-    print(f"mission upload benchmark: {n_vehicles} vehicles x {n_items} items, loopback UDP")
+    print(f"mission upload benchmark: {n_vehicles} simulated vehicles x {n_items} items, loopback UDP")
     print("loss applies to each direction; ok = uploads confirmed identical on the vehicle")
     print(f"{'firmware':10} {'loss':>5} {'seed':>4} {'seconds':>8} {'ok':>5} {'retries':>7}")
-    for flavor_cls in (PX4Flavor, ArduPilotFlavor):
+    for flavor in FLAVORS:
         for loss in (0.0, 0.2):
             times = []
             for seed in range(seeds):
-                elapsed, ok, retries = await run_once(n_vehicles, n_items, loss, seed, flavor_cls)
+                elapsed, ok, retries = await run_once(n_vehicles, n_items, loss, seed, flavor)
                 times.append(elapsed)
                 print(
-                    f"{flavor_cls.name:10} {loss:5.0%} {seed:4d} {elapsed:8.3f} "
+                    f"{flavor:10} {loss:5.0%} {seed:4d} {elapsed:8.3f} "
                     f"{ok:>2}/{n_vehicles:<2} {retries:7d}"
                 )
             print(
-                f"{flavor_cls.name:10} {loss:5.0%}  all median {statistics.median(times):.3f} s, "
+                f"{flavor:10} {loss:5.0%}  all median {statistics.median(times):.3f} s, "
                 f"max {max(times):.3f} s"
             )
 
