@@ -61,6 +61,7 @@ from fleet_link.registry import (
     VehicleReturned,
 )
 from fleet_link.routes import RouteConfig, RouteMission, route_to_mission
+from fleet_link.status import StatusTextAssembler
 from planner.beliefs import CleanReport, Reading
 from planner.bus import BusError, PlannerBus
 from planner.core import CleaningVisit, RoundPlanner
@@ -96,6 +97,8 @@ ROUND_COMMAND = 31010
 #: default system id of the simulator's world component
 WORLD_SYSID = 250
 _AUTOPILOT_INVALID = 8
+_STATUS_ERROR = 3  # MAV_SEVERITY_ERROR: this or worse is an error event
+_STATUS_WARNING = 4  # MAV_SEVERITY_WARNING: this or worse is published at all
 #: ``hazfleet rehearse``'s default speedup (sim seconds per real second): scenario 1
 #: (UAV 10 m/s, rover 2 m/s, 1 km square, ~1300 sim s per round) in about a minute here
 REHEARSAL_SPEEDUP = 200.0
@@ -419,6 +422,8 @@ class PlannerService:
         self._world: tuple[MavlinkLink, int] | None = None
         self._state_task: asyncio.Task | None = None
         self._dropped_seen = 0
+        self._status_texts: dict[int, StatusTextAssembler] = {}
+        self._said: set[tuple[int, int, str]] = set()  # (round, sysid, text) already published
         self._closed = False
 
     # -------------------------------------------------------------- listeners (tests, tools)
@@ -552,7 +557,11 @@ class PlannerService:
     # -------------------------------------------------------------- link callbacks
 
     def _on_message(self, msg: Any, _peer: Any) -> None:
-        if msg.get_type() != "DEBUG_FLOAT_ARRAY":
+        kind = msg.get_type()
+        if kind == "STATUSTEXT":
+            self._on_status_text(msg)
+            return
+        if kind != "DEBUG_FLOAT_ARRAY":
             return
         got = self.collector.accept_message(msg)
         dropped = self.collector.counters.dropped
@@ -561,6 +570,23 @@ class PlannerService:
             self._dropped_seen = dropped
         if got is not None:
             self._on_reading(got)
+
+    def _on_status_text(self, msg: Any) -> None:
+        """A fleet vehicle's STATUSTEXT of severity WARNING or worse becomes a ``vehicle_says``
+        event (once per vehicle, text and round: autopilots repeat their warnings)."""
+        slot = self._by_sysid.get(msg.get_srcSystem())
+        if slot is None:
+            return
+        assembler = self._status_texts.setdefault(slot.role.sysid, StatusTextAssembler())
+        line = assembler.receive(msg)
+        if line is None or line.severity > _STATUS_WARNING or not line.text:
+            return
+        key = (self.round, slot.role.sysid, line.text)
+        if key in self._said:
+            return
+        self._said.add(key)
+        self._event("vehicle_says", line.text, level="error" if line.severity <= _STATUS_ERROR
+                    else "warning", vehicle=slot.name)
 
     def _on_reading(self, got: AttributedReading) -> None:
         flight = self._flights.get(got.sysid)

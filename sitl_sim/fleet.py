@@ -248,5 +248,10 @@ class SimFleet:
         self.vehicles[sysid].kill(self.clock.now())
         self._rt().poke(sysid)
 
+    def fail_battery(self, sysid: int) -> None:
+        """Vehicle ``sysid``'s battery fails now: below the failsafe level, home it goes."""
+        self.vehicles[sysid].fail_battery(self.clock.now())
+        self._rt().poke(sysid)
+
     def set_link_faults(self, sysid: int, faults: LinkFaults) -> None:
         self._rt().set_faults(sysid, faults)

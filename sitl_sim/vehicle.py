@@ -319,6 +319,14 @@ class SimVehicle:
         self.advance(now)
         self._die(now)
 
+    def fail_battery(self, now: float) -> None:
+        """The battery fails now (same as ``faults.battery_fails_at`` = now): it drops to
+        just below the failsafe level, and an armed vehicle's failsafe returns it home."""
+        self.advance(now)
+        self._drop_battery()
+        if not self.failsafe and self.armed:
+            self._battery_failsafe()
+
     # =============================================================== internals
     def _link_now(self) -> float:
         return self._t / self.config.link_time_scale
@@ -534,9 +542,7 @@ class SimVehicle:
             return
         if f.battery_fails_at is not None and not self._battery_fault_done and t >= f.battery_fails_at:
             self._battery_fault_done = True
-            self.battery_pct = min(self.battery_pct,
-                                   max(0.0, self.config.battery_failsafe_pct - 0.5))
-            self._record("battery_fault", self.battery_pct)
+            self._drop_battery()
         if (not self.failsafe and self.armed
                 and self.battery_pct <= self.config.battery_failsafe_pct + 1e-9):
             self._battery_failsafe()
@@ -977,6 +983,10 @@ class SimVehicle:
         if self.mission_state == _M.MISSION_STATE_ACTIVE:
             self.mission_state = _M.MISSION_STATE_PAUSED
             self._record("mission_paused", self._exec_seq)
+
+    def _drop_battery(self) -> None:
+        self.battery_pct = min(self.battery_pct, max(0.0, self.config.battery_failsafe_pct - 0.5))
+        self._record("battery_fault", self.battery_pct)
 
     def _battery_failsafe(self) -> None:
         self.failsafe = True

@@ -163,6 +163,45 @@ async def test_killed_uav_is_dropped_the_mission_goes_on_and_its_readings_are_ke
 
 @pytest.mark.asyncio
 @pytest.mark.timeout(120)
+async def test_a_vehicles_failsafe_warning_reaches_the_events_topic_once():
+    """uav1's battery fails after its first reading in round 1: the simulated autopilot's
+    STATUSTEXT (CRITICAL) arrives on the events topic as one ``vehicle_says`` error event
+    for uav1 in round 1, with the autopilot's words, and the mission goes on."""
+    sc = load_scenario(SC1).with_overrides(run={"max_rounds": 2})
+    events: list[EventMessage] = []
+    tasks: list[asyncio.Task] = []
+    failed: list[int] = []
+
+    async def collect(bus_cfg: BusConfig) -> None:
+        async with MonitorBus(_client(bus_cfg)) as bus:
+            async for update in bus.updates():
+                if isinstance(update, MessageUpdate) and isinstance(update.message,
+                                                                    EventMessage):
+                    events.append(update.message)
+                    if update.message.kind == "mission_finished":
+                        return
+
+    def on_start(service, fleet, bus_cfg):
+        tasks.append(asyncio.get_running_loop().create_task(collect(bus_cfg)))
+
+        def on_event(kind, info):
+            if kind == "reading" and info["vehicle"] == "uav1" and not failed:
+                failed.append(info["round"])
+                fleet.fail_battery(1)
+        service.add_listener(on_event)
+
+    result = await rehearse(sc, RehearsalOptions(seed=0, speedup=FAST), on_start=on_start)
+    await asyncio.wait_for(asyncio.gather(*tasks), 10)
+    assert failed == [1]
+    said = [(e.kind, e.vehicle, e.level, e.round, e.message) for e in events
+            if e.kind == "vehicle_says"]
+    assert said == [("vehicle_says", "uav1", "error", 1,
+                     "Failsafe: battery low, returning to launch")]
+    assert len(result.outcome.rounds) == 2
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
 async def test_a_lossy_round_is_counted_not_fatal():
     """20% loss on every link (vehicles and world), one round of scenario 1: every flight
     finishes, and the summary counts protocol retries and lost readings/reports."""
