@@ -53,7 +53,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_SPEEDUP = REHEARSAL_SPEEDUP
 
-#: sim seconds a simulated pack lasts in a rehearsal (no battery swap in the sim)
+#: sim seconds a simulated pack lasts in a rehearsal (the rehearsal never tests endurance)
 BATTERY_ENDURANCE_S = 1e7
 
 #: how long the bus stays open after the mission's last message
@@ -149,8 +149,8 @@ async def rehearse(
     fleet_opts = FleetOptions(seed=opts.seed, speedup=opts.speedup, loss=opts.loss,
                               world_link_faults=opts.loss > 0,
                               **telemetry_rates(opts.speedup, opts.telemetry_hz),
-                              # the sim has no battery swap between rounds, as a field
-                              # team would do: give the packs the whole mission
+                              # packs that last a whole round at any speedup (the sim also
+                              # swaps packs at home between sorties, as a field team would)
                               uav_battery_endurance_s=BATTERY_ENDURANCE_S,
                               ugv_battery_endurance_s=BATTERY_ENDURANCE_S)
     bus_cfg = _bus_config(scenario, opts)
