@@ -53,6 +53,7 @@ from fleet_link.routes import RouteMission
 from fleet_link.status import StatusText, StatusTextAssembler
 
 __all__ = [
+    "ArmedChange",
     "ClientConfig",
     "Position",
     "Battery",
@@ -67,6 +68,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 _DENIED = 14  # MAV_MISSION_DENIED: the vehicle is busy with another transfer
+_ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED in HEARTBEAT.base_mode
 _WARNING = 4  # MAV_SEVERITY_WARNING: status texts this severe or worse explain a refusal
 
 
@@ -94,6 +96,17 @@ class ClientConfig:
     confirm_attempts: int = 4
     confirm_busy_wait: float = 3.0
     status_grace: float = 0.25
+
+
+@dataclass(frozen=True)
+class ArmedChange:
+    """The vehicle's HEARTBEAT says it is now armed (or disarmed); ``time`` is link time.
+
+    Emitted on a change between two heard states only (not for the first heartbeat).
+    """
+
+    armed: bool
+    time: float
 
 
 @dataclass(frozen=True)
@@ -238,6 +251,7 @@ class VehicleClient:
         self.battery: Battery | None = None
         self._listeners: dict[int, Callable[[Any], None]] = {}
         self._next_listener = 0
+        self._armed: bool | None = None  # as the last HEARTBEAT said
         self._telemetry: Subscription | None = link.subscribe(sysid, self._on_telemetry)
 
     # -------------------------------------------------------------- identity
@@ -284,7 +298,7 @@ class VehicleClient:
 
     # ------------------------------------------------------------- telemetry
     def add_listener(self, callback: Callable[[Any], None]) -> Subscription:
-        """Call ``callback(event)`` for MissionEvent, Position and Battery updates."""
+        """Call ``callback(event)`` for MissionEvent, ArmedChange, Position and Battery updates."""
         self._next_listener += 1
         key = self._next_listener
         self._listeners[key] = callback
@@ -302,6 +316,11 @@ class VehicleClient:
         if mtype in ("MISSION_CURRENT", "MISSION_ITEM_REACHED"):
             for event in self.progress.receive(msg, self.link.now()):
                 self._emit(event)
+        elif mtype == "HEARTBEAT" and msg.get_srcComponent() == self.compid:
+            armed = bool(int(msg.base_mode) & _ARMED_FLAG)
+            before, self._armed = self._armed, armed
+            if before is not None and before != armed:
+                self._emit(ArmedChange(armed, self.link.now()))
         elif mtype == "GLOBAL_POSITION_INT" and msg.get_srcComponent() == self.compid:
             self.position = Position(
                 msg.lat / 1e7,

@@ -244,6 +244,7 @@ def summarise(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutcom
         "vehicles_lost": c["vehicles_lost"],
         "vehicles_returned": c["vehicles_returned"],
         "vehicles_timed_out": c["vehicles_timed_out"],
+        "vehicles_aborted": c["vehicles_aborted"],
         "upload_failures": c["upload_failures"],
         "start_failures": c["start_failures"],
     }

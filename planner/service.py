@@ -46,7 +46,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from fleet_link.client import ClientConfig, VehicleClient, run_machine
+from fleet_link.client import ArmedChange, ClientConfig, VehicleClient, run_machine
 from fleet_link.commands import CommandTransaction, MissionEvent
 from fleet_link.errors import FleetLinkError
 from fleet_link.firmware import VehicleKind
@@ -209,6 +209,10 @@ class ServiceConfig:
     uploads and commands. ``upload_attempts``/``command_attempts`` are the
     service's own attempts around fleet_link's (which retry inside).
     ``world_sysid``: the simulator world component to step (None: no round signal).
+    ``abort_grace_s`` (link seconds): after a flying vehicle disarms before its
+    mission finished (a failsafe brought it home, or it landed), how long the
+    flight waits for its last readings before it ends as ``aborted`` instead of
+    waiting out its deadline.
     ``max_rounds``: None means the scenario's ``run.max_rounds``.
     """
 
@@ -226,6 +230,7 @@ class ServiceConfig:
     discovery_timeout_s: float = 10.0
     state_period_s: float = 0.5
     timed_out_rest_rounds: int = 1
+    abort_grace_s: float = 2.0
     max_rounds: int | None = None
     client: ClientConfig = field(default_factory=ClientConfig)
 
@@ -237,6 +242,8 @@ class ServiceConfig:
             raise ServiceError("max_concurrency and the attempt counts must be >= 1")
         if self.deadline_factor < 1.0 or self.deadline_slack_s < 0 or self.protocol_slack_s < 0:
             raise ServiceError("deadline_factor must be >= 1 and the slacks >= 0")
+        if not (math.isfinite(self.abort_grace_s) and self.abort_grace_s >= 0):
+            raise ServiceError(f"abort_grace_s must be >= 0 (got {self.abort_grace_s})")
 
 
 @dataclass
@@ -253,6 +260,7 @@ class ServiceCounters:
     vehicles_lost: int = 0
     vehicles_returned: int = 0
     vehicles_timed_out: int = 0
+    vehicles_aborted: int = 0  # disarmed before finishing (e.g. a battery failsafe)
     upload_failures: int = 0
     start_failures: int = 0
 
@@ -285,7 +293,8 @@ class FlightOutcome:
     """How one vehicle's flight of one round ended."""
 
     vehicle: str
-    status: Literal["finished", "lost", "timeout", "upload_failed", "start_failed", "skipped"]
+    status: Literal["finished", "lost", "timeout", "aborted", "upload_failed", "start_failed",
+                    "skipped"]
     sites: tuple[int, ...]
     received: tuple[int, ...]  # sites with a reading / report, in arrival order
     values: Mapping[int, float]  # site -> reading value (sensing) / 1.0 hazard remains (cleaning)
@@ -641,6 +650,11 @@ class PlannerService:
         # believed (a stale COMPLETE of the previous mission is not). The start
         # command's ACK may be lost while the vehicle already flies, so the flight
         # can finish before start() returns: see _start.
+        if isinstance(event, ArmedChange):
+            if not event.armed and flight.started:
+                asyncio.get_running_loop().call_later(
+                    self.config.abort_grace_s, self._on_disarmed_in_flight, flight)
+            return
         if not isinstance(event, MissionEvent):
             return
         slot = flight.slot
@@ -653,6 +667,18 @@ class PlannerService:
         if flight.saw_finish and (flight.ran or bool(flight.values)):
             slot.reached = slot.total
             flight.finish("finished")
+
+    def _on_disarmed_in_flight(self, flight: _Flight) -> None:
+        """The vehicle disarmed ``abort_grace_s`` ago and the flight has not ended: it ends now,
+        ``finished`` if every site's reading or report is in (the finish event was lost),
+        else ``aborted``."""
+        if flight.done is None or flight.done.done():
+            return
+        if all(site in flight.values for site in flight.sites):
+            flight.slot.reached = flight.slot.total
+            flight.finish("finished")
+        else:
+            flight.finish("aborted")
 
     # -------------------------------------------------------------- helpers
 
@@ -830,7 +856,7 @@ class PlannerService:
             self.counters.reports_received += len(f.values)
         if status == "finished":
             lost, unobserved = missing, []
-        elif status in ("lost", "timeout") and f.mission is not None:
+        elif status in ("lost", "timeout", "aborted") and f.mission is not None:
             site_seq = {site: seq for seq, site in f.mission.seq_to_site.items()}
             lost = [s for s in missing if site_seq[s] <= f.max_reached_seq]
             unobserved = [s for s in missing if site_seq[s] > f.max_reached_seq]
@@ -853,6 +879,12 @@ class PlannerService:
                         vehicle=slot.name)
             self._set_status(slot, "returning", "timed out: sent home")
             asyncio.get_running_loop().create_task(self._send_home(slot))
+        elif status == "aborted":
+            self.counters.vehicles_aborted += 1
+            self._event("vehicle_aborted", f"{f.phase} mission abandoned: the vehicle disarmed "
+                        f"after {len(f.values)}/{len(f.sites)} {what}s", level="warning",
+                        vehicle=slot.name)
+            self._set_status(slot, "idle", f"{f.phase} round {f.round}: aborted by the vehicle")
         elif status == "finished":
             self._set_status(slot, "done", f"{f.phase} round {f.round}: finished, "
                              f"{len(f.values)}/{len(f.sites)} {what}s")

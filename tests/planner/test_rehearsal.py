@@ -166,7 +166,9 @@ async def test_killed_uav_is_dropped_the_mission_goes_on_and_its_readings_are_ke
 async def test_a_vehicles_failsafe_warning_reaches_the_events_topic_once():
     """uav1's battery fails after its first reading in round 1: the simulated autopilot's
     STATUSTEXT (CRITICAL) arrives on the events topic as one ``vehicle_says`` error event
-    for uav1 in round 1, with the autopilot's words, and the mission goes on."""
+    for uav1 in round 1, with the autopilot's words. The failsafe flies it home and it
+    disarms: its flight ends as ``aborted`` (not at its deadline), keeping the readings it
+    made, and with a fresh pack it senses again in round 2."""
     sc = load_scenario(SC1).with_overrides(run={"max_rounds": 2})
     events: list[EventMessage] = []
     tasks: list[asyncio.Task] = []
@@ -197,7 +199,16 @@ async def test_a_vehicles_failsafe_warning_reaches_the_events_topic_once():
             if e.kind == "vehicle_says"]
     assert said == [("vehicle_says", "uav1", "error", 1,
                      "Failsafe: battery low, returning to launch")]
-    assert len(result.outcome.rounds) == 2
+    rounds = result.outcome.rounds
+    assert len(rounds) == 2
+    r1 = {o.vehicle: o for o in rounds[0].sensing}
+    assert r1["uav1"].status == "aborted" and r1["uav2"].status == "finished"
+    assert 1 <= len(r1["uav1"].received) < len(r1["uav1"].sites)
+    assert r1["uav1"].elapsed_s < r1["uav1"].deadline_s / 2  # ended early, not timed out
+    assert [e.vehicle for e in events if e.kind == "vehicle_aborted"] == ["uav1"]
+    assert result.summary["vehicles_aborted"] == 1 and result.summary["vehicles_timed_out"] == 0
+    assert "uav1" in [r.vehicle for r in rounds[1].sensing_plan.routes]
+    assert {o.vehicle: o.status for o in rounds[1].sensing}["uav1"] == "finished"
 
 
 @pytest.mark.asyncio

@@ -1,0 +1,31 @@
+"""VehicleClient's telemetry events, fed in memory through a link that never opens a socket."""
+
+from pymavlink.dialects.v20 import common as m2
+
+from fleet_link.client import ArmedChange, VehicleClient
+from fleet_link.link import MavlinkLink
+
+PEER = ("127.0.0.1", 6000)
+ARMED = m2.MAV_MODE_FLAG_SAFETY_ARMED | m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+DISARMED = m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+def _hb(base_mode, sysid=1, compid=1):
+    msg = m2.MAVLink_heartbeat_message(2, 12, base_mode, 0, 4, 3)
+    return msg.pack(m2.MAVLink(None, srcSystem=sysid, srcComponent=compid))
+
+
+def test_armed_changes_are_emitted_on_transitions_only():
+    """The first heartbeat sets the state silently; repeats say nothing; each change between
+    two heard states is one ArmedChange; another component's heartbeat is ignored."""
+    link = MavlinkLink("udpin:127.0.0.1:0")
+    client = VehicleClient(link, 1)
+    got = []
+    client.add_listener(lambda ev: got.append(ev) if isinstance(ev, ArmedChange) else None)
+    for base_mode in (DISARMED, DISARMED, ARMED, ARMED, DISARMED):
+        link.feed_datagram(_hb(base_mode), PEER)
+    link.feed_datagram(_hb(ARMED, compid=191), PEER)  # a companion computer, not the autopilot
+    assert [ev.armed for ev in got] == [True, False]
+    client.close()
+    link.feed_datagram(_hb(ARMED), PEER)
+    assert len(got) == 2  # closed: no more events
