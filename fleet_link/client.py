@@ -53,7 +53,7 @@ from fleet_link.routes import RouteMission
 from fleet_link.status import StatusText, StatusTextAssembler
 
 __all__ = [
-    "ArmedChange",
+    "ArmedState",
     "ClientConfig",
     "Position",
     "Battery",
@@ -99,11 +99,8 @@ class ClientConfig:
 
 
 @dataclass(frozen=True)
-class ArmedChange:
-    """The vehicle's HEARTBEAT says it is now armed (or disarmed); ``time`` is link time.
-
-    Emitted on a change between two heard states only (not for the first heartbeat).
-    """
+class ArmedState:
+    """One autopilot HEARTBEAT's armed flag; ``time`` is link time (one per heartbeat)."""
 
     armed: bool
     time: float
@@ -251,7 +248,6 @@ class VehicleClient:
         self.battery: Battery | None = None
         self._listeners: dict[int, Callable[[Any], None]] = {}
         self._next_listener = 0
-        self._armed: bool | None = None  # as the last HEARTBEAT said
         self._telemetry: Subscription | None = link.subscribe(sysid, self._on_telemetry)
 
     # -------------------------------------------------------------- identity
@@ -298,7 +294,7 @@ class VehicleClient:
 
     # ------------------------------------------------------------- telemetry
     def add_listener(self, callback: Callable[[Any], None]) -> Subscription:
-        """Call ``callback(event)`` for MissionEvent, ArmedChange, Position and Battery updates."""
+        """Call ``callback(event)`` for MissionEvent, ArmedState, Position and Battery updates."""
         self._next_listener += 1
         key = self._next_listener
         self._listeners[key] = callback
@@ -317,10 +313,7 @@ class VehicleClient:
             for event in self.progress.receive(msg, self.link.now()):
                 self._emit(event)
         elif mtype == "HEARTBEAT" and msg.get_srcComponent() == self.compid:
-            armed = bool(int(msg.base_mode) & _ARMED_FLAG)
-            before, self._armed = self._armed, armed
-            if before is not None and before != armed:
-                self._emit(ArmedChange(armed, self.link.now()))
+            self._emit(ArmedState(bool(int(msg.base_mode) & _ARMED_FLAG), self.link.now()))
         elif mtype == "GLOBAL_POSITION_INT" and msg.get_srcComponent() == self.compid:
             self.position = Position(
                 msg.lat / 1e7,

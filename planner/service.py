@@ -46,7 +46,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from fleet_link.client import ArmedChange, ClientConfig, VehicleClient, run_machine
+from fleet_link.client import ArmedState, ClientConfig, VehicleClient, run_machine
 from fleet_link.commands import CommandTransaction, MissionEvent
 from fleet_link.errors import FleetLinkError
 from fleet_link.firmware import VehicleKind
@@ -354,6 +354,7 @@ class _Flight:
         self.order: list[int] = []
         self.retries = 0
         self.started = False
+        self.abort_pending = False  # disarmed after the start: the flight ends soon
         self.ran = False  # a reached event of this mission was seen
         self.saw_finish = False
         self.max_reached_seq = -1
@@ -650,8 +651,11 @@ class PlannerService:
         # believed (a stale COMPLETE of the previous mission is not). The start
         # command's ACK may be lost while the vehicle already flies, so the flight
         # can finish before start() returns: see _start.
-        if isinstance(event, ArmedChange):
-            if not event.armed and flight.started:
+        if isinstance(event, ArmedState):
+            # a state, not a transition: at a high speedup a whole short flight can fit
+            # between two heartbeats, so "disarmed after the start" is what counts
+            if not event.armed and flight.started and not flight.abort_pending:
+                flight.abort_pending = True
                 asyncio.get_running_loop().call_later(
                     self.config.abort_grace_s, self._on_disarmed_in_flight, flight)
             return
@@ -669,10 +673,15 @@ class PlannerService:
             flight.finish("finished")
 
     def _on_disarmed_in_flight(self, flight: _Flight) -> None:
-        """The vehicle disarmed ``abort_grace_s`` ago and the flight has not ended: it ends now,
-        ``finished`` if every site's reading or report is in (the finish event was lost),
-        else ``aborted``."""
+        """A heartbeat said disarmed ``abort_grace_s`` ago, after the start, and the flight has
+        not ended. If the latest heartbeat still says disarmed, it ends now: ``finished`` if
+        every site's reading or report is in (the finish event was lost), else ``aborted``.
+        (Armed again means that heartbeat was a stale one, overtaken on the link.)"""
+        flight.abort_pending = False
         if flight.done is None or flight.done.done():
+            return
+        info = flight.slot.client.info
+        if info is None or info.armed:
             return
         if all(site in flight.values for site in flight.sites):
             flight.slot.reached = flight.slot.total

@@ -2,7 +2,7 @@
 
 from pymavlink.dialects.v20 import common as m2
 
-from fleet_link.client import ArmedChange, VehicleClient
+from fleet_link.client import ArmedState, VehicleClient
 from fleet_link.link import MavlinkLink
 
 PEER = ("127.0.0.1", 6000)
@@ -15,17 +15,18 @@ def _hb(base_mode, sysid=1, compid=1):
     return msg.pack(m2.MAVLink(None, srcSystem=sysid, srcComponent=compid))
 
 
-def test_armed_changes_are_emitted_on_transitions_only():
-    """The first heartbeat sets the state silently; repeats say nothing; each change between
-    two heard states is one ArmedChange; another component's heartbeat is ignored."""
+def test_every_autopilot_heartbeat_gives_its_armed_state():
+    """One ArmedState per heartbeat of the vehicle's autopilot, carrying base_mode's armed
+    flag; another component's or another vehicle's heartbeat gives none; none after close."""
     link = MavlinkLink("udpin:127.0.0.1:0")
     client = VehicleClient(link, 1)
     got = []
-    client.add_listener(lambda ev: got.append(ev) if isinstance(ev, ArmedChange) else None)
-    for base_mode in (DISARMED, DISARMED, ARMED, ARMED, DISARMED):
+    client.add_listener(lambda ev: got.append(ev) if isinstance(ev, ArmedState) else None)
+    for base_mode in (DISARMED, ARMED, ARMED, DISARMED):
         link.feed_datagram(_hb(base_mode), PEER)
     link.feed_datagram(_hb(ARMED, compid=191), PEER)  # a companion computer, not the autopilot
-    assert [ev.armed for ev in got] == [True, False]
+    link.feed_datagram(_hb(ARMED, sysid=2), ("127.0.0.1", 6001))
+    assert [ev.armed for ev in got] == [False, True, True, False]
     client.close()
     link.feed_datagram(_hb(ARMED), PEER)
-    assert len(got) == 2  # closed: no more events
+    assert len(got) == 4
