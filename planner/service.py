@@ -591,6 +591,8 @@ class PlannerService:
         line = assembler.receive(msg)
         if line is None or line.severity > _STATUS_WARNING or not line.text:
             return
+        if any(r != self.round for r, _, _ in self._said):
+            self._said = {k for k in self._said if k[0] == self.round}  # only this round's
         key = (self.round, slot.role.sysid, line.text)
         if key in self._said:
             return

@@ -38,6 +38,16 @@ def _client(bus_cfg: BusConfig) -> BusConfig:
     return BusConfig(bus_cfg.mission, "client", connect=bus_cfg.listen, connect_timeout_s=3.0)
 
 
+async def _collect_events(bus_cfg: BusConfig, events: list[EventMessage]) -> None:
+    """Append every event of the events topic to ``events`` until mission_finished."""
+    async with MonitorBus(_client(bus_cfg)) as bus:
+        async for update in bus.updates():
+            if isinstance(update, MessageUpdate) and isinstance(update.message, EventMessage):
+                events.append(update.message)
+                if update.message.kind == "mission_finished":
+                    return
+
+
 def _assert_equivalent(result, ref) -> None:
     assert result.summary["termination_round"] == ref.metrics.termination_round
     assert result.summary["cleared"] is ref.metrics.cleared
@@ -122,17 +132,8 @@ async def test_killed_uav_is_dropped_the_mission_goes_on_and_its_readings_are_ke
     seen: list[int] = []
     world_log = {}
 
-    async def collect(bus_cfg: BusConfig) -> None:
-        async with MonitorBus(_client(bus_cfg)) as bus:
-            async for update in bus.updates():
-                if isinstance(update, MessageUpdate) and isinstance(update.message,
-                                                                    EventMessage):
-                    events.append(update.message)
-                    if update.message.kind == "mission_finished":
-                        return
-
     def on_start(service, fleet, bus_cfg):
-        tasks.append(asyncio.get_running_loop().create_task(collect(bus_cfg)))
+        tasks.append(asyncio.get_running_loop().create_task(_collect_events(bus_cfg, events)))
         world_log["fleet"] = fleet
 
         def on_event(kind, info):
@@ -174,17 +175,8 @@ async def test_a_vehicles_failsafe_warning_reaches_the_events_topic_once():
     tasks: list[asyncio.Task] = []
     failed: list[int] = []
 
-    async def collect(bus_cfg: BusConfig) -> None:
-        async with MonitorBus(_client(bus_cfg)) as bus:
-            async for update in bus.updates():
-                if isinstance(update, MessageUpdate) and isinstance(update.message,
-                                                                    EventMessage):
-                    events.append(update.message)
-                    if update.message.kind == "mission_finished":
-                        return
-
     def on_start(service, fleet, bus_cfg):
-        tasks.append(asyncio.get_running_loop().create_task(collect(bus_cfg)))
+        tasks.append(asyncio.get_running_loop().create_task(_collect_events(bus_cfg, events)))
 
         def on_event(kind, info):
             if kind == "reading" and info["vehicle"] == "uav1" and not failed:
