@@ -69,7 +69,6 @@ log = logging.getLogger(__name__)
 
 _DENIED = 14  # MAV_MISSION_DENIED: the vehicle is busy with another transfer
 _ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED in HEARTBEAT.base_mode
-_WARNING = 4  # MAV_SEVERITY_WARNING: status texts this severe or worse explain a refusal
 
 
 @dataclass(frozen=True)
@@ -527,10 +526,10 @@ class VehicleClient:
         assembler = StatusTextAssembler()
 
         def on_msg(msg: Any, _peer: Any) -> None:
-            if msg.get_type() != "STATUSTEXT" or int(getattr(msg, "severity", 6)) > _WARNING:
+            if msg.get_type() != "STATUSTEXT":
                 return
             line = assembler.receive(msg)
-            if line is not None:
+            if line is not None and line.is_warning:
                 texts.append(line)
                 heard.set()
 

@@ -17,6 +17,8 @@ from typing import Any
 __all__ = ["StatusText", "StatusTextAssembler", "SEVERITY_NAMES"]
 
 _CHUNK = 50  # characters in one STATUSTEXT.text
+_ERROR = 3  # MAV_SEVERITY_ERROR
+_WARNING = 4  # MAV_SEVERITY_WARNING
 
 SEVERITY_NAMES = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
 
@@ -27,6 +29,16 @@ class StatusText:
 
     severity: int
     text: str
+
+    @property
+    def is_warning(self) -> bool:
+        """MAV_SEVERITY_WARNING (4) or worse: worth a person's attention."""
+        return self.severity <= _WARNING
+
+    @property
+    def is_error(self) -> bool:
+        """MAV_SEVERITY_ERROR (3) or worse."""
+        return self.severity <= _ERROR
 
     @property
     def severity_name(self) -> str:

@@ -97,8 +97,6 @@ ROUND_COMMAND = 31010
 #: default system id of the simulator's world component
 WORLD_SYSID = 250
 _AUTOPILOT_INVALID = 8
-_STATUS_ERROR = 3  # MAV_SEVERITY_ERROR: this or worse is an error event
-_STATUS_WARNING = 4  # MAV_SEVERITY_WARNING: this or worse is published at all
 #: ``hazfleet rehearse``'s default speedup (sim seconds per real second): scenario 1
 #: (UAV 10 m/s, rover 2 m/s, 1 km square, ~1300 sim s per round) in about a minute here
 REHEARSAL_SPEEDUP = 200.0
@@ -589,7 +587,7 @@ class PlannerService:
             return
         assembler = self._status_texts.setdefault(slot.role.sysid, StatusTextAssembler())
         line = assembler.receive(msg)
-        if line is None or line.severity > _STATUS_WARNING or not line.text:
+        if line is None or not line.is_warning or not line.text:
             return
         if any(r != self.round for r, _, _ in self._said):
             self._said = {k for k in self._said if k[0] == self.round}  # only this round's
@@ -597,8 +595,8 @@ class PlannerService:
         if key in self._said:
             return
         self._said.add(key)
-        self._event("vehicle_says", line.text, level="error" if line.severity <= _STATUS_ERROR
-                    else "warning", vehicle=slot.name)
+        self._event("vehicle_says", line.text, level="error" if line.is_error else "warning",
+                    vehicle=slot.name)
 
     def _on_reading(self, got: AttributedReading) -> None:
         flight = self._flights.get(got.sysid)

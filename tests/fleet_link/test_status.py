@@ -41,3 +41,9 @@ def test_partial_texts_that_never_end_are_bounded():
         assert asm.receive(_wire(_st("x" * 50, 6, text_id=text_id))) is None
     assert len(asm._pending) == 3
     assert asm.receive(_wire(_st("end", 6, text_id=19, chunk=1))) == StatusText(6, "x" * 50 + "end")
+
+
+def test_warning_and_error_levels_follow_mav_severity():
+    """WARNING (4) and worse is a warning, ERROR (3) and worse an error; NOTICE (5) neither."""
+    assert [(StatusText(s, "").is_warning, StatusText(s, "").is_error) for s in (2, 3, 4, 5)] == [
+        (True, True), (True, True), (True, False), (False, False)]
