@@ -272,6 +272,12 @@ class KeySpace:
     def snapshot(self) -> str:
         return f"{self.prefix}/snapshot"
 
+    @property
+    def control(self) -> str:
+        """The operator's control queryable (docs/bus.md): a get with a JSON payload
+        ``{"action": ..., "vehicle": ..., "who": ...}``; the reply is the acknowledgement."""
+        return f"{self.prefix}/control"
+
     def route(self, vehicle: str) -> str:
         return f"{self.prefix}/routes/{check_name(vehicle, 'vehicle name')}"
 
@@ -379,6 +385,7 @@ class PlannerBus:
         self._links_seen: set[str] = set()
         self._planner_token: zenoh.LivelinessToken | None = None
         self._queryable: zenoh.Queryable | None = None
+        self._control: zenoh.Queryable | None = None
         self._round: RoundMessage | None = None
         self._belief: BeliefMessage | None = None
         self._routes: dict[str, RouteMessage] = {}
@@ -425,6 +432,9 @@ class PlannerBus:
                 entities.append(self._planner_token)
             if self._queryable is not None:
                 entities.append(self._queryable)
+            if getattr(self, "_control", None) is not None:
+                entities.append(self._control)
+                self._control = None
             self._link_tokens.clear()
             self._publishers.clear()
             self._planner_token = self._queryable = None
@@ -634,6 +644,42 @@ class PlannerBus:
                 belief=self._belief, routes=dict(self._routes), vehicles=dict(self._vehicles),
                 events=tuple(self._events), links=self.links,
             )
+
+    # -- operator control
+
+    def serve_control(self, handler: Callable[[str, str | None, str], str | None]) -> None:
+        """Answer control queries: ``handler(action, vehicle, who)`` returns None to accept
+        (it must only queue the command: it runs on a Zenoh thread) or a refusal reason.
+        The reply is ``{"accepted": bool, "action", "vehicle", "reason"}``."""
+        keys = self.keys
+
+        def on_query(query: zenoh.Query) -> None:
+            with query:
+                reason: str | None
+                action, vehicle = "", None
+                try:
+                    raw = query.payload.to_bytes() if query.payload is not None else b""
+                    body = json.loads(raw or b"{}")
+                    action = str(body.get("action", ""))
+                    vehicle = body.get("vehicle")
+                    vehicle = None if vehicle in (None, "") else str(vehicle)
+                    reason = handler(action, vehicle, str(body.get("who", ""))[:64])
+                except (ValueError, AttributeError) as error:
+                    reason = f"not a control request: {error}"
+                except Exception as error:  # the handler's own failure is a refusal
+                    log.exception("control handler failed")
+                    reason = f"planner error: {error}"
+                reply = {"accepted": reason is None, "action": action, "vehicle": vehicle,
+                         "reason": reason or ""}
+                try:
+                    query.reply(keys.control, json.dumps(reply),
+                                encoding=zenoh.Encoding.APPLICATION_JSON)
+                except Exception:
+                    log.exception("control reply failed")
+
+        with self._lock:
+            self._control = self._session_or_raise().declare_queryable(keys.control, on_query,
+                                                                       complete=True)
 
     def _on_query(self, query: zenoh.Query) -> None:
         # on a Zenoh thread: build under the lock, serialize and reply outside it
@@ -968,7 +1014,48 @@ async def discover_missions(connect: Sequence[str], *, timeout_s: float = 3.0,
         session.close()
 
 
+CONTROL_ACTIONS = ("pause", "resume", "abort", "recall")
+
+
+async def send_control(cfg: BusConfig, action: str, vehicle: str | None = None, *,
+                       who: str = "", timeout_s: float = 5.0) -> dict[str, Any]:
+    """Ask the planner of ``cfg.mission`` to ``action`` (a control query); returns its
+    acknowledgement ``{"accepted", "action", "vehicle", "reason"}``.
+
+    Raises :class:`BusConnectError` if nothing listens, :class:`BusError` if no planner
+    of that mission answers within ``timeout_s``.
+    """
+    session = await open_session(cfg)
+    try:
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[dict[str, Any] | None] = loop.create_future()
+
+        def settle(value: dict[str, Any] | None) -> None:
+            try:
+                loop.call_soon_threadsafe(lambda: done.done() or done.set_result(value))
+            except RuntimeError:
+                pass
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                try:
+                    settle(json.loads(reply.ok.payload.to_bytes()))
+                except ValueError:
+                    settle({"accepted": False, "reason": "unreadable acknowledgement"})
+
+        body = json.dumps({"action": action, "vehicle": vehicle, "who": who})
+        session.get(cfg.keys.control, zenoh.handlers.Callback(on_reply, lambda: settle(None)),
+                    payload=body, timeout=timeout_s)
+        ack = await asyncio.wait_for(done, timeout_s + 1.0)
+        if ack is None:
+            raise BusError(f"no planner of mission {cfg.mission} answered the control request")
+        return ack
+    finally:
+        session.close()
+
+
 __all__ = [
+    "CONTROL_ACTIONS", "send_control",
     "DEFAULT_ENDPOINT", "DEFAULT_PORT", "BusClosedError", "BusConfig", "BusConfigError",
     "BusConnectError", "BusError", "BusMessageError", "BusUpdate", "KeySpace",
     "LivelinessUpdate", "MessageUpdate", "MonitorBus", "MonitorStats", "PlannerBus",

@@ -91,6 +91,24 @@ class CleaningVisit:
     arrival_km: float
 
 
+def cleaning_visit_order(
+    positions_km: np.ndarray, routes: Sequence[tuple[str, Sequence[int], Sequence[float]]],
+) -> list[CleaningVisit]:
+    """Every visit of ``routes`` (vehicle, sites, loads) in the order vehicles of equal
+    speed reach them: by distance along the route from the depot, ties by route order.
+    That is the order in which the ground truth sees the visits when several UGVs serve
+    one site."""
+    visits = []
+    for v_index, (vehicle, sites, loads) in enumerate(routes):
+        here, km = np.zeros(2), 0.0
+        for site, load in zip(sites, loads):
+            km += float(np.linalg.norm(positions_km[site] - here))
+            here = positions_km[site]
+            visits.append((km, v_index, CleaningVisit(vehicle, site, load, km)))
+    visits.sort(key=lambda item: (item[0], item[1]))
+    return [v for _, _, v in visits]
+
+
 class RoundPlanner:
     """Beliefs plus the four round steps. One instance per mission (or experiment run)."""
 
@@ -196,20 +214,10 @@ class RoundPlanner:
         return solve_cleaning(problem, self._settings(round_index, CLEANING), round_index)
 
     def cleaning_visits(self, plan: Plan) -> list[CleaningVisit]:
-        """The plan's visits in the order vehicles of equal speed reach them.
-
-        Sorted by distance along the route, ties by vehicle order: the order in
-        which the ground truth sees the visits when several UGVs serve one site.
-        """
-        visits = []
-        for v_index, route in enumerate(plan.routes):
-            here, km = np.zeros(2), 0.0
-            for site, load in zip(route.sites, route.loads):
-                km += float(np.linalg.norm(self.positions_km[site] - here))
-                here = self.positions_km[site]
-                visits.append((km, v_index, CleaningVisit(route.vehicle, site, load, km)))
-        visits.sort(key=lambda item: (item[0], item[1]))
-        return [v for _, _, v in visits]
+        """The plan's visits in the order vehicles of equal speed reach them
+        (:func:`cleaning_visit_order`)."""
+        return cleaning_visit_order(self.positions_km,
+                                    [(r.vehicle, r.sites, r.loads) for r in plan.routes])
 
     # -- step 9-10 -----------------------------------------------------------------------
     def ingest_reports(self, round_index: int, reports: Iterable[CleanReport]) -> None:

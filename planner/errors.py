@@ -1,18 +1,19 @@
-"""The planner's error hierarchy: every error the planner raises on purpose is a PlannerError."""
+"""The planner's error hierarchy: every error the planner raises on purpose is a PlannerError.
+
+The one exception is :class:`ScenarioError`, which lives with the scenario model in
+:mod:`hazmodel.errors` (a ``hazmodel.errors.ModelError``, not a PlannerError) and is
+re-exported here: ``planner.errors.ScenarioError is hazmodel.errors.ScenarioError``.
+"""
 
 from __future__ import annotations
+
+from hazmodel.errors import ScenarioError
+
+__all__ = ["PlannerError", "ScenarioError", "RoutingError", "BeliefError"]
 
 
 class PlannerError(Exception):
     """Base class of every error raised on purpose by the planner package."""
-
-
-class ScenarioError(PlannerError):
-    """A scenario file is missing, unreadable or invalid.
-
-    ``str(error)`` is one line naming the file, the field and the problem, fit to
-    print to a person as it is.
-    """
 
 
 class RoutingError(PlannerError):

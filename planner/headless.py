@@ -1,78 +1,60 @@
-"""The headless round engine: the planner core wired to the simulated world, in-process.
+"""The headless engine: :class:`planner.mission.MissionRun` with instant vehicles.
 
-This module is the one place in ``planner`` that imports ``sitl_sim``: it plays
-the vehicles instantly (no MAVLink, no travel time) so that experiments run
-fast. One call to :func:`run_episode` is one run of Algorithm 2 for one
-(scenario, strategy, seed, rho_max); it returns the four metrics of
-METHOD.md and the per-round traces.
+With :mod:`planner.rehearsal`, the one place in ``planner`` that imports
+``sitl_sim``. It drives the same mission machine the asyncio service drives,
+but plays every vehicle in-process and at once (no MAVLink, no travel time), so
+that experiments run fast: an upload succeeds, a started UAV reports a reading
+at each of its sites (the world's noise keyed by site and round), started rovers
+clean in the order vehicles of equal speed reach the sites, and the world's
+round signal evolves the hazards. One :func:`run_episode` is one run of
+Algorithm 2 for one (scenario, strategy, seed, rho_max); it returns the
+metrics of METHOD.md (:mod:`planner.metrics`) and the per-round traces.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
-from planner.beliefs import CleanReport, Reading
-from planner.core import RoundPlanner
-from planner.routing import Plan
+from hazmodel.world_params import WorldParams, world_params  # noqa: F401  (re-exported)
+from planner.core import cleaning_visit_order
+from planner.metrics import (  # noqa: F401  (re-exported for experiment and tests)
+    EpisodeMetrics,
+    RoundTrace,
+    TruthSpan,
+    episode_metrics,
+    final_mae,
+    round_trace,
+    routes_text,
+)
+from planner.mission import MissionConfig, MissionRun
+from planner.mission_events import (
+    Arm,
+    CommandDone,
+    FleetFound,
+    MissionEnded,
+    NeedTruth,
+    NeedVerdict,
+    Progress,
+    ReadingIn,
+    RoundBegins,
+    SignalRound,
+    Start,
+    TimerFired,
+    TruthIs,
+    Upload,
+    UploadDone,
+    VerdictIs,
+    WorldStepped,
+)
 from planner.scenario import Scenario
-from planner.strategies import make_strategy
-from sitl_sim.world import HazardWorld, WorldParams
+from sitl_sim.world import HazardWorld
 
-
-def world_params(scenario: Scenario, rho_max: float | None = None) -> WorldParams:
-    """The simulator's ground-truth parameters from a scenario file."""
-    h = scenario.hazard
-    return WorldParams(
-        carrying_capacity=h.carrying_capacity, spread_coefficient=h.spread_coefficient,
-        spread_distance_unit=h.spread_distance_unit, initial_max=h.initial_max,
-        growth_rate_max=h.growth_rate_max if rho_max is None else rho_max,
-        safe_level=h.safe_level, noise_std=h.noise_std, clip_readings=h.clip_readings,
-        unit_removal=scenario.cleaning.unit_removal, removal=h.removal,
-        half_width_km=scenario.sites.half_width_km,
-    )
-
-
-def routes_text(plan: Plan) -> str:
-    """``uav1:3-7-2|uav2:`` — a plan's routes as one CSV-safe string."""
-    return "|".join(f"{r.vehicle}:{'-'.join(map(str, r.sites))}" for r in plan.routes)
-
-
-@dataclass(frozen=True)
-class RoundTrace:
-    """What one round did (one row of rounds.csv, less the run's keys)."""
-
-    round: int
-    hazard_start: float  # sum of true H at the round's start
-    remaining_hazard: float  # sum of true H after cleaning
-    mean_remaining_hazard: float
-    mae: float  # mean |mu - H| after the round's reports
-    mean_variance: float
-    sites_sensed: int
-    sensing_ratio: float  # sites sensed / distinct sites visited by UAVs and UGVs
-    removed: float
-    removed_per_ugv: str  # "12.5;25.0"
-    sites_resolved: int
-    sensing_objective: float
-    sensing_feasible: bool
-    cleaning_objective: float
-    cleaning_feasible: bool
-    sensing_routes: str
-    cleaning_routes: str
-
-
-@dataclass(frozen=True)
-class EpisodeMetrics:
-    termination_round: int  # T_end (T if never cleared)
-    cleared: bool
-    cumulative_hazard: float
-    cleaning_rate: float
-    final_mae: float
-    # the other reading of the final MAE: beliefs as they stood before the final
-    # round's cleaning (METHOD.md's reading, above, gives 0 for most cleaned sites)
-    final_mae_before_cleaning: float
+__all__ = ["run_episode", "EpisodeResult", "EpisodeMetrics", "RoundTrace", "world_params",
+           "final_mae", "routes_text", "InstantFleet"]
 
 
 @dataclass(frozen=True)
@@ -94,9 +76,118 @@ class EpisodeResult:
         return [{**keys, **asdict(r)} for r in self.rounds]
 
 
-def final_mae(mu: np.ndarray, hazard: np.ndarray) -> float:
-    """Final MAE: ``mean_i |mu_i - H_i|`` (METHOD.md, Metrics)."""
-    return float(np.mean(np.abs(mu - hazard)))
+class InstantFleet:
+    """Vehicles that do at once what the machine asks, against an in-process world.
+
+    :meth:`run` feeds ``machine`` until the mission ends, and keeps a
+    :class:`~planner.metrics.TruthSpan` per round.
+    """
+
+    def __init__(self, machine: MissionRun, world: HazardWorld,
+                 on_round: Callable[[RoundTrace], None] | None = None, *,
+                 step: Callable[[Any, float], list] | None = None) -> None:
+        self.machine = machine
+        self.step = step or machine.handle  # e.g. a JournaledMission's step
+        self.on_round = on_round
+        self.world = world
+        self.capacity = machine.scenario.fleet.ugv_capacity
+        self.truths: list[TruthSpan] = []
+        self._start_hazard: np.ndarray = world.hazard
+        self._uploads: dict[int, Upload] = {}
+        self._removed_by: dict[str, float] = {}
+        self._now = 0.0
+        self.ended: MissionEnded | None = None
+
+    def run(self) -> MissionEnded:
+        sc = self.machine.scenario
+        fleet = tuple([(f"uav{i + 1}", i + 1, "uav") for i in range(sc.fleet.uavs)]
+                      + [(f"ugv{i + 1}", sc.fleet.uavs + i + 1, "ugv")
+                         for i in range(sc.fleet.ugvs)])
+        pending: list = [FleetFound(fleet)]
+        while self.ended is None:
+            if not pending:  # nothing left to say: time passes to the machine's next timer
+                due = self.machine.next_timer()
+                if due is None:
+                    raise RuntimeError("the mission machine waits for nothing")
+                self._now = max(self._now, due)
+                pending.append(TimerFired())
+            event = pending.pop(0)
+            pending.extend(self.respond(self.step(event, self._now)))
+        return self.ended
+
+    def respond(self, actions: list) -> list:
+        """The events that answer ``actions`` (tests override this to inject faults)."""
+        return self._carry_out(actions)
+
+    def _carry_out(self, actions: list) -> list:
+        """The events the vehicles and the world answer ``actions`` with, in order."""
+        events: list = []
+        starts: list[Upload] = []
+        for action in actions:
+            if isinstance(action, Upload):
+                self._uploads[action.flight] = action
+                events.append(UploadDone(action.vehicle, action.flight, True,
+                                         mission_id=action.flight,
+                                         site_seqs=tuple((s, k + 1)
+                                                         for k, s in enumerate(action.sites)),
+                                         items=len(action.sites) + 1))
+            elif isinstance(action, Arm):
+                events.append(CommandDone(action.vehicle, action.flight, "arm", True))
+            elif isinstance(action, Start):
+                events.append(CommandDone(action.vehicle, action.flight, "start", True))
+                starts.append(self._uploads[action.flight])
+            elif isinstance(action, RoundBegins):
+                self._start_hazard = self.world.hazard
+                self._removed_by = {}
+            elif isinstance(action, NeedTruth):
+                events.append(TruthIs(action.round, action.phase,
+                                      tuple(float(x) for x in self.world.hazard)))
+            elif isinstance(action, NeedVerdict):
+                events.append(VerdictIs(action.round, self._close_round()))
+            elif isinstance(action, SignalRound):
+                self.world.evolve()
+                events.append(WorldStepped(action.round, True))
+            elif isinstance(action, MissionEnded):
+                self.ended = action
+        if starts:
+            events.extend(self._fly(starts))
+        return events
+
+    def _fly(self, flights: list[Upload]) -> list:
+        events: list = []
+        if flights[0].phase == "sensing":
+            for up in flights:
+                for site in up.sites:
+                    events.append(ReadingIn(up.vehicle, "hazard", up.flight, site,
+                                            self.world.sense(site, up.round, 0)))
+                events.append(Progress(up.vehicle, "finished", len(up.sites) + 1))
+            return events
+        tank = {up.vehicle: self.capacity for up in flights}
+        self._removed_by = dict.fromkeys(tank, 0.0)
+        by_vehicle = {up.vehicle: up for up in flights}
+        routes = [(up.vehicle, up.sites, up.loads) for up in flights]
+        for visit in cleaning_visit_order(self.machine.positions_km, routes):
+            vehicle, site = visit.vehicle, visit.site
+            outcome = self.world.clean(site, tank[vehicle], visit.planned)
+            tank[vehicle] -= outcome.removed
+            self._removed_by[vehicle] += outcome.removed
+            events.append(ReadingIn(vehicle, "cleaning", by_vehicle[vehicle].flight, site,
+                                    1.0 if outcome.hazard_remains else 0.0))
+        for up in flights:
+            events.append(Progress(up.vehicle, "finished", len(up.sites) + 1))
+        return events
+
+    def _close_round(self) -> bool:
+        """The round's truth span; returns the stop rule (step 11: every H below h_safe)."""
+        removed_by = dict(self._removed_by)
+        span = TruthSpan(
+            hazard_start=self._start_hazard, hazard_end=self.world.hazard,
+            removed_by=removed_by, removed=sum(removed_by.values()),
+            resolved=int(self.world.resolved.sum()), all_safe=self.world.all_safe())
+        self.truths.append(span)
+        if self.on_round is not None:  # the machine's record of this round is its last
+            self.on_round(round_trace(self.machine.records[-1], span))
+        return span.all_safe
 
 
 def run_episode(
@@ -106,79 +197,15 @@ def run_episode(
     rho_max: float | None = None,
     on_round: Callable[[RoundTrace], None] | None = None,
 ) -> EpisodeResult:
-    """One run of Algorithm 2 against the simulated world."""
+    """One run of Algorithm 2 against the simulated world (the mission machine, headless)."""
     params = world_params(scenario, rho_max)
     world = HazardWorld.draw(scenario.sites.count, params, seed)
-    planner = RoundPlanner(world.positions_km, scenario, make_strategy(strategy), seed)
-    uses_truth = planner.strategy.uses_truth
-    capacity = scenario.fleet.ugv_capacity
-    t_max = scenario.run.max_rounds
-    cumulative, removed_total = 0.0, 0.0
-    traces: list[RoundTrace] = []
-    t_end, cleared = t_max, False
-    mu_final = mu_before = planner.belief.mu.copy()
-    for t in range(1, t_max + 1):
-        hazard_start = world.hazard
-        cumulative += float(hazard_start.sum())
-        truth = hazard_start if uses_truth else None
-        # steps 1-6: sense
-        splan = planner.sensing_plan(t, truth)
-        readings = [Reading(s, world.sense(s, t, 0), t) for r in splan.routes for s in r.sites]
-        planner.ingest_readings(t, readings)
-        # steps 7-9: clean
-        cplan = planner.cleaning_plan(t, world.hazard if uses_truth else None)
-        tank = {r.vehicle: capacity for r in cplan.routes}
-        removed_by = dict.fromkeys(tank, 0.0)
-        reports = []
-        for visit in planner.cleaning_visits(cplan):
-            outcome = world.clean(visit.site, tank[visit.vehicle], visit.planned)
-            tank[visit.vehicle] -= outcome.removed
-            removed_by[visit.vehicle] += outcome.removed
-            reports.append(CleanReport(visit.site, visit.planned, outcome.hazard_remains, t))
-        mu_before = planner.belief.mu.copy()
-        planner.ingest_reports(t, reports)
-        # the final-MAE belief: sites reported clean this round count without the report
-        planned = np.zeros(planner.n_sites)
-        clean_now = np.zeros(planner.n_sites, dtype=bool)
-        for rep in reports:
-            planned[rep.site] += rep.planned
-            clean_now[rep.site] |= not rep.hazard_remains
-        mu_final = np.where(clean_now, np.maximum(mu_before - planned, 0.0), planner.belief.mu)
-        removed = sum(removed_by.values())
-        removed_total += removed
-        hazard_end = world.hazard
-        sensed = {s for r in splan.routes for s in r.sites}
-        visited = sensed | {s for r in cplan.routes for s in r.sites}
-        trace = RoundTrace(
-            round=t, hazard_start=float(hazard_start.sum()),
-            remaining_hazard=float(hazard_end.sum()),
-            mean_remaining_hazard=float(hazard_end.mean()),
-            mae=final_mae(planner.belief.mu, hazard_end),
-            mean_variance=float(planner.belief.var.mean()),
-            sites_sensed=len(sensed),
-            sensing_ratio=len(sensed) / len(visited) if visited else 0.0,
-            removed=removed,
-            removed_per_ugv=";".join(repr(removed_by[v]) for v in removed_by),
-            sites_resolved=int(world.resolved.sum()),
-            sensing_objective=splan.objective, sensing_feasible=splan.feasible,
-            cleaning_objective=cplan.objective, cleaning_feasible=cplan.feasible,
-            sensing_routes=routes_text(splan), cleaning_routes=routes_text(cplan),
-        )
-        traces.append(trace)
-        if on_round is not None:
-            on_round(trace)
-        if world.all_safe():  # step 11
-            t_end, cleared = t, True
-            break
-        if t < t_max:
-            world.evolve()
-    metrics = EpisodeMetrics(
-        termination_round=t_end, cleared=cleared, cumulative_hazard=cumulative,
-        cleaning_rate=removed_total / t_end,
-        final_mae=final_mae(mu_final, world.hazard),
-        final_mae_before_cleaning=final_mae(mu_before, world.hazard),
-    )
-    return EpisodeResult(
-        scenario=scenario.name, strategy=strategy, seed=int(seed),
-        rho_max=float(params.growth_rate_max), metrics=metrics, rounds=tuple(traces),
-    )
+    machine = MissionRun(scenario, world.positions_km,
+                         MissionConfig(strategy=strategy, seed=seed, world=True,
+                                       stop_rule="external"))
+    fleet = InstantFleet(machine, world, on_round)
+    ended = fleet.run()
+    traces = tuple(round_trace(rec, span) for rec, span in zip(machine.records, fleet.truths))
+    metrics = episode_metrics(machine.records, fleet.truths, ended.termination_round)
+    return EpisodeResult(scenario=scenario.name, strategy=strategy, seed=int(seed),
+                         rho_max=float(params.growth_rate_max), metrics=metrics, rounds=traces)

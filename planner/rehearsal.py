@@ -1,7 +1,7 @@
 """``hazfleet rehearse``: the whole mission in one process -- simulated fleet, planner service, bus.
 
-Like :mod:`planner.headless`, this module may import ``sitl_sim`` (the test in
-tests/planner/test_headless.py lists the two). It starts a seeded
+Like :mod:`planner.headless`, this module may import ``sitl_sim`` (tests/test_package_graph.py
+lists the two). It starts a seeded
 :class:`sitl_sim.fleet.SimFleet` on loopback UDP, opens one fleet_link link per
 simulated node (each vehicle and the world component), a
 :class:`~planner.bus.PlannerBus` (a free local endpoint unless told where to
@@ -9,9 +9,9 @@ listen), optionally the terminal monitor as a task, and runs a
 :class:`~planner.service.PlannerService` until the simulator's truth says every
 hazard is below h_safe (read in-process after each round's cleaning) or T.
 
-The metrics are computed exactly as planner/headless.py computes them, from the
-sim's truth and the planner's belief; :func:`rounds_rows` gives rounds.csv with
-the headless RoundTrace's columns.
+The service drives the same :class:`~planner.mission.MissionRun` the headless
+engine drives; the metrics come from the one module both use
+(:mod:`planner.metrics`), fed with the sim's truth around each round.
 """
 
 from __future__ import annotations
@@ -34,7 +34,9 @@ from fleet_link.client import ClientConfig
 from fleet_link.link import LinkConfig, MavlinkLink, open_link
 from fleet_link.mission import Timeouts
 from planner.bus import BusConfig, PlannerBus, free_local_endpoint
-from planner.headless import RoundTrace, final_mae, routes_text
+from planner.journal import Journal
+from planner.metrics import TruthSpan, episode_metrics, round_trace
+from planner.replay import mission_meta
 from planner.scenario import Scenario
 from planner.service import (
     REHEARSAL_SPEEDUP,
@@ -44,9 +46,10 @@ from planner.service import (
     RoundRecord,
     ServiceConfig,
     ServiceError,
+    run_until_stopped,
     site_positions,
 )
-from sitl_sim.fleet import FleetOptions, SimFleet
+from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
 from sitl_sim.truth import Truth
 
 log = logging.getLogger(__name__)
@@ -86,6 +89,8 @@ class RehearsalOptions:
     telemetry_hz: float = 5.0
     max_rounds: int | None = None
     service: ServiceConfig | None = None
+    journal: str | Path | None = None
+    journal_sync: str = "normal"  # a rehearsal survives a killed process, not a power loss
 
 
 @dataclass
@@ -97,16 +102,7 @@ class RehearsalResult:
     outcome: MissionOutcome
     bus_listen: tuple[str, ...]
     wall_s: float
-    truths: list[tuple[Truth, Truth]] = field(default_factory=list)  # (start, end) per round
-
-
-def telemetry_rates(speedup: float, real_hz: float) -> dict[str, float]:
-    """FleetOptions rates (sim Hz) giving ``real_hz`` per real second, capped at the sim defaults."""
-    def rate(default: float) -> float:
-        return min(default, real_hz / speedup)
-
-    return {"heartbeat_hz": rate(1.0), "position_hz": rate(10.0), "status_hz": rate(1.0),
-            "mission_current_hz": rate(1.0)}
+    truths: list[TruthSpan] = field(default_factory=list)  # the truth around each round
 
 
 def _bus_config(scenario: Scenario, opts: RehearsalOptions) -> BusConfig:
@@ -135,12 +131,15 @@ async def rehearse(
     opts: RehearsalOptions | None = None,
     *,
     on_start: Callable[[PlannerService, SimFleet, BusConfig], Any] | None = None,
+    stop: asyncio.Event | None = None,
 ) -> RehearsalResult:
-    """Run one rehearsal to the end (or T) and return its summary and rounds.
+    """Run one rehearsal to the end (or T, or until ``stop`` is set) and return its
+    summary and rounds.
 
     ``on_start(service, fleet, bus_config)`` (tests) is called once the fleet is
-    discovered, before round 1; it may add service listeners.
-    Every socket and Zenoh session is closed on return, also on error.
+    discovered, before round 1; it may add service listeners. With
+    ``opts.journal`` every event and action goes to that SQLite journal.
+    Every socket, task and Zenoh session is closed on return, also on error.
     """
     opts = opts or RehearsalOptions()
     cfg = service_config(opts)
@@ -156,28 +155,39 @@ async def rehearse(
     bus_cfg = _bus_config(scenario, opts)
     links: list[MavlinkLink] = []
     monitor_task: asyncio.Task | None = None
-    truths: list[tuple[Truth, Truth]] = []
+    spans: list[TruthSpan] = []
     async with SimFleet(scenario, fleet_opts) as fleet:
         if not np.array_equal(fleet.world.world.positions_km, positions):
             raise ServiceError("the simulator's layout differs from the planner's")
+        journal = None
         try:
             for info in fleet.endpoints():
                 links.append(await open_link(info.connect, LinkConfig()))
+            if opts.journal is not None:
+                mission_cfg = cfg.mission(stop_rule="external")
+                journal = Journal.create(
+                    opts.journal, mission_meta(scenario, positions, mission_cfg,
+                                               command="rehearse", speedup=opts.speedup,
+                                               loss=opts.loss),
+                    started_at=time.time(), sync=opts.journal_sync)
             with PlannerBus(bus_cfg) as bus:
                 service = PlannerService(
-                    scenario, positions, links, cfg, bus=bus,
-                    is_finished=lambda _rec: fleet.truth().all_safe,
+                    scenario, positions, links, cfg, bus=bus, journal=journal,
                     truth=lambda: fleet.truth().hazard,
-                )
+                    verdict=lambda: fleet.truth().all_safe)
+                journal = None  # the service closes it
+                sysids: dict[str, int] = {}
                 try:
-                    await service.discover()
+                    roles = await service.discover()
+                    sysids = {r.name: r.sysid for r in roles}
                     start_truth: list[Truth] = []
 
                     def on_event(kind: str, info: dict[str, Any]) -> None:
                         if kind == "round_started":
                             start_truth.append(fleet.truth())
-                        elif kind == "round_closed":
-                            truths.append((start_truth[-1], fleet.truth()))
+                        elif kind == "verdict":  # every report is in: the round's end
+                            spans.append(truth_span(start_truth[-1], fleet.truth(), sysids,
+                                                    service.records[-1]))
 
                     service.add_listener(on_event)
                     if opts.monitor == "tui":
@@ -185,7 +195,7 @@ async def rehearse(
                             _monitor(bus_cfg))
                     if on_start is not None:
                         on_start(service, fleet, bus_cfg)
-                    outcome = await service.run()
+                    outcome = await run_until_stopped(service, stop)
                     # a put is queued, not delivered, when it returns: give subscribers
                     # the mission's last messages before the session (and its token) go
                     await asyncio.sleep(BUS_LINGER_S)
@@ -195,17 +205,29 @@ async def rehearse(
                         monitor_task.cancel()
                         with contextlib.suppress(asyncio.CancelledError, Exception):
                             await monitor_task
-                    service.close()
+                    await service.aclose()
         finally:
+            if journal is not None:
+                journal.close()
             for link in links:
                 await link.close()
-    summary = summarise(scenario, opts, outcome, truths)
-    rows = rounds_rows(scenario, opts, outcome, truths,
-                       {name: slot.role.sysid for name, slot in service.slots.items()})
+    summary = summarise(scenario, opts, outcome, spans)
+    rows = rounds_rows(scenario, opts, outcome, spans)
     wall = time.monotonic() - wall0
     summary["wall_seconds"] = round(wall, 3)
     log.info("rehearsal done in %.1f s: %s", wall, summary)
-    return RehearsalResult(summary, rows, outcome, tuple(bus_cfg.listen), wall, truths)
+    return RehearsalResult(summary, rows, outcome, tuple(bus_cfg.listen), wall, spans)
+
+
+def truth_span(start: Truth, end: Truth, sysids: dict[str, int], record: RoundRecord) -> TruthSpan:
+    """The sim's truth around one round, with each plan UGV's removal by role name."""
+    removed_by = {
+        r.vehicle: float(end.removed_by_vehicle.get(sysids.get(r.vehicle, -1), 0.0)
+                         - start.removed_by_vehicle.get(sysids.get(r.vehicle, -1), 0.0))
+        for r in record.cleaning_plan.routes}
+    return TruthSpan(hazard_start=start.hazard, hazard_end=end.hazard, removed_by=removed_by,
+                     removed=float(end.removed_total - start.removed_total),
+                     resolved=int(end.resolved.sum()), all_safe=bool(end.all_safe))
 
 
 async def _monitor(bus_cfg: BusConfig) -> None:
@@ -216,81 +238,31 @@ async def _monitor(bus_cfg: BusConfig) -> None:
 
 
 def summarise(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutcome,
-              truths: Sequence[tuple[Truth, Truth]]) -> dict[str, Any]:
-    """summary.json: the headless engine's metrics (from truth and belief) plus the link counters."""
-    t_end = outcome.termination_round
-    end = truths[-1][1]
-    last = outcome.rounds[-1]
-    cumulative = float(sum(float(start.hazard.sum()) for start, _ in truths))
-    mu_final = _final_mae_belief(last)
-    c = outcome.counters
-    return {
-        "scenario": scenario.name, "strategy": opts.strategy, "seed": opts.seed,
-        "speedup": opts.speedup, "loss": opts.loss,
-        "termination_round": t_end,
-        "cleared": bool(end.all_safe),
-        "cumulative_hazard": cumulative,
-        "cleaning_rate": float(end.removed_total) / t_end,
-        "final_mae": final_mae(mu_final, end.hazard),
-        "final_mae_before_cleaning": final_mae(last.mu_before_reports, end.hazard),
-        "rounds": len(outcome.rounds),
-        "retries": c["retries"],
-        "readings_received": c["readings_received"],
-        "readings_lost": c["readings_lost"],
-        "readings_unobserved": c["readings_unobserved"],
-        "readings_dropped": c["readings_dropped"],
-        "reports_received": c["reports_received"],
-        "reports_lost": c["reports_lost"],
-        "vehicles_lost": c["vehicles_lost"],
-        "vehicles_returned": c["vehicles_returned"],
-        "vehicles_timed_out": c["vehicles_timed_out"],
-        "vehicles_aborted": c["vehicles_aborted"],
-        "upload_failures": c["upload_failures"],
-        "start_failures": c["start_failures"],
-    }
-
-
-def _final_mae_belief(record: RoundRecord) -> np.ndarray:
-    from planner.service import final_mae_belief
-
-    return final_mae_belief(record.mu_before_reports, record.mu_after, record.reports)
+              spans: Sequence[TruthSpan]) -> dict[str, Any]:
+    """summary.json: the headless engine's metrics (:mod:`planner.metrics`) plus the link
+    counters; an interrupted rehearsal says where it stopped."""
+    head: dict[str, Any] = {"scenario": scenario.name, "strategy": opts.strategy,
+                            "seed": opts.seed, "speedup": opts.speedup, "loss": opts.loss}
+    n = min(len(outcome.rounds), len(spans))
+    if n:
+        t_end = outcome.termination_round if outcome.ended is not None else n
+        metrics = asdict(episode_metrics(outcome.rounds[:n], spans[:n], t_end))
+    else:
+        metrics = {"termination_round": 0, "cleared": False}
+    body = {**head, **metrics, "rounds": len(outcome.rounds), **outcome.counters}
+    if outcome.ended is None:
+        body["interrupted"] = True
+        body["stopped_in"] = outcome.stopped_in
+    return body
 
 
 def rounds_rows(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutcome,
-                truths: Sequence[tuple[Truth, Truth]],
-                sysids: dict[str, int]) -> list[dict[str, Any]]:
-    """rounds.csv rows: the run's keys plus the columns of planner.headless.RoundTrace."""
+                spans: Sequence[TruthSpan]) -> list[dict[str, Any]]:
+    """rounds.csv rows: the run's keys plus the columns of :class:`planner.metrics.RoundTrace`."""
     keys = {"scenario": scenario.name, "strategy": opts.strategy, "seed": opts.seed,
             "rho_max": float(scenario.hazard.growth_rate_max)}
-    rows = []
-    for rec, (start, end) in zip(outcome.rounds, truths):
-        sensed = {r.site for r in rec.readings}
-        visited = sensed | {s for r in rec.cleaning_plan.routes for s in r.sites}
-        removed_total = float(end.removed_total - start.removed_total)
-        removed_by = {
-            r.vehicle: float(end.removed_by_vehicle.get(sysids.get(r.vehicle, -1), 0.0)
-                             - start.removed_by_vehicle.get(sysids.get(r.vehicle, -1), 0.0))
-            for r in rec.cleaning_plan.routes}
-        trace = RoundTrace(
-            round=rec.round, hazard_start=float(start.hazard.sum()),
-            remaining_hazard=float(end.hazard.sum()),
-            mean_remaining_hazard=float(end.hazard.mean()),
-            mae=final_mae(rec.mu_after, end.hazard),
-            mean_variance=rec.mean_variance,
-            sites_sensed=len(sensed),
-            sensing_ratio=len(sensed) / len(visited) if visited else 0.0,
-            removed=removed_total,
-            removed_per_ugv=";".join(repr(removed_by[v]) for v in removed_by),
-            sites_resolved=int(end.resolved.sum()),
-            sensing_objective=rec.sensing_plan.objective,
-            sensing_feasible=rec.sensing_plan.feasible,
-            cleaning_objective=rec.cleaning_plan.objective,
-            cleaning_feasible=rec.cleaning_plan.feasible,
-            sensing_routes=routes_text(rec.sensing_plan),
-            cleaning_routes=routes_text(rec.cleaning_plan),
-        )
-        rows.append({**keys, **asdict(trace)})
-    return rows
+    return [{**keys, **asdict(round_trace(rec, span))}
+            for rec, span in zip(outcome.rounds, spans)]
 
 
 def write_outputs(result: RehearsalResult, out_dir: str | Path) -> tuple[Path, Path]:

@@ -1,201 +1,39 @@
-"""Scenario files: every parameter of METHOD.md, with the paper's values as defaults.
-
-A scenario is a TOML file validated by pydantic. Unknown keys, out-of-range
-values and missing files raise :class:`~planner.errors.ScenarioError` with one
-line naming the file, the field and the problem. The paper's Tables 2-4 give
-the defaults; the places METHOD.md settles are named options whose default is
-METHOD.md's choice.
-
-Example (``missions/scenario1.toml``)::
-
-    name = "scenario1"
-    [sites]
-    count = 20
-    [fleet]
-    uavs = 2
-    ugvs = 2
-"""
+"""Scenario files: moved to :mod:`hazmodel.scenario`; this name is kept as a re-export."""
 
 from __future__ import annotations
 
-import tomllib
-from pathlib import Path
-from typing import Annotated, Any, Literal
+from hazmodel.scenario import (
+    BeliefConfig,
+    CleaningConfig,
+    FleetConfig,
+    HazardConfig,
+    HomeConfig,
+    NonNegativeFloat,
+    PositiveFloat,
+    RoutingConfig,
+    RunConfig,
+    Scenario,
+    ScenarioError,
+    ScoringConfig,
+    SitesConfig,
+    load_scenario,
+    parse_scenario,
+)
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
-
-from planner.errors import ScenarioError
-
-PositiveFloat = Annotated[float, Field(gt=0)]
-NonNegativeFloat = Annotated[float, Field(ge=0)]
-
-
-class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class SitesConfig(_Section):
-    """Where the sites are. Random layouts are drawn per seed (paper: uniform in the square)."""
-
-    count: Annotated[int, Field(ge=1, le=1000)] = 20
-    half_width_km: PositiveFloat = 0.5  # map [-0.5, 0.5]^2 km, depot at the origin
-
-
-class HomeConfig(_Section):
-    """The depot's geodetic position: sites' local east/north km are around it."""
-
-    lat: Annotated[float, Field(ge=-90, le=90)] = 47.397742
-    lon: Annotated[float, Field(ge=-180, le=180)] = 8.545594
-    alt: Annotated[float, Field(ge=-500, le=9000)] = 488.0  # metres above WGS84 ellipsoid
-
-
-class FleetConfig(_Section):
-    """Vehicles and their limits (Table 3), and how they move (not in the paper)."""
-
-    uavs: Annotated[int, Field(ge=1, le=64)] = 2
-    ugvs: Annotated[int, Field(ge=1, le=64)] = 2
-    uav_max_distance_km: PositiveFloat = 1.5  # D_m
-    ugv_capacity: PositiveFloat = 100.0  # Q_m
-    uav_speed_mps: PositiveFloat = 10.0
-    ugv_speed_mps: PositiveFloat = 2.0
-    survey_altitude_m: Annotated[float, Field(gt=0, le=500)] = 30.0
-    sensing_dwell_s: NonNegativeFloat = 5.0
-    cleaning_dwell_s: NonNegativeFloat = 30.0
-    uav_flavor: Literal["px4", "ardupilot"] = "px4"
-    ugv_flavor: Literal["px4", "ardupilot"] = "ardupilot"
-
-
-class HazardConfig(_Section):
-    """Ground truth hazard dynamics (owned by the simulator)."""
-
-    carrying_capacity: PositiveFloat = 200.0  # K
-    spread_coefficient: NonNegativeFloat = 0.01  # phi
-    spread_distance_unit: Literal["m", "km"] = "m"  # METHOD.md: metres
-    initial_max: PositiveFloat = 100.0  # H_i(0) ~ U(0, initial_max)
-    growth_rate_max: NonNegativeFloat = 0.1  # rho_max; rho_i ~ U(0, rho_max)
-    safe_level: PositiveFloat = 1.0  # h_safe
-    noise_std: NonNegativeFloat = 5.0  # sigma_eps of the sensors
-    clip_readings: bool = True  # y = max(H + eps, 0)
-    removal: Literal["available", "planned"] = "available"  # UGV removes min(H, Q_unit, tank)
-
-
-class BeliefConfig(_Section):
-    """The time-weighted Bayesian belief (Algorithm 1 and propagation, Table 2)."""
-
-    prior_mean: NonNegativeFloat = 0.0  # mu_0
-    prior_variance: PositiveFloat = 100.0  # sigma_0^2
-    noise_std: PositiveFloat = 5.0  # sigma_eps as the planner assumes it
-    decay: NonNegativeFloat = 0.5  # lambda
-    variance_growth: NonNegativeFloat = 0.5  # gamma
-    gradient_smoothing: Annotated[float, Field(ge=0, le=1)] = 0.3  # alpha
-    max_variance: PositiveFloat = 100.0  # sigma_max^2 (not in the paper)
-    residual_boost: NonNegativeFloat = 100.0  # zeta
-    mean_anchor: Literal["observation_or_cleaning", "observation"] = "observation_or_cleaning"
-
-
-class ScoringConfig(_Section):
-    """Sensing priorities."""
-
-    beta: NonNegativeFloat = 20.0  # exploration weight of BUCB
-    distance_penalty_per_km: NonNegativeFloat = 0.1  # kappa
-    baseline_score_scale: PositiveFloat = 1.0  # METHOD.md: paper's 0-1 scores; 200 = BUCB range
-    # Point-Estimate's "unvisited sites are prioritized": sites never observed
-    # (literal), or also sites whose latest reading is 0 (a clipped reading)
-    point_estimate_top: Literal["never_observed", "zero_reading"] = "never_observed"
-
-
-class CleaningConfig(_Section):
-    """Cleaning values and loads."""
-
-    unit_removal: PositiveFloat = 25.0  # Q_unit
-    copy_prize: Literal["site", "remaining"] = "site"  # prize of copy k: mu*R_k or mu_k*R_k
-
-
-class RoutingConfig(_Section):
-    """Both VRPPs and the solver settings (iteration-based stops, so runs repeat exactly)."""
-
-    cost_per_km: PositiveFloat = 1.0  # c
-    # measured by benchmarks/routing.py against 30-s PyVRP runs (see README)
-    sensing_iterations: Annotated[int, Field(ge=1)] = 750
-    sensing_neighbours: Annotated[int, Field(ge=1)] = 15
-    sensing_max_perturbations: Annotated[int, Field(ge=1)] = 40
-    cleaning_iterations: Annotated[int, Field(ge=1)] = 50
-    cleaning_neighbours: Annotated[int, Field(ge=1)] = 10
-    history_length: Annotated[int, Field(ge=1)] = 100
-
-
-class RunConfig(_Section):
-    max_rounds: Annotated[int, Field(ge=1, le=10_000)] = 50  # T
-
-
-class Scenario(_Section):
-    """A whole scenario file."""
-
-    name: Annotated[str, Field(min_length=1, pattern=r"^[A-Za-z0-9_.\-]+$")]
-    description: str = ""
-    sites: SitesConfig = SitesConfig()
-    home: HomeConfig = HomeConfig()
-    fleet: FleetConfig = FleetConfig()
-    hazard: HazardConfig = HazardConfig()
-    belief: BeliefConfig = BeliefConfig()
-    scoring: ScoringConfig = ScoringConfig()
-    cleaning: CleaningConfig = CleaningConfig()
-    routing: RoutingConfig = RoutingConfig()
-    run: RunConfig = RunConfig()
-
-    def with_overrides(self, **sections: dict[str, Any]) -> Scenario:
-        """A copy with some fields of some sections replaced, validated again.
-
-        ``scenario.with_overrides(hazard={"growth_rate_max": 0.05})``.
-        """
-        data = self.model_dump()
-        for section, values in sections.items():
-            if section not in data or not isinstance(data[section], dict):
-                raise ScenarioError(f"{self.name}: no section {section!r} to override")
-            data[section].update(values)
-        return _validate(data, source=self.name)
-
-
-def _format_error(error: ValidationError, source: str) -> str:
-    first = error.errors()[0]
-    field = ".".join(str(part) for part in first["loc"]) or "(top level)"
-    kind = first["type"]
-    if kind == "extra_forbidden":
-        problem = "unknown key"
-    elif kind == "missing":
-        problem = "required key is missing"
-    else:
-        problem = f"{first['msg']} (got {first.get('input')!r})"
-    more = len(error.errors()) - 1
-    suffix = f" (and {more} more problem{'s' if more > 1 else ''})" if more else ""
-    return f"{source}: {field}: {problem}{suffix}"
-
-
-def _validate(data: dict[str, Any], source: str) -> Scenario:
-    try:
-        return Scenario.model_validate(data)
-    except ValidationError as error:
-        raise ScenarioError(_format_error(error, source)) from None
-
-
-def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
-    """Parse and validate scenario TOML text."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise ScenarioError(f"{source}: not valid TOML: {error}") from None
-    return _validate(data, source)
-
-
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file; every failure is one ScenarioError line."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
-    except IsADirectoryError:
-        raise ScenarioError(f"{path}: is a directory, not a scenario file") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise ScenarioError(f"{path}: cannot read scenario file: {error}") from None
-    return parse_scenario(text, source=str(path))
+__all__ = [
+    "BeliefConfig",
+    "CleaningConfig",
+    "FleetConfig",
+    "HazardConfig",
+    "HomeConfig",
+    "NonNegativeFloat",
+    "PositiveFloat",
+    "RoutingConfig",
+    "RunConfig",
+    "Scenario",
+    "ScenarioError",
+    "ScoringConfig",
+    "SitesConfig",
+    "load_scenario",
+    "parse_scenario",
+]

@@ -27,10 +27,10 @@ import signal
 import sys
 from typing import Any
 
-from planner.errors import ScenarioError
-from planner.scenario import load_scenario
+from hazmodel.errors import ScenarioError
+from hazmodel.scenario import load_scenario
 from sitl_sim.errors import SimError
-from sitl_sim.fleet import FleetOptions, SimFleet
+from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
 
 __all__ = ["register", "run", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
 
@@ -58,6 +58,13 @@ def register(sub: Any) -> None:
                    help="one-way link latency in seconds (default 0)")
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="world layout, sensor noise and link faults seed (default 0)")
+    p.add_argument("--telemetry-hz", type=float, default=None, metavar="HZ",
+                   help="at most this many heartbeats, positions, statuses and mission-current "
+                   "messages per vehicle and real second (default: the autopilots' rates in "
+                   "sim time, which a high speedup multiplies)")
+    p.add_argument("--record", metavar="FILE", default=None,
+                   help="on exit, write every reading and cleaning the world produced to FILE "
+                   "(JSON lines: kind, time, sysid, site, round, ...)")
     p.set_defaults(func=run)
 
 
@@ -76,12 +83,17 @@ def _options(args: argparse.Namespace) -> FleetOptions:
         raise SimError(f"--latency must be >= 0, got {args.latency:g}")
     if args.base_port and not 1 <= args.base_port <= 65535 - 255:
         raise SimError(f"--base-port must be 0 or 1..{65535 - 255}, got {args.base_port}")
+    rates = {}
+    if args.telemetry_hz is not None:
+        if not args.telemetry_hz > 0:
+            raise SimError(f"--telemetry-hz must be > 0, got {args.telemetry_hz:g}")
+        rates = telemetry_rates(args.speedup, args.telemetry_hz)
     return FleetOptions(flavor=args.flavor, host=args.host, base_port=args.base_port,
                         speedup=args.speedup, loss=args.loss, latency_s=args.latency,
-                        seed=args.seed)
+                        seed=args.seed, **rates)
 
 
-async def _serve(fleet: SimFleet, stop: asyncio.Event) -> None:
+async def _serve(fleet: SimFleet, stop: asyncio.Event, record: str | None = None) -> None:
     await fleet.start()
     try:
         for info in fleet.endpoints():
@@ -90,9 +102,23 @@ async def _serve(fleet: SimFleet, stop: asyncio.Event) -> None:
         await stop.wait()
     finally:
         await fleet.stop()
+        if record is not None:
+            write_record(fleet, record)
 
 
-async def _main(fleet: SimFleet) -> None:
+def write_record(fleet: SimFleet, path: str) -> None:
+    """The world's log: one JSON object a line, ``kind`` "reading" or "cleaning"."""
+    import json
+    from dataclasses import asdict
+
+    with open(path, "w", encoding="utf-8") as fh:
+        for rec in fleet.world.readings:
+            fh.write(json.dumps({"kind": "reading", **asdict(rec)}) + "\n")
+        for rec in fleet.world.cleanings:
+            fh.write(json.dumps({"kind": "cleaning", **asdict(rec)}) + "\n")
+
+
+async def _main(fleet: SimFleet, record: str | None = None) -> None:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     installed = []
@@ -101,7 +127,7 @@ async def _main(fleet: SimFleet) -> None:
             loop.add_signal_handler(sig, stop.set)
             installed.append(sig)
     try:
-        await _serve(fleet, stop)
+        await _serve(fleet, stop, record)
     finally:
         for sig in installed:
             loop.remove_signal_handler(sig)
@@ -116,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     except (ScenarioError, SimError) as exc:
         return _fail(f"error: {exc}", EXIT_USAGE)
     try:
-        asyncio.run(_main(fleet))
+        asyncio.run(_main(fleet, args.record))
     except OSError as exc:
         return _fail(f"failed: cannot bind the fleet's sockets: {exc}", EXIT_FAILED)
     except KeyboardInterrupt:  # a SIGINT before the handlers were installed

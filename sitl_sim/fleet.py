@@ -1,6 +1,6 @@
 """A scenario's simulated fleet: vehicles + world component on UDP, and the truth API.
 
-:class:`SimFleet` builds from a :class:`planner.scenario.Scenario`:
+:class:`SimFleet` builds from a :class:`hazmodel.scenario.Scenario`:
 
 * ``fleet.uavs`` multicopters, sysids 1..U, flavour ``fleet.uav_flavor``;
   ``fleet.ugvs`` rovers, sysids U+1..U+R, flavour ``fleet.ugv_flavor``
@@ -32,7 +32,7 @@ from sitl_sim.truth import WORLD_SYSID, SimWorld, Truth, WorldComponent
 from sitl_sim.vehicle import SimVehicle
 
 if TYPE_CHECKING:
-    from planner.scenario import Scenario
+    from hazmodel.scenario import Scenario
 
 __all__ = ["FleetOptions", "EndpointInfo", "SimFleet", "vehicle_configs"]
 
@@ -145,6 +145,18 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
         raise SimConfigError(f"world sysid {opts.world_sysid} clashes with a vehicle")
     return out
 
+
+
+def telemetry_rates(speedup: float, real_hz: float) -> dict[str, float]:
+    """FleetOptions rates (sim Hz) giving at most ``real_hz`` messages of each stream per
+    real second, capped at the sim's defaults: at a high speedup the defaults become
+    hundreds of datagrams per real second per vehicle, and a ground station that falls
+    behind parsing them drops what matters (readings) with the rest."""
+    def rate(default: float) -> float:
+        return min(default, real_hz / speedup)
+
+    return {"heartbeat_hz": rate(1.0), "position_hz": rate(10.0), "status_hz": rate(1.0),
+            "mission_current_hz": rate(1.0)}
 
 class SimFleet:
     """The scenario's vehicles and world on UDP (see the module docstring).

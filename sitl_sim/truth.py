@@ -33,11 +33,12 @@ import pymap3d
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fleet_link.geo import GeoPoint, enu_km_to_geodetic
+from hazmodel.world_params import world_params
 from sitl_sim.errors import SimConfigError
 from sitl_sim.world import CleanOutcome, HazardWorld
 
 if TYPE_CHECKING:
-    from planner.scenario import Scenario
+    from hazmodel.scenario import Scenario
 
 __all__ = [
     "ROUND_COMMAND",
@@ -152,8 +153,6 @@ class SimWorld:
     ) -> SimWorld:
         """The world of ``scenario`` and ``seed``: the layout the planner draws
         (``draw_layout(sites.count, world_params(scenario), seed)``)."""
-        from planner.headless import world_params
-
         params = world_params(scenario, rho_max)
         world = HazardWorld.draw(scenario.sites.count, params, seed)
         home = GeoPoint(scenario.home.lat, scenario.home.lon, scenario.home.alt)

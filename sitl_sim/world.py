@@ -20,7 +20,21 @@ from typing import Literal
 
 import numpy as np
 
-from planner.layout import draw_positions, layout_generator
+from hazmodel.layout import draw_positions, layout_generator
+from hazmodel.world_params import WorldParams
+
+__all__ = [
+    "WorldError",
+    "WorldParams",
+    "Layout",
+    "draw_layout",
+    "spread_kernel",
+    "logistic_growth",
+    "spatial_spread",
+    "next_hazard",
+    "CleanOutcome",
+    "HazardWorld",
+]
 
 log = logging.getLogger(__name__)
 
@@ -29,23 +43,6 @@ _NOISE_STREAM = 0x4E_4F_49_53_45  # "NOISE"
 
 class WorldError(Exception):
     """Base class of the simulator's errors (the sitl_sim error hierarchy)."""
-
-
-@dataclass(frozen=True)
-class WorldParams:
-    """Ground truth parameters (METHOD.md: dynamics, sensing, cleaning)."""
-
-    carrying_capacity: float = 200.0  # K
-    spread_coefficient: float = 0.01  # phi
-    spread_distance_unit: Literal["m", "km"] = "m"
-    initial_max: float = 100.0
-    growth_rate_max: float = 0.1  # rho_max
-    safe_level: float = 1.0  # h_safe
-    noise_std: float = 5.0  # sigma_eps
-    clip_readings: bool = True
-    unit_removal: float = 25.0  # Q_unit
-    removal: Literal["available", "planned"] = "available"
-    half_width_km: float = 0.5
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,5 @@
 """The headless round engine end to end: metrics, traces, fairness and determinism."""
 
-import ast
 import multiprocessing
 from pathlib import Path
 
@@ -85,21 +84,3 @@ def test_planner_can_plan_for_the_vehicles_still_alive():
     assert [r.vehicle for r in plan.routes] == ["uav2"] and plan.routes[0].sites
     assert planner.cleaning_plan(1, vehicles=[]).routes == ()
 
-
-def test_planner_core_never_imports_sitl_sim():
-    """Only planner/headless.py (the experiment runner) and planner/rehearsal.py (the SITL
-    rehearsal) may import sitl_sim."""
-    offenders = []
-    for path in (ROOT / "planner").rglob("*.py"):
-        if path.name in ("headless.py", "rehearsal.py"):
-            continue
-        tree = ast.parse(path.read_text())
-        for node in ast.walk(tree):
-            names = []
-            if isinstance(node, ast.Import):
-                names = [a.name for a in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                names = [node.module]
-            if any(n == "sitl_sim" or n.startswith("sitl_sim.") for n in names):
-                offenders.append(str(path.relative_to(ROOT)))
-    assert offenders == []

@@ -1,4 +1,5 @@
-"""The planner service's pure parts and the run/rehearse command lines (no fleet)."""
+"""The planner service's pure parts and the run/rehearse command lines (no fleet); the
+round rules themselves are tested through the machine (tests/planner/test_mission.py)."""
 
 from __future__ import annotations
 
@@ -8,18 +9,14 @@ import pytest
 from fleet_link.registry import ComponentKind, Firmware, VehicleInfo
 from planner.beliefs import CleanReport
 from planner.cli import main
-from planner.core import CleaningVisit
 from planner.headless import world_params
-from planner.routing import Plan, Route
+from planner.metrics import final_mae_belief
 from planner.scenario import load_scenario
 from planner.service import (
     ServiceConfig,
     ServiceError,
     assign_roles,
-    final_mae_belief,
     flight_deadline_s,
-    readings_in_plan_order,
-    reports_in_visit_order,
     site_positions,
 )
 from sitl_sim.world import draw_layout
@@ -62,25 +59,6 @@ def test_flight_deadline_covers_travel_dwells_and_altitude():
     ugv = flight_deadline_s(sc, "ugv", 2.0, 4, factor=1.5, slack_s=60)
     assert ugv == pytest.approx((2000 / 2 + 4 * 30) * 1.5 + 60)
     assert flight_deadline_s(sc, "ugv", 3.0, 4) > flight_deadline_s(sc, "ugv", 2.0, 4)
-
-
-def test_readings_follow_the_plan_order_and_skip_missing_sites():
-    """Readings are listed route by route as the headless engine lists them, whatever
-    order they arrived in; a site without a reading is left out."""
-    plan = Plan("sensing", (Route("uav1", (3, 1), 1.0), Route("uav2", (0, 2), 1.0)), 5.0, True, 4)
-    values = {("uav2", 2): 7.0, ("uav1", 1): 1.5, ("uav2", 0): 0.0}
-    got = readings_in_plan_order(plan, values, 4)
-    assert [(r.site, r.value, r.round) for r in got] == [(1, 1.5, 4), (0, 0.0, 4), (2, 7.0, 4)]
-
-
-def test_reports_carry_the_planned_load_of_that_vehicles_visit():
-    """Each report gets the planned load of its own vehicle's visit, in visit order;
-    lost reports are absent."""
-    visits = [CleaningVisit("ugv2", 5, 25.0, 0.2), CleaningVisit("ugv1", 5, 10.0, 0.3),
-              CleaningVisit("ugv1", 2, 25.0, 0.6)]
-    remains = {("ugv1", 5): False, ("ugv2", 5): True}
-    got = reports_in_visit_order(visits, remains, 3)
-    assert got == [CleanReport(5, 25.0, True, 3), CleanReport(5, 10.0, False, 3)]
 
 
 def test_final_mae_belief_discounts_sites_reported_clean():
