@@ -43,8 +43,10 @@ CREATE TABLE actions (
     seq INTEGER PRIMARY KEY, event_seq INTEGER NOT NULL REFERENCES events(seq),
     idx INTEGER NOT NULL, kind TEXT NOT NULL, round INTEGER NOT NULL, body TEXT NOT NULL,
     UNIQUE (event_seq, idx));
-CREATE INDEX actions_by_event ON actions(event_seq);
 """
+#: WAL pages before SQLite checkpoints on its own; the service also checkpoints between
+#: rounds (:meth:`Journal.checkpoint`), so a round's commits do not pay for one
+_AUTOCHECKPOINT_PAGES = 20000
 
 
 class JournalError(PlannerError):
@@ -52,8 +54,10 @@ class JournalError(PlannerError):
 
 
 def dumps(body: Any) -> str:
-    """Canonical JSON of a record body (floats round-trip exactly)."""
-    return json.dumps(body, separators=(",", ":"), sort_keys=True, allow_nan=False)
+    """Canonical JSON of a record body. Floats round-trip exactly; a non-finite one is
+    written as ``NaN`` / ``Infinity`` (Python's JSON extension) rather than refused, so
+    that an event is never lost for its value."""
+    return json.dumps(body, separators=(",", ":"), sort_keys=True)
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,7 @@ class Journal:
             conn = sqlite3.connect(str(path), isolation_level=None, check_same_thread=False)
             conn.execute("PRAGMA journal_mode=WAL")
             conn.execute(f"PRAGMA synchronous={sync.upper()}")
+            conn.execute(f"PRAGMA wal_autocheckpoint={_AUTOCHECKPOINT_PAGES}")
             conn.execute("PRAGMA foreign_keys=ON")
         except sqlite3.Error as error:
             raise JournalError(f"{path}: cannot open the journal: {error}") from None
@@ -217,6 +222,17 @@ class Journal:
         except sqlite3.Error as error:
             self._rollback()
             raise JournalError(f"{self.path}: cannot write actions: {error}") from None
+
+    def checkpoint(self) -> None:
+        """Write what is queued and move the WAL into the database file (a passive
+        checkpoint: it never waits for readers). The service calls it between rounds."""
+        self.flush()
+        if self._closed:
+            return
+        try:
+            self._conn.execute("PRAGMA wal_checkpoint(PASSIVE)")
+        except sqlite3.Error as error:
+            log.warning("%s: checkpoint failed: %s", self.path, error)
 
     def set_meta(self, key: str, value: Any) -> None:
         try:

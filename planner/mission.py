@@ -23,8 +23,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -32,6 +31,15 @@ import numpy as np
 from planner.beliefs import CleanReport, Reading
 from planner.core import RoundPlanner
 from planner.errors import PlannerError
+from planner.flights import (  # noqa: F401  (re-exported)
+    OPEN,
+    TRANSITIONS,
+    Flight,
+    FlightError,
+    FlightOutcome,
+    FlightState,
+    flight_deadline_s,
+)
 from planner.mission_events import (
     Arm,
     Armed,
@@ -67,6 +75,8 @@ from planner.mission_events import (
 from planner.routing import Plan
 from planner.scenario import Scenario
 from planner.strategies import make_strategy
+
+S = FlightState
 
 log = logging.getLogger(__name__)
 
@@ -126,108 +136,6 @@ class MissionConfig:
         return asdict(self)
 
 
-def flight_deadline_s(scenario: Scenario, kind: Literal["uav", "ugv"], distance_km: float,
-                      n_sites: int, *, factor: float = 1.5, slack_s: float = 60.0) -> float:
-    """How long (vehicle seconds) a flight of ``distance_km`` through ``n_sites`` may take:
-    travel at cruise speed, the dwells, a UAV's climb and descent at 1 m/s, times
-    ``factor``, plus ``slack_s``."""
-    fl = scenario.fleet
-    if kind == "uav":
-        nominal = (distance_km * 1000.0 / fl.uav_speed_mps + n_sites * fl.sensing_dwell_s
-                   + 2.0 * fl.survey_altitude_m)
-    else:
-        nominal = distance_km * 1000.0 / fl.ugv_speed_mps + n_sites * fl.cleaning_dwell_s
-    return nominal * factor + slack_s
-
-
-# ----------------------------------------------------------------------------- flights
-
-
-class FlightState(enum.Enum):
-    UPLOADING = "uploading"
-    UPLOADED = "uploaded"  # waiting for the phase's other uploads
-    ARMING = "arming"
-    ARMED = "armed"  # waiting for the phase's other arms
-    STARTING = "starting"
-    RUNNING = "running"
-    FINISHED = "finished"
-    LOST = "lost"
-    TIMEOUT = "timeout"
-    ABORTED = "aborted"
-    UPLOAD_FAILED = "upload_failed"
-    START_FAILED = "start_failed"
-
-
-S = FlightState
-OPEN = (S.UPLOADING, S.UPLOADED, S.ARMING, S.ARMED, S.STARTING, S.RUNNING)
-
-#: (state, trigger) -> next state; any other pair is a bug (MissionError)
-TRANSITIONS: dict[tuple[FlightState, str], FlightState] = {
-    (S.UPLOADING, "uploaded"): S.UPLOADED,
-    (S.UPLOADING, "upload_failed"): S.UPLOAD_FAILED,
-    (S.UPLOADED, "arm"): S.ARMING,
-    (S.ARMING, "armed"): S.ARMED,
-    (S.ARMING, "arm_failed"): S.START_FAILED,
-    (S.ARMED, "start"): S.STARTING,
-    (S.STARTING, "started"): S.RUNNING,
-    (S.STARTING, "start_failed"): S.START_FAILED,
-    (S.RUNNING, "finished"): S.FINISHED,
-    (S.RUNNING, "deadline"): S.TIMEOUT,
-    (S.RUNNING, "disarmed"): S.ABORTED,
-    **{(s, "lost"): S.LOST for s in OPEN},
-    **{(s, "recalled"): S.ABORTED for s in OPEN},
-}
-
-
-@dataclass
-class _Flight:
-    id: int
-    vehicle: str
-    phase: Phase
-    round: int
-    sites: tuple[int, ...]
-    loads: tuple[float, ...]
-    deadline_s: float
-    state: FlightState = S.UPLOADING
-    attempts: int = 1
-    retries: int = 0
-    mission_id: int = 0
-    seq_of: dict[int, int] = field(default_factory=dict)  # site -> seq on the vehicle
-    items: int = 0
-    values: dict[int, float] = field(default_factory=dict)
-    arrivals: dict[int, float] = field(default_factory=dict)
-    order: list[int] = field(default_factory=list)
-    reached: set[int] = field(default_factory=set)
-    max_reached_seq: int = -1
-    ran: bool = False
-    saw_finish: bool = False
-    started_at: float | None = None
-    ended_at: float | None = None
-
-    def move(self, trigger: str) -> FlightState:
-        nxt = TRANSITIONS.get((self.state, trigger))
-        if nxt is None:
-            raise MissionError(f"flight {self.id} ({self.vehicle}): no transition from "
-                               f"{self.state.value} on {trigger}")
-        self.state = nxt
-        return nxt
-
-
-@dataclass(frozen=True)
-class FlightOutcome:
-    """How one vehicle's flight of one round ended."""
-
-    vehicle: str
-    status: str  # a terminal FlightState value, or "skipped"
-    sites: tuple[int, ...]
-    received: tuple[int, ...]  # sites with a reading / report, in arrival order
-    values: Mapping[int, float]
-    arrivals: Mapping[int, float]  # site -> time the reading arrived (the events' clock)
-    retries: int
-    deadline_s: float
-    elapsed_s: float
-
-
 @dataclass(frozen=True)
 class RoundRecord:
     """What one round did, as the planner saw it."""
@@ -278,6 +186,7 @@ class _Vehicle:
     armed: bool | None = None  # None: not heard yet
     rest_until_round: int = 0
     recalled: bool = False
+    homing: str = ""  # a SendHome not yet acknowledged (asked again after a resume)
 
 
 class Stage(enum.Enum):
@@ -315,7 +224,7 @@ class MissionRun:
         self.records: list[RoundRecord] = []
         self.paused = False
         self.ended: MissionEnded | None = None
-        self._flights: dict[str, _Flight] = {}  # this phase's, by vehicle
+        self._flights: dict[str, Flight] = {}  # this phase's, by vehicle
         self._outcomes: dict[str, FlightOutcome] = {}
         self._plans: dict[str, Plan] = {}
         self._sensing: tuple[FlightOutcome, ...] = ()
@@ -335,14 +244,18 @@ class MissionRun:
     def handle(self, event: Any, now: float) -> list[Any]:
         """Feed one event that happened at ``now``; return the actions to carry out."""
         self._now = float(now)
-        if self.stage is Stage.ENDED:
-            if isinstance(event, ReadingIn | ReadingRefused):
-                self.counters.readings_dropped += getattr(event, "count", 1)
-            return self._flush()
         handler = self._HANDLERS.get(type(event))
         if handler is None:
             raise MissionError(f"not a mission event: {event!r}")
-        handler(self, event)
+        if self.stage is Stage.ENDED and not isinstance(event, _AFTER_THE_END):
+            if isinstance(event, ReadingIn | ReadingRefused):
+                self.counters.readings_dropped += getattr(event, "count", 1)
+            return self._flush()
+        try:
+            handler(self, event)
+        except Exception:
+            self._out.clear()  # nothing of a refused event is carried out
+            raise
         return self._flush()
 
     @property
@@ -352,6 +265,10 @@ class MissionRun:
     def flight_states(self) -> dict[str, str]:
         """The current phase's flights: vehicle -> state (for tests and the monitor)."""
         return {v: f.state.value for v, f in self._flights.items()}
+
+    def open_flights(self) -> dict[str, tuple[int, tuple[int, ...]]]:
+        """The current phase's flights not yet ended: vehicle -> (mission id, sites)."""
+        return {v: (f.mission_id, f.sites) for v, f in self._flights.items() if f.state in OPEN}
 
     def available(self, kind: Literal["uav", "ugv"]) -> list[str]:
         """The vehicles of ``kind`` this round plans for (alive, not resting, not recalled)."""
@@ -413,10 +330,14 @@ class MissionRun:
         b = self.planner.belief
         return math.fsum(float(m) for m, r in zip(b.mu, b.resolved) if not r)
 
-    def _set_timer(self, name: str, flight: _Flight, due: float) -> None:
+    def _send_home(self, vehicle: str, reason: str) -> None:
+        self.vehicles[vehicle].homing = reason
+        self._emit(SendHome(vehicle, reason))
+
+    def _set_timer(self, name: str, flight: Flight, due: float) -> None:
         self._timers[(name, flight.id)] = due
 
-    def _cancel_timers(self, flight: _Flight) -> None:
+    def _cancel_timers(self, flight: Flight) -> None:
         for key in [k for k in self._timers if k[1] == flight.id]:
             del self._timers[key]
 
@@ -525,7 +446,7 @@ class MissionRun:
                                           len(route.sites), factor=c.deadline_factor,
                                           slack_s=c.deadline_slack_s) / c.time_scale
                         + c.protocol_slack_s)
-            f = _Flight(self._next_flight, route.vehicle, plan.phase, self.round,
+            f = Flight(self._next_flight, route.vehicle, plan.phase, self.round,
                         tuple(route.sites), tuple(route.loads), deadline)
             self._flights[route.vehicle] = f
             self._status(f.vehicle, "uploading", f"{f.phase} round {f.round}: uploading",
@@ -533,7 +454,7 @@ class MissionRun:
             self._emit(self._upload_action(f))
         self._advance()
 
-    def _upload_action(self, f: _Flight) -> Upload:
+    def _upload_action(self, f: Flight) -> Upload:
         return Upload(f.vehicle, f.id, f.phase, f.round, f.sites,
                       f.loads if f.phase == "cleaning" else ())
 
@@ -568,7 +489,7 @@ class MissionRun:
 
     # ---------------------------------------------------------------- flight results
 
-    def _flight(self, vehicle: str, flight_id: int | None = None) -> _Flight | None:
+    def _flight(self, vehicle: str, flight_id: int | None = None) -> Flight | None:
         f = self._flights.get(vehicle)
         if f is None or (flight_id is not None and f.id != flight_id):
             return None
@@ -599,7 +520,10 @@ class MissionRun:
 
     def _on_command(self, ev: CommandDone) -> None:
         if ev.command == "home":
-            return  # best effort: nothing waits for it
+            v = self.vehicles.get(ev.vehicle)
+            if v is not None and ev.ok:
+                v.homing = ""
+            return  # best effort: nothing else waits for it
         f = self._flight(ev.vehicle, ev.flight)
         want = S.ARMING if ev.command == "arm" else S.STARTING
         if f is None or f.state is not want:
@@ -622,14 +546,14 @@ class MissionRun:
             self._close_flight(f)
         self._advance()
 
-    def _running(self, f: _Flight) -> None:
+    def _running(self, f: Flight) -> None:
         f.move("started")
         f.started_at = self._now
         self._set_timer("deadline", f, self._now + f.deadline_s)
         self._status(f.vehicle, "active", f"{f.phase} round {f.round}: {len(f.sites)} site(s)")
         self._check_finished(f)
 
-    def _check_finished(self, f: _Flight) -> None:
+    def _check_finished(self, f: Flight) -> None:
         if f.state is S.RUNNING and f.saw_finish and (f.ran or f.values):
             f.move("finished")
             self._close_flight(f)
@@ -706,15 +630,18 @@ class MissionRun:
     # ---------------------------------------------------------------- vehicles
 
     def _on_lost(self, ev: VehicleLost) -> None:
-        v = self.vehicles.get(ev.vehicle)
+        self._lost(ev.vehicle, f"no heartbeat for {ev.silent_for:.1f} s")
+
+    def _lost(self, name: str, why: str) -> None:
+        v = self.vehicles.get(name)
         if v is None or not v.alive:
             return
         v.alive = False
         self.counters.vehicles_lost += 1
         self._publish("link_lost", vehicle=v.name)
-        self._status(v.name, "lost", f"no heartbeat for {ev.silent_for:.1f} s")
-        self._event("vehicle_lost", f"no heartbeat for {ev.silent_for:.1f} s; dropped from the "
-                    "round", level="warning", vehicle=v.name)
+        self._status(v.name, "lost", why)
+        self._event("vehicle_lost", f"{why}; dropped from the round", level="warning",
+                    vehicle=v.name)
         f = self._flights.get(v.name)
         if f is not None and f.state in OPEN:
             f.move("lost")
@@ -745,7 +672,7 @@ class MissionRun:
 
     # ---------------------------------------------------------------- closing
 
-    def _close_flight(self, f: _Flight) -> None:
+    def _close_flight(self, f: Flight) -> None:
         self._cancel_timers(f)
         f.ended_at = self._now
         status = f.state.value
@@ -764,7 +691,7 @@ class MissionRun:
                         f"{f.deadline_s:.1f} s; dropped from the round", level="warning",
                         vehicle=f.vehicle)
             self._status(f.vehicle, "returning", "timed out: sent home")
-            self._emit(SendHome(f.vehicle, "timeout"))
+            self._send_home(f.vehicle, "timeout")
         elif status == "aborted":
             self.counters.vehicles_aborted += 1
             if not v.recalled and self.stage is not Stage.ENDED:
@@ -782,17 +709,10 @@ class MissionRun:
         self._outcomes[f.vehicle] = FlightOutcome(
             f.vehicle, status, f.sites, (), {}, {}, f.retries, f.deadline_s, elapsed)
 
-    def _final_outcome(self, f: _Flight) -> FlightOutcome:
+    def _final_outcome(self, f: Flight) -> FlightOutcome:
         """The outcome with every reading that arrived while the phase was open."""
         base = self._outcomes[f.vehicle]
-        missing = [s for s in f.sites if s not in f.values]
-        if base.status == "finished":
-            lost, unobserved = missing, []
-        elif base.status in ("lost", "timeout", "aborted") and f.mission_id:
-            lost = [s for s in missing if f.seq_of.get(s, 1 << 30) <= f.max_reached_seq]
-            unobserved = [s for s in missing if f.seq_of.get(s, 1 << 30) > f.max_reached_seq]
-        else:
-            lost, unobserved = [], missing
+        lost, unobserved = f.missing(base.status)
         if f.phase == "sensing":
             self.counters.readings_received += len(f.values)
             self.counters.readings_lost += len(lost)
@@ -917,7 +837,7 @@ class MissionRun:
             v.recalled = True
             self._event("operator", f"recall{who}: sent home, not planned until resumed",
                         level="warning", vehicle=v.name)
-            self._emit(SendHome(v.name, "recall"))
+            self._send_home(v.name, "recall")
             f = self._flights.get(v.name)
             if f is not None and f.state in OPEN:
                 f.move("recalled")
@@ -932,7 +852,7 @@ class MissionRun:
                     f.move("recalled")
                     self._close_flight(f)
                 if v.alive:
-                    self._emit(SendHome(v.name, "abort"))
+                    self._send_home(v.name, "abort")
             self._end(False, "aborted by the operator")
         else:
             self._event("operator", f"refused {ev.action!r}{who}", level="warning",
@@ -941,21 +861,24 @@ class MissionRun:
     # ---------------------------------------------------------------- resume
 
     def _on_resumed(self, ev: Resumed) -> None:
-        """Reconcile the recorded state with what the vehicles say now (see docs/journal.md)."""
+        """Reconcile the recorded state with what the vehicles say now (docs/journal.md):
+        requests that may not have been carried out are made again, each open flight is
+        matched against its vehicle, and vehicles that do not answer are lost."""
         self.counters.resumes += 1
         reports = {r.vehicle: r for r in ev.reports}
         self._event("resumed", f"planner restarted in round {self.round} ({self.stage.value}, "
                     f"{self.phase})", level="warning")
+        absent = []
         for v in self.vehicles.values():
             rep = reports.get(v.name)
             if rep is None or not rep.present:
-                self._on_lost(VehicleLost(v.name, 0.0))
+                absent.append(v.name)
                 continue
             if not v.alive:
                 self._on_back(VehicleBack(v.name))
             v.armed = rep.armed
-        if self.stage is Stage.ENDED:
-            return
+            if v.homing:
+                self._emit(SendHome(v.name, v.homing))
         if self.stage is Stage.TRUTH:
             self._emit(NeedTruth(self.round, self.phase))
         elif self.stage is Stage.VERDICT:
@@ -964,32 +887,47 @@ class MissionRun:
             self._emit(SignalRound(self.round + 1))
         elif self.stage is Stage.FLYING:
             for f in list(self._flights.values()):
-                self._reconcile(f, reports.get(f.vehicle))
-            self._advance()
+                if f.vehicle not in absent:
+                    self._reconcile(f, reports[f.vehicle])
+        for name in absent:  # last: losing one may close the phase and plan the next
+            self._lost(name, "does not answer after the planner's restart")
+        self._advance()
 
-    def _reconcile(self, f: _Flight, rep: VehicleReport | None) -> None:
-        if f.state not in OPEN or rep is None or not rep.present:
+    def _reconcile(self, f: Flight, rep: VehicleReport) -> None:
+        """One open flight against what its vehicle says now. Nothing that may have run is
+        run again: a start is repeated only on a vehicle that holds this flight's mission
+        and shows no sign of having flown it; a vehicle whose mission is gone is not armed
+        or started for something else."""
+        if f.state not in OPEN:
             return
         ours = bool(f.mission_id) and rep.mission_id == f.mission_id
+        if f.state is not S.UPLOADING and f.mission_id:
+            # the new shell's collector must know the mission to attribute its readings
+            self._emit(Watch(f.vehicle, f.id, f.mission_id, tuple(sorted(f.seq_of.items()))))
+        progressed = ours and (rep.finished or (rep.current_seq or 0) > 1)
         if f.state is S.UPLOADING:
             self._emit(self._upload_action(f))  # replaces whatever it holds: nothing started
-        elif f.state is S.ARMING:
+        elif f.state is S.RUNNING:
+            self._reconcile_running(f, rep)
+        elif not ours:  # uploaded, arming, armed or starting, and its mission is gone
+            self.counters.start_failures += 1
+            f.move("arm_failed" if f.state is S.ARMING else
+                   "start_failed" if f.state is S.STARTING else "lost")
+            self._close_flight(f)
+        elif f.state is S.STARTING and (rep.armed or progressed):
+            f.ran = f.ran or progressed
+            self._running(f)
+            self._reconcile_running(f, rep)
+        elif f.state in (S.ARMED, S.STARTING) and not rep.armed:
+            f.move("rearm")  # it disarmed (autopilots do, unflown) while we were down
+            f.attempts = 1
             self._emit(Arm(f.vehicle, f.id))
         elif f.state is S.STARTING:
-            progressed = rep.finished or (rep.current_seq or 0) > 1
-            if ours and (rep.armed or progressed):
-                self._emit(Watch(f.vehicle, f.id, f.mission_id, tuple(sorted(f.seq_of.items()))))
-                f.ran = f.ran or progressed
-                self._running(f)
-                self._reconcile_running(f, rep)
-            else:
-                self._emit(Start(f.vehicle, f.id))
-        elif f.state is S.RUNNING:
-            if ours:
-                self._emit(Watch(f.vehicle, f.id, f.mission_id, tuple(sorted(f.seq_of.items()))))
-            self._reconcile_running(f, rep)
+            self._emit(Start(f.vehicle, f.id))
+        elif f.state is S.ARMING:
+            self._emit(Arm(f.vehicle, f.id))
 
-    def _reconcile_running(self, f: _Flight, rep: VehicleReport) -> None:
+    def _reconcile_running(self, f: Flight, rep: VehicleReport) -> None:
         """A running flight: what the vehicle passed while the planner was down is lost."""
         if f.state is not S.RUNNING:
             return
@@ -1001,10 +939,9 @@ class MissionRun:
             f.saw_finish = True
             f.ran = True
             self._check_finished(f)
-        elif not rep.armed:
-            if not ours or not rep.finished:
-                f.move("disarmed")
-                self._close_flight(f)
+        elif not rep.armed:  # it stopped before the end (a failsafe, or another mission)
+            f.move("disarmed")
+            self._close_flight(f)
 
     _HANDLERS: dict[type, Any] = {
         FleetFound: _on_fleet, VehicleLost: _on_lost, VehicleBack: _on_back,
@@ -1014,3 +951,7 @@ class MissionRun:
         VerdictIs: _on_verdict, Operator: _on_operator, TimerFired: _on_timer,
         Resumed: _on_resumed,
     }
+
+
+#: what an ended mission still listens to: a restarted shell, and a vehicle's "going home"
+_AFTER_THE_END = (Resumed, FleetFound, CommandDone)

@@ -13,7 +13,6 @@ named by the integer id the machine gave it.
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -284,9 +283,9 @@ class Watch:
 
 @dataclass(frozen=True)
 class Publish:
-    """Put the mission's state on the bus: ``topic`` is a PlannerBus publisher, ``fields`` its
-    arguments (``round``, ``belief``, ``route``, ``vehicle``, ``event``, ``link_alive``,
-    ``link_lost``)."""
+    """Put the mission's state on the bus. ``topic`` is one of ``round``, ``belief``,
+    ``route``, ``vehicle``, ``event``, ``link_alive``, ``link_lost``; ``fields`` are that
+    message's fields."""
 
     KIND: ClassVar[str] = "publish"
     topic: str
@@ -352,8 +351,6 @@ def _plain(value: Any) -> Any:
         return [_plain(v) for v in value]
     if isinstance(value, dict):
         return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, float) and not math.isfinite(value):
-        return repr(value)  # JSON has no inf/nan: kept as text
     if hasattr(value, "item") and callable(value.item):  # numpy scalars
         return value.item()
     return value

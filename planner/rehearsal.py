@@ -22,6 +22,7 @@ import csv
 import io
 import json
 import logging
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -169,7 +170,8 @@ async def rehearse(
                     opts.journal, mission_meta(scenario, positions, mission_cfg,
                                                command="rehearse", speedup=opts.speedup,
                                                loss=opts.loss),
-                    started_at=time.time(), sync=opts.journal_sync)
+                    argv=" ".join(sys.argv[1:]), started_at=time.time(),
+                    sync=opts.journal_sync)
             with PlannerBus(bus_cfg) as bus:
                 service = PlannerService(
                     scenario, positions, links, cfg, bus=bus, journal=journal,

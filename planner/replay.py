@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from planner.journal import Journal, JournalError, JournalReader, dumps
-from planner.mission import MissionConfig, MissionRun
-from planner.mission_events import RecordError, from_record, to_record
+from planner.mission import MissionConfig, MissionError, MissionRun
+from planner.mission_events import Publish, RecordError, from_record, to_record
 from planner.scenario import Scenario
 
 __all__ = ["JournaledMission", "mission_meta", "machine_from_meta", "restore", "replay",
@@ -45,16 +45,30 @@ def machine_from_meta(meta: dict[str, Any]) -> MissionRun:
     return MissionRun(scenario, positions, config)
 
 
-def _action_rows(machine: MissionRun, actions: list[Any]) -> list[tuple[str, int, Any]]:
+def _action_rows(round_before: int, actions: list[Any]) -> list[tuple[str, int, Any]]:
+    """Journal rows of ``actions``: each with its own round (else the round the event
+    arrived in)."""
     rows = []
     for action in actions:
         kind, body = to_record(action)
-        rows.append((kind, machine.round, body))
+        r = getattr(action, "round", None)
+        if r is None and isinstance(action, Publish):
+            r = action.fields.get("round")
+        rows.append((kind, int(r) if isinstance(r, int) else round_before, body))
     return rows
 
 
+#: the action row that records an event the machine refused (MissionError)
+REJECTED = "rejected"
+
+
 class JournaledMission:
-    """A machine and (optionally) its journal: :meth:`step` commits, handles, records."""
+    """A machine and (optionally) its journal: :meth:`step` commits, handles, records.
+
+    An event the machine refuses (:class:`~planner.mission.MissionError`, a shell's
+    bug) stays in the journal with a ``rejected`` action row naming the error, so that
+    a replay or a resume refuses it again in the same place and goes on.
+    """
 
     def __init__(self, machine: MissionRun, journal: Journal | None = None) -> None:
         self.machine = machine
@@ -62,12 +76,18 @@ class JournaledMission:
 
     def step(self, event: Any, now: float) -> list[Any]:
         kind, body = to_record(event)
+        before = self.machine.round
         seq = None
         if self.journal is not None:
-            seq = self.journal.record_event(now, kind, self.machine.round, body)
-        actions = self.machine.handle(event, now)
+            seq = self.journal.record_event(now, kind, before, body)
+        try:
+            actions = self.machine.handle(event, now)
+        except MissionError as error:
+            if self.journal is not None and seq is not None:
+                self.journal.record_actions(seq, [(REJECTED, before, {"error": str(error)})])
+            raise
         if self.journal is not None and seq is not None:
-            self.journal.record_actions(seq, _action_rows(self.machine, actions))
+            self.journal.record_actions(seq, _action_rows(before, actions))
         return actions
 
 
@@ -82,7 +102,7 @@ class Divergence:
     replayed: str
 
     def describe(self) -> str:
-        where = f"actions row {self.row}" if self.row else "after the recorded actions"
+        where = f"actions row {self.row}" if self.row else "an action the journal lacks"
         return (f"{where} (caused by events row {self.event_row}, round {self.round}): "
                 f"recorded {self.recorded[:300]}; replay gives {self.replayed[:300]}")
 
@@ -126,18 +146,22 @@ def _run(reader: JournalReader, *, check: bool) -> ReplayResult:
             event = from_record(ev.kind, json.loads(ev.body))
         except (RecordError, json.JSONDecodeError) as error:
             raise JournalError(f"{reader.path}: events row {ev.seq}: {error}") from None
+        want = recorded.get(ev.seq, [])
+        before = machine.round
         try:
             actions = machine.handle(event, ev.t)
-        except Exception as error:
-            if not check:
-                raise JournalError(f"{reader.path}: events row {ev.seq} breaks the mission: "
-                                   f"{error}") from None
-            result.divergence = Divergence(0, ev.seq, machine.round, "(a valid event)",
-                                           f"the machine fails: {error}")
+        except MissionError as error:
+            body = dumps({"error": str(error)})
+            if [(w.kind, w.body) for w in want] == [(REJECTED, body)]:
+                result.events += 1  # refused then, refused now: the same machine
+                result.actions_checked += 1
+                continue
+            result.divergence = Divergence(want[0].seq if want else 0, ev.seq, before,
+                                           _row_text(want[0].kind, want[0].body) if want
+                                           else "nothing", f"the machine refuses: {error}")
             return result
         result.events += 1
-        got = [(k, dumps(b)) for k, _, b in _action_rows(machine, actions)]
-        want = recorded.get(ev.seq, [])
+        got = [(k, dumps(b)) for k, _, b in _action_rows(before, actions)]
         if not want and got and ev.seq in last_of_session:
             result.unrecorded_tail.append(ev.seq)  # the planner stopped before writing them
             continue
@@ -150,10 +174,10 @@ def _run(reader: JournalReader, *, check: bool) -> ReplayResult:
                 if (w.kind, w.body) == (got[i] if i < len(got) else None):
                     result.actions_checked += 1
                     continue
-                result.divergence = Divergence(w.seq, ev.seq, machine.round,
+                result.divergence = Divergence(w.seq, ev.seq, before,
                                                _row_text(w.kind, w.body), g)
             else:
-                result.divergence = Divergence(0, ev.seq, machine.round, "nothing", g)
+                result.divergence = Divergence(0, ev.seq, before, "nothing", g)
             return result
     return result
 
@@ -162,6 +186,7 @@ def restore(path: str | Path) -> tuple[MissionRun, dict[str, Any]]:
     """The machine in the state the journal recorded (every event fed again), and the
     journal's meta. Raises JournalError if the file is no journal or does not replay."""
     with JournalReader(path) as reader:
+        reader.check()
         result = _run(reader, check=True)
         meta = dict(reader.meta)
     if result.divergence is not None:

@@ -39,6 +39,7 @@ from fleet_link.errors import FleetLinkError
 from fleet_link.firmware import VehicleKind
 from fleet_link.geo import GeoPoint, sites_from_local_km
 from fleet_link.link import MavlinkLink, Subscription
+from fleet_link.mission.items import missions_equal
 from fleet_link.readings import ReadingCollector, ReadingKind, mission_id_for_items
 from fleet_link.registry import ComponentKind, RegistryEvent, VehicleInfo
 from fleet_link.registry import VehicleLost as LinkVehicleLost
@@ -105,6 +106,8 @@ ROUND_COMMAND = 31010
 WORLD_SYSID = 250
 _AUTOPILOT_INVALID = 8
 _MISSION_STATE_COMPLETE = 5
+#: seconds without events after which the journal writes the actions it holds
+IDLE_FLUSH_S = 0.05
 #: ``hazfleet rehearse``'s default speedup (sim seconds per real second)
 REHEARSAL_SPEEDUP = 200.0
 
@@ -352,9 +355,17 @@ class PlannerService:
             raise ServiceError(f"no simulator world component (sysid {self.config.world_sysid}) "
                                "heartbeats")
         link_of = {i.sysid: link for link, i in found}
+        if self.resuming:
+            # the journaled roles, by sysid, whoever heartbeats now: a vehicle that does not
+            # is reported absent (and lost); a new one gets no role
+            roles = [Role(v.name, v.sysid, v.kind) for v in self.machine.vehicles.values()]
+            missing = [r.name for r in roles if r.sysid not in link_of]
+            if missing:
+                log.warning("resume: %s do(es) not heartbeat", ", ".join(missing))
         for role in roles:
-            client = VehicleClient(link_of[role.sysid], role.sysid, config=self.config.client)
-            slot = _Slot(role, link_of[role.sysid], client)
+            link = link_of.get(role.sysid, self.links[0])
+            client = VehicleClient(link, role.sysid, config=self.config.client)
+            slot = _Slot(role, link, client)
             self.slots[role.name] = slot
             self._by_sysid[role.sysid] = slot
             self._subs.append(client.add_listener(
@@ -456,19 +467,35 @@ class PlannerService:
         while self.machine.ended is None:
             event = await self._next_event()
             await self._step(event)
+        await self._journal_call("flush")
         return self.outcome()
 
     async def _next_event(self) -> Any:
-        if not self._queue.empty():
-            return self._queue.get_nowait()
-        due = self.machine.next_timer()
-        if due is not None and due <= self.now():
-            return TimerFired()
-        timeout = None if due is None else max(0.0, due - self.now())
-        try:
-            return await asyncio.wait_for(self._queue.get(), timeout)
-        except TimeoutError:
-            return TimerFired()
+        """The next event: queued, or the machine's timer. After ``IDLE_FLUSH_S`` with
+        nothing to do, the journal's queued actions are written (readers see them)."""
+        flushed = False
+        while True:
+            if not self._queue.empty():
+                return self._queue.get_nowait()
+            due = self.machine.next_timer()
+            now = self.now()
+            if due is not None and due <= now:
+                return TimerFired()
+            timeout = None if due is None else due - now
+            if not flushed:
+                timeout = IDLE_FLUSH_S if timeout is None else min(timeout, IDLE_FLUSH_S)
+            try:
+                return await asyncio.wait_for(self._queue.get(), timeout)
+            except TimeoutError:
+                if not flushed:
+                    flushed = True
+                    await self._journal_call("flush")
+
+    async def _journal_call(self, what: str) -> None:
+        journal = self.mission.journal
+        if journal is not None:
+            await asyncio.get_running_loop().run_in_executor(self._executor,
+                                                             getattr(journal, what))
 
     async def _step(self, event: Any) -> None:
         loop = asyncio.get_running_loop()
@@ -482,9 +509,8 @@ class PlannerService:
         self.step_seconds.append((type(event).KIND, spent))
         for action in actions:
             self._carry_out(action, spent)
-        if self._queue.empty() and self.mission.journal is not None:
-            # idle: the actions need not wait for the next event's commit to be readable
-            await loop.run_in_executor(self._executor, self.mission.journal.flush)
+        if any(isinstance(a, RoundEnds) for a in actions):
+            await self._journal_call("checkpoint")  # between rounds, not inside one
 
     def outcome(self, stopped_in: str = "") -> MissionOutcome:
         """Where the mission stands: its end, or (interrupted) the rounds so far."""
@@ -621,9 +647,9 @@ class PlannerService:
                 return VehicleReport(slot.name, False)
             mission_id = None
             try:
-                res = await self._bounded(slot.client.download_mission(strip=False))
-                if res.ok and res.items is not None:
-                    mission_id = mission_id_for_items(res.items) if res.items else None
+                res = await self._bounded(slot.client.download_mission())  # in user terms
+                if res.ok and res.items:
+                    mission_id = self._held_mission_id(slot, res.items)
             except FleetLinkError as error:
                 log.warning("%s: cannot read its mission on resume: %s", slot.name, error)
             cur = self._mission_current.get(slot.role.sysid)
@@ -635,6 +661,28 @@ class PlannerService:
                                  None if cur is None else cur[0], finished)
 
         return tuple(await asyncio.gather(*(one(s) for s in self.slots.values())))
+
+    def _held_mission_id(self, slot: _Slot, items: Sequence[Any]) -> int:
+        """The id of the mission a vehicle holds (downloaded, user terms). If it is the
+        mission of the vehicle's open flight, that flight's id: the mission is rebuilt from
+        the flight's sites and compared as an upload is verified (a download differs from
+        the upload in ways the firmware allows: ArduPilot reports its own home at seq 0 and
+        GLOBAL_RELATIVE_ALT for _INT frames, so a hash of the raw download would not match).
+        """
+        home = (self.home.lat, self.home.lon, self.home.alt)
+        fallback = mission_id_for_items(slot.client.flavor.prepare_upload(items, home))
+        flight = self.machine.open_flights().get(slot.name)
+        if flight is None:
+            return fallback
+        kind = VehicleKind.COPTER if slot.role.kind == "uav" else VehicleKind.ROVER
+        try:
+            rebuilt = route_to_mission(flight[1], self.sites, self.home, kind,
+                                       config=self.route_config, flavor=slot.client.flavor)
+        except FleetLinkError:
+            return fallback
+        if rebuilt.mission_id == flight[0] and missions_equal(rebuilt.items, tuple(items)):
+            return rebuilt.mission_id
+        return fallback
 
     # -------------------------------------------------------------- the bus
 
@@ -751,6 +799,8 @@ async def run_until_stopped(service: PlannerService,
     run.cancel()
     with contextlib.suppress(asyncio.CancelledError):
         await run
+    # a step may still run in the machine's thread: wait for it before reading the machine
+    await loop.run_in_executor(service._executor, lambda: None)
     return service.outcome(stopped_in=where)
 
 

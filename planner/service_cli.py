@@ -79,9 +79,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="MAVLink connection (udpin:HOST:PORT or udpout:HOST:PORT; repeatable)")
     run_p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
                        help="vehicle seconds per real second (a simulator's speedup; default 1)")
-    run_p.add_argument("--world-sysid", type=int, default=250, metavar="N",
+    run_p.add_argument("--world-sysid", type=int, default=None, metavar="N",
                        help="step a simulator world component with this sysid when one "
-                       "heartbeats (default 250; 0: never)")
+                       "heartbeats (default 250, or the journal's on --resume; 0: never)")
     run_p.add_argument("--discovery-timeout", type=float, default=10.0, metavar="S",
                        help="how long to wait for the fleet's heartbeats (default 10 s)")
     run_p.add_argument("--out", default="out/run", metavar="DIR",
@@ -181,9 +181,23 @@ def rehearse_command(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     journal = Path(args.journal) if args.journal else out / "journal.sqlite"
-    if journal.exists() and journal.stat().st_size > 0:
-        return _fail(f"{journal}: a journal is already there; choose another --journal or "
-                     "--out", EXIT_USAGE)
+    # a rehearsal's journal is disposable, like its summary: a rerun into the same folder
+    # starts a new one (hazfleet run never overwrites a journal: it may be resumed)
+    if journal.exists():
+        from planner.journal import JournalReader
+
+        try:
+            with JournalReader(journal) as old:
+                command = old.meta.get("command")
+        except JournalError:
+            command = None
+        if command != "rehearse":
+            return _fail(f"{journal}: exists and is not a rehearsal's journal; choose another "
+                         "--journal or --out", EXIT_USAGE)
+    for stale in (journal, journal.with_name(journal.name + "-wal"),
+                  journal.with_name(journal.name + "-shm")):
+        if stale.exists():
+            stale.unlink()
     monitor = args.monitor or ("tui" if sys.stdout.isatty() else "none")
     opts = RehearsalOptions(
         seed=args.seed, strategy=args.strategy, speedup=args.speedup, loss=args.loss,
@@ -244,6 +258,10 @@ def run_command(args: argparse.Namespace) -> int:
             raise ScenarioError(f"--time-scale must be >= 1, got {args.time_scale:g}")
         if args.resume:
             machine, meta = restore(args.resume)
+            if machine.config.stop_rule != "belief":
+                raise ScenarioError(f"{args.resume} is a {meta.get('command', 'rehearsal')}'s "
+                                    "journal (its stop rule is the simulator's truth): "
+                                    "hazfleet run resumes only what hazfleet run started")
             scenario = machine.scenario
             if args.scenario is not None and load_scenario(args.scenario) != scenario:
                 raise ScenarioError(f"{args.scenario} is not the scenario {args.resume} "
@@ -255,7 +273,8 @@ def run_command(args: argparse.Namespace) -> int:
                                 protocol_slack_s=mc.protocol_slack_s,
                                 upload_attempts=mc.upload_attempts,
                                 command_attempts=mc.command_attempts,
-                                world_sysid=(args.world_sysid or meta.get("world_sysid") or None)
+                                world_sysid=(meta.get("world_sysid") if args.world_sysid is None
+                                             else args.world_sysid or None)
                                 if mc.world else None,
                                 world_required=False, discovery_timeout_s=args.discovery_timeout,
                                 timed_out_rest_rounds=mc.timed_out_rest_rounds,
@@ -265,9 +284,10 @@ def run_command(args: argparse.Namespace) -> int:
             if args.scenario is None:
                 raise ScenarioError("a SCENARIO file is needed (or --resume JOURNAL)")
             scenario = load_scenario(args.scenario)
+            world = 250 if args.world_sysid is None else args.world_sysid
             cfg = ServiceConfig(strategy=args.strategy, seed=args.seed,
                                 time_scale=args.time_scale,
-                                world_sysid=args.world_sysid or None, world_required=False,
+                                world_sysid=world or None, world_required=False,
                                 discovery_timeout_s=args.discovery_timeout)
             journal_path = Path(args.journal) if args.journal else \
                 Path(args.out) / "journal.sqlite"
@@ -370,18 +390,21 @@ def replay_command(args: argparse.Namespace) -> int:
         return _fail(str(error), EXIT_USAGE)
     if args.json:
         body = rounds_summary(result.machine)
-        body.update(ok=result.ok, events=result.events, actions_checked=result.actions_checked)
+        body.update(ok=result.ok, events=result.events, actions_checked=result.actions_checked,
+                    unrecorded_tail=result.unrecorded_tail)
         if result.divergence is not None:
             body["divergence"] = result.divergence.describe()
         print(json.dumps(body))
     if result.divergence is not None:
-        return _fail(f"{args.journal}: diverges at {result.divergence.describe()}", EXIT_FAILED)
+        return _fail(f"{args.journal}: diverges: {result.divergence.describe()}", EXIT_FAILED)
     if not args.json:
         m = result.machine
         state = ("finished" if m.ended.finished else m.ended.reason) if m.ended else \
             f"in progress (round {m.round}, {m.stage.value})"
+        tail = (f"; the actions of events row(s) {', '.join(map(str, result.unrecorded_tail))} "
+                "were never written (the planner stopped first)") if result.unrecorded_tail else ""
         print(f"{args.journal}: {result.events} events, {result.actions_checked} actions "
-              f"replayed identically; {len(m.records)} round(s) closed; mission {state}")
+              f"replayed identically; {len(m.records)} round(s) closed; mission {state}{tail}")
     return EXIT_OK
 
 

@@ -209,6 +209,21 @@ def test_killed_mid_flight_the_resumed_mission_finishes_and_loses_nothing_journa
     summary = json.loads((tmp_path / "run2" / "summary.json").read_text())
     assert summary["resumes"] == 1
     assert summary["finished"] is True, summary
+    # nothing failed: each vehicle was found holding the mission the journal says it flew
+    # (PX4 UAVs and ArduPilot rovers alike), so no flight ended as aborted or failed
+    assert summary["vehicles_aborted"] == 0 and summary["start_failures"] == 0, summary
+    resumed = _journal_rows(journal, "SELECT body FROM events WHERE kind = 'resumed'")
+    assert len(resumed) == 1
+    role = "uav" if phase == "sensing" else "ugv"  # the vehicles flying when it was killed
+    held = {r["vehicle"]: r["mission_id"] for r in json.loads(resumed[0][0])["reports"]
+            if r["vehicle"].startswith(role)}
+    uploads = {}
+    for (body,) in _journal_rows(journal, "SELECT body FROM events WHERE kind = 'upload_done' "
+                                 "AND session = 1 AND round = 2"):
+        b = json.loads(body)
+        if b["ok"] and b["vehicle"].startswith(role):
+            uploads[b["vehicle"]] = b["mission_id"]
+    assert held and held == uploads, (held, uploads)
     got = _replay(journal)
     assert got["finished"] is True
     by_round = {r["round"]: r for r in got["rounds"]}

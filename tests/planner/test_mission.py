@@ -102,13 +102,13 @@ def test_headless_is_the_machine_with_instant_vehicles():
 
 def test_every_transition_is_in_the_table_and_others_are_refused():
     """A flight moves only through TRANSITIONS; an impossible move raises MissionError."""
-    from planner.mission import _Flight
+    from planner.flights import Flight, FlightError
 
-    f = _Flight(1, "uav1", "sensing", 1, (3,), (), 10.0)
+    f = Flight(1, "uav1", "sensing", 1, (3,), (), 10.0)
     for trigger in ("uploaded", "arm", "armed", "start", "started", "finished"):
         f.move(trigger)
     assert f.state is FlightState.FINISHED
-    with pytest.raises(MissionError, match="no transition from finished on lost"):
+    with pytest.raises(FlightError, match="no transition from finished on lost"):
         f.move("lost")
     assert all((s, "lost") in TRANSITIONS for s in OPEN)
 
@@ -410,3 +410,61 @@ def test_the_machine_refuses_what_is_not_an_event():
     with pytest.raises(MissionError, match="needs a UAV and a rover"):
         m.handle(FleetFound((("uav1", 1, "uav"),)), 0.0)
     assert MissionEnded(1, True, "x").KIND == "mission_ended"
+
+
+def _drive_until(fleet: Scripted, stop, *, drop=lambda ev: False) -> list:
+    """Feed the scripted fleet's answers until ``stop(machine)``; returns what is undelivered."""
+    m = fleet.machine
+    sc = m.scenario
+    roles = tuple([(f"uav{i + 1}", i + 1, "uav") for i in range(sc.fleet.uavs)]
+                  + [(f"ugv{i + 1}", sc.fleet.uavs + i + 1, "ugv") for i in range(sc.fleet.ugvs)])
+    pending = list(fleet.respond(m.handle(FleetFound(roles), 0.0)))
+    while pending and not stop(m):
+        ev = pending.pop(0)
+        if drop(ev):
+            continue
+        pending.extend(fleet.respond(m.handle(ev, 0.0)))
+    assert stop(m)
+    return pending
+
+
+@pytest.mark.parametrize("held,armed,seq,finished,want_state,want_start,want_arm", [
+    ("ours", True, 2, False, "running", False, False),  # it flies: not started again
+    ("ours", True, 0, False, "running", False, False),  # armed: maybe starting, never twice
+    ("ours", False, 9, True, "finished", False, False),  # it flew it all while we were down
+    ("ours", False, 0, False, "arming", False, True),  # it disarmed unflown: arm it again
+    ("other", False, 0, False, "start_failed", False, False),  # its mission is gone
+])
+def test_a_flight_caught_starting_is_reconciled_without_flying_anything_twice(
+        held, armed, seq, finished, want_state, want_start, want_arm):
+    """The planner died after asking uav1 to start and before the answer: on resume the
+    flight runs on, ends, is armed again (then started with the phase) or fails, from what
+    the vehicle reports, and a start is never repeated on a vehicle that may be flying;
+    the collector is told the mission again (Watch) whenever the flight keeps it."""
+    fleet = Scripted(SC1.with_overrides(run={"max_rounds": 1}), 0)
+    m = fleet.machine
+    _drive_until(fleet, lambda m: m.flight_states().get("uav1") == "starting",
+                 drop=lambda ev: isinstance(ev, CommandDone) and ev.command == "start")
+    f = m._flights["uav1"]
+    mission = f.mission_id if held == "ours" else f.mission_id + 1
+    other = m._flights["uav2"]  # uav2 flies on, and says so
+    reports = (VehicleReport("uav1", True, armed, mission, seq, finished),
+               VehicleReport("uav2", True, True, other.mission_id, 1, False),
+               VehicleReport("ugv1", True), VehicleReport("ugv2", True))
+    acts = m.handle(Resumed(reports), 10.0)
+    assert m.flight_states()["uav1"] == want_state
+    assert any(isinstance(a, Start) and a.vehicle == "uav1" for a in acts) is want_start
+    assert any(a.KIND == "arm" and a.vehicle == "uav1" for a in acts) is want_arm
+    watched = any(a.KIND == "watch" and a.vehicle == "uav1" for a in acts)
+    assert watched
+
+
+def test_a_flight_caught_uploading_is_uploaded_again():
+    """Died while uploading: the upload is asked again (nothing has flown), once."""
+    fleet = Scripted(SC1.with_overrides(run={"max_rounds": 1}), 0)
+    m = fleet.machine
+    _drive_until(fleet, lambda m: m.flight_states() == {"uav1": "uploading", "uav2": "uploaded"},
+                 drop=lambda ev: isinstance(ev, UploadDone) and ev.vehicle == "uav1")
+    reports = tuple(VehicleReport(v, True) for v in ("uav1", "uav2", "ugv1", "ugv2"))
+    acts = m.handle(Resumed(reports), 10.0)
+    assert [a.vehicle for a in acts if isinstance(a, Upload)] == ["uav1"]

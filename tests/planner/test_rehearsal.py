@@ -12,6 +12,7 @@ import csv
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -254,6 +255,60 @@ def test_hazfleet_rehearse_subprocess_writes_the_files_and_exits(tmp_path):
     assert rows[0]["sensing_routes"].startswith("uav1:")
     assert "mission ended after round" in proc.stdout
     assert time.monotonic() - t0 < 100
+    # the journal: replay gives every recorded action back; one reading changed is named
+    journal = out / "journal.sqlite"
+    rep = subprocess.run([sys.executable, "-m", "planner.cli", "replay", str(journal)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=100)
+    assert rep.returncode == 0, rep.stderr
+    import sqlite3
+
+    with sqlite3.connect(journal) as db:
+        seq, body = db.execute("SELECT seq, body FROM events WHERE kind = 'reading' "
+                               "ORDER BY seq LIMIT 1 OFFSET 5").fetchone()
+        changed = json.loads(body)
+        changed["value"] = changed["value"] + 0.5
+        db.execute("UPDATE events SET body = ? WHERE seq = ?", (json.dumps(changed), seq))
+    rep = subprocess.run([sys.executable, "-m", "planner.cli", "replay", str(journal)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=100)
+    assert rep.returncode == 1
+    assert f"events row {seq}," in rep.stderr and len(rep.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupted_rehearsal_keeps_what_it_did(tmp_path, sig, code):
+    """Ctrl-C (SIGINT) or SIGTERM after round 1 closed: ``hazfleet rehearse`` stops, says
+    where, writes summary.json (interrupted, where it stopped) and rounds.csv with the rounds
+    closed, keeps a journal that replays, and exits 130 / 143."""
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "planner.cli", "rehearse", str(SC1), "--monitor", "none",
+         "--out", str(out), "--speedup", "200", "--seed", "3"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        while True:
+            line = proc.stdout.readline()
+            assert line, (lines, proc.stderr.read()[-2000:])
+            lines.append(line)
+            if line.startswith("round 1:"):
+                break
+        proc.send_signal(sig)
+        rest, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == code, err[-2000:]
+    assert "interrupted in round" in rest and signal.Signals(sig).name in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True and summary["stopped_in"].startswith("round ")
+    rows = list(csv.DictReader((out / "rounds.csv").open()))
+    assert len(rows) == summary["rounds"] >= 1
+    rep = subprocess.run([sys.executable, "-m", "planner.cli", "replay", str(out / "journal.sqlite"),
+                          "--json"], cwd=ROOT, capture_output=True, text=True, timeout=100)
+    assert rep.returncode == 0, rep.stderr
+    assert json.loads(rep.stdout)["last_closed_round"] >= len(rows)
 
 
 def _sockets() -> int:
@@ -288,7 +343,7 @@ def test_hazfleet_run_drives_a_hazfleet_sim_fleet_to_the_headless_result(tmp_pat
     termination round, and writes its summary."""
     sim = subprocess.Popen(
         [sys.executable, "-m", "planner.cli", "sim", str(SC1), "--base-port", "0",
-         "--speedup", "500", "--seed", "1"],
+         "--speedup", "500", "--seed", "1", "--telemetry-hz", "10"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
     )
     try:

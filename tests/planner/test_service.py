@@ -129,3 +129,29 @@ def test_reading_values_cross_the_float32_carrier_exactly():
         msg = encode_reading(Wire(ReadingKind.HAZARD, 5, 2, 3, 1, float(v)))
         back = m2.MAVLink(None).parse_buffer(msg.pack(enc))[0]
         assert decode_reading(back).value == float(v)
+
+
+def test_a_journal_in_the_way_is_refused_not_overwritten(tmp_path, capsys):
+    """``rehearse`` replaces only an earlier rehearsal's journal: any other file at the
+    journal's path is kept, with one line and exit 2; ``run`` never overwrites a journal
+    (it may be resumed) and says how to resume it."""
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "journal.sqlite").write_text("precious\n")
+    assert main(["rehearse", "missions/scenario1.toml", "--monitor", "none",
+                 "--out", str(out)]) == 2
+    assert "is not a rehearsal's journal" in capsys.readouterr().err
+    assert (out / "journal.sqlite").read_text() == "precious\n"
+    assert main(["run", "missions/scenario1.toml", "--connect", "udpin:127.0.0.1:0",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--resume" in err[0]
+
+
+def test_resume_of_a_missing_or_foreign_journal_is_a_usage_error(tmp_path, capsys):
+    """``run --resume`` of a file that is not a journal: one line, exit 2."""
+    bad = tmp_path / "j.sqlite"
+    bad.write_text("nope")
+    assert main(["run", "--resume", str(bad), "--connect", "udpin:127.0.0.1:0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a hazfleet journal" in err[0]
