@@ -12,7 +12,7 @@ from planner.cli import main
 from planner.headless import InstantFleet, world_params
 from planner.journal import SCHEMA_VERSION, Journal, JournalError, JournalReader
 from planner.mission import MissionConfig, MissionRun
-from planner.replay import JournaledMission, mission_meta, replay
+from planner.replay import JournaledMission, mission_meta
 from planner.scenario import load_scenario
 from sitl_sim.world import HazardWorld
 
