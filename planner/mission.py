@@ -282,12 +282,17 @@ class MissionRun:
         return {
             "stage": self.stage.value, "round": self.round, "phase": self.phase,
             "paused": self.paused, "counters": self.counters.as_dict(),
-            "flights": {v: (f.state.value, sorted(f.values.items()), f.max_reached_seq)
+            "flights": {v: (f.id, f.state.value, sorted(f.values.items()), list(f.order),
+                            f.max_reached_seq, sorted(f.reached), f.attempts, f.retries, f.ran,
+                            f.saw_finish, f.mission_id, f.started_at)
                         for v, f in self._flights.items()},
-            "vehicles": {v.name: (v.alive, v.armed, v.rest_until_round, v.recalled)
+            "vehicles": {v.name: (v.alive, v.armed, v.rest_until_round, v.recalled, v.homing)
                          for v in self.vehicles.values()},
             "timers": sorted((k[0], k[1], t) for k, t in self._timers.items()),
-            "rounds": len(self.records),
+            "rounds": [(r.round, r.readings, r.reports, r.remaining_belief)
+                       for r in self.records],
+            "sensing_counts": None if self.planner is None
+            else self.planner.sensing_counts.tolist(),
             "mu": None if b is None else b.mu.tolist(),
             "var": None if b is None else b.var.tolist(),
             "ended": None if self.ended is None else asdict(self.ended),

@@ -56,7 +56,6 @@ from planner.mission import (  # noqa: F401  (flight_deadline_s re-exported)
     MissionError,
     MissionRun,
     RoundRecord,
-    Stage,
     flight_deadline_s,
 )
 from planner.mission_events import (

@@ -236,3 +236,32 @@ def test_killed_mid_flight_the_resumed_mission_finishes_and_loses_nothing_journa
     _check_no_double_cleaning(world_log)
     if os.environ.get("HAZFLEET_DEBUG"):
         print(summary)
+
+
+@pytest.mark.timeout(400)
+def test_sigterm_stops_run_cleanly_and_resume_finishes_the_mission(tmp_path):
+    """SIGTERM while round 2 flies: ``hazfleet run`` stops within the deadline, exits 143,
+    writes summary.json (interrupted, where it stopped) and rounds.csv for the rounds
+    closed, and keeps a journal that replays; ``--resume`` of it finishes the mission."""
+    sim = Sim(tmp_path)
+    journal = tmp_path / "run" / "journal.sqlite"
+    try:
+        first = _run(sim, tmp_path, "run", free_local_endpoint(), str(SC1), "--seed",
+                     str(SEED))
+        _wait("a reading in round 2", lambda: _journal_rows(
+            journal, "SELECT seq FROM events WHERE kind = 'reading' AND round = 2"), proc=first)
+        first.send_signal(signal.SIGTERM)
+        out, err = first.communicate(timeout=60)
+        assert first.returncode == 143, err[-2000:]
+        assert "interrupted in round 2" in out and "SIGTERM" in err
+        summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+        assert summary["interrupted"] is True and summary["rounds"] == 1
+        assert len((tmp_path / "run" / "rounds.csv").read_text().splitlines()) == 2
+        assert _replay(journal)["last_closed_round"] == 1
+        second = _run(sim, tmp_path, "run2", free_local_endpoint(), "--resume", str(journal))
+        _finish(second, "the resumed planner")
+    finally:
+        sim.stop()
+    summary = json.loads((tmp_path / "run2" / "summary.json").read_text())
+    assert summary["finished"] is True and summary["resumes"] == 1
+    assert _replay(journal)["finished"] is True

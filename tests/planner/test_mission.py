@@ -468,3 +468,40 @@ def test_a_flight_caught_uploading_is_uploaded_again():
     reports = tuple(VehicleReport(v, True) for v in ("uav1", "uav2", "ugv1", "ugv2"))
     acts = m.handle(Resumed(reports), 10.0)
     assert [a.vehicle for a in acts if isinstance(a, Upload)] == ["uav1"]
+
+
+def test_a_resume_asks_again_for_what_may_not_have_been_done():
+    """Killed right after an operator's abort (the SendHome requests never reached the
+    vehicles): the resumed, ended machine sends them home again; a vehicle that
+    acknowledged its SendHome is not asked twice."""
+    fleet = Scripted(SC1.with_overrides(run={"max_rounds": 2}), 0)
+    m = fleet.machine
+    _drive_until(fleet, lambda m: m.flight_states().get("uav1") == "running")
+    homes = [a.vehicle for a in m.handle(Operator("abort"), 1.0) if isinstance(a, SendHome)]
+    assert sorted(homes) == ["uav1", "uav2", "ugv1", "ugv2"] and m.ended is not None
+    m.handle(CommandDone("ugv1", 0, "home", True), 1.5)
+    reports = tuple(VehicleReport(v, True) for v in ("uav1", "uav2", "ugv1", "ugv2"))
+    again = [a.vehicle for a in m.handle(Resumed(reports), 2.0) if isinstance(a, SendHome)]
+    assert sorted(again) == ["uav1", "uav2", "ugv2"]
+
+
+def test_a_vehicle_absent_on_resume_is_lost_once_and_nothing_is_asked_twice():
+    """uav1 had finished; uav2 was flying home (every reading in) when the planner died, and
+    no longer answers: its flight ends lost, which closes the phase; the cleaning phase then
+    asks for each rover's upload exactly once (the absent are lost after the flights are
+    reconciled, so the new phase's flights are not reconciled too)."""
+    fleet = Scripted(SC1.with_overrides(run={"max_rounds": 1}), 0)
+    m = fleet.machine
+    _drive_until(fleet, lambda m: m.flight_states().get("uav1") == "finished" and all(
+        f.state is FlightState.RUNNING and len(f.values) == len(f.sites)
+        for v, f in m._flights.items() if v == "uav2"),
+        drop=lambda ev: isinstance(ev, Progress) and ev.kind == "finished"
+        and ev.vehicle == "uav2")
+    reports = (VehicleReport("uav1", True), VehicleReport("uav2", False),
+               VehicleReport("ugv1", True), VehicleReport("ugv2", True))
+    acts = m.handle(Resumed(reports), 5.0)
+    assert m.phase == "cleaning" and m.counters.vehicles_lost == 1
+    uploads = [a.vehicle for a in acts if isinstance(a, Upload)]
+    assert uploads and sorted(uploads) == sorted(set(uploads))
+    out = {o.vehicle: o.status for o in m._sensing}
+    assert out == {"uav1": "finished", "uav2": "lost"}
