@@ -14,13 +14,16 @@ For each scenario (default: 2, the issue's target, and 1) it measures
    directly: the time inside the Journal calls (``record_event``,
    ``record_actions``, ``flush``) per round, its worst round, the whole
    journaling overhead of ``JournaledMission.step`` (the Journal calls plus
-   turning events and actions into records), and the final ``close`` (once per
-   mission: its flush and WAL checkpoint);
+   turning events and actions into records), the per-round ``Journal.checkpoint()``
+   (called after every round's end, as the service does; its WAL checkpoint
+   reported apart), and the final ``close`` (once per mission: its flush and WAL
+   checkpoint);
 3. **cost per rehearsal round** (``--rehearsal``; default scenario 1 only, with
    ``--max-rounds 3``): a rehearsal over MAVLink (SimFleet, loopback UDP, 1000x)
    with a journal; events per round counted in the journal file (sqlite3),
-   times the per-event commit cost of 1., plus the Journal calls timed directly
-   inside the service (the rehearsal's sync);
+   times the per-event commit cost of 1., plus the Journal calls and the
+   service's per-round checkpoints timed directly inside the service (the
+   rehearsal's sync);
 4. **size**: journal file (plus any ``-wal``) after close, per round and per event;
 5. **replay speed**: events per second of :func:`planner.replay.replay`.
 
@@ -53,6 +56,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from planner.headless import InstantFleet, world_params  # noqa: E402
 from planner.journal import Journal, JournalReader  # noqa: E402
 from planner.mission import MissionConfig, MissionRun  # noqa: E402
+from planner.mission_events import RoundEnds  # noqa: E402
 from planner.rehearsal import RehearsalOptions, rehearse  # noqa: E402
 from planner.replay import JournaledMission, mission_meta, replay  # noqa: E402
 from planner.scenario import Scenario, load_scenario  # noqa: E402
@@ -67,24 +71,43 @@ TARGET_MS = 5.0
 
 
 class JournalTimer:
-    """Wraps one Journal's write calls (instance attributes) and adds up their time,
-    in total and per round (the round the machine is in when the call is made)."""
+    """Wraps one Journal's calls (instance attributes) and adds up their time, in total
+    and per round (the round the machine is in when the call is made).
+
+    ``total``/``by_round``: record_event, record_actions and flush (also the flush inside
+    ``checkpoint``); ``checkpoint_s``/``checkpoints``/``worst_checkpoint_s``: the WAL
+    checkpoint itself (``checkpoint`` minus its flush), kept apart; ``close_s``: close.
+    """
 
     def __init__(self, journal: Journal, machine: MissionRun) -> None:
         self.total = 0.0
         self.close_s = 0.0
+        self.checkpoint_s = 0.0
+        self.worst_checkpoint_s = 0.0
+        self.checkpoints = 0
         self.commits = 0  # record_event calls, and flush calls that had actions to write
         self.by_round: dict[int, float] = defaultdict(float)
         for name in ("record_event", "record_actions", "flush"):
             setattr(journal, name, self._timed(journal, getattr(journal, name), machine))
         real_close = journal.close
+        real_checkpoint = journal.checkpoint
 
         def close() -> None:
             t0 = time.perf_counter()
             real_close()
             self.close_s += time.perf_counter() - t0
 
+        def checkpoint() -> None:
+            before = self.total
+            t0 = time.perf_counter()
+            real_checkpoint()  # its flush is the wrapped one: counted in total
+            spent = time.perf_counter() - t0 - (self.total - before)
+            self.checkpoints += 1
+            self.checkpoint_s += spent
+            self.worst_checkpoint_s = max(self.worst_checkpoint_s, spent)
+
         journal.close = close  # type: ignore[method-assign]
+        journal.checkpoint = checkpoint  # type: ignore[method-assign]
 
     def _timed(self, journal: Journal, fn, machine: MissionRun):
         def call(*args: Any, **kw: Any) -> Any:
@@ -119,6 +142,9 @@ class HeadlessRun:
     journal_s: float = 0.0  # inside record_event, record_actions, flush
     close_s: float = 0.0  # the final close (its flush and WAL checkpoint)
     worst_round_s: float = 0.0
+    checkpoint_s: float = 0.0  # the per-round WAL checkpoints (minus their flush)
+    worst_checkpoint_s: float = 0.0
+    checkpoints: int = 0
     overhead_s: float = 0.0  # JournaledMission.step minus machine.handle
     size: int = 0
     path: Path | None = None
@@ -157,6 +183,8 @@ def headless(scenario: Scenario, seed: int, sync: str | None, path: Path | None)
         t0 = time.perf_counter()
         out = jm.step(event, now)
         step_s += time.perf_counter() - t0
+        if any(isinstance(a, RoundEnds) for a in out):
+            journal.checkpoint()  # as the service does, after every round's end
         return out
 
     machine.handle = handle  # type: ignore[method-assign]
@@ -167,6 +195,7 @@ def headless(scenario: Scenario, seed: int, sync: str | None, path: Path | None)
     seconds = time.perf_counter() - t0
     return HeadlessRun(seconds, len(machine.records), journal.events_written,
                        timer.total, timer.close_s, timer.worst_round_s(),
+                       timer.checkpoint_s, timer.worst_checkpoint_s, timer.checkpoints,
                        step_s - handle_s, journal_size(path), path)
 
 
@@ -216,6 +245,9 @@ class RehearsalRun:
     wall_s: float
     size: int
     step_s: float = 0.0
+    checkpoint_s: float = 0.0
+    worst_checkpoint_s: float = 0.0
+    checkpoints: int = 0
 
 
 def rehearsal(scenario: Scenario, seed: int, sync: str, max_rounds: int,
@@ -238,7 +270,8 @@ def rehearsal(scenario: Scenario, seed: int, sync: str, max_rounds: int,
     timer = timers[0]
     return RehearsalRun(sync, rounds, int(events), max(per_round, default=0), timer.commits,
                         timer.total, timer.worst_round_s(), result.wall_s,
-                        journal_size(path), sum(s for _, s in services[0].step_seconds))
+                        journal_size(path), sum(s for _, s in services[0].step_seconds),
+                        timer.checkpoint_s, timer.worst_checkpoint_s, timer.checkpoints)
 
 
 # ----------------------------------------------------------------------------- report
@@ -324,12 +357,15 @@ def main(argv: list[str] | None = None) -> int:
                 worst_ms = max(r.worst_round_s for r in rs) * 1e3
                 over_ms = sum(r.overhead_s for r in rs) / rounds * 1e3
                 close_ms = sum(r.close_s for r in rs) / len(rs) * 1e3
+                ckpt_ms = sum(r.checkpoint_s for r in rs) / max(sum(r.checkpoints for r in rs),
+                                                               1) * 1e3
+                ckpt_worst_ms = max(r.worst_checkpoint_s for r in rs) * 1e3
                 est_ms = events / rounds * per_event[sync] * 1e3
                 cost_rows.append([
                     label, sync, str(rounds), f"{events / rounds:.1f}",
                     f"{plain_s:.2f}", f"{sum(r.seconds for r in rs):.2f}",
                     f"{diff_ms:.2f}", f"{direct_ms:.2f}", f"{worst_ms:.2f}", f"{over_ms:.2f}",
-                    f"{close_ms:.1f}",
+                    f"{ckpt_ms:.2f}", f"{ckpt_worst_ms:.2f}", f"{close_ms:.1f}",
                     f"{est_ms:.2f}",
                     f"{meets(diff_ms)}/{meets(direct_ms)}/{meets(worst_ms)}"])
                 size = sum(r.size for r in rs)
@@ -360,6 +396,8 @@ def main(argv: list[str] | None = None) -> int:
                         str(rr.worst_round_events), f"{cpr:.1f}", f"{est_ms:.2f}",
                         f"{cpr * per_event[sync] * 1e3:.2f}", f"{direct_ms:.2f}",
                         f"{rr.worst_round_s * 1e3:.2f}",
+                        f"{rr.checkpoint_s / max(rr.checkpoints, 1) * 1e3:.2f}",
+                        f"{rr.worst_checkpoint_s * 1e3:.2f}",
                         f"{rr.step_s / max(rr.rounds, 1) * 1e3:.1f}",
                         f"{rr.size / max(rr.rounds, 1) / 1024:.1f}",
                         f"{meets(est_ms)}/{meets(direct_ms)}"])
@@ -371,15 +409,18 @@ def main(argv: list[str] | None = None) -> int:
     table(f"2. cost per round, headless mission (InstantFleet), {args.seeds} seed(s) summed; "
           "ms per round",
           ["scenario", "sync", "rounds", "events/round", "plain s", "journaled s",
-           "diff ms", "journal ms", "worst round ms", "step overhead ms", "close ms/mission",
+           "diff ms", "journal ms", "worst round ms", "step overhead ms", "ckpt ms/round",
+           "worst ckpt ms", "close ms/mission",
            "est ms",
            f"< {TARGET_MS:g} ms (diff/journal/worst)"], cost_rows)
     print("   diff = (journaled - plain wall time) / rounds (solver noise included); "
           "journal = time inside record_event,\n   record_actions and flush / rounds; worst round = "
           "the most journal time in one round; step overhead =\n   journal + records "
-          "(JournaledMission.step - machine.handle); close = the final close (flush + WAL\n"
-          "   checkpoint), once per mission, not in the per-round figures except diff; "
-          "est = events/round x ms/event of 1.")
+          "(JournaledMission.step - machine.handle); ckpt = Journal.checkpoint() after each "
+          "round's end,\n   as the service calls it (the WAL checkpoint only: its flush is in "
+          "journal), mean and worst; close = the\n   final close (flush + WAL checkpoint), once "
+          "per mission; ckpt and close are not in journal, worst round\n   or step overhead, "
+          "only in diff; est = events/round x ms/event of 1.")
     table("3. size and replay (headless journals)",
           ["scenario", "sync", "KB/mission", "KB/round", "B/event", "replay events/s",
            "replay ms/round", "actions checked"], size_rows)
@@ -388,13 +429,15 @@ def main(argv: list[str] | None = None) -> int:
               f"--max-rounds {args.max_rounds}); ms per round",
               ["scenario", "sync", "rounds", "wall s", "events/round", "worst round events",
                "commits/round", "est ms", "est commits ms", "journal ms", "worst round ms",
-               "service steps ms", "KB/round",
+               "ckpt ms/round", "worst ckpt ms", "service steps ms", "KB/round",
                f"< {TARGET_MS:g} ms (est/journal)"], reh_rows)
         print("   est = events/round (counted in the journal file) x ms/event of 1.; commits = "
               "record_event calls plus\n   the service's idle flushes that wrote actions; est "
               "commits = commits/round x ms/event of 1.;\n   journal = the Journal calls timed "
               "inside the service (its executor thread, so GIL waits count) / rounds;\n   "
-              "service steps = the service's step_seconds (machine + journal) / rounds.")
+              "ckpt = the service's Journal.checkpoint() after each round's end (the WAL "
+              "checkpoint only), mean and\n   worst, not in journal; service steps = the "
+              "service's step_seconds (machine + journal) / rounds.")
     return 0
 
 

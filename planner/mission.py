@@ -840,28 +840,29 @@ class MissionRun:
         elif ev.action == "recall" and ev.vehicle in self.vehicles:
             v = self.vehicles[ev.vehicle]
             v.recalled = True
-            self._event("operator", f"recall{who}: sent home, not planned until resumed",
+            self._event("operator", f"recall{who}: not planned until resumed",
                         level="warning", vehicle=v.name)
-            self._send_home(v.name, "recall")
-            f = self._flights.get(v.name)
-            if f is not None and f.state in OPEN:
-                f.move("recalled")
-                self._close_flight(f)
-                self._advance()
+            self._recall(v.name)
+            self._advance()
         elif ev.action == "abort":
             self._event("operator", f"abort{who}: every vehicle recalled", level="warning")
             for v in self.vehicles.values():
-                f = self._flights.get(v.name)
-                if f is not None and f.state in OPEN:
-                    v.recalled = True
-                    f.move("recalled")
-                    self._close_flight(f)
-                if v.alive:
-                    self._send_home(v.name, "abort")
+                v.recalled = True
+                self._recall(v.name)
             self._end(False, "aborted by the operator")
         else:
             self._event("operator", f"refused {ev.action!r}{who}", level="warning",
                         vehicle=ev.vehicle)
+
+    def _recall(self, vehicle: str) -> None:
+        """End the vehicle's flight; one that may be under way (starting, running) goes home."""
+        f = self._flights.get(vehicle)
+        if f is None or f.state not in OPEN:
+            return
+        if f.state in (S.STARTING, S.RUNNING) and self.vehicles[vehicle].alive:
+            self._send_home(vehicle, "recall")
+        f.move("recalled")
+        self._close_flight(f)
 
     # ---------------------------------------------------------------- resume
 

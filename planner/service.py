@@ -379,10 +379,11 @@ class PlannerService:
                 # on a Zenoh thread: check, queue for the machine, acknowledge
                 if action not in CONTROL_ACTIONS:
                     return f"unknown action {action!r} ({', '.join(CONTROL_ACTIONS)})"
-                if action == "recall" and vehicle not in self.slots:
-                    return f"recall needs one of the fleet's vehicles ({', '.join(self.slots)})"
+                if action == "recall" and vehicle is None:
+                    return f"recall needs a vehicle ({', '.join(self.slots)})"
                 if vehicle is not None and vehicle not in self.slots:
-                    return f"no vehicle {vehicle!r} in this mission"
+                    return (f"no vehicle {vehicle!r} in this mission "
+                            f"({', '.join(self.slots)})")
                 loop.call_soon_threadsafe(self.feed, Operator(action, vehicle, who))
                 return None
 

@@ -286,12 +286,12 @@ def test_operator_pause_holds_between_rounds_and_resume_goes_on():
     acts = m.handle(Operator("resume"), 1.0)
     assert [a for a in acts if isinstance(a, SignalRound)] == [SignalRound(2)]
     pending = fleet.respond(acts)
-    while pending and m.phase == "sensing" and m.round == 2:
+    while pending and m.flight_states() != {"uav1": "running", "uav2": "running"}:
         pending.extend(fleet.respond(m.handle(pending.pop(0), 1.0)))
     acts = m.handle(Operator("abort", who="test"), 2.0)
     assert m.stage is Stage.ENDED and m.ended.reason == "aborted by the operator"
-    assert {a.vehicle for a in acts if isinstance(a, SendHome)} == {"uav1", "uav2", "ugv1",
-                                                                    "ugv2"}
+    # the flying vehicles go home; the rovers, idle at home, are only no longer planned
+    assert {a.vehicle for a in acts if isinstance(a, SendHome)} == {"uav1", "uav2"}
 
 
 def test_events_and_actions_round_trip_through_records():
@@ -471,18 +471,18 @@ def test_a_flight_caught_uploading_is_uploaded_again():
 
 
 def test_a_resume_asks_again_for_what_may_not_have_been_done():
-    """Killed right after an operator's abort (the SendHome requests never reached the
-    vehicles): the resumed, ended machine sends them home again; a vehicle that
-    acknowledged its SendHome is not asked twice."""
+    """Killed right after an operator's abort while both UAVs flew (their SendHome requests
+    may never have reached them): the resumed, ended machine sends home again the one that
+    did not acknowledge, not the one that did."""
     fleet = Scripted(SC1.with_overrides(run={"max_rounds": 2}), 0)
     m = fleet.machine
     _drive_until(fleet, lambda m: m.flight_states().get("uav1") == "running")
     homes = [a.vehicle for a in m.handle(Operator("abort"), 1.0) if isinstance(a, SendHome)]
-    assert sorted(homes) == ["uav1", "uav2", "ugv1", "ugv2"] and m.ended is not None
-    m.handle(CommandDone("ugv1", 0, "home", True), 1.5)
+    assert sorted(homes) == ["uav1", "uav2"] and m.ended is not None
+    m.handle(CommandDone("uav2", 0, "home", True), 1.5)
     reports = tuple(VehicleReport(v, True) for v in ("uav1", "uav2", "ugv1", "ugv2"))
     again = [a.vehicle for a in m.handle(Resumed(reports), 2.0) if isinstance(a, SendHome)]
-    assert sorted(again) == ["uav1", "uav2", "ugv2"]
+    assert again == ["uav1"]
 
 
 def test_a_vehicle_absent_on_resume_is_lost_once_and_nothing_is_asked_twice():

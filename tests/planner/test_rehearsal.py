@@ -370,3 +370,49 @@ def test_hazfleet_run_drives_a_hazfleet_sim_fleet_to_the_headless_result(tmp_pat
             sim.kill()
             sim.wait()
     assert sim.returncode == 0
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
+async def test_operator_recall_and_abort_over_zenoh():
+    """Over a real Zenoh session: ``recall uav1`` during round 1 is acknowledged, sends uav1
+    home (its flight ends aborted) and round 2 senses without it; a recall of a vehicle the
+    mission does not have is refused with the reason; ``abort`` ends the mission with every
+    vehicle sent home. Each command shows on the events topic as ``operator``."""
+    from planner.bus import send_control
+
+    sc = load_scenario(SC1)
+    events: list[EventMessage] = []
+    tasks: list[asyncio.Task] = []
+    acks: list[dict] = []
+
+    def on_start(service, _fleet, bus_cfg):
+        tasks.append(asyncio.get_running_loop().create_task(_collect_events(bus_cfg, events)))
+        client = _client(bus_cfg)
+
+        async def control(action, vehicle=None):
+            acks.append(await send_control(client, action, vehicle, who="test"))
+
+        def on_event(kind, info):
+            if kind == "reading" and info["round"] == 1 and info["vehicle"] == "uav1" \
+                    and not acks:
+                acks.append({})  # once
+                tasks.append(asyncio.get_running_loop().create_task(control("recall", "uav1")))
+                tasks.append(asyncio.get_running_loop().create_task(control("recall", "uav9")))
+            elif kind == "round_started" and info["round"] == 2:
+                tasks.append(asyncio.get_running_loop().create_task(control("abort")))
+        service.add_listener(on_event)
+
+    result = await rehearse(sc, RehearsalOptions(seed=0, speedup=FAST), on_start=on_start)
+    await asyncio.wait_for(asyncio.gather(*tasks), 20)
+    replies = {(a.get("action"), a.get("vehicle")): a for a in acks if a}
+    assert replies[("recall", "uav1")]["accepted"] is True
+    assert replies[("recall", "uav9")]["accepted"] is False
+    assert "uav9" in replies[("recall", "uav9")]["reason"]
+    assert replies[("abort", None)]["accepted"] is True
+    rounds = result.outcome.rounds
+    assert {o.vehicle: o.status for o in rounds[0].sensing}["uav1"] == "aborted"
+    ended = result.outcome.ended
+    assert ended is not None and ended.reason == "aborted by the operator"
+    ops = [e for e in events if e.kind == "operator"]
+    assert [e.vehicle for e in ops][:1] == ["uav1"] and any("abort" in e.message for e in ops)
