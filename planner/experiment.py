@@ -14,6 +14,7 @@ import logging
 import math
 import multiprocessing
 import os
+import signal
 import statistics
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -66,23 +67,60 @@ def _quiet_worker() -> None:
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
     os.close(devnull)
+    # Ctrl-C reaches the whole process group: the parent alone decides what stops
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class Interrupted(Exception):  # noqa: N818 (it is a stop, not an error)
+    """The sweep was stopped (Ctrl-C, SIGTERM): ``done`` holds the runs that finished,
+    in task order."""
+
+    def __init__(self, signum: int, done: list[EpisodeResult]) -> None:
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+        self.signum = signum
+        self.done = done
 
 
 def run_tasks(
     tasks: Sequence[Task], workers: int = 1,
     on_done: Callable[[EpisodeResult], None] | None = None,
 ) -> list[EpisodeResult]:
-    """Run every task in ``workers`` spawned processes. Results come back in task order."""
+    """Run every task in ``workers`` spawned processes. Results come back in task order.
+
+    SIGINT or SIGTERM stops the sweep at once (running workers are terminated, pending
+    runs cancelled) and raises :class:`Interrupted` with the runs that finished.
+    """
     results: list[EpisodeResult | None] = [None] * len(tasks)
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
-                             initializer=_quiet_worker) as pool:
+    stop: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    pool = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
+                               initializer=_quiet_worker)
+    try:
         futures = {pool.submit(_run, task): i for i, task in enumerate(tasks)}
         for future in as_completed(futures):
             i = futures[future]
             results[i] = future.result()
             if on_done:
                 on_done(results[i])
+    except KeyboardInterrupt:
+        processes = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            proc.terminate()
+        for proc in processes:
+            proc.join(5)
+        raise Interrupted(stop[0] if stop else signal.SIGINT,
+                          [r for r in results if r is not None]) from None
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        pool.shutdown(wait=True)
     return results  # type: ignore[return-value]
 
 

@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import signal
 import sys
 import time
 from pathlib import Path
 
 from planner.errors import PlannerError, ScenarioError
-from planner.experiment import format_summary, make_tasks, run_tasks, write_outputs
+from planner.experiment import Interrupted, format_summary, make_tasks, run_tasks, write_outputs
 from planner.scenario import load_scenario
 from planner.strategies import STRATEGIES
 
@@ -116,6 +117,13 @@ def run(args: argparse.Namespace) -> int:
     except PlannerError as error:
         print(f"hazfleet experiment: error: {error}", file=sys.stderr)
         return 1
+    except Interrupted as stop:
+        if stop.done:
+            write_outputs(args.out, stop.done)
+        print(f"hazfleet experiment: {stop}: {len(stop.done)} of {len(tasks)} runs finished"
+              + (f"; wrote them to {args.out}/runs.csv, rounds.csv, summary.json"
+                 if stop.done else "; nothing written"), file=sys.stderr)
+        return 130 if stop.signum == signal.SIGINT else 143
     summary = write_outputs(args.out, results)
     elapsed = time.perf_counter() - started
     print(format_summary(summary))

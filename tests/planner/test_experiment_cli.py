@@ -109,3 +109,37 @@ def test_experiment_writes_runs_rounds_and_summary_identically_on_rerun(tmp_path
     bucb_rho0 = [line for line in first.stdout.splitlines()
                  if line.startswith("scenario1") and " bucb " in line and " 0 " in line]
     assert len(bucb_rho0) == 1 and "mean 7.03" in bucb_rho0[0] and "+-" in bucb_rho0[0]
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("sig,code", [("INT", 130), ("TERM", 143)])
+def test_an_interrupted_sweep_stops_and_keeps_the_runs_that_finished(tmp_path, sig, code):
+    """SIGINT or SIGTERM during a sweep: the workers are stopped, the process exits 130 /
+    143 with one line saying how many runs finished, and exactly those runs are written."""
+    import re
+    import signal
+    import time
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "planner.cli", "experiment", str(ROOT / "missions" / "scenario2.toml"),
+         "--strategies", "bucb", "--seeds", "40", "--workers", "2", "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(4.0)  # not a timing assertion: only so that some runs may have finished
+        proc.send_signal(getattr(signal, f"SIG{sig}"))
+        _out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == code, err[-2000:]
+    line = err.strip().splitlines()[-1]
+    match = re.search(r"interrupted by SIG\w+: (\d+) of 40 runs finished", line)
+    assert match, err
+    done = int(match.group(1))
+    if done:
+        rows = list(csv.DictReader((out / "runs.csv").open()))
+        assert len(rows) == done
+    else:
+        assert not (out / "runs.csv").exists()
