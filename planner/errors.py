@@ -9,7 +9,8 @@ from __future__ import annotations
 
 from hazmodel.errors import ScenarioError
 
-__all__ = ["PlannerError", "ScenarioError", "RoutingError", "BeliefError"]
+__all__ = ["PlannerError", "ScenarioError", "RoutingError", "BeliefError", "MissionError",
+           "FlightError"]
 
 
 class PlannerError(Exception):
@@ -22,3 +23,12 @@ class RoutingError(PlannerError):
 
 class BeliefError(PlannerError):
     """Readings or reports that do not fit the belief state (unknown site, bad round)."""
+
+
+class MissionError(PlannerError):
+    """A mission that cannot be built, or an event that breaks the mission machine's
+    contract (the shell's bug: the machine refuses it and nothing of it is carried out)."""
+
+
+class FlightError(MissionError):
+    """A flight asked to make a move its transition table does not have."""

@@ -2,7 +2,7 @@
 
 A flight is born ``uploading`` when the mission machine plans a route for a
 vehicle, and moves only through :data:`TRANSITIONS` (any other move is a bug and
-raises :class:`~planner.mission.MissionError`). Its deadline and its grace
+raises :class:`~planner.errors.FlightError`, a MissionError). Its deadline and its grace
 period after a disarm are the machine's named timers.
 """
 
@@ -13,17 +13,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal
 
-from planner.errors import PlannerError
+from planner.errors import FlightError
 from planner.scenario import Scenario
 
 __all__ = ["FlightError", "FlightState", "OPEN", "TRANSITIONS", "Flight", "FlightOutcome",
            "flight_deadline_s"]
 
 Phase = Literal["sensing", "cleaning"]
-
-
-class FlightError(PlannerError):
-    """A flight asked to make a move its transition table does not have."""
 
 
 def flight_deadline_s(scenario: Scenario, kind: Literal["uav", "ugv"], distance_km: float,
@@ -61,11 +57,15 @@ class FlightState(enum.Enum):
 S = FlightState
 OPEN = (S.UPLOADING, S.UPLOADED, S.ARMING, S.ARMED, S.STARTING, S.RUNNING)
 
-#: (state, trigger) -> next state; any other pair is a bug (MissionError)
+#: (state, trigger) -> next state; any other pair is a bug (FlightError)
 TRANSITIONS: dict[tuple[FlightState, str], FlightState] = {
     (S.UPLOADING, "uploaded"): S.UPLOADED,
     (S.UPLOADING, "upload_failed"): S.UPLOAD_FAILED,
     (S.UPLOADED, "arm"): S.ARMING,
+    # resumed: the vehicle no longer holds the mission, and it has not started: again
+    (S.UPLOADED, "reupload"): S.UPLOADING,
+    (S.ARMING, "reupload"): S.UPLOADING,
+    (S.ARMED, "reupload"): S.UPLOADING,
     (S.ARMING, "armed"): S.ARMED,
     (S.ARMING, "arm_failed"): S.START_FAILED,
     (S.ARMED, "start"): S.STARTING,
@@ -102,6 +102,7 @@ class Flight:
     reached: set[int] = field(default_factory=set)
     max_reached_seq: int = -1
     ran: bool = False
+    resumed: bool = False  # it flew while the planner was down
     saw_finish: bool = False
     started_at: float | None = None
     ended_at: float | None = None

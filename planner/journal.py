@@ -234,13 +234,6 @@ class Journal:
         except sqlite3.Error as error:
             log.warning("%s: checkpoint failed: %s", self.path, error)
 
-    def set_meta(self, key: str, value: Any) -> None:
-        try:
-            self._conn.execute("INSERT OR REPLACE INTO meta(key, value) VALUES (?, ?)",
-                               (key, dumps(value)))
-        except sqlite3.Error as error:
-            raise JournalError(f"{self.path}: cannot write meta {key}: {error}") from None
-
     def close(self) -> None:
         """Write what is queued and close (idempotent)."""
         if self._closed:

@@ -30,7 +30,7 @@ import numpy as np
 
 from planner.beliefs import CleanReport, Reading
 from planner.core import RoundPlanner
-from planner.errors import PlannerError
+from planner.errors import MissionError
 from planner.flights import (  # noqa: F401  (re-exported)
     OPEN,
     TRANSITIONS,
@@ -84,10 +84,6 @@ __all__ = ["MissionConfig", "MissionError", "FlightState", "TRANSITIONS", "Fligh
            "RoundRecord", "MissionCounters", "MissionRun", "flight_deadline_s"]
 
 Phase = Literal["sensing", "cleaning"]
-
-
-class MissionError(PlannerError):
-    """A mission that cannot be built or an event that breaks the machine's contract."""
 
 
 @dataclass(frozen=True)
@@ -727,7 +723,8 @@ class MissionRun:
             self.counters.reports_lost += len(lost)
         if lost:
             what = "reading" if f.phase == "sensing" else "cleaning report"
-            self._event("reading_dropped", f"{len(lost)} {what}(s) lost on the link (sites "
+            where = "while the planner was down or on the link" if f.resumed else "on the link"
+            self._event("reading_dropped", f"{len(lost)} {what}(s) lost {where} (sites "
                         f"{', '.join(map(str, lost))})", level="warning", vehicle=f.vehicle)
         return FlightOutcome(f.vehicle, base.status, f.sites, tuple(f.order), dict(f.values),
                              dict(f.arrivals), f.retries, f.deadline_s, base.elapsed_s)
@@ -848,19 +845,19 @@ class MissionRun:
             self._event("operator", f"abort{who}: every vehicle recalled", level="warning")
             for v in self.vehicles.values():
                 v.recalled = True
-                self._recall(v.name)
+                self._recall(v.name, "abort")
             self._end(False, "aborted by the operator")
         else:
             self._event("operator", f"refused {ev.action!r}{who}", level="warning",
                         vehicle=ev.vehicle)
 
-    def _recall(self, vehicle: str) -> None:
+    def _recall(self, vehicle: str, reason: str = "recall") -> None:
         """End the vehicle's flight; one that may be under way (starting, running) goes home."""
         f = self._flights.get(vehicle)
         if f is None or f.state not in OPEN:
             return
         if f.state in (S.STARTING, S.RUNNING) and self.vehicles[vehicle].alive:
-            self._send_home(vehicle, "recall")
+            self._send_home(vehicle, reason)
         f.move("recalled")
         self._close_flight(f)
 
@@ -901,24 +898,28 @@ class MissionRun:
 
     def _reconcile(self, f: Flight, rep: VehicleReport) -> None:
         """One open flight against what its vehicle says now. Nothing that may have run is
-        run again: a start is repeated only on a vehicle that holds this flight's mission
-        and shows no sign of having flown it; a vehicle whose mission is gone is not armed
-        or started for something else."""
+        run again: a flight that has not started and whose mission is gone is uploaded
+        again; one caught starting on a vehicle that is armed or has moved on runs on (a
+        start is never repeated on a vehicle that may be flying); one whose vehicle
+        disarmed unflown is armed again and started with the phase."""
         if f.state not in OPEN:
             return
         ours = bool(f.mission_id) and rep.mission_id == f.mission_id
-        if f.state is not S.UPLOADING and f.mission_id:
-            # the new shell's collector must know the mission to attribute its readings
-            self._emit(Watch(f.vehicle, f.id, f.mission_id, tuple(sorted(f.seq_of.items()))))
         progressed = ours and (rep.finished or (rep.current_seq or 0) > 1)
-        if f.state is S.UPLOADING:
+        if f.state is S.UPLOADING or (not ours and f.state in (S.UPLOADED, S.ARMING,
+                                                               S.ARMED)):
+            if f.state is not S.UPLOADING:
+                f.move("reupload")
+            f.attempts = 1
             self._emit(self._upload_action(f))  # replaces whatever it holds: nothing started
-        elif f.state is S.RUNNING:
+            return
+        # the new shell's collector must know the mission to attribute its readings
+        self._emit(Watch(f.vehicle, f.id, f.mission_id, tuple(sorted(f.seq_of.items()))))
+        if f.state is S.RUNNING:
             self._reconcile_running(f, rep)
-        elif not ours:  # uploaded, arming, armed or starting, and its mission is gone
+        elif f.state is S.STARTING and not ours:  # it may fly something else: never start
             self.counters.start_failures += 1
-            f.move("arm_failed" if f.state is S.ARMING else
-                   "start_failed" if f.state is S.STARTING else "lost")
+            f.move("start_failed")
             self._close_flight(f)
         elif f.state is S.STARTING and (rep.armed or progressed):
             f.ran = f.ran or progressed
@@ -928,8 +929,6 @@ class MissionRun:
             f.move("rearm")  # it disarmed (autopilots do, unflown) while we were down
             f.attempts = 1
             self._emit(Arm(f.vehicle, f.id))
-        elif f.state is S.STARTING:
-            self._emit(Start(f.vehicle, f.id))
         elif f.state is S.ARMING:
             self._emit(Arm(f.vehicle, f.id))
 
@@ -938,6 +937,7 @@ class MissionRun:
         if f.state is not S.RUNNING:
             return
         ours = rep.mission_id == f.mission_id
+        f.resumed = True
         if ours and rep.current_seq is not None:
             f.max_reached_seq = max(f.max_reached_seq, rep.current_seq - 1)
         if ours and rep.finished:

@@ -238,7 +238,8 @@ class Start:
 
 @dataclass(frozen=True)
 class SendHome:
-    """Return to launch (a timed-out flight, an abort or a recall)."""
+    """Return to launch: ``reason`` is ``timeout`` (a flight past its deadline), ``recall``
+    or ``abort`` (the operator's, for a vehicle that may be flying)."""
 
     KIND: ClassVar[str] = "send_home"
     vehicle: str

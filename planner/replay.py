@@ -156,9 +156,19 @@ def _run(reader: JournalReader, *, check: bool) -> ReplayResult:
                 result.events += 1  # refused then, refused now: the same machine
                 result.actions_checked += 1
                 continue
+            if not want and ev.seq in last_of_session:
+                result.events += 1  # refused, and the planner stopped before writing it
+                result.unrecorded_tail.append(ev.seq)
+                continue
             result.divergence = Divergence(want[0].seq if want else 0, ev.seq, before,
                                            _row_text(want[0].kind, want[0].body) if want
                                            else "nothing", f"the machine refuses: {error}")
+            return result
+        except Exception as error:  # an event the recording machine took, this one breaks on
+            result.divergence = Divergence(want[0].seq if want else 0, ev.seq, before,
+                                           _row_text(want[0].kind, want[0].body) if want
+                                           else "nothing",
+                                           f"the machine fails: {type(error).__name__}: {error}")
             return result
         result.events += 1
         got = [(k, dumps(b)) for k, _, b in _action_rows(before, actions)]

@@ -152,6 +152,7 @@ class ServiceConfig:
     ``world_sysid``: the simulator world component to step (None: no round signal);
     ``world_required`` False steps it only if it heartbeats (``hazfleet run``).
     ``resume_wait_s``: on a resume, how long to wait for each vehicle's MISSION_CURRENT.
+    ``drain_s``: after the end, how long the last requests (vehicles sent home) may take.
     """
 
     strategy: str = "bucb"
@@ -171,6 +172,7 @@ class ServiceConfig:
     abort_grace_s: float = 2.0
     max_rounds: int | None = None
     resume_wait_s: float = 3.0
+    drain_s: float = 10.0
     client: ClientConfig = field(default_factory=ClientConfig)
 
     def __post_init__(self) -> None:
@@ -306,7 +308,7 @@ class PlannerService:
 
     # -------------------------------------------------------------- tasks
 
-    def _spawn(self, coro: Awaitable[Any], what: str) -> None:
+    def _spawn(self, coro: Awaitable[Any], what: str) -> asyncio.Task:
         task = asyncio.get_running_loop().create_task(coro, name=f"hazfleet {what}")
         self._tasks.add(task)
 
@@ -316,6 +318,7 @@ class PlannerService:
                 log.error("%s failed: %s", what, t.exception())
 
         task.add_done_callback(done)
+        return task
 
     def feed(self, event: Any) -> None:
         """Queue an event for the machine (from the loop's thread)."""
@@ -459,7 +462,7 @@ class PlannerService:
         """Run the mission to its end; :meth:`discover` first (done here if not yet)."""
         if not self.slots:
             await self.discover()
-        self._spawn(self._state_loop(), "state publisher")
+        state_loop = self._spawn(self._state_loop(), "state publisher")
         fleet = FleetFound(tuple((r.name, r.sysid, r.kind) for r in self.roles))
         await self._step(fleet)
         if self.resuming:
@@ -467,8 +470,19 @@ class PlannerService:
         while self.machine.ended is None:
             event = await self._next_event()
             await self._step(event)
+        await self._drain({state_loop})
         await self._journal_call("flush")
         return self.outcome()
+
+    async def _drain(self, keep: set[asyncio.Task]) -> None:
+        """After the end: let the last requests (vehicles sent home) finish, up to
+        ``drain_s``, and give their answers to the machine (so none is asked again on a
+        resume)."""
+        pending = self._tasks - keep
+        if pending:
+            await asyncio.wait(pending, timeout=self.config.drain_s)
+        while not self._queue.empty():
+            await self._step(self._queue.get_nowait())
 
     async def _next_event(self) -> Any:
         """The next event: queued, or the machine's timer. After ``IDLE_FLUSH_S`` with

@@ -143,3 +143,17 @@ def test_a_journal_is_never_overwritten_and_a_resume_appends_a_session(tmp_path)
     assert after[:-1] == before and seq == before[-1].seq + 1
     assert [(s[0], s[1], s[3]) for s in sessions] == [(1, "start", 1),
                                                       (2, "resume", before[-1].seq + 1)]
+
+
+def test_an_event_body_that_breaks_the_machine_is_a_divergence_not_a_traceback(tmp_path, capsys):
+    """An event edited into nonsense that still parses (a site id that is text): replay
+    exits 1 naming its row, in one line."""
+    path, _ = _journal(tmp_path / "j.sqlite")
+    with sqlite3.connect(path) as db:
+        seq, body = db.execute("SELECT seq, body FROM events WHERE kind = 'upload_done' "
+                               "ORDER BY seq LIMIT 1").fetchone()
+        b = json.loads(body)
+        b["site_seqs"] = [["x", "y"]]
+        db.execute("UPDATE events SET body = ? WHERE seq = ?", (json.dumps(b), seq))
+    assert main(["replay", str(path)]) == 1
+    assert f"events row {seq}," in _one_line(capsys.readouterr().err)

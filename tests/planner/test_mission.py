@@ -459,15 +459,21 @@ def test_a_flight_caught_starting_is_reconciled_without_flying_anything_twice(
     assert watched
 
 
-def test_a_flight_caught_uploading_is_uploaded_again():
-    """Died while uploading: the upload is asked again (nothing has flown), once."""
+@pytest.mark.parametrize("uav2_holds,uploads", [(True, ["uav1"]), (False, ["uav1", "uav2"])])
+def test_a_flight_caught_uploading_is_uploaded_again(uav2_holds, uploads):
+    """Died while uav1 uploaded (uav2 done, waiting for the arms): uav1's upload is asked
+    again (nothing has flown); uav2's too only if it no longer holds its mission."""
     fleet = Scripted(SC1.with_overrides(run={"max_rounds": 1}), 0)
     m = fleet.machine
     _drive_until(fleet, lambda m: m.flight_states() == {"uav1": "uploading", "uav2": "uploaded"},
                  drop=lambda ev: isinstance(ev, UploadDone) and ev.vehicle == "uav1")
-    reports = tuple(VehicleReport(v, True) for v in ("uav1", "uav2", "ugv1", "ugv2"))
+    held = m._flights["uav2"].mission_id if uav2_holds else None
+    reports = (VehicleReport("uav1", True), VehicleReport("uav2", True, False, held, 0, False),
+               VehicleReport("ugv1", True), VehicleReport("ugv2", True))
     acts = m.handle(Resumed(reports), 10.0)
-    assert [a.vehicle for a in acts if isinstance(a, Upload)] == ["uav1"]
+    assert [a.vehicle for a in acts if isinstance(a, Upload)] == uploads
+    assert m.flight_states() == {v: "uploading" if v in uploads else "uploaded"
+                                 for v in ("uav1", "uav2")}
 
 
 def test_a_resume_asks_again_for_what_may_not_have_been_done():
