@@ -14,16 +14,18 @@ sense (upload every UAV route, then arm all, then start all, then wait), update,
 clean (the same for the rovers: all uploaded and armed before any starts, so that
 rovers sharing a site arrive in the order the ground truth assumes), update,
 the stop rule, the world's round signal. Each flight's life is an explicit state
-(:class:`FlightState`) moved only through :data:`TRANSITIONS`; its deadline and
-its grace period after a disarm are named timers.
+(:mod:`planner.flights`: :class:`FlightState`, moved only through
+:data:`TRANSITIONS`); its deadline and its grace period after a disarm are named
+timers. Operator commands (pause, resume, recall, abort) and a resume after a
+crash (:class:`Resumed`: reconcile the recorded state with what the vehicles say)
+are events like the others.
 """
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Any, Literal
 
 import numpy as np
@@ -40,6 +42,7 @@ from planner.flights import (  # noqa: F401  (re-exported)
     FlightState,
     flight_deadline_s,
 )
+from planner.mission_control import OperatorAndResume
 from planner.mission_events import (
     Arm,
     Armed,
@@ -66,11 +69,17 @@ from planner.mission_events import (
     UploadDone,
     VehicleBack,
     VehicleLost,
-    VehicleReport,
     VehicleSays,
     VerdictIs,
-    Watch,
     WorldStepped,
+)
+from planner.mission_types import (  # noqa: F401  (re-exported)
+    MissionConfig,
+    MissionCounters,
+    Phase,
+    RoundRecord,
+    Stage,
+    VehicleState,
 )
 from planner.routing import Plan
 from planner.scenario import Scenario
@@ -83,122 +92,10 @@ log = logging.getLogger(__name__)
 __all__ = ["MissionConfig", "MissionError", "FlightState", "TRANSITIONS", "FlightOutcome",
            "RoundRecord", "MissionCounters", "MissionRun", "flight_deadline_s"]
 
-Phase = Literal["sensing", "cleaning"]
-
-
-@dataclass(frozen=True)
-class MissionConfig:
-    """How a mission runs (journaled with it; every field is plain data).
-
-    ``time_scale``: vehicle seconds per second of the events' clock (a SITL
-    speedup; 1 for real vehicles); flight deadlines are divided by it.
-    ``deadline_factor``/``deadline_slack_s`` widen a flight's nominal duration
-    (vehicle seconds); ``protocol_slack_s`` is added for uploads and commands.
-    ``upload_attempts``/``command_attempts``: attempts around fleet_link's own retries.
-    ``world``: signal a simulator world's round after each round. ``stop_rule``:
-    ``belief`` (every site resolved in the belief) or ``external`` (ask with
-    :class:`NeedVerdict`: the simulator's truth, in a rehearsal or headless).
-    ``abort_grace_s``: after a flying vehicle says disarmed, how long before its
-    flight ends as aborted. ``max_rounds``: None is the scenario's T.
-    """
-
-    strategy: str = "bucb"
-    seed: int = 0
-    time_scale: float = 1.0
-    deadline_factor: float = 1.5
-    deadline_slack_s: float = 60.0
-    protocol_slack_s: float = 10.0
-    upload_attempts: int = 3
-    command_attempts: int = 3
-    world: bool = False
-    stop_rule: Literal["belief", "external"] = "belief"
-    timed_out_rest_rounds: int = 1
-    abort_grace_s: float = 2.0
-    max_rounds: int | None = None
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.time_scale) and self.time_scale > 0):
-            raise MissionError(f"time_scale must be > 0 (got {self.time_scale})")
-        if self.upload_attempts < 1 or self.command_attempts < 1:
-            raise MissionError("the attempt counts must be >= 1")
-        if self.deadline_factor < 1.0 or self.deadline_slack_s < 0 or self.protocol_slack_s < 0:
-            raise MissionError("deadline_factor must be >= 1 and the slacks >= 0")
-        if not (math.isfinite(self.abort_grace_s) and self.abort_grace_s >= 0):
-            raise MissionError(f"abort_grace_s must be >= 0 (got {self.abort_grace_s})")
-        if self.stop_rule not in ("belief", "external"):
-            raise MissionError(f"stop_rule must be belief or external (got {self.stop_rule!r})")
-
-    def as_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-@dataclass(frozen=True)
-class RoundRecord:
-    """What one round did, as the planner saw it."""
-
-    round: int
-    sensing_plan: Plan
-    cleaning_plan: Plan
-    readings: tuple[Reading, ...]
-    reports: tuple[CleanReport, ...]
-    sensing: tuple[FlightOutcome, ...]
-    cleaning: tuple[FlightOutcome, ...]
-    mu_before_reports: np.ndarray
-    mu_after: np.ndarray
-    mean_variance: float
-    sites_resolved_belief: int
-    remaining_belief: float
-
-
-@dataclass
-class MissionCounters:
-    """What went wrong (and was survived) over the whole mission."""
-
-    retries: int = 0
-    readings_received: int = 0
-    readings_lost: int = 0  # a site the UAV passed without its reading reaching us
-    readings_unobserved: int = 0  # sites of a dropped UAV it never reached
-    readings_dropped: int = 0  # readings refused (duplicates, unknown mission, ...)
-    reports_received: int = 0
-    reports_lost: int = 0
-    vehicles_lost: int = 0
-    vehicles_returned: int = 0
-    vehicles_timed_out: int = 0
-    vehicles_aborted: int = 0
-    upload_failures: int = 0
-    start_failures: int = 0
-    resumes: int = 0
-
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
-
-
-@dataclass
-class _Vehicle:
-    name: str
-    sysid: int
-    kind: Literal["uav", "ugv"]
-    alive: bool = True
-    armed: bool | None = None  # None: not heard yet
-    rest_until_round: int = 0
-    recalled: bool = False
-    homing: str = ""  # a SendHome not yet acknowledged (asked again after a resume)
-
-
-class Stage(enum.Enum):
-    DISCOVERING = "discovering"
-    TRUTH = "truth"  # waiting for the true hazards
-    FLYING = "flying"
-    VERDICT = "verdict"
-    PAUSED = "paused"  # between rounds, on an operator's pause
-    WORLD = "world"  # waiting for the world's round signal
-    ENDED = "ended"
-
-
 # ----------------------------------------------------------------------------- the machine
 
 
-class MissionRun:
+class MissionRun(OperatorAndResume):
     """One mission (see the module docstring). ``positions_km``: the site layout (n, 2)."""
 
     def __init__(self, scenario: Scenario, positions_km: np.ndarray,
@@ -215,7 +112,7 @@ class MissionRun:
         self.round = 0
         self.phase: Phase = "sensing"
         self.planner: RoundPlanner | None = None
-        self.vehicles: dict[str, _Vehicle] = {}
+        self.vehicles: dict[str, VehicleState] = {}
         self.counters = MissionCounters()
         self.records: list[RoundRecord] = []
         self.paused = False
@@ -369,7 +266,7 @@ class MissionRun:
         for name, sysid, kind in ev.vehicles:
             if kind not in ("uav", "ugv"):
                 raise MissionError(f"{name}: kind must be uav or ugv, got {kind!r}")
-            self.vehicles[name] = _Vehicle(name, int(sysid), kind)  # type: ignore[arg-type]
+            self.vehicles[name] = VehicleState(name, int(sysid), kind)  # type: ignore[arg-type]
         uavs = [v.name for v in self.vehicles.values() if v.kind == "uav"]
         ugvs = [v.name for v in self.vehicles.values() if v.kind == "ugv"]
         if not uavs or not ugvs:
@@ -816,146 +713,13 @@ class MissionRun:
             return
         self._begin_round(ev.round)
 
-    # ---------------------------------------------------------------- the operator
-
-    def _on_operator(self, ev: Operator) -> None:
-        who = f" ({ev.who})" if ev.who else ""
-        if ev.action == "pause":
-            self.paused = True
-            self._event("operator", f"pause{who}: the mission holds after round {self.round}")
-        elif ev.action == "resume":
-            if ev.vehicle is not None:
-                v = self.vehicles.get(ev.vehicle)
-                if v is not None:
-                    v.recalled = False
-                    self._event("operator", f"resume{who}: planned again", vehicle=v.name)
-                return
-            self.paused = False
-            self._event("operator", f"resume{who}")
-            if self.stage is Stage.PAUSED:
-                self._next_round()
-        elif ev.action == "recall" and ev.vehicle in self.vehicles:
-            v = self.vehicles[ev.vehicle]
-            v.recalled = True
-            self._event("operator", f"recall{who}: not planned until resumed",
-                        level="warning", vehicle=v.name)
-            self._recall(v.name)
-            self._advance()
-        elif ev.action == "abort":
-            self._event("operator", f"abort{who}: every vehicle recalled", level="warning")
-            for v in self.vehicles.values():
-                v.recalled = True
-                self._recall(v.name, "abort")
-            self._end(False, "aborted by the operator")
-        else:
-            self._event("operator", f"refused {ev.action!r}{who}", level="warning",
-                        vehicle=ev.vehicle)
-
-    def _recall(self, vehicle: str, reason: str = "recall") -> None:
-        """End the vehicle's flight; one that may be under way (starting, running) goes home."""
-        f = self._flights.get(vehicle)
-        if f is None or f.state not in OPEN:
-            return
-        if f.state in (S.STARTING, S.RUNNING) and self.vehicles[vehicle].alive:
-            self._send_home(vehicle, reason)
-        f.move("recalled")
-        self._close_flight(f)
-
-    # ---------------------------------------------------------------- resume
-
-    def _on_resumed(self, ev: Resumed) -> None:
-        """Reconcile the recorded state with what the vehicles say now (docs/journal.md):
-        requests that may not have been carried out are made again, each open flight is
-        matched against its vehicle, and vehicles that do not answer are lost."""
-        self.counters.resumes += 1
-        reports = {r.vehicle: r for r in ev.reports}
-        self._event("resumed", f"planner restarted in round {self.round} ({self.stage.value}, "
-                    f"{self.phase})", level="warning")
-        absent = []
-        for v in self.vehicles.values():
-            rep = reports.get(v.name)
-            if rep is None or not rep.present:
-                absent.append(v.name)
-                continue
-            if not v.alive:
-                self._on_back(VehicleBack(v.name))
-            v.armed = rep.armed
-            if v.homing:
-                self._emit(SendHome(v.name, v.homing))
-        if self.stage is Stage.TRUTH:
-            self._emit(NeedTruth(self.round, self.phase))
-        elif self.stage is Stage.VERDICT:
-            self._emit(NeedVerdict(self.round))
-        elif self.stage is Stage.WORLD:
-            self._emit(SignalRound(self.round + 1))
-        elif self.stage is Stage.FLYING:
-            for f in list(self._flights.values()):
-                if f.vehicle not in absent:
-                    self._reconcile(f, reports[f.vehicle])
-        for name in absent:  # last: losing one may close the phase and plan the next
-            self._lost(name, "does not answer after the planner's restart")
-        self._advance()
-
-    def _reconcile(self, f: Flight, rep: VehicleReport) -> None:
-        """One open flight against what its vehicle says now. Nothing that may have run is
-        run again: a flight that has not started and whose mission is gone is uploaded
-        again; one caught starting on a vehicle that is armed or has moved on runs on (a
-        start is never repeated on a vehicle that may be flying); one whose vehicle
-        disarmed unflown is armed again and started with the phase."""
-        if f.state not in OPEN:
-            return
-        ours = bool(f.mission_id) and rep.mission_id == f.mission_id
-        progressed = ours and (rep.finished or (rep.current_seq or 0) > 1)
-        if f.state is S.UPLOADING or (not ours and f.state in (S.UPLOADED, S.ARMING,
-                                                               S.ARMED)):
-            if f.state is not S.UPLOADING:
-                f.move("reupload")
-            f.attempts = 1
-            self._emit(self._upload_action(f))  # replaces whatever it holds: nothing started
-            return
-        # the new shell's collector must know the mission to attribute its readings
-        self._emit(Watch(f.vehicle, f.id, f.mission_id, tuple(sorted(f.seq_of.items()))))
-        if f.state is S.RUNNING:
-            self._reconcile_running(f, rep)
-        elif f.state is S.STARTING and not ours:  # it may fly something else: never start
-            self.counters.start_failures += 1
-            f.move("start_failed")
-            self._close_flight(f)
-        elif f.state is S.STARTING and (rep.armed or progressed):
-            f.ran = f.ran or progressed
-            self._running(f)
-            self._reconcile_running(f, rep)
-        elif f.state in (S.ARMED, S.STARTING) and not rep.armed:
-            f.move("rearm")  # it disarmed (autopilots do, unflown) while we were down
-            f.attempts = 1
-            self._emit(Arm(f.vehicle, f.id))
-        elif f.state is S.ARMING:
-            self._emit(Arm(f.vehicle, f.id))
-
-    def _reconcile_running(self, f: Flight, rep: VehicleReport) -> None:
-        """A running flight: what the vehicle passed while the planner was down is lost."""
-        if f.state is not S.RUNNING:
-            return
-        ours = rep.mission_id == f.mission_id
-        f.resumed = True
-        if ours and rep.current_seq is not None:
-            f.max_reached_seq = max(f.max_reached_seq, rep.current_seq - 1)
-        if ours and rep.finished:
-            f.max_reached_seq = max(f.max_reached_seq, max(f.seq_of.values(), default=0))
-            f.saw_finish = True
-            f.ran = True
-            self._check_finished(f)
-        elif not rep.armed:  # it stopped before the end (a failsafe, or another mission)
-            f.move("disarmed")
-            self._close_flight(f)
-
     _HANDLERS: dict[type, Any] = {
         FleetFound: _on_fleet, VehicleLost: _on_lost, VehicleBack: _on_back,
         UploadDone: _on_upload, CommandDone: _on_command, Progress: _on_progress,
         Armed: _on_armed, ReadingIn: _on_reading, ReadingRefused: _on_refused,
         VehicleSays: _on_says, WorldStepped: _on_world, TruthIs: _on_truth,
-        VerdictIs: _on_verdict, Operator: _on_operator, TimerFired: _on_timer,
-        Resumed: _on_resumed,
+        VerdictIs: _on_verdict, Operator: OperatorAndResume._on_operator,
+        TimerFired: _on_timer, Resumed: OperatorAndResume._on_resumed,
     }
 
 
