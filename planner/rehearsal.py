@@ -37,6 +37,7 @@ from fleet_link.mission import Timeouts
 from planner.bus import BusConfig, PlannerBus, free_local_endpoint
 from planner.journal import Journal
 from planner.metrics import TruthSpan, episode_metrics, round_trace
+from planner.mission import MissionConfig
 from planner.replay import mission_meta
 from planner.scenario import Scenario
 from planner.service import (
@@ -123,8 +124,10 @@ def service_config(opts: RehearsalOptions) -> ServiceConfig:
     # own re-request is 1 s, so a 0.6 s silent window still lets it retry)
     client = ClientConfig(mission=Timeouts(message=0.6, item=0.15), command_timeout=0.3,
                           command_retries=6, confirm_busy_wait=1.0)
-    return ServiceConfig(strategy=opts.strategy, seed=opts.seed, time_scale=opts.speedup,
-                         world_sysid=WORLD_SYSID, max_rounds=opts.max_rounds, client=client)
+    return ServiceConfig(mission=MissionConfig(strategy=opts.strategy, seed=opts.seed,
+                                               time_scale=opts.speedup,
+                                               max_rounds=opts.max_rounds),
+                         world_sysid=WORLD_SYSID, client=client)
 
 
 async def rehearse(
@@ -165,7 +168,7 @@ async def rehearse(
             for info in fleet.endpoints():
                 links.append(await open_link(info.connect, LinkConfig()))
             if opts.journal is not None:
-                mission_cfg = cfg.mission(stop_rule="external")
+                mission_cfg = cfg.mission_config(stop_rule="external")
                 journal = Journal.create(
                     opts.journal, mission_meta(scenario, positions, mission_cfg,
                                                command="rehearse", speedup=opts.speedup,

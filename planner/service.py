@@ -158,7 +158,8 @@ class PlannerService:
         self.positions_km = np.asarray(positions_km, dtype=float)
         self.machine = machine or MissionRun(
             scenario, self.positions_km,
-            self.config.mission(stop_rule="external" if verdict is not None else "belief"))
+            self.config.mission_config(
+                stop_rule="external" if verdict is not None else "belief"))
         self.resuming = machine is not None
         self.mission = JournaledMission(self.machine, journal)
         self.links = list(links)
@@ -534,7 +535,7 @@ class PlannerService:
             return
         link, sysid = world
         retries = 0
-        for attempt in range(self.config.command_attempts):
+        for attempt in range(self.config.mission.command_attempts):
             retries += 1 if attempt else 0
             machine = CommandTransaction(
                 sysid, 1, ROUND_COMMAND, (float(new_round),),

@@ -267,26 +267,17 @@ def run_command(args: argparse.Namespace) -> int:
                 raise ScenarioError(f"{args.scenario} is not the scenario {args.resume} "
                                     "recorded")
             mc: MissionConfig = machine.config
-            cfg = ServiceConfig(strategy=mc.strategy, seed=mc.seed, time_scale=mc.time_scale,
-                                deadline_factor=mc.deadline_factor,
-                                deadline_slack_s=mc.deadline_slack_s,
-                                protocol_slack_s=mc.protocol_slack_s,
-                                upload_attempts=mc.upload_attempts,
-                                command_attempts=mc.command_attempts,
-                                world_sysid=(meta.get("world_sysid") if args.world_sysid is None
-                                             else args.world_sysid or None)
-                                if mc.world else None,
-                                world_required=False, discovery_timeout_s=args.discovery_timeout,
-                                timed_out_rest_rounds=mc.timed_out_rest_rounds,
-                                abort_grace_s=mc.abort_grace_s, max_rounds=mc.max_rounds)
+            world = meta.get("world_sysid") if args.world_sysid is None else args.world_sysid
+            cfg = ServiceConfig(mission=mc, world_sysid=(world or None) if mc.world else None,
+                                world_required=False, discovery_timeout_s=args.discovery_timeout)
             journal_path = Path(args.resume)
         else:
             if args.scenario is None:
                 raise ScenarioError("a SCENARIO file is needed (or --resume JOURNAL)")
             scenario = load_scenario(args.scenario)
             world = 250 if args.world_sysid is None else args.world_sysid
-            cfg = ServiceConfig(strategy=args.strategy, seed=args.seed,
-                                time_scale=args.time_scale,
+            cfg = ServiceConfig(mission=MissionConfig(strategy=args.strategy, seed=args.seed,
+                                                      time_scale=args.time_scale),
                                 world_sysid=world or None, world_required=False,
                                 discovery_timeout_s=args.discovery_timeout)
             journal_path = Path(args.journal) if args.journal else \
@@ -308,7 +299,8 @@ def run_command(args: argparse.Namespace) -> int:
         return _fail(str(error), EXIT_FAILED)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = {"scenario": scenario.name, "strategy": cfg.strategy, "seed": cfg.seed,
+    summary = {"scenario": scenario.name, "strategy": cfg.mission.strategy,
+               "seed": cfg.mission.seed,
                "termination_round": outcome.termination_round, "finished": outcome.finished,
                "rounds": len(outcome.rounds), **outcome.counters,
                "journal": str(journal_path), "wall_seconds": round(wall, 3)}
@@ -343,9 +335,9 @@ async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
         journal = Journal.append_to(journal_path, argv=argv, started_at=time.time(),
                                     sync=args.journal_sync)
     else:
-        positions = site_positions(scenario, cfg.seed)
+        positions = site_positions(scenario, cfg.mission.seed)
         journal = Journal.create(
-            journal_path, mission_meta(scenario, positions, cfg.mission(), command="run",
+            journal_path, mission_meta(scenario, positions, cfg.mission_config(), command="run",
                                        world_sysid=cfg.world_sysid),
             argv=argv, started_at=time.time(), sync=args.journal_sync)
     links = []

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -63,54 +63,39 @@ def assign_roles(infos: Iterable[VehicleInfo]) -> list[Role]:
 
 @dataclass(frozen=True)
 class ServiceConfig:
-    """How the service runs a mission: the machine's settings (:meth:`mission`) plus the
-    shell's own (concurrency, discovery, the bus's state period, fleet_link's client).
+    """How the service runs a mission: the machine's settings (``mission``, journaled with
+    the mission) plus the shell's own.
 
-    ``time_scale``: vehicle (sim) seconds per real second (1 for real vehicles).
-    ``world_sysid``: the simulator world component to step (None: no round signal);
-    ``world_required`` False steps it only if it heartbeats (``hazfleet run``).
-    ``resume_wait_s``: on a resume, how long to wait for each vehicle's MISSION_CURRENT.
-    ``drain_s``: after the end, how long the last requests (vehicles sent home) may take.
+    ``mission.time_scale`` is the vehicle (sim) seconds per real second: 1 for real
+    vehicles, at least 1 here. ``max_concurrency``: transfers and commands in flight at
+    once across the fleet. ``world_sysid``: the simulator world component to step (None:
+    no round signal); ``world_required`` False steps it only if it heartbeats
+    (``hazfleet run``). ``resume_wait_s``: on a resume, how long to wait for each
+    vehicle's MISSION_CURRENT. ``drain_s``: after the end, how long the last requests
+    (vehicles sent home) may take. ``client``: fleet_link's timeouts and retries.
     """
 
-    strategy: str = "bucb"
-    seed: int = 0
-    time_scale: float = 1.0
-    deadline_factor: float = 1.5
-    deadline_slack_s: float = 60.0
-    protocol_slack_s: float = 10.0
+    mission: MissionConfig = field(default_factory=MissionConfig)
     max_concurrency: int = 8
-    upload_attempts: int = 3
-    command_attempts: int = 3
     world_sysid: int | None = None
     world_required: bool = True
     discovery_timeout_s: float = 10.0
     state_period_s: float = 0.5
-    timed_out_rest_rounds: int = 1
-    abort_grace_s: float = 2.0
-    max_rounds: int | None = None
     resume_wait_s: float = 3.0
     drain_s: float = 10.0
     client: ClientConfig = field(default_factory=ClientConfig)
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.time_scale) and self.time_scale >= 1.0):
-            raise ServiceError(f"time_scale must be >= 1 (got {self.time_scale})")
-        if self.max_concurrency < 1 or self.upload_attempts < 1 or self.command_attempts < 1:
-            raise ServiceError("max_concurrency and the attempt counts must be >= 1")
-        if self.deadline_factor < 1.0 or self.deadline_slack_s < 0 or self.protocol_slack_s < 0:
-            raise ServiceError("deadline_factor must be >= 1 and the slacks >= 0")
-        if not (math.isfinite(self.abort_grace_s) and self.abort_grace_s >= 0):
-            raise ServiceError(f"abort_grace_s must be >= 0 (got {self.abort_grace_s})")
+        ts = self.mission.time_scale
+        if not (math.isfinite(ts) and ts >= 1.0):
+            raise ServiceError(f"time_scale must be >= 1 (got {ts})")
+        if self.max_concurrency < 1:
+            raise ServiceError(f"max_concurrency must be >= 1 (got {self.max_concurrency})")
 
-    def mission(self, *, stop_rule: Literal["belief", "external"] = "belief") -> MissionConfig:
-        return MissionConfig(
-            strategy=self.strategy, seed=self.seed, time_scale=self.time_scale,
-            deadline_factor=self.deadline_factor, deadline_slack_s=self.deadline_slack_s,
-            protocol_slack_s=self.protocol_slack_s, upload_attempts=self.upload_attempts,
-            command_attempts=self.command_attempts, world=self.world_sysid is not None,
-            stop_rule=stop_rule, timed_out_rest_rounds=self.timed_out_rest_rounds,
-            abort_grace_s=self.abort_grace_s, max_rounds=self.max_rounds)
+    def mission_config(self, *, stop_rule: Literal["belief", "external"] = "belief"
+                       ) -> MissionConfig:
+        """The machine's settings with the round signal on when a world is configured."""
+        return replace(self.mission, world=self.world_sysid is not None, stop_rule=stop_rule)
 
 
 @dataclass(frozen=True)

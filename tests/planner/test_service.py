@@ -72,11 +72,16 @@ def test_final_mae_belief_discounts_sites_reported_clean():
 
 
 def test_service_config_rejects_nonsense():
-    """A time scale below 1 or zero attempts is refused with a ServiceError."""
-    with pytest.raises(ServiceError):
-        ServiceConfig(time_scale=0.5)
-    with pytest.raises(ServiceError):
-        ServiceConfig(upload_attempts=0)
+    """A time scale below 1 (the service drives vehicles no slower than real time) or no
+    concurrency is a ServiceError; zero attempts are the machine's MissionError."""
+    from planner.mission import MissionConfig, MissionError
+
+    with pytest.raises(ServiceError, match="time_scale must be >= 1"):
+        ServiceConfig(mission=MissionConfig(time_scale=0.5))
+    with pytest.raises(ServiceError, match="max_concurrency"):
+        ServiceConfig(max_concurrency=0)
+    with pytest.raises(MissionError, match="attempt counts"):
+        MissionConfig(upload_attempts=0)
 
 
 def test_rehearse_and_run_report_a_bad_scenario_in_one_line(tmp_path, capsys):
