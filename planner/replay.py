@@ -124,7 +124,7 @@ def _row_text(kind: str, body: str) -> str:
     return f"{kind} {body}"
 
 
-def _run(reader: JournalReader, *, check: bool) -> ReplayResult:
+def _run(reader: JournalReader) -> ReplayResult:
     machine = machine_from_meta(reader.meta)
     recorded: dict[int, list] = {}
     for row in reader.actions():
@@ -175,8 +175,6 @@ def _run(reader: JournalReader, *, check: bool) -> ReplayResult:
         if not want and got and ev.seq in last_of_session:
             result.unrecorded_tail.append(ev.seq)  # the planner stopped before writing them
             continue
-        if not check:
-            continue
         for i in range(max(len(got), len(want))):
             g = _row_text(*got[i]) if i < len(got) else "nothing"
             if i < len(want):
@@ -197,7 +195,7 @@ def restore(path: str | Path) -> tuple[MissionRun, dict[str, Any]]:
     journal's meta. Raises JournalError if the file is no journal or does not replay."""
     with JournalReader(path) as reader:
         reader.check()
-        result = _run(reader, check=True)
+        result = _run(reader)
         meta = dict(reader.meta)
     if result.divergence is not None:
         raise JournalError(f"{path}: the journal does not replay: "
@@ -209,7 +207,7 @@ def replay(path: str | Path) -> ReplayResult:
     """Feed the recorded events to a fresh machine and compare every action."""
     with JournalReader(path) as reader:
         reader.check()
-        return _run(reader, check=True)
+        return _run(reader)
 
 
 def rounds_summary(machine: MissionRun) -> dict[str, Any]:

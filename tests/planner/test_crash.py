@@ -8,7 +8,6 @@ generous deadline; nothing asserts a duration.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -172,8 +171,6 @@ def test_killed_between_rounds_the_resumed_mission_is_the_uninterrupted_one(tmp_
         assert summary[key] == 0, key
     got = _replay(journal)
     assert got["finished"] is True and got["last_closed_round"] == ref.metrics.termination_round
-    from planner.metrics import routes_text  # noqa: F401  (the routes' text form)
-
     want = [(r.sensing_routes, r.cleaning_routes) for r in ref.rounds]
     have = [("|".join(f"{v}:{'-'.join(map(str, s))}" for v, s in r["sensing_routes"].items()),
              "|".join(f"{v}:{'-'.join(map(str, s))}" for v, s in r["cleaning_routes"].items()))
@@ -234,8 +231,6 @@ def test_killed_mid_flight_the_resumed_mission_finishes_and_loses_nothing_journa
         else:
             assert site in [s for s, _ in rec["reports"]], (round_index, site)
     _check_no_double_cleaning(world_log)
-    if os.environ.get("HAZFLEET_DEBUG"):
-        print(summary)
 
 
 @pytest.mark.timeout(400)
