@@ -3,7 +3,9 @@
 Every (scenario, strategy, seed, rho_max) is one task, run by
 :func:`planner.headless.run_episode` in a worker process (spawn start method;
 forked children of a process with a Zenoh session hang). Results are written
-in task order, so the files do not depend on which worker finished first.
+in task order, so the files do not depend on which worker finished first. Every run
+is also kept on disk as it finishes (:class:`RunStore`), so an interrupted sweep
+resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -18,9 +20,10 @@ import signal
 import statistics
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, fields
+from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
+from planner.errors import PlannerError
 from planner.headless import EpisodeMetrics, EpisodeResult, RoundTrace, run_episode
 from planner.paper import paper_termination
 from planner.scenario import Scenario
@@ -51,6 +54,62 @@ def make_tasks(
         Task(sc, strategy, seed, rho)
         for sc in scenarios for rho in rho_max for strategy in strategies for seed in seeds
     ]
+
+
+def task_key(task: Task) -> str:
+    """A file-safe name of one run: ``scenario1__bucb__rho-default__seed7``."""
+    rho = "default" if task.rho_max is None else repr(float(task.rho_max))
+    return f"{task.scenario.name}__{task.strategy}__rho-{rho}__seed{task.seed}"
+
+
+class StoreError(PlannerError):
+    """A finished run on disk that does not belong to the sweep being resumed."""
+
+
+class RunStore:
+    """Every finished run on disk as it finishes: ``DIR/runs/<task key>.json``, written
+    atomically (a temporary file renamed), with the scenario it ran, so that an
+    interrupted sweep resumes with the runs it has (:meth:`load`) and a different sweep
+    is told apart. Floats go through JSON exactly, so resumed outputs are byte-identical.
+    """
+
+    def __init__(self, out: Path) -> None:
+        self.dir = Path(out) / "runs"
+
+    def clear(self) -> None:
+        if self.dir.is_dir():
+            for path in self.dir.glob("*.json"):
+                path.unlink()
+
+    def save(self, task: Task, result: EpisodeResult) -> None:
+        self.dir.mkdir(parents=True, exist_ok=True)
+        body = {"scenario": task.scenario.model_dump(mode="json"), "result": asdict(result)}
+        path = self.dir / f"{task_key(task)}.json"
+        tmp = path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(body) + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+
+    def load(self, task: Task) -> EpisodeResult | None:
+        """The stored result of ``task``, or None. Raises StoreError if the stored run is of
+        another scenario (same name, other contents) or unreadable."""
+        path = self.dir / f"{task_key(task)}.json"
+        if not path.exists():
+            return None
+        try:
+            body = json.loads(path.read_text(encoding="utf-8"))
+            if body["scenario"] != task.scenario.model_dump(mode="json"):
+                raise StoreError(f"{path}: was run with another {task.scenario.name} "
+                                 "(scenario file or options changed); use a new --out")
+            r = body["result"]
+            return EpisodeResult(
+                scenario=r["scenario"], strategy=r["strategy"], seed=r["seed"],
+                rho_max=r["rho_max"], metrics=EpisodeMetrics(**r["metrics"]),
+                rounds=tuple(RoundTrace(**t) for t in r["rounds"]))
+        except StoreError:
+            raise
+        except (ValueError, KeyError, TypeError) as error:
+            raise StoreError(f"{path}: unreadable stored run ({error}); delete it to run it "
+                             "again") from None
 
 
 def _run(task: Task) -> EpisodeResult:
@@ -84,13 +143,20 @@ class Interrupted(Exception):  # noqa: N818 (it is a stop, not an error)
 def run_tasks(
     tasks: Sequence[Task], workers: int = 1,
     on_done: Callable[[EpisodeResult], None] | None = None,
+    store: RunStore | None = None,
 ) -> list[EpisodeResult]:
     """Run every task in ``workers`` spawned processes. Results come back in task order.
 
-    SIGINT or SIGTERM stops the sweep at once (running workers are terminated, pending
-    runs cancelled) and raises :class:`Interrupted` with the runs that finished.
+    With a ``store``, runs it already holds are taken from it and every run that finishes
+    is saved to it at once. SIGINT or SIGTERM stops the sweep at once (running workers are
+    terminated, pending runs cancelled) and raises :class:`Interrupted` with the runs that
+    finished (those stored before included).
     """
     results: list[EpisodeResult | None] = [None] * len(tasks)
+    if store is not None:
+        for i, task in enumerate(tasks):
+            results[i] = store.load(task)
+    todo = [i for i, r in enumerate(results) if r is None]
     ctx = multiprocessing.get_context("spawn")
     stop: list[int] = []
 
@@ -100,17 +166,21 @@ def run_tasks(
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     pool = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
-                               initializer=_quiet_worker)
+                               initializer=_quiet_worker) if todo else None
     try:
-        futures = {pool.submit(_run, task): i for i, task in enumerate(tasks)}
-        for future in as_completed(futures):
-            i = futures[future]
-            results[i] = future.result()
-            if on_done:
-                on_done(results[i])
+        if pool is not None:
+            futures = {pool.submit(_run, tasks[i]): i for i in todo}
+            for future in as_completed(futures):
+                i = futures[future]
+                results[i] = future.result()
+                if store is not None:
+                    store.save(tasks[i], results[i])
+                if on_done:
+                    on_done(results[i])
     except KeyboardInterrupt:
         processes = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)
         for proc in processes:
             proc.terminate()
         for proc in processes:
@@ -120,7 +190,8 @@ def run_tasks(
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        pool.shutdown(wait=True)
+        if pool is not None:
+            pool.shutdown(wait=True)
     return results  # type: ignore[return-value]
 
 

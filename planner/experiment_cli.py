@@ -11,7 +11,16 @@ import time
 from pathlib import Path
 
 from planner.errors import PlannerError, ScenarioError
-from planner.experiment import Interrupted, format_summary, make_tasks, run_tasks, write_outputs
+from planner.experiment import (
+    Interrupted,
+    RunStore,
+    StoreError,
+    format_summary,
+    make_tasks,
+    run_tasks,
+    task_key,
+    write_outputs,
+)
 from planner.scenario import load_scenario
 from planner.strategies import STRATEGIES
 
@@ -85,7 +94,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="multiply the baselines' 0-1 scores (METHOD.md: 1 = paper, 200)")
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
                    help="worker processes (default: one per core)")
-    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory (a new sweep: runs kept there from an earlier one "
+                   "are discarded)")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the interrupted sweep in DIR (the same scenarios and "
+                   "options): the runs it finished are kept, the others are run")
     p.set_defaults(func=run)
 
 
@@ -105,6 +119,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"hazfleet experiment: error: two scenario files share a name: {names}",
               file=sys.stderr)
         return 2
+    if args.resume is not None:
+        if args.out is not None and args.out != args.resume:
+            print("hazfleet experiment: error: --resume DIR writes to DIR; drop --out or "
+                  "give the same folder", file=sys.stderr)
+            return 2
+        if not (args.resume / "runs").is_dir():
+            print(f"hazfleet experiment: error: --resume {args.resume}: no interrupted sweep "
+                  "there (no runs/ folder)", file=sys.stderr)
+            return 2
+        args.out = args.resume
+    elif args.out is None:
+        print("hazfleet experiment: error: --out DIR (or --resume DIR) is required",
+              file=sys.stderr)
+        return 2
     if args.out.exists() and not args.out.is_dir():
         print(f"hazfleet experiment: error: --out {args.out} exists and is not a directory",
               file=sys.stderr)
@@ -112,8 +140,17 @@ def run(args: argparse.Namespace) -> int:
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     tasks = make_tasks(scenarios, args.strategies, seeds, args.rho_max or [None])
     started = time.perf_counter()
+    store = RunStore(args.out)
+    if args.resume is None:
+        store.clear()  # a new sweep
+    else:
+        print(f"resuming {args.resume}: {_stored(tasks, store)} of {len(tasks)} runs already "
+              "done", flush=True)
     try:
-        results = _run_with_progress(tasks, args.workers)
+        results = _run_with_progress(tasks, args.workers, store)
+    except StoreError as error:
+        print(f"hazfleet experiment: error: {error}", file=sys.stderr)
+        return 2
     except PlannerError as error:
         print(f"hazfleet experiment: error: {error}", file=sys.stderr)
         return 1
@@ -121,8 +158,9 @@ def run(args: argparse.Namespace) -> int:
         if stop.done:
             write_outputs(args.out, stop.done)
         print(f"hazfleet experiment: {stop}: {len(stop.done)} of {len(tasks)} runs finished"
-              + (f"; wrote them to {args.out}/runs.csv, rounds.csv, summary.json"
-                 if stop.done else "; nothing written"), file=sys.stderr)
+              + (f"; wrote them to {args.out}/runs.csv, rounds.csv, summary.json "
+                 f"(continue with --resume {args.out})" if stop.done else "; nothing written"),
+              file=sys.stderr)
         return 130 if stop.signum == signal.SIGINT else 143
     summary = write_outputs(args.out, results)
     elapsed = time.perf_counter() - started
@@ -132,13 +170,17 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_with_progress(tasks, workers):
+def _stored(tasks, store) -> int:
+    return sum((store.dir / f"{task_key(t)}.json").exists() for t in tasks)
+
+
+def _run_with_progress(tasks, workers, store):
     if not sys.stderr.isatty():
-        return run_tasks(tasks, workers)
+        return run_tasks(tasks, workers, store=store)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
                TimeRemainingColumn())
     with Progress(*columns, transient=True) as progress:
-        bar = progress.add_task("runs", total=len(tasks))
-        return run_tasks(tasks, workers, on_done=lambda _: progress.advance(bar))
+        bar = progress.add_task("runs", total=len(tasks), completed=_stored(tasks, store))
+        return run_tasks(tasks, workers, on_done=lambda _: progress.advance(bar), store=store)

@@ -115,7 +115,8 @@ def test_experiment_writes_runs_rounds_and_summary_identically_on_rerun(tmp_path
 @pytest.mark.parametrize("sig,code", [("INT", 130), ("TERM", 143)])
 def test_an_interrupted_sweep_stops_and_keeps_the_runs_that_finished(tmp_path, sig, code):
     """SIGINT or SIGTERM during a sweep: the workers are stopped, the process exits 130 /
-    143 with one line saying how many runs finished, and exactly those runs are written."""
+    143 with one line saying how many runs finished, and exactly those runs are written
+    (CSVs and one stored file each); ``--resume`` then runs the rest."""
     import re
     import signal
     import time
@@ -143,3 +144,44 @@ def test_an_interrupted_sweep_stops_and_keeps_the_runs_that_finished(tmp_path, s
         assert len(rows) == done
     else:
         assert not (out / "runs.csv").exists()
+    assert len(list((out / "runs").glob("*.json"))) == done
+    if sig == "INT":  # and the sweep goes on from there
+        resumed = hazfleet("experiment", str(ROOT / "missions" / "scenario2.toml"),
+                           "--strategies", "bucb", "--seeds", "40", "--workers", "2",
+                           "--resume", str(out))
+        assert resumed.returncode == 0, resumed.stderr
+        assert f"{done} of 40 runs already done" in resumed.stdout
+        assert len(list(csv.DictReader((out / "runs.csv").open()))) == 40
+
+
+@pytest.mark.timeout(240)
+def test_a_resumed_sweep_runs_only_what_is_missing_and_writes_the_same_files(tmp_path):
+    """Every finished run is on disk (DIR/runs/*.json) as it finishes. A sweep that lost
+    half its runs and its CSVs (as an interrupted one has) continues with ``--resume DIR``:
+    it says how many were done, runs the rest, and writes runs.csv, rounds.csv and
+    summary.json byte-identical to the uninterrupted sweep's. Resuming with other options
+    is refused in one line (exit 2), as is resuming a folder that holds no sweep."""
+    import shutil
+
+    args = ["experiment", SCENARIO1, "--strategies", "bucb,random", "--seeds", "3",
+            "--workers", "2"]
+    full = hazfleet(*args, "--out", str(tmp_path / "a"))
+    assert full.returncode == 0, full.stderr
+    stored = sorted((tmp_path / "a" / "runs").glob("*.json"))
+    assert len(stored) == 6
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    for name in ("runs.csv", "rounds.csv", "summary.json"):
+        (tmp_path / "b" / name).unlink()
+    for path in sorted((tmp_path / "b" / "runs").glob("*.json"))[::2]:
+        path.unlink()
+    resumed = hazfleet(*args, "--resume", str(tmp_path / "b"))
+    assert resumed.returncode == 0, resumed.stderr
+    assert "resuming" in resumed.stdout and "3 of 6 runs already done" in resumed.stdout
+    for name in ("runs.csv", "rounds.csv", "summary.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    other = hazfleet(*args, "--baseline-score-scale", "200", "--resume", str(tmp_path / "b"))
+    assert other.returncode == 2
+    lines = other.stderr.strip().splitlines()
+    assert len(lines) == 1 and "another scenario1" in lines[0]
+    empty = hazfleet(*args, "--resume", str(tmp_path / "nothing"))
+    assert empty.returncode == 2 and "no interrupted sweep" in empty.stderr
