@@ -144,20 +144,31 @@ def run_tasks(
     tasks: Sequence[Task], workers: int = 1,
     on_done: Callable[[EpisodeResult], None] | None = None,
     store: RunStore | None = None,
+    dask: str | None = None,
 ) -> list[EpisodeResult]:
-    """Run every task in ``workers`` spawned processes. Results come back in task order.
+    """Run every task; results come back in task order, whoever ran them and in whatever
+    order they finished.
 
-    With a ``store``, runs it already holds are taken from it and every run that finishes
-    is saved to it at once. SIGINT or SIGTERM stops the sweep at once (running workers are
-    terminated, pending runs cancelled) and raises :class:`Interrupted` with the runs that
-    finished (those stored before included).
+    By default in ``workers`` spawned processes; with ``dask`` on a Dask distributed
+    cluster (``tcp://HOST:8786``, or ``local`` for a LocalCluster of ``workers``
+    processes), where a worker that dies costs only its runs, which Dask runs again
+    elsewhere. With a ``store``, runs it already holds are taken from it and every run
+    that finishes is saved to it at once. SIGINT or SIGTERM stops the sweep at once and
+    raises :class:`Interrupted` with the runs that finished (stored ones included).
     """
     results: list[EpisodeResult | None] = [None] * len(tasks)
     if store is not None:
         for i, task in enumerate(tasks):
             results[i] = store.load(task)
     todo = [i for i, r in enumerate(results) if r is None]
-    ctx = multiprocessing.get_context("spawn")
+
+    def finished(i: int, result: EpisodeResult) -> None:
+        results[i] = result
+        if store is not None:
+            store.save(tasks[i], result)
+        if on_done:
+            on_done(result)
+
     stop: list[int] = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -165,34 +176,84 @@ def run_tasks(
         raise KeyboardInterrupt
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    pool = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
-                               initializer=_quiet_worker) if todo else None
     try:
-        if pool is not None:
-            futures = {pool.submit(_run, tasks[i]): i for i in todo}
-            for future in as_completed(futures):
-                i = futures[future]
-                results[i] = future.result()
-                if store is not None:
-                    store.save(tasks[i], results[i])
-                if on_done:
-                    on_done(results[i])
+        if todo and dask is None:
+            _run_in_pool(tasks, todo, workers, finished)
+        elif todo:
+            _run_on_dask(tasks, todo, dask, workers, finished)
     except KeyboardInterrupt:
-        processes = list(getattr(pool, "_processes", {}).values())
-        if pool is not None:
-            pool.shutdown(wait=False, cancel_futures=True)
-        for proc in processes:
-            proc.terminate()
-        for proc in processes:
-            proc.join(5)
         raise Interrupted(stop[0] if stop else signal.SIGINT,
                           [r for r in results if r is not None]) from None
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        if pool is not None:
-            pool.shutdown(wait=True)
     return results  # type: ignore[return-value]
+
+
+def _run_in_pool(tasks: Sequence[Task], todo: list[int], workers: int,
+                 finished: Callable[[int, EpisodeResult], None]) -> None:
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
+                               initializer=_quiet_worker)
+    try:
+        futures = {pool.submit(_run, tasks[i]): i for i in todo}
+        for future in as_completed(futures):
+            finished(futures[future], future.result())
+    except KeyboardInterrupt:
+        processes = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for proc in processes:
+            proc.terminate()
+        for proc in processes:
+            proc.join(5)
+        raise
+    finally:
+        pool.shutdown(wait=True)
+
+
+def _quiet_stdout() -> None:
+    """A Dask worker's stdout goes nowhere (the HiGHS lines of :func:`_quiet_worker`)."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.close(devnull)
+
+
+def _run_on_dask(tasks: Sequence[Task], todo: list[int], address: str, workers: int,
+                 finished: Callable[[int, EpisodeResult], None]) -> None:
+    try:
+        from dask.distributed import Client, LocalCluster
+        from dask.distributed import as_completed as dask_completed
+    except ImportError:
+        raise PlannerError("--dask needs Dask: pip install -e '.[dask]'") from None
+    cluster = None
+    try:
+        if address == "local":
+            cluster = LocalCluster(n_workers=max(1, workers), threads_per_worker=1,
+                                   processes=True, dashboard_address=None,
+                                   silence_logs=logging.ERROR)
+            client = Client(cluster)
+        else:
+            client = Client(address, timeout=10)
+    except (OSError, TimeoutError) as error:
+        if cluster is not None:
+            cluster.close()
+        raise PlannerError(f"--dask {address}: no Dask scheduler answers ({error})") from None
+    futures: dict = {}
+    try:
+        client.run(_quiet_stdout)
+        # one key per run: a rerun of the same sweep is the same work (pure), and a task on
+        # a worker that died is run again elsewhere (retries)
+        futures = {client.submit(_run, tasks[i], key=f"hazfleet-{task_key(tasks[i])}",
+                                 retries=3): i for i in todo}
+        for future in dask_completed(list(futures)):
+            finished(futures[future], future.result())
+    except KeyboardInterrupt:
+        client.cancel(list(futures))
+        raise
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
 
 
 def _stats(values: list[float]) -> dict[str, float]:

@@ -97,6 +97,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output directory (a new sweep: runs kept there from an earlier one "
                    "are discarded)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="run on a Dask distributed cluster (tcp://HOST:8786, or 'local' for "
+                   "a LocalCluster of --workers processes); needs pip install -e '.[dask]'")
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="continue the interrupted sweep in DIR (the same scenarios and "
                    "options): the runs it finished are kept, the others are run")
@@ -147,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"resuming {args.resume}: {_stored(tasks, store)} of {len(tasks)} runs already "
               "done", flush=True)
     try:
-        results = _run_with_progress(tasks, args.workers, store)
+        results = _run_with_progress(tasks, args.workers, store, args.dask)
     except StoreError as error:
         print(f"hazfleet experiment: error: {error}", file=sys.stderr)
         return 2
@@ -165,7 +168,8 @@ def run(args: argparse.Namespace) -> int:
     summary = write_outputs(args.out, results)
     elapsed = time.perf_counter() - started
     print(format_summary(summary))
-    print(f"\n{len(tasks)} runs in {elapsed:.1f} s with {args.workers} worker(s); "
+    engine = f"Dask {args.dask}" if args.dask else f"{args.workers} worker(s)"
+    print(f"\n{len(tasks)} runs in {elapsed:.1f} s with {engine}; "
           f"wrote {args.out}/runs.csv, rounds.csv, summary.json")
     return 0
 
@@ -174,13 +178,14 @@ def _stored(tasks, store) -> int:
     return sum((store.dir / f"{task_key(t)}.json").exists() for t in tasks)
 
 
-def _run_with_progress(tasks, workers, store):
+def _run_with_progress(tasks, workers, store, dask=None):
     if not sys.stderr.isatty():
-        return run_tasks(tasks, workers, store=store)
+        return run_tasks(tasks, workers, store=store, dask=dask)
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
                TimeRemainingColumn())
     with Progress(*columns, transient=True) as progress:
         bar = progress.add_task("runs", total=len(tasks), completed=_stored(tasks, store))
-        return run_tasks(tasks, workers, on_done=lambda _: progress.advance(bar), store=store)
+        return run_tasks(tasks, workers, on_done=lambda _: progress.advance(bar), store=store,
+                         dask=dask)

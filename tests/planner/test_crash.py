@@ -119,13 +119,22 @@ def _replay(journal: Path) -> dict:
 
 
 def _accepted_before(journal: Path) -> list[tuple[int, str, int, float]]:
-    """Every reading and report the killed planner had journaled as accepted."""
-    rows = _journal_rows(journal, "SELECT round, body FROM actions WHERE kind = "
-                         "'reading_accepted' ORDER BY seq")
-    out = []
-    for round_index, body in rows:
-        b = json.loads(body)
-        out.append((round_index, b["phase"], b["site"], b["value"]))
+    """Every reading and report the killed planner had journaled and taken: the machine
+    rebuilt from the journal's events (a reading's own events row is committed before the
+    machine acts on it; the action that records its acceptance may not be written yet)."""
+    from planner.replay import restore
+
+    machine, _meta = restore(journal)
+    out = [(rec.round, "sensing", r.site, r.value) for rec in machine.records
+           for r in rec.readings]
+    out += [(rec.round, "cleaning", r.site, float(r.hazard_remains)) for rec in machine.records
+            for r in rec.reports]
+    if machine.round not in [rec.round for rec in machine.records]:
+        for flight in machine._flights.values():  # the phase it was killed in
+            out += [(flight.round, flight.phase, site, value)
+                    for site, value in flight.values.items()]
+        if machine.phase == "cleaning":  # its sensing is in the round's readings already
+            out += [(machine.round, "sensing", r.site, r.value) for r in machine._readings]
     return out
 
 
