@@ -145,7 +145,8 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     store = RunStore(args.out)
     if args.resume is None:
-        store.clear()  # a new sweep
+        store.clear()  # a new sweep; its runs/ folder marks it resumable from the start
+        store.dir.mkdir(parents=True, exist_ok=True)
     else:
         print(f"resuming {args.resume}: {_stored(tasks, store)} of {len(tasks)} runs already "
               "done", flush=True)

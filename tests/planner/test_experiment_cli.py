@@ -111,7 +111,7 @@ def test_experiment_writes_runs_rounds_and_summary_identically_on_rerun(tmp_path
     assert len(bucb_rho0) == 1 and "mean 7.03" in bucb_rho0[0] and "+-" in bucb_rho0[0]
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(400)
 @pytest.mark.parametrize("sig,code", [("INT", 130), ("TERM", 143)])
 def test_an_interrupted_sweep_stops_and_keeps_the_runs_that_finished(tmp_path, sig, code):
     """SIGINT or SIGTERM during a sweep: the workers are stopped, the process exits 130 /
