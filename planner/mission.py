@@ -23,7 +23,6 @@ are events like the others.
 
 from __future__ import annotations
 
-import logging
 import math
 from dataclasses import asdict
 from typing import Any, Literal
@@ -87,8 +86,6 @@ from planner.strategies import make_strategy
 
 S = FlightState
 
-log = logging.getLogger(__name__)
-
 __all__ = ["MissionConfig", "MissionError", "FlightState", "TRANSITIONS", "FlightOutcome",
            "RoundRecord", "MissionCounters", "MissionRun", "flight_deadline_s"]
 
@@ -150,10 +147,6 @@ class MissionRun(OperatorAndResume):
             self._out.clear()  # nothing of a refused event is carried out
             raise
         return self._flush()
-
-    @property
-    def finished(self) -> bool:
-        return self.ended is not None
 
     def flight_states(self) -> dict[str, str]:
         """The current phase's flights: vehicle -> state (for tests and the monitor)."""

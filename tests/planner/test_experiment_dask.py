@@ -30,6 +30,17 @@ def _finish(proc: subprocess.Popen) -> str:
     return out
 
 
+def _wait_for_a_stored_run(out: Path, proc: subprocess.Popen, deadline_s: float = 120.0) -> None:
+    """Wait (a generous deadline, not a measured duration) until the first run is on disk."""
+    give_up = time.monotonic() + deadline_s
+    while not list((out / "runs").glob("*.json")):
+        if proc.poll() is not None:
+            pytest.fail(f"the sweep ended before a run was stored: {proc.stderr.read()[-3000:]}")
+        if time.monotonic() > give_up:
+            pytest.fail(f"no run was stored within {deadline_s:g} s")
+        time.sleep(0.05)
+
+
 def _same_files(a: Path, b: Path) -> None:
     for name in ("runs.csv", "rounds.csv", "summary.json"):
         assert (a / name).read_bytes() == (b / name).read_bytes(), name
@@ -66,11 +77,7 @@ def test_a_worker_killed_mid_sweep_costs_only_its_runs(tmp_path, pool_run):
             Client(cluster) as client:
         pids = client.run(os.getpid)
         proc = _hazfleet(*SWEEP, "--dask", cluster.scheduler_address, "--out", str(out))
-        end = time.monotonic() + 120
-        while not list((out / "runs").glob("*.json")):
-            assert proc.poll() is None, proc.stderr.read()[-3000:]
-            assert time.monotonic() < end, "no run finished"
-            time.sleep(0.05)
+        _wait_for_a_stored_run(out, proc)
         victim = sorted(pids.values())[0]
         os.kill(victim, signal.SIGKILL)
         _finish(proc)
