@@ -5,9 +5,11 @@ behaviour, heartbeats and telemetry as an autopilot sends them), pointed at
 one ground link (``udpin:127.0.0.1:0``) the way SITL vehicles are pointed at
 a ground station, with the simulator's seeded packet loss in both
 directions. A ``FleetClient`` fans out to all 8 at once. Each scenario is run
-for a few seeds; figures are printed, nothing is asserted.
+for a few seeds, unsigned and with MAVLink 2 signing on both sides (the ground
+link and every simulated vehicle holding one key), side by side: the ratio
+signed/unsigned is the cost of signing. Figures are printed, nothing is asserted.
 
-Run: ``.venv/bin/python benchmarks/mission_upload.py [--vehicles 8] [--items 50]``
+Run: ``.venv/bin/python benchmarks/mission_upload.py [--vehicles 8] [--items 50] [--seeds 3]``
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import time
 from fleet_link.client import ClientConfig, FleetClient
 from fleet_link.link import open_link
 from fleet_link.mission import MissionItem, missions_equal
+from fleet_link.signing import SigningConfig, passphrase_key
 from planner.scenario import parse_scenario
 from sitl_sim.fleet import FleetOptions, SimFleet
 
@@ -35,14 +38,19 @@ def mission(n: int, sysid: int) -> tuple[MissionItem, ...]:
     )
 
 
+KEY = passphrase_key("benchmark")
+
+
 async def run_once(
-    n_vehicles: int, n_items: int, loss: float, seed: int, flavor: str
+    n_vehicles: int, n_items: int, loss: float, seed: int, flavor: str, signed: bool = False
 ) -> tuple[float, int, int]:
     """Upload to all vehicles at once; return (seconds, vehicles ok, total retries)."""
     uavs = max(1, n_vehicles // 2)
     sc = parse_scenario(f'name = "upload"\n[fleet]\nuavs = {uavs}\nugvs = {n_vehicles - uavs}\n')
-    link = await open_link("udpin:127.0.0.1:0")
-    opts = FleetOptions(flavor=flavor, loss=loss, seed=seed, remote=link.local_address)
+    ground_key = SigningConfig(KEY, time.time) if signed else None
+    link = await open_link("udpin:127.0.0.1:0", signing=ground_key)
+    opts = FleetOptions(flavor=flavor, loss=loss, seed=seed, remote=link.local_address,
+                        signing=SigningConfig(KEY, time.time) if signed else None)
     fleet = FleetClient(link, max_concurrency=n_vehicles, config=ClientConfig())
     try:
         async with SimFleet(sc, opts) as sim:
@@ -64,6 +72,8 @@ async def run_once(
                     missions[s], vehicle.flavor.strip_download(stored)
                 ):
                     ok += 1
+            if signed:
+                assert link.counters.signing_dropped == 0 and link.counters.signed_ok > 0
             return elapsed, ok, retries
     finally:
         fleet.close()
@@ -73,21 +83,26 @@ async def run_once(
 async def main(n_vehicles: int, n_items: int, seeds: int) -> None:
     logging.basicConfig(level=logging.ERROR)
     print(f"mission upload benchmark: {n_vehicles} simulated vehicles x {n_items} items, loopback UDP")
-    print("loss applies to each direction; ok = uploads confirmed identical on the vehicle")
-    print(f"{'firmware':10} {'loss':>5} {'seed':>4} {'seconds':>8} {'ok':>5} {'retries':>7}")
+    print("loss applies to each direction; ok = uploads confirmed identical on the vehicle;")
+    print("unsigned vs MAVLink 2 signed (every packet both ways), ratio = signed / unsigned")
+    print(f"{'firmware':10} {'loss':>5} {'seed':>4} {'unsigned s':>10} {'signed s':>9} {'ratio':>6} "
+          f"{'ok (u, s)':>11} {'retries u s':>11}")
     for flavor in FLAVORS:
         for loss in (0.0, 0.2):
-            times = []
+            plain_t, signed_t = [], []
             for seed in range(seeds):
-                elapsed, ok, retries = await run_once(n_vehicles, n_items, loss, seed, flavor)
-                times.append(elapsed)
+                t0, ok0, r0 = await run_once(n_vehicles, n_items, loss, seed, flavor, False)
+                t1, ok1, r1 = await run_once(n_vehicles, n_items, loss, seed, flavor, True)
+                plain_t.append(t0)
+                signed_t.append(t1)
                 print(
-                    f"{flavor:10} {loss:5.0%} {seed:4d} {elapsed:8.3f} "
-                    f"{ok:>2}/{n_vehicles:<2} {retries:7d}"
+                    f"{flavor:10} {loss:5.0%} {seed:4d} {t0:10.3f} {t1:9.3f} {t1 / t0:6.2f} "
+                    f"{ok0:>2}/{n_vehicles:<2} {ok1:>2}/{n_vehicles:<2} {r0:4d} {r1:4d}"
                 )
+            m0, m1 = statistics.median(plain_t), statistics.median(signed_t)
             print(
-                f"{flavor:10} {loss:5.0%}  all median {statistics.median(times):.3f} s, "
-                f"max {max(times):.3f} s"
+                f"{flavor:10} {loss:5.0%}  median {m0:10.3f} {m1:9.3f} {m1 / m0:6.2f}   "
+                f"(max {max(plain_t):.3f} / {max(signed_t):.3f} s)"
             )
 
 

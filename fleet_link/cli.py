@@ -11,7 +11,11 @@ Registered into the ``hazfleet`` command line by :func:`register` (called by
 Common options: ``--heartbeat-timeout S`` (wait for the vehicle),
 ``--timeout S`` / ``--retries N`` (mission protocol reply timeout and retry
 budget), ``--command-timeout S``, ``--tlog PATH`` (record the link), ``--verify``
-(upload: download and compare afterwards).
+(upload: download and compare afterwards), ``--signing-key FILE`` (MAVLink 2
+signing: a file of 64 hex digits or a passphrase, as MAVProxy's ``signing key``;
+``$HAZFLEET_SIGNING_KEY`` may hold it instead). With a key the line ends with the
+signing counters (``; signing: N signed ok, M dropped (...)``); a key that cannot
+be loaded exits 2, naming the file, never showing the key.
 
 Exit status: 0 on success; 1 when the vehicle refused or timed out (including
 no heartbeat in time); 2 on bad arguments or a bad file. Exactly one line is
@@ -37,6 +41,7 @@ from fleet_link.errors import (
     LinkError,
     MissionFileError,
     MissionValidationError,
+    SigningKeyError,
     VehicleNotFoundError,
 )
 from fleet_link.geo import GeoPoint
@@ -45,6 +50,12 @@ from fleet_link.mission import Timeouts, ack_name
 from fleet_link.mission_files import MissionFile, read_mission_file, write_mission_file
 from fleet_link.registry import check_sysid
 from fleet_link.routes import MissionLimits, validate_items
+from fleet_link.signing import (
+    SigningConfig,
+    add_signing_argument,
+    signing_config_from_args,
+    signing_line,
+)
 from fleet_link.tlog import TlogWriter
 
 __all__ = ["register", "main", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
@@ -83,6 +94,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--command-timeout", type=float, default=1.0, metavar="S",
                    help="COMMAND_LONG resend period in seconds (default 1)")
     p.add_argument("--tlog", metavar="PATH", default=None, help="record the link to a .tlog")
+    add_signing_argument(p)
 
 
 def register(sub: Any) -> None:
@@ -137,7 +149,15 @@ def _client_config(args: argparse.Namespace) -> ClientConfig:
     )
 
 
+def _signing(args: argparse.Namespace) -> SigningConfig | None:
+    try:
+        return signing_config_from_args(args)
+    except SigningKeyError as exc:
+        raise _Outcome(EXIT_USAGE, f"error: {exc}") from None
+
+
 async def _with_vehicle(args: argparse.Namespace, action: Any) -> str:
+    signing = _signing(args)
     tlog = None
     if args.tlog:
         try:
@@ -145,7 +165,7 @@ async def _with_vehicle(args: argparse.Namespace, action: Any) -> str:
         except OSError as exc:
             raise _Outcome(EXIT_USAGE, f"error: cannot open tlog {args.tlog}: {exc}") from None
     try:
-        link = await open_link(args.connect, LinkConfig(), tlog=tlog)
+        link = await open_link(args.connect, LinkConfig(), tlog=tlog, signing=signing)
     except OSError as exc:
         if tlog is not None:
             tlog.close()
@@ -155,9 +175,16 @@ async def _with_vehicle(args: argparse.Namespace, action: Any) -> str:
         try:
             info = await link.wait_for_vehicle(args.sysid, timeout=args.heartbeat_timeout)
         except VehicleNotFoundError as exc:
-            raise _Outcome(EXIT_FAILED, f"failed: {exc}") from None
+            tail = "; " + signing_line(link.counters) if signing is not None else ""
+            raise _Outcome(EXIT_FAILED, f"failed: {exc}{tail}") from None
         client = VehicleClient(link, info.sysid, compid=info.compid, config=_client_config(args))
-        return await action(client)
+        try:
+            line = await action(client)
+        except _Outcome as out:
+            if signing is not None:
+                out.line += "; " + signing_line(link.counters)
+            raise
+        return line + ("; " + signing_line(link.counters) if signing is not None else "")
     finally:
         if client is not None:
             client.close()

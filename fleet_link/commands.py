@@ -20,6 +20,7 @@ MISSION_CURRENT seq equal to the mission count means finished).
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
 from collections.abc import Sequence
@@ -28,13 +29,15 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fleet_link.errors import ProtocolStateError
+from fleet_link.mission.machine import GroundMachine, check_table
 
 if TYPE_CHECKING:
     from fleet_link.firmware import Flavor, VehicleKind
 
 __all__ = [
+    "COMMAND_TRANSITIONS",
     "CommandResult",
+    "CommandStage",
     "CommandTransaction",
     "MissionEvent",
     "MissionProgress",
@@ -94,8 +97,44 @@ class CommandResult:
         return result_name(self.result)
 
 
-class CommandTransaction:
+class CommandStage(enum.StrEnum):
+    """Stages of :class:`CommandTransaction`."""
+
+    IDLE = "idle"  #: not started
+    SENDING = "sending"  #: COMMAND_LONG sent (resent with confirmation + 1 on silence)
+    IN_PROGRESS = "in_progress"  #: the vehicle answered IN_PROGRESS; waiting, not resending
+    DONE = "done"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+_S = CommandStage
+COMMAND_TRANSITIONS: dict[CommandStage, frozenset[CommandStage]] = {
+    _S.IDLE: frozenset({_S.SENDING}),
+    _S.SENDING: frozenset({_S.IN_PROGRESS, _S.DONE, _S.FAILED, _S.CANCELLED}),
+    _S.IN_PROGRESS: frozenset({_S.IN_PROGRESS, _S.DONE, _S.FAILED, _S.CANCELLED}),
+    _S.DONE: frozenset(),
+    _S.FAILED: frozenset(),
+    _S.CANCELLED: frozenset(),
+}
+check_table(
+    CommandStage,
+    COMMAND_TRANSITIONS,
+    _S.IDLE,
+    frozenset({_S.DONE, _S.FAILED, _S.CANCELLED}),
+    always=frozenset({_S.FAILED, _S.CANCELLED}),
+)
+
+
+class CommandTransaction(GroundMachine):
     """Send one COMMAND_LONG until its COMMAND_ACK, as a pure state machine.
+
+    A state table like the mission machines' (:data:`COMMAND_TRANSITIONS`:
+    IDLE -> SENDING -> [IN_PROGRESS ->] DONE, any live stage -> FAILED |
+    CANCELLED) with two named timers: ``resend_at`` (SENDING: resend with
+    confirmation + 1, or give up) and ``progress_deadline`` (IN_PROGRESS: the
+    final ACK is due). ACKs of other commands or from elsewhere are counted in
+    ``ignored``.
 
     Args:
         target_system, target_component: the vehicle (ACKs from elsewhere are ignored;
@@ -108,6 +147,11 @@ class CommandTransaction:
         gcs_system, gcs_component: when given, ACKs addressed to another ground
             station (non-zero target fields that differ) are ignored.
     """
+
+    INITIAL = CommandStage.IDLE
+    TRANSITIONS = COMMAND_TRANSITIONS
+    TERMINAL = frozenset({_S.DONE, _S.FAILED, _S.CANCELLED})
+    TIMERS = ("resend_at", "progress_deadline")
 
     def __init__(
         self,
@@ -127,43 +171,35 @@ class CommandTransaction:
             raise ValueError("COMMAND_LONG has 7 params")
         if timeout <= 0 or retries < 0 or in_progress_timeout <= 0:
             raise ValueError("timeout/in_progress_timeout must be > 0 and retries >= 0")
-        self.target_system = target_system
-        self.target_component = target_component
+        super().__init__(
+            target_system, target_component, gcs_system=gcs_system, gcs_component=gcs_component
+        )
         self.command = command
+        self.kind = self.name
         self.params = params + (0.0,) * (7 - len(params))
         self.timeout = timeout
         self.retries = retries
         self.in_progress_timeout = in_progress_timeout
-        self.gcs_system = gcs_system
-        self.gcs_component = gcs_component
-        self.done = False
         self.result: CommandResult | None = None
         self.confirmation = 0
-        self._in_progress = False
+        #: SENDING: when to resend (or give up).
+        self.resend_at: float | None = None
+        #: IN_PROGRESS: when the final ACK is overdue.
+        self.progress_deadline: float | None = None
         self._progress: int | None = None
-        self._timer: float | None = None
-        self._started = False
-        self._outbox: list[Any] = []
 
     @property
     def name(self) -> str:
         """The command's MAV_CMD name."""
         return COMMAND_NAMES.get(self.command, f"MAV_CMD({self.command})")
 
-    def start(self, now: float) -> None:
-        """Queue the first COMMAND_LONG (confirmation 0).
+    def _start(self, now: float) -> None:
+        self._move(_S.SENDING)
+        self._send_command()
+        self.resend_at = now + self.timeout
 
-        Raises:
-            ProtocolStateError: when called twice.
-        """
-        if self._started:
-            raise ProtocolStateError(f"{self.name} already started")
-        self._started = True
-        self._send()
-        self._timer = now + self.timeout
-
-    def _send(self) -> None:
-        self._outbox.append(
+    def _send_command(self) -> None:
+        self._send(
             _M.MAVLink_command_long_message(
                 self.target_system,
                 self.target_component,
@@ -173,81 +209,61 @@ class CommandTransaction:
             )
         )
 
-    def receive(self, msg: Any, now: float) -> None:
-        """Feed a decoded message; only the matching COMMAND_ACK matters. Never raises."""
-        if self.done or not self._started:
-            return
-        try:
-            if msg.get_type() != "COMMAND_ACK" or int(msg.command) != self.command:
-                return
-            if msg.get_srcSystem() != self.target_system:
-                return
-            if self.target_component != 0 and msg.get_srcComponent() != self.target_component:
-                return
-            if self.gcs_system is not None and getattr(msg, "target_system", 0) not in (
-                0,
-                self.gcs_system,
-            ):
-                return
-            if self.gcs_component is not None and getattr(msg, "target_component", 0) not in (
-                0,
-                self.gcs_component,
-            ):
-                return
-            result = int(msg.result)
-            if result == _M.MAV_RESULT_IN_PROGRESS:
-                self._in_progress = True
-                progress = int(getattr(msg, "progress", 0) or 0)
-                self._progress = progress if progress <= 100 else None
-                self._timer = now + self.in_progress_timeout
-                return
-            self._finish(
-                result == _M.MAV_RESULT_ACCEPTED,
-                result,
-                None
-                if result == _M.MAV_RESULT_ACCEPTED
-                else f"{self.name}: vehicle answered {result_name(result)}",
-                int(getattr(msg, "result_param2", 0) or 0),
-            )
-        except Exception as exc:
-            log.exception("%s: error handling %r", self.name, msg)
-            self._finish(False, None, f"{self.name}: internal error: {exc}")
+    def _ignore_reason(self, msg: Any) -> str | None:
+        if msg.get_type() != "COMMAND_ACK":
+            return "not_command_ack"
+        if int(msg.command) != self.command:
+            return "other_command"
+        return super()._ignore_reason(msg)
 
-    def handle_timer(self, now: float) -> None:
-        """Resend with confirmation + 1, or give up, when the timer is due."""
-        if self.done or self._timer is None or now < self._timer:
+    def _receive(self, msg: Any, now: float) -> None:
+        result = int(msg.result)
+        if result == _M.MAV_RESULT_IN_PROGRESS:
+            self._move(_S.IN_PROGRESS)
+            progress = int(getattr(msg, "progress", 0) or 0)
+            self._progress = progress if progress <= 100 else None
+            self.resend_at = None
+            self.progress_deadline = now + self.in_progress_timeout
             return
-        if self._in_progress:
-            self._finish(False, None, f"{self.name}: no final COMMAND_ACK after IN_PROGRESS")
+        param2 = int(getattr(msg, "result_param2", 0) or 0)
+        if result == _M.MAV_RESULT_ACCEPTED:
+            self._conclude(_S.DONE, result, None, param2)
+        else:
+            self._conclude(
+                _S.FAILED, result, f"{self.name}: vehicle answered {result_name(result)}", param2
+            )
+
+    def _on_timer(self, now: float) -> None:
+        if self._due("progress_deadline", now):
+            self._fail(f"{self.name}: no final COMMAND_ACK after IN_PROGRESS")
             return
         if self.confirmation >= self.retries:
-            self._finish(
-                False, None, f"{self.name}: no COMMAND_ACK after {self.confirmation + 1} sends"
-            )
+            self._fail(f"{self.name}: no COMMAND_ACK after {self.confirmation + 1} sends")
             return
         self.confirmation = min(self.confirmation + 1, 255)
-        self._send()
-        self._timer = now + self.timeout
+        self._send_command()
+        self.resend_at = now + self.timeout
 
-    def next_timer(self) -> float | None:
-        """When ``handle_timer`` must next run (``None`` once done)."""
-        return None if self.done else self._timer
+    def _fail(self, error: str) -> None:
+        self._conclude(_S.FAILED, None, error)
 
-    def drain(self) -> list[Any]:
-        """Outgoing COMMAND_LONG messages, in order."""
-        out, self._outbox = self._outbox, []
-        return out
+    def _on_cancel(self, now: float) -> None:
+        self._conclude(_S.CANCELLED, None, f"{self.name}: cancelled by the ground station")
 
-    def _finish(self, ok: bool, result: int | None, error: str | None, param2: int = 0) -> None:
-        self.done = True
-        self._timer = None
-        self.result = CommandResult(
-            ok=ok,
-            result=result,
-            error=error,
-            retries=self.confirmation,
-            progress=self._progress,
-            result_param2=param2,
+    def _conclude(
+        self, stage: CommandStage, result: int | None, error: str | None, param2: int = 0
+    ) -> None:
+        ok = stage is _S.DONE
+        self._end(
+            stage,
+            CommandResult(
+                ok=ok,
+                result=result,
+                error=error,
+                retries=self.confirmation,
+                progress=self._progress,
+                result_param2=param2,
+            ),
         )
         if ok:
             log.info("%s to %d accepted", self.name, self.target_system)

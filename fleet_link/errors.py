@@ -142,3 +142,35 @@ __all__ += [
     "MissionFileError",
     "ReadingDecodeError",
 ]
+
+
+# --- MAVLink 2 signing keys (fleet_link.signing). The messages name the file or
+# the variable, never the key. ----------------------------------------------------
+
+
+class SigningKeyError(FleetLinkError, ValueError):
+    """A MAVLink 2 signing key could not be loaded (see the subclasses)."""
+
+
+class SigningKeyFileError(SigningKeyError):
+    """The key file is missing or unreadable (``path`` names it)."""
+
+    def __init__(self, message: str, path: str | None = None) -> None:
+        super().__init__(message)
+        self.path = path
+
+
+class EmptySigningKeyError(SigningKeyError):
+    """The key file or ``HAZFLEET_SIGNING_KEY`` holds nothing (or only a newline)."""
+
+
+class NonAsciiPassphraseError(SigningKeyError):
+    """A passphrase with non-ASCII characters (MAVProxy hashes ASCII passphrases only)."""
+
+
+__all__ += [
+    "SigningKeyError",
+    "SigningKeyFileError",
+    "EmptySigningKeyError",
+    "NonAsciiPassphraseError",
+]

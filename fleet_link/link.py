@@ -25,6 +25,19 @@ claiming a sysid, never reaches another vehicle's state.
 Time is injected: ``now`` (monotonic seconds, default :func:`time.monotonic`,
 which is also asyncio's loop clock) drives the registry; the optional
 :class:`~fleet_link.tlog.TlogWriter` has its own wall clock.
+
+**Signing.** With ``signing=`` a :class:`~fleet_link.signing.SigningConfig`, the
+one encoder signs everything sent (its timestamp starts from the config's
+injected wall clock and never lags it, so a restarted link is always ahead of
+its previous life), and every per-peer parser checks signatures against one
+:class:`~fleet_link.signing.SigningSession`: the parsers share one stream
+timestamp table, so a captured packet replayed from another source port is
+still a replay. Unsigned, wrongly signed and replayed packets are dropped
+before the registry sees them, and counted per peer
+(:attr:`LinkCounters.signing_by_peer`) and in total (``signed_ok``,
+``unsigned_allowed``, ``unsigned_dropped``, ``bad_signature``, ``replayed``).
+RADIO_STATUS and RADIO pass unsigned. SETUP_SIGNING (which carries a key) is
+never written to the tlog, sent or received.
 """
 
 from __future__ import annotations
@@ -35,7 +48,7 @@ import logging
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
@@ -52,6 +65,14 @@ from fleet_link.registry import (
     VehicleRegistry,
     check_compid,
     check_sysid,
+)
+from fleet_link.signing import (
+    REJECT_REASON,
+    SETUP_SIGNING_ID,
+    SigningConfig,
+    SigningCounters,
+    SigningSession,
+    totals_dict,
 )
 from fleet_link.tlog import TlogWriter
 
@@ -156,6 +177,23 @@ class LinkCounters:
     messages_sent: int = 0
     send_errors: int = 0
     callback_errors: int = 0
+    # signing (all zero without a key): see fleet_link.signing
+    signed_ok: int = 0
+    unsigned_allowed: int = 0  # RADIO_STATUS / RADIO let through unsigned
+    unsigned_dropped: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
+    signing_by_peer: dict[Peer, SigningCounters] = field(default_factory=dict)
+
+    @property
+    def signing_dropped(self) -> int:
+        """Every packet the signing checks refused."""
+        return self.unsigned_dropped + self.bad_signature + self.replayed
+
+    def signing_dict(self) -> dict[str, Any]:
+        """The signing totals and, under ``by_peer``, each peer's (``"HOST:PORT"`` keys)."""
+        return {**totals_dict(self),
+                "by_peer": {f"{h}:{p}": c.as_dict() for (h, p), c in self.signing_by_peer.items()}}
 
 
 class Subscription:
@@ -208,6 +246,8 @@ class MavlinkLink:
         *,
         now: Callable[[], float] = time.monotonic,
         tlog: TlogWriter | None = None,
+        signing: SigningConfig | None = None,
+        link_id: int | None = None,
     ) -> None:
         self.endpoint = (
             parse_connection_string(endpoint) if isinstance(endpoint, str) else endpoint
@@ -221,6 +261,12 @@ class MavlinkLink:
             None, srcSystem=self.config.source_system, srcComponent=self.config.source_component
         )
         self._parsers: OrderedDict[Peer, mavlink2.MAVLink] = OrderedDict()
+        self.signing: SigningSession | None = None
+        if signing is not None:
+            self.signing = SigningSession(signing, self.counters, link_id=link_id,
+                                          max_peers=self.config.max_peers)
+            self.counters.signing_by_peer = self.signing.by_peer  # the same dict, kept live
+            self.signing.attach_encoder(self._encoder)
         self._subs: dict[int | None, dict[int, MessageCallback]] = {}
         self._event_listeners: dict[int, EventCallback] = {}
         self._next_id = 0
@@ -291,6 +337,9 @@ class MavlinkLink:
         routed: list[Any] = []
         self.counters.datagrams_received += 1
         self.counters.bytes_received += len(data)
+        if not data:  # a zero-length datagram carries no packet: junk, counted
+            self.counters.parse_errors += 1
+            return routed
         parser = self._parser_for(peer)
         try:
             messages = parser.parse_buffer(bytes(data)) or []
@@ -312,6 +361,8 @@ class MavlinkLink:
                 self.counters.parse_errors += 1
                 continue
             if mtype == "BAD_DATA":
+                if self.signing is not None and getattr(msg, "reason", "") == REJECT_REASON:
+                    continue  # refused by the signing checks: counted by kind there
                 self.counters.parse_errors += 1
                 continue
             if mtype.startswith("UNKNOWN"):
@@ -320,6 +371,8 @@ class MavlinkLink:
                 self.counters.unknown_messages += 1
                 continue
             self.counters.messages_received += 1
+            if msg.get_msgId() == SETUP_SIGNING_ID:
+                continue  # a key in the clear: never logged, never routed
             if self.tlog is not None:
                 with contextlib.suppress(Exception):
                     self.tlog.write(msg.get_msgbuf())
@@ -334,8 +387,11 @@ class MavlinkLink:
     def _parser_for(self, peer: Peer) -> mavlink2.MAVLink:
         parser = self._parsers.get(peer)
         if parser is None:
-            parser = mavlink2.MAVLink(None)
-            parser.robust_parsing = True
+            if self.signing is not None:
+                parser = self.signing.new_parser(peer)
+            else:
+                parser = mavlink2.MAVLink(None)
+                parser.robust_parsing = True
             self._parsers[peer] = parser
             while len(self._parsers) > self.config.max_peers:
                 self._parsers.popitem(last=False)
@@ -393,7 +449,10 @@ class MavlinkLink:
 
     # ------------------------------------------------------------------ send
     def encode(self, msg: Any) -> bytes:
-        """Encode ``msg`` with our srcSystem/srcComponent and the next sequence number."""
+        """Encode ``msg`` with our srcSystem/srcComponent and the next sequence number
+        (signed when the link has a key)."""
+        if self.signing is not None:
+            self.signing.stamp()
         buf = msg.pack(self._encoder)
         self._encoder.seq = (self._encoder.seq + 1) % 256
         return buf
@@ -402,6 +461,9 @@ class MavlinkLink:
         """Encode and send ``msg`` to ``peer`` (default: every known destination)."""
         if self._closed:
             raise LinkClosedError("link is closed")
+        if msg.get_msgId() == SETUP_SIGNING_ID:
+            raise ValueError("fleet_link does not send SETUP_SIGNING (it would put a key on "
+                             "the air and in the tlog); provision keys with MAVProxy")
         buf = self.encode(msg)
         destinations = [peer] if peer is not None else self._broadcast_destinations()
         for dest in destinations:
@@ -536,8 +598,10 @@ async def open_link(
     *,
     now: Callable[[], float] = time.monotonic,
     tlog: TlogWriter | None = None,
+    signing: SigningConfig | None = None,
 ) -> MavlinkLink:
-    """Create and start a :class:`MavlinkLink` for a connection string."""
-    link = MavlinkLink(url, config, now=now, tlog=tlog)
+    """Create and start a :class:`MavlinkLink` for a connection string (signed with
+    ``signing``'s key if given)."""
+    link = MavlinkLink(url, config, now=now, tlog=tlog, signing=signing)
     await link.start()
     return link

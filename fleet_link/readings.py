@@ -227,6 +227,7 @@ class CollectorCounters:
     unknown_mission: int = 0
     not_sensing_seq: int = 0
     site_mismatch: int = 0
+    out_of_range: int = 0  # attributable, but the value is outside its kind's range
 
     @property
     def dropped(self) -> int:
@@ -237,6 +238,7 @@ class CollectorCounters:
             + self.unknown_mission
             + self.not_sensing_seq
             + self.site_mismatch
+            + self.out_of_range
         )
 
 
@@ -254,9 +256,16 @@ class ReadingCollector:
     Register each uploaded mission with :meth:`register_mission`, then feed
     every DEBUG_FLOAT_ARRAY (or decoded :class:`Reading`) with its source
     sysid to :meth:`accept_message` / :meth:`accept`.
+
+    ``value_ranges`` (optional): for each kind listed, the closed interval
+    ``(low, high)`` its values must lie in, e.g. ``{ReadingKind.HAZARD: (0.0, 250.0),
+    ReadingKind.CLEANING: (0.0, 1.0)}``; a reading outside it (NaN never gets this far:
+    :func:`decode_reading` refuses non-finite values) is dropped and counted in
+    :attr:`CollectorCounters.out_of_range`, and does not use up its duplicate key.
     """
 
     counters: CollectorCounters = field(default_factory=CollectorCounters)
+    value_ranges: Mapping[ReadingKind, tuple[float, float]] = field(default_factory=dict)
     _missions: dict[tuple[int, int], _MissionRecord] = field(default_factory=dict)
     _seen: set[tuple] = field(default_factory=set)
     _accepted: list[AttributedReading] = field(default_factory=list)
@@ -298,6 +307,12 @@ class ReadingCollector:
             return None
         if site != reading.site_id:
             self.counters.site_mismatch += 1
+            return None
+        bounds = self.value_ranges.get(reading.kind)
+        if bounds is not None and not (
+            math.isfinite(reading.value) and bounds[0] <= reading.value <= bounds[1]
+        ):
+            self.counters.out_of_range += 1
             return None
         key = (sysid, reading.kind, reading.mission_id, reading.seq, reading.round, reading.visit)
         if key in self._seen:

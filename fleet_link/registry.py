@@ -18,6 +18,9 @@ Rules
   heartbeating the same sysid while the owner is alive is a *clash*: it is
   logged once per (sysid, peer), reported as a :class:`SysidClash` event and
   counted; its messages are dropped and never merged into the owner's state.
+  At most :data:`MAX_CLASH_MEMORY` (sysid, peer) pairs are remembered (the
+  oldest forgotten first), so spoofed heartbeats from ever new addresses cannot
+  grow the registry without bound.
   If the owner has been lost (no heartbeat for ``link_loss_timeout``) a new
   peer takes the sysid over with a *fresh* record (event
   :class:`VehicleReturned` with ``peer_changed=True``).
@@ -29,6 +32,7 @@ from __future__ import annotations
 
 import enum
 import logging
+from collections import OrderedDict
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field, replace
 
@@ -46,6 +50,7 @@ __all__ = [
     "RegistryEvent",
     "RegistryCounters",
     "VehicleRegistry",
+    "MAX_CLASH_MEMORY",
     "check_sysid",
     "check_compid",
     "kind_from_mav_type",
@@ -55,6 +60,9 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 Peer = Hashable  # normally a (host, port) tuple
+
+#: how many (sysid, peer) clashes are remembered (each is logged and reported once)
+MAX_CLASH_MEMORY = 1024
 
 MAV_TYPE_GCS = 6
 MAV_AUTOPILOT_INVALID = 8
@@ -234,7 +242,7 @@ class VehicleRegistry:
         self.link_loss_timeout = float(link_loss_timeout)
         self._components: dict[tuple[int, int], VehicleInfo] = {}
         self._owners: dict[int, _Owner] = {}
-        self._clash_seen: set[tuple[int, Peer]] = set()
+        self._clash_seen: OrderedDict[tuple[int, Peer], None] = OrderedDict()
         self.counters = RegistryCounters()
 
     # ------------------------------------------------------------------ queries
@@ -299,7 +307,9 @@ class VehicleRegistry:
             if self._owner_alive(sysid):
                 key = (sysid, peer)
                 if key not in self._clash_seen:
-                    self._clash_seen.add(key)
+                    self._clash_seen[key] = None
+                    while len(self._clash_seen) > MAX_CLASH_MEMORY:
+                        self._clash_seen.popitem(last=False)
                     self.counters.clashes += 1
                     log.warning(
                         "sysid %d clash: peer %s claims it but %s owns it; ignoring %s",
@@ -314,7 +324,8 @@ class VehicleRegistry:
             log.warning("sysid %d moved from lost peer %s to %s", sysid, owner.peer, peer)
             for c in owner.compids:
                 self._components.pop((sysid, c), None)
-            self._clash_seen = {k for k in self._clash_seen if k[0] != sysid}
+            for k in [k for k in self._clash_seen if k[0] == sysid]:
+                del self._clash_seen[k]
             owner = None
             peer_changed = True
         if owner is None:

@@ -14,10 +14,26 @@ Example (``missions/scenario1.toml``)::
     [fleet]
     uavs = 2
     ugvs = 2
+
+Limits (each a one-line :class:`ScenarioError`, never a hang or a traceback):
+
+* a scenario file is at most :data:`MAX_SCENARIO_BYTES` (1 MiB; the shipped ones
+  are a few hundred bytes): a bigger file, or a device that never ends, is refused
+  after reading at most that many bytes plus one, before any parsing;
+* at most 1,000 sites (``sites.count``);
+* every point of the map must be within the UAVs' reach: a site at a corner of
+  the square, ``half_width_km * sqrt(2)`` from the depot, must be reachable and
+  returnable within ``uav_max_distance_km`` (a site beyond it could never be sensed,
+  so the mission could never end). Sites exactly at the range limit are allowed.
+
+:func:`reading_bounds` is the range a hazard reading of a scenario can take
+(``y = max(H + eps, 0)`` with ``H`` in ``[0, K]``, METHOD.md "Sensing"); the
+planner refuses and counts readings outside it.
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -25,6 +41,20 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from hazmodel.errors import ScenarioError
+
+__all__ = [
+    "MAX_SCENARIO_BYTES", "READING_NOISE_MARGIN", "BeliefConfig", "CleaningConfig",
+    "FleetConfig", "HazardConfig", "HomeConfig", "NonNegativeFloat", "PositiveFloat",
+    "RoutingConfig", "RunConfig", "Scenario", "ScenarioError", "ScoringConfig", "SitesConfig",
+    "load_scenario", "parse_scenario", "reading_bounds",
+]
+
+#: the largest scenario file read (bytes); the shipped scenarios are a few hundred bytes
+MAX_SCENARIO_BYTES = 1 << 20
+
+#: how far beyond the hazard's range ``[0, K]`` a reading may lie, in noise standard
+#: deviations (a 10-sigma noise draw has probability about 1e-23)
+READING_NOISE_MARGIN = 10.0
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegativeFloat = Annotated[float, Field(ge=0)]
@@ -171,15 +201,47 @@ def _format_error(error: ValidationError, source: str) -> str:
     return f"{source}: {field}: {problem}{suffix}"
 
 
+def _check_reach(scenario: Scenario, source: str) -> None:
+    corner_km = scenario.sites.half_width_km * math.sqrt(2.0)
+    reach_km = scenario.fleet.uav_max_distance_km / 2.0
+    if corner_km > reach_km * (1.0 + 1e-12):
+        raise ScenarioError(
+            f"{source}: sites.half_width_km: the map's corners lie {corner_km:.4g} km from the "
+            f"depot, beyond the UAVs' reach of {reach_km:.4g} km out and back "
+            f"(fleet.uav_max_distance_km = {scenario.fleet.uav_max_distance_km:g}); sites there "
+            f"could never be sensed: use half_width_km <= {reach_km / math.sqrt(2.0):.4g} or a "
+            "longer range")
+
+
 def _validate(data: dict[str, Any], source: str) -> Scenario:
     try:
-        return Scenario.model_validate(data)
+        scenario = Scenario.model_validate(data)
     except ValidationError as error:
         raise ScenarioError(_format_error(error, source)) from None
+    _check_reach(scenario, source)
+    return scenario
+
+
+def reading_bounds(scenario: Scenario) -> tuple[float, float]:
+    """``(low, high)``: the values a hazard reading of ``scenario`` can plausibly take.
+
+    A reading is ``y = max(H + eps, 0)`` with the true hazard ``H`` in ``[0, K]``
+    (``hazard.carrying_capacity``) and ``eps ~ N(0, sigma^2)`` (METHOD.md, "Sensing"),
+    so ``high = K + READING_NOISE_MARGIN * sigma`` with ``sigma`` the larger of the
+    sensors' and the planner's noise (``hazard.noise_std``, ``belief.noise_std``), and
+    ``low = 0`` (``-READING_NOISE_MARGIN * sigma`` when ``hazard.clip_readings`` is off).
+    """
+    sigma = max(scenario.hazard.noise_std, scenario.belief.noise_std)
+    margin = READING_NOISE_MARGIN * sigma
+    low = 0.0 if scenario.hazard.clip_readings else -margin
+    return low, scenario.hazard.carrying_capacity + margin
 
 
 def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
-    """Parse and validate scenario TOML text."""
+    """Parse and validate scenario TOML text (at most :data:`MAX_SCENARIO_BYTES` of UTF-8)."""
+    if len(text) > MAX_SCENARIO_BYTES or len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
+        raise ScenarioError(f"{source}: scenario text is larger than {MAX_SCENARIO_BYTES} "
+                            "bytes; a scenario file is a few hundred bytes")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
@@ -188,10 +250,19 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file; every failure is one ScenarioError line."""
+    """Read and validate a scenario file; every failure is one ScenarioError line.
+
+    At most :data:`MAX_SCENARIO_BYTES` + 1 bytes are read: a bigger file (or a pipe or
+    device that never ends) is refused before anything is parsed.
+    """
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        with path.open("rb") as stream:
+            raw = stream.read(MAX_SCENARIO_BYTES + 1)
+        if len(raw) > MAX_SCENARIO_BYTES:
+            raise ScenarioError(f"{path}: scenario file is larger than {MAX_SCENARIO_BYTES} "
+                                "bytes (1 MiB); a scenario file is a few hundred bytes")
+        text = raw.decode("utf-8").replace("\r\n", "\n").replace("\r", "\n")  # as read_text
     except FileNotFoundError:
         raise ScenarioError(f"{path}: no such scenario file") from None
     except IsADirectoryError:

@@ -6,6 +6,13 @@ recalled vehicle again), ``abort`` (recall every vehicle home and end the missio
 planner acknowledges on the control queryable's reply; the command itself is
 journaled and shown on the events topic. Exit 0 accepted, 1 refused or no answer,
 2 bad usage.
+
+A planner started with ``--zenoh-auth FILE`` lets in only the users of that file and
+takes control only from operators: give ``--zenoh-user NAME`` and the password in
+``--zenoh-password-file FILE`` or ``$HAZFLEET_ZENOH_PASSWORD`` (never on the command
+line). A wrong password is reported as ``authentication failed`` (exit 1); a viewer's
+request is dropped by Zenoh's access control before it reaches the planner and is
+reported as ``refused: no permission`` (exit 1); the mission is not touched.
 """
 
 from __future__ import annotations
@@ -15,14 +22,16 @@ import asyncio
 import getpass
 import json
 import sys
+from dataclasses import replace
 
 from planner.bus import (
     CONTROL_ACTIONS,
-    DEFAULT_ENDPOINT,
-    BusConfig,
+    BusAuthError,
     BusConfigError,
     BusError,
+    BusRefusedError,
     add_zenoh_arguments,
+    bus_config_from_args,
     check_name,
     send_control,
 )
@@ -49,20 +58,28 @@ def control_command(args: argparse.Namespace) -> int:
         check_name(args.mission, "mission name")
         if args.action == "recall" and not args.vehicle:
             raise BusConfigError("recall needs a VEHICLE")
-        cfg = BusConfig(mission=args.mission, mode="client",
-                        connect=tuple(args.zenoh_connect or (DEFAULT_ENDPOINT,)),
-                        multicast_scouting=bool(args.zenoh_multicast),
-                        connect_timeout_s=min(args.timeout, 10.0))
+        if not 0 < args.timeout <= 600:
+            raise BusConfigError(f"--timeout must be in (0, 600] seconds (got {args.timeout:g})")
+        cfg = replace(bus_config_from_args(args, args.mission, "client"),
+                      connect_timeout_s=min(args.timeout, 10.0))
     except BusConfigError as error:
         sys.stderr.write(f"hazfleet: {error}\n")
         return 2
-    try:
-        who = getpass.getuser()
-    except Exception:
-        who = ""
+    who = cfg.credentials.user if cfg.credentials is not None else ""
+    if not who:
+        try:
+            who = getpass.getuser()
+        except Exception:
+            who = ""
     try:
         ack = asyncio.run(send_control(cfg, args.action, args.vehicle, who=who,
                                        timeout_s=args.timeout))
+    except BusAuthError as error:
+        sys.stderr.write(f"hazfleet: {args.mission}: {error}\n")
+        return 1
+    except BusRefusedError as error:
+        sys.stderr.write(f"hazfleet: {args.mission}: {args.action} {error}\n")
+        return 1
     except (BusError, TimeoutError) as error:
         sys.stderr.write(f"hazfleet: {error or 'no answer from the planner'}\n")
         return 1

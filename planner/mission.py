@@ -24,11 +24,13 @@ are events like the others.
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import asdict
 from typing import Any, Literal
 
 import numpy as np
 
+from hazmodel.scenario import reading_bounds
 from planner.beliefs import CleanReport, Reading
 from planner.core import RoundPlanner
 from planner.errors import MissionError
@@ -104,6 +106,10 @@ class MissionRun(OperatorAndResume):
             raise MissionError(f"{scenario.name}: {scenario.sites.count} sites expected, the "
                                f"layout has shape {self.positions_km.shape}")
         make_strategy(self.config.strategy)  # an unknown name fails now, not at round 1
+        low, high = reading_bounds(scenario)
+        if self.config.max_reading is not None:
+            high = self.config.max_reading
+        self.reading_range = (low, high)  # a hazard reading outside it is refused, counted
         self.total_rounds = self.config.max_rounds or scenario.run.max_rounds
         self.stage = Stage.DISCOVERING
         self.round = 0
@@ -480,13 +486,35 @@ class MissionRun(OperatorAndResume):
         elif ("abort_grace", f.id) not in self._timers:
             self._set_timer("abort_grace", f, self._now + self.config.abort_grace_s)
 
+    def _plausible(self, kind: str, value: Any) -> bool:
+        """A hazard reading is a finite number in :attr:`reading_range`; a cleaning report
+        is 1.0 (hazard remains) or 0.0 (safe). Anything else never reaches a belief."""
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            return False
+        value = float(value)
+        if kind == "hazard":
+            low, high = self.reading_range
+            return math.isfinite(value) and low <= value <= high
+        return value in (0.0, 1.0)
+
     def _on_reading(self, ev: ReadingIn) -> None:
         f = self._flights.get(ev.vehicle)
         want = "sensing" if ev.kind == "hazard" else "cleaning"
         if (self.stage is not Stage.FLYING or f is None or f.phase != want or not f.mission_id
                 or ev.mission_id != f.mission_id or ev.site not in f.sites
-                or ev.site in f.values or not math.isfinite(ev.value)):
+                or ev.site in f.values):
             self.counters.readings_dropped += 1
+            return
+        if not self._plausible(ev.kind, ev.value):
+            # NaN, infinite, negative or absurd: refused and counted, never fed to a belief
+            # (the site's reading then counts as lost when the flight closes)
+            self.counters.readings_dropped += 1
+            self.counters.readings_out_of_range += 1
+            low, high = self.reading_range
+            what = (f"a hazard reading outside [{low:g}, {high:g}]" if ev.kind == "hazard"
+                    else "a cleaning report other than 0 or 1")
+            self._event("reading_refused", f"{ev.vehicle}: {what} for site {ev.site} "
+                        f"({ev.value!r}): refused", level="warning", vehicle=ev.vehicle)
             return
         f.values[ev.site] = float(ev.value)
         f.arrivals[ev.site] = self._now
@@ -716,5 +744,6 @@ class MissionRun(OperatorAndResume):
     }
 
 
-#: what an ended mission still listens to: a restarted shell, and a vehicle's "going home"
-_AFTER_THE_END = (Resumed, FleetFound, CommandDone)
+#: what an ended mission still listens to: a restarted shell, a vehicle's "going home",
+#: and an operator's command (refused, and said so on the events topic)
+_AFTER_THE_END = (Resumed, FleetFound, CommandDone, Operator)

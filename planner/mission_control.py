@@ -35,23 +35,34 @@ class OperatorAndResume:
 
 
     def _on_operator(self, ev: Operator) -> None:
+        """Every command, carried out or refused, leaves an event on the events topic:
+        ``operator`` for one carried out, ``operator_refused`` (a warning) for one refused
+        by the service (``ev.refused``), naming a vehicle the mission does not have, or
+        arriving after the mission's end. Either way the command is journaled (an event)."""
         who = f" ({ev.who})" if ev.who else ""
-        if ev.action == "pause":
+        known = ev.vehicle if ev.vehicle in self.vehicles else None
+        what = ev.action + (f" {ev.vehicle}" if ev.vehicle else "")
+        if self.stage is Stage.ENDED:
+            self._refused(f"refused {what!r}{who}: the mission has ended", known)
+        elif ev.refused:
+            self._refused(f"refused {what!r}{who}: {ev.refused}", known)
+        elif ev.vehicle is not None and known is None:
+            self._refused(f"refused {what!r}{who}: no such vehicle in this mission", None)
+        elif ev.action == "pause":
             self.paused = True
             self._event("operator", f"pause{who}: the mission holds after round {self.round}")
         elif ev.action == "resume":
-            if ev.vehicle is not None:
-                v = self.vehicles.get(ev.vehicle)
-                if v is not None:
-                    v.recalled = False
-                    self._event("operator", f"resume{who}: planned again", vehicle=v.name)
+            if known is not None:
+                v = self.vehicles[known]
+                v.recalled = False
+                self._event("operator", f"resume{who}: planned again", vehicle=v.name)
                 return
             self.paused = False
             self._event("operator", f"resume{who}")
             if self.stage is Stage.PAUSED:
                 self._next_round()
-        elif ev.action == "recall" and ev.vehicle in self.vehicles:
-            v = self.vehicles[ev.vehicle]
+        elif ev.action == "recall" and known is not None:
+            v = self.vehicles[known]
             v.recalled = True
             self._event("operator", f"recall{who}: not planned until resumed",
                         level="warning", vehicle=v.name)
@@ -64,8 +75,11 @@ class OperatorAndResume:
                 self._recall(v.name, "abort")
             self._end(False, "aborted by the operator")
         else:
-            self._event("operator", f"refused {ev.action!r}{who}", level="warning",
-                        vehicle=ev.vehicle)
+            self._refused(f"refused {what!r}{who}: not a command (pause, resume, abort, "
+                          "recall VEHICLE)", known)
+
+    def _refused(self, message: str, vehicle: str | None) -> None:
+        self._event("operator_refused", message, level="warning", vehicle=vehicle)
 
     def _recall(self, vehicle: str, reason: str = "recall") -> None:
         """End the vehicle's flight; one that may be under way (starting, running) goes home."""

@@ -171,12 +171,16 @@ class VerdictIs:
 
 @dataclass(frozen=True)
 class Operator:
-    """An operator command: ``pause``, ``resume``, ``abort`` or ``recall`` (with a vehicle)."""
+    """An operator command: ``pause``, ``resume``, ``abort`` or ``recall`` (with a vehicle).
+
+    ``refused``: why the service refused it before the machine (an unknown action or
+    vehicle, a malformed request); the machine then only reports it."""
 
     KIND: ClassVar[str] = "operator"
     action: str
     vehicle: str | None = None
     who: str = ""
+    refused: str = ""
 
 
 @dataclass(frozen=True)

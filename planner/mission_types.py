@@ -34,6 +34,8 @@ class MissionConfig:
     :class:`NeedVerdict`: the simulator's truth, in a rehearsal or headless).
     ``abort_grace_s``: after a flying vehicle says disarmed, how long before its
     flight ends as aborted. ``max_rounds``: None is the scenario's T.
+    ``max_reading``: the largest hazard reading accepted; None derives it from the
+    scenario (:func:`hazmodel.scenario.reading_bounds`: K plus ten noise deviations).
     """
 
     strategy: str = "bucb"
@@ -49,8 +51,12 @@ class MissionConfig:
     timed_out_rest_rounds: int = 1
     abort_grace_s: float = 2.0
     max_rounds: int | None = None
+    max_reading: float | None = None
 
     def __post_init__(self) -> None:
+        if self.max_reading is not None and not (
+                math.isfinite(self.max_reading) and self.max_reading > 0):
+            raise MissionError(f"max_reading must be > 0 (got {self.max_reading})")
         if not (math.isfinite(self.time_scale) and self.time_scale > 0):
             raise MissionError(f"time_scale must be > 0 (got {self.time_scale})")
         if self.upload_attempts < 1 or self.command_attempts < 1:
@@ -93,6 +99,7 @@ class MissionCounters:
     readings_lost: int = 0  # a site the UAV passed without its reading reaching us
     readings_unobserved: int = 0  # sites of a dropped UAV it never reached
     readings_dropped: int = 0  # readings refused (duplicates, unknown mission, ...)
+    readings_out_of_range: int = 0  # of those: NaN, infinite, negative or absurd values
     reports_received: int = 0
     reports_lost: int = 0
     vehicles_lost: int = 0

@@ -28,6 +28,7 @@ from rich.table import Table
 from rich.text import Text
 
 from planner.bus import (
+    BusAuthError,
     BusConfig,
     BusConnectError,
     BusUpdate,
@@ -386,6 +387,9 @@ async def run_monitor(
         cfg = _with_timeout(cfg, timeout_s)
         try:
             ok = await _snapshot_once(cfg, state, timeout_s)
+        except BusAuthError as error:  # it listens but does not let us in: say so
+            console.print(f"hazfleet monitor: {error}", style="red", highlight=False)
+            return 1
         except BusConnectError as error:
             log.info("%s", error)
             ok = False
@@ -422,6 +426,10 @@ async def run_monitor(
                                 dirty.set()
                             if on_state is not None:
                                 on_state(state)
+                except BusAuthError as error:
+                    state.connection = f"{error} (retrying; Ctrl-C to quit)"
+                    dirty.set()
+                    await asyncio.sleep(1.0)
                 except BusConnectError:
                     state.connection = (f"waiting for a planner at {', '.join(cfg.connect)} "
                                         "(Ctrl-C to quit)")

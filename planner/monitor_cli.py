@@ -1,4 +1,9 @@
-"""``hazfleet monitor``: join a running mission over Zenoh and show it in the terminal."""
+"""``hazfleet monitor``: join a running mission over Zenoh and show it in the terminal.
+
+A planner started with ``--zenoh-auth FILE`` lets in only its users: give
+``--zenoh-user NAME`` (a viewer is enough) and the password in
+``--zenoh-password-file FILE`` or ``$HAZFLEET_ZENOH_PASSWORD``.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,7 @@ from dataclasses import replace
 
 from planner.bus import (
     DEFAULT_ENDPOINT,
+    BusAuthError,
     BusConfigError,
     BusConnectError,
     add_zenoh_arguments,
@@ -70,10 +76,20 @@ async def _main(args: argparse.Namespace) -> int:
     connect = tuple(args.zenoh_connect or (DEFAULT_ENDPOINT,))
     console = Console()
     mission = args.mission
+    try:  # every bus option checked (and the password read) before anything connects
+        base = bus_config_from_args(args, mission or "discovery", "client")
+    except BusConfigError as error:
+        _err(str(error))
+        return 2
+    credentials, tls = base.credentials, base.tls
     while mission is None:
         try:
             found = await discover_missions(connect, timeout_s=min(args.timeout, 3.0),
-                                            multicast_scouting=args.zenoh_multicast)
+                                            multicast_scouting=args.zenoh_multicast,
+                                            credentials=credentials, tls=tls)
+        except BusAuthError as error:
+            _err(str(error))
+            return 1
         except BusConnectError:
             found = []
         if len(found) == 1:
@@ -89,8 +105,7 @@ async def _main(args: argparse.Namespace) -> int:
                           style="yellow", highlight=False)
             await asyncio.sleep(1.0)
     try:
-        cfg = replace(bus_config_from_args(args, mission, "client"),
-                      connect_timeout_s=args.timeout)
+        cfg = replace(base, mission=mission, connect_timeout_s=args.timeout)
     except BusConfigError as error:
         _err(str(error))
         return 2

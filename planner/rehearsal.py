@@ -34,7 +34,8 @@ import numpy as np
 from fleet_link.client import ClientConfig
 from fleet_link.link import LinkConfig, MavlinkLink, open_link
 from fleet_link.mission import Timeouts
-from planner.bus import BusConfig, PlannerBus, free_local_endpoint
+from fleet_link.signing import KINDS, SigningConfig
+from planner.bus import LOCAL_VIEWER, BusAuth, BusConfig, BusTls, PlannerBus, free_local_endpoint
 from planner.journal import Journal
 from planner.metrics import TruthSpan, episode_metrics, round_trace
 from planner.mission import MissionConfig
@@ -79,6 +80,12 @@ class RehearsalOptions:
     real second and parsing them is what costs CPU (and, at 1000x, drops datagrams).
     ``zenoh_listen``/``zenoh_connect``: the planner bus's endpoints (default: a
     free loopback port). ``monitor``: ``"tui"`` runs the terminal dashboard.
+    ``zenoh_auth``/``zenoh_tls``/``zenoh_insecure``: the bus's users, TLS files and
+    consent to an open non-loopback bus (:class:`~planner.bus.BusConfig`); with users,
+    the dashboard joins as an extra viewer whose random password never leaves the process.
+    ``signing``: one MAVLink 2 signing key for the simulated fleet and the planner's
+    links (a :class:`~fleet_link.signing.SigningConfig`); the summary then has the
+    links' signing counters under ``"signing"``.
     """
 
     seed: int = 0
@@ -93,6 +100,10 @@ class RehearsalOptions:
     service: ServiceConfig | None = None
     journal: str | Path | None = None
     journal_sync: str = "normal"  # a rehearsal survives a killed process, not a power loss
+    zenoh_auth: BusAuth | None = None
+    zenoh_tls: BusTls | None = None
+    zenoh_insecure: bool = False
+    signing: SigningConfig | None = None
 
 
 @dataclass
@@ -109,8 +120,13 @@ class RehearsalResult:
 
 def _bus_config(scenario: Scenario, opts: RehearsalOptions) -> BusConfig:
     listen = opts.zenoh_listen or (free_local_endpoint(),)
+    auth = opts.zenoh_auth
+    if auth is not None and opts.monitor == "tui":
+        auth = auth.with_local_viewer()
     return BusConfig(mission=scenario.name, mode="peer", listen=tuple(listen),
-                     connect=tuple(opts.zenoh_connect) if opts.zenoh_connect else None)
+                     connect=tuple(opts.zenoh_connect) if opts.zenoh_connect else None,
+                     auth=auth, credentials=auth.identity if auth is not None else None,
+                     tls=opts.zenoh_tls, insecure=opts.zenoh_insecure)
 
 
 def service_config(opts: RehearsalOptions) -> ServiceConfig:
@@ -155,7 +171,8 @@ async def rehearse(
                               # packs that last a whole round at any speedup (the sim also
                               # swaps packs at home between sorties, as a field team would)
                               uav_battery_endurance_s=BATTERY_ENDURANCE_S,
-                              ugv_battery_endurance_s=BATTERY_ENDURANCE_S)
+                              ugv_battery_endurance_s=BATTERY_ENDURANCE_S,
+                              signing=opts.signing)
     bus_cfg = _bus_config(scenario, opts)
     links: list[MavlinkLink] = []
     monitor_task: asyncio.Task | None = None
@@ -166,7 +183,8 @@ async def rehearse(
         journal = None
         try:
             for info in fleet.endpoints():
-                links.append(await open_link(info.connect, LinkConfig()))
+                links.append(await open_link(info.connect, LinkConfig(),
+                                             signing=opts.signing))
             if opts.journal is not None:
                 mission_cfg = cfg.mission_config(stop_rule="external")
                 journal = Journal.create(
@@ -217,11 +235,26 @@ async def rehearse(
             for link in links:
                 await link.close()
     summary = summarise(scenario, opts, outcome, spans)
+    if opts.signing is not None:
+        summary["signing"] = signing_summary(links, fleet)
     rows = rounds_rows(scenario, opts, outcome, spans)
     wall = time.monotonic() - wall0
     summary["wall_seconds"] = round(wall, 3)
     log.info("rehearsal done in %.1f s: %s", wall, summary)
     return RehearsalResult(summary, rows, outcome, tuple(bus_cfg.listen), wall, spans)
+
+
+def signing_summary(links: Sequence[MavlinkLink], fleet: SimFleet) -> dict[str, Any]:
+    """The planner links' signing counters (totals, and ``by_peer``) and, under
+    ``"sim"``, each simulated node's (``"SYSID"`` keys)."""
+    body: dict[str, Any] = {k: sum(getattr(link.counters, k) for link in links) for k in KINDS}
+    by_peer: dict[str, Any] = {}
+    for link in links:
+        by_peer.update(link.counters.signing_dict()["by_peer"])
+    body["by_peer"] = by_peer
+    body["sim"] = {str(info.sysid): {k: getattr(fleet.counters(info.sysid), k) for k in KINDS}
+                   for info in fleet.endpoints()}
+    return body
 
 
 def truth_span(start: Truth, end: Truth, sysids: dict[str, int], record: RoundRecord) -> TruthSpan:
@@ -238,7 +271,9 @@ def truth_span(start: Truth, end: Truth, sysids: dict[str, int], record: RoundRe
 async def _monitor(bus_cfg: BusConfig) -> None:
     from planner.monitor import run_monitor
 
-    client = BusConfig(mission=bus_cfg.mission, mode="client", connect=bus_cfg.listen)
+    viewer = bus_cfg.auth.credentials_of(LOCAL_VIEWER) if bus_cfg.auth is not None else None
+    client = BusConfig(mission=bus_cfg.mission, mode="client", connect=bus_cfg.listen,
+                       credentials=viewer, tls=bus_cfg.tls)
     await run_monitor(client)
 
 

@@ -185,6 +185,7 @@ class PlannerService:
         self._listeners: list[Callable[[str, dict[str, Any]], None]] = []
         self._executor = concurrent.futures.ThreadPoolExecutor(1, "hazfleet-mission")
         self._dropped_seen = 0
+        self.foreign_dropped = 0  # fleet members' messages heard on another member's link
         self._status_texts: dict[int, StatusTextAssembler] = {}
         self._mission_current: dict[int, tuple[int, int, int]] = {}  # sysid -> seq, total, state
         self._world: tuple[MavlinkLink, int] | None = None
@@ -280,25 +281,41 @@ class PlannerService:
             self._subs.append(client.add_listener(
                 lambda ev, slot=slot: self._on_vehicle_event(slot, ev)))
         for link in self.links:
-            self._subs.append(link.subscribe(None, self._on_message))
-            self._subs.append(link.add_event_listener(self._on_registry_event))
+            # each with its link: a fleet member is believed only on its own link
+            self._subs.append(link.subscribe(
+                None, lambda msg, peer, link=link: self._on_message(msg, peer, link)))
+            self._subs.append(link.add_event_listener(
+                lambda event, link=link: self._on_registry_event(event, link)))
         if self.bus is not None:
             loop = asyncio.get_running_loop()
 
-            def on_control(action: str, vehicle: str | None, who: str) -> str | None:
-                # on a Zenoh thread: check, queue for the machine, acknowledge
+            def refusal(action: str, vehicle: str | None) -> str | None:
                 if action not in CONTROL_ACTIONS:
                     return f"unknown action {action!r} ({', '.join(CONTROL_ACTIONS)})"
                 if action == "recall" and vehicle is None:
                     return f"recall needs a vehicle ({', '.join(self.slots)})"
+                if vehicle is not None and action in ("pause", "abort"):
+                    return f"{action} takes no vehicle"
                 if vehicle is not None and vehicle not in self.slots:
                     return (f"no vehicle {vehicle!r} in this mission "
                             f"({', '.join(self.slots)})")
-                loop.call_soon_threadsafe(self.feed, Operator(action, vehicle, who))
+                if self.machine.ended is not None:
+                    return "the mission has ended"
                 return None
 
+            def on_control(action: str, vehicle: str | None, who: str) -> str | None:
+                # on a Zenoh thread: check, queue for the machine (which journals it and
+                # reports it on the events topic, accepted or refused), acknowledge
+                reason = refusal(action, vehicle)
+                loop.call_soon_threadsafe(
+                    self.feed, Operator(action, vehicle, who, refused=reason or ""))
+                return reason
+
+            def on_malformed(reason: str) -> None:
+                loop.call_soon_threadsafe(self.feed, Operator("", None, "", refused=reason))
+
             try:
-                self.bus.serve_control(on_control)
+                self.bus.serve_control(on_control, on_malformed=on_malformed)
             except BusError as error:
                 log.warning("operator control unavailable: %s", error)
         log.info("fleet: %s", ", ".join(f"{r.name}=sysid {r.sysid}" for r in roles))
@@ -318,8 +335,16 @@ class PlannerService:
 
     # -------------------------------------------------------------- what the links hear
 
-    def _on_message(self, msg: Any, _peer: Any) -> None:
+    def _on_message(self, msg: Any, _peer: Any, link: MavlinkLink | None = None) -> None:
         kind = msg.get_type()
+        slot = self._by_sysid.get(msg.get_srcSystem())
+        if link is not None and slot is not None and slot.link is not link:
+            # a fleet member's sysid on another member's link (whose registry lets the
+            # first address heartbeating it own it there): spoofed, never believed
+            self.foreign_dropped += 1
+            if kind == "DEBUG_FLOAT_ARRAY":
+                self.feed(ReadingRefused(1))
+            return
         if kind == "STATUSTEXT":
             self._on_status_text(msg)
         elif kind == "MISSION_CURRENT":
@@ -354,10 +379,11 @@ class PlannerService:
         elif isinstance(event, MissionEvent) and event.kind in ("reached", "finished"):
             self.feed(Progress(slot.name, event.kind, int(event.seq)))
 
-    def _on_registry_event(self, event: RegistryEvent) -> None:
-        slot = self._by_sysid.get(event.info.sysid)
-        if slot is None:
-            return
+    def _on_registry_event(self, event: RegistryEvent, link: MavlinkLink | None = None) -> None:
+        info = getattr(event, "info", None)  # a SysidClash has none: counted by the registry
+        slot = self._by_sysid.get(info.sysid) if info is not None else None
+        if slot is None or (link is not None and slot.link is not link):
+            return  # (a fleet member's sysid lost or back on another link: not the member)
         if isinstance(event, LinkVehicleLost):
             self.feed(VehicleLost(slot.name, float(event.silent_for)))
         elif isinstance(event, LinkVehicleReturned):

@@ -8,6 +8,11 @@ at T). Ctrl-C or SIGTERM stops within a couple of seconds, writes the rounds so 
 and where it stopped, keeps the journal, and exits 130 or 143. A bad scenario or
 option: one line on stderr, exit 2. A fleet that cannot be found or driven: one
 line, exit 1. ``run --resume JOURNAL`` continues a mission whose planner died.
+
+``--signing-key FILE`` (or ``$HAZFLEET_SIGNING_KEY``) signs every MAVLink link
+(``rehearse``: the simulated fleet holds the same key); the summary then carries
+the links' signing counters under ``"signing"`` and the last line says what was
+dropped. The journal records the command line, so the file's path, never the key.
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
+from fleet_link.errors import SigningKeyError
+from fleet_link.signing import add_signing_argument, signing_config_from_args, signing_line
 from planner.bus import BusConfigError, BusError, add_zenoh_arguments, bus_config_from_args
 from planner.errors import PlannerError, ScenarioError
 from planner.journal import JournalError
@@ -90,6 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="continue the mission this journal recorded (appends to it)")
     _journal_args(run_p, "full")
     add_zenoh_arguments(run_p)
+    add_signing_argument(run_p)
     run_p.set_defaults(func=run_command)
 
     reh = sub.add_parser(
@@ -110,6 +118,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                      help="where summary.json and rounds.csv go (default out/rehearsal)")
     _journal_args(reh, "normal")
     add_zenoh_arguments(reh)
+    add_signing_argument(reh)
     reh.set_defaults(func=rehearse_command)
 
     rep = sub.add_parser(
@@ -174,8 +183,10 @@ def rehearse_command(args: argparse.Namespace) -> int:
         if not 0.0 <= args.loss < 1.0:
             raise ScenarioError(f"--loss must be in [0, 1), got {args.loss:g}")
         bus_cfg = bus_config_from_args(args, scenario.name, "peer") \
-            if (args.zenoh_listen or args.zenoh_connect) else None
-    except (ScenarioError, BusConfigError) as error:
+            if (args.zenoh_listen or args.zenoh_connect or args.zenoh_auth or args.zenoh_multicast
+                or args.zenoh_tls_cert or args.zenoh_insecure) else None
+        signing = signing_config_from_args(args, wall_clock=time.time)
+    except (ScenarioError, BusConfigError, SigningKeyError) as error:
         return _fail(str(error), EXIT_USAGE)
     from planner.rehearsal import RehearsalOptions, rehearse, write_outputs
 
@@ -202,9 +213,12 @@ def rehearse_command(args: argparse.Namespace) -> int:
     opts = RehearsalOptions(
         seed=args.seed, strategy=args.strategy, speedup=args.speedup, loss=args.loss,
         monitor=monitor,
-        zenoh_listen=tuple(bus_cfg.listen) if bus_cfg and bus_cfg.listen else None,
+        zenoh_listen=tuple(bus_cfg.listen) if bus_cfg and bus_cfg.listen and (
+            args.zenoh_listen or args.zenoh_connect) else None,  # else a free loopback port
         zenoh_connect=tuple(bus_cfg.connect) if bus_cfg and bus_cfg.connect else None,
-        journal=journal, journal_sync=args.journal_sync)
+        zenoh_auth=bus_cfg.auth if bus_cfg else None, zenoh_tls=bus_cfg.tls if bus_cfg else None,
+        zenoh_insecure=bool(bus_cfg and bus_cfg.insecure),
+        journal=journal, journal_sync=args.journal_sync, signing=signing)
     if monitor == "none":
         print(f"rehearsing {scenario.name} (seed {args.seed}, {args.strategy}, "
               f"speedup {args.speedup:g}x, loss {args.loss:g}); journal {journal}", flush=True)
@@ -224,13 +238,23 @@ def rehearse_command(args: argparse.Namespace) -> int:
           f"{s['cumulative_hazard']:.1f}, cleaning rate {s['cleaning_rate']:.1f}, final MAE "
           f"{s['final_mae']:.3f}; retries {s['retries']}, readings lost {s['readings_lost']}, "
           f"vehicles lost {s['vehicles_lost']}; {result.wall_s:.1f} s")
+    if signing is not None:
+        print(signing_line(_Totals(s["signing"])), flush=True)
     print(f"wrote {summary_path}, {rounds_path} and {journal}", flush=True)
     return EXIT_OK
 
 
+class _Totals:
+    """A summary's ``"signing"`` dict seen as counters (for :func:`signing_line`)."""
+
+    def __init__(self, body: dict[str, Any]) -> None:
+        self.__dict__.update({k: v for k, v in body.items() if isinstance(v, int)})
+
+
 def _announce(service: Any, _fleet: Any, bus_cfg: Any) -> None:
+    who = " --zenoh-user NAME" if bus_cfg.auth is not None else ""
     print(f"bus: {', '.join(bus_cfg.listen)} (watch with: hazfleet monitor --zenoh-connect "
-          f"{bus_cfg.listen[0]})", flush=True)
+          f"{bus_cfg.listen[0]}{who})", flush=True)
     service.add_listener(_print_round)
 
 
@@ -286,15 +310,17 @@ def run_command(args: argparse.Namespace) -> int:
                 raise ScenarioError(f"{journal_path}: a journal is already there; resume it "
                                     "with --resume, or choose another --journal or --out")
         bus_cfg = bus_config_from_args(args, scenario.name, "peer")
+        signing = signing_config_from_args(args, wall_clock=time.time)
     except JournalError as error:
         return _fail(str(error), EXIT_USAGE)
-    except (ScenarioError, BusConfigError, PlannerError) as error:
+    except (ScenarioError, BusConfigError, PlannerError, SigningKeyError) as error:
         return _fail(str(error), EXIT_USAGE)
     except Exception as error:  # fleet_link's ConnectionStringError
         return _fail(str(error), EXIT_USAGE)
     try:
-        (outcome, wall), signum = _run_stoppable(
-            lambda stop: _run(scenario, args, cfg, bus_cfg, journal_path, machine, stop))
+        (outcome, wall, links), signum = _run_stoppable(
+            lambda stop: _run(scenario, args, cfg, bus_cfg, journal_path, machine, stop,
+                              signing))
     except (BusError, PlannerError, OSError) as error:
         return _fail(str(error), EXIT_FAILED)
     out = Path(args.out)
@@ -304,6 +330,8 @@ def run_command(args: argparse.Namespace) -> int:
                "termination_round": outcome.termination_round, "finished": outcome.finished,
                "rounds": len(outcome.rounds), **outcome.counters,
                "journal": str(journal_path), "wall_seconds": round(wall, 3)}
+    if signing is not None:
+        summary["signing"] = link_signing_summary(links)
     if outcome.ended is None:
         summary.update(interrupted=True, stopped_in=outcome.stopped_in)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
@@ -312,6 +340,8 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"interrupted in {outcome.stopped_in}: {len(outcome.rounds)} round(s) closed; "
               f"wrote {out} (journal {journal_path}; continue with --resume)", flush=True)
         return EXIT_SIGNAL[signum]
+    if signing is not None:
+        print(signing_line(_Totals(summary["signing"])), flush=True)
     if outcome.ended is not None and outcome.ended.error:
         return _fail(outcome.ended.error, EXIT_FAILED)
     print(f"mission ended after round {outcome.termination_round} "
@@ -321,7 +351,8 @@ def run_command(args: argparse.Namespace) -> int:
 
 
 async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
-               journal_path: Path, machine: Any, stop: asyncio.Event) -> tuple[Any, float]:
+               journal_path: Path, machine: Any, stop: asyncio.Event,
+               signing: Any = None) -> tuple[Any, float, list[Any]]:
     from fleet_link.link import open_link
     from planner.bus import PlannerBus
     from planner.journal import Journal
@@ -343,7 +374,7 @@ async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
     links = []
     try:
         for url in args.connect:
-            links.append(await open_link(url))
+            links.append(await open_link(url, signing=signing))
         with PlannerBus(bus_cfg) as bus:
             print(f"bus: {bus_cfg.describe()}", flush=True)
             service = PlannerService(scenario, positions, links, cfg, bus=bus, journal=journal,
@@ -367,7 +398,20 @@ async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
             journal.close()
         for link in links:
             await link.close()
-    return outcome, time.monotonic() - wall0
+    return outcome, time.monotonic() - wall0, links
+
+
+def link_signing_summary(links: Any) -> dict[str, Any]:
+    """The links' signing counters for summary.json: totals, and each peer's by
+    ``HOST:PORT`` (the peers of every link; a key's use, never the key)."""
+    from fleet_link.signing import KINDS
+
+    body: dict[str, Any] = {k: sum(getattr(link.counters, k) for link in links) for k in KINDS}
+    by_peer: dict[str, Any] = {}
+    for link in links:
+        by_peer.update(link.counters.signing_dict()["by_peer"])
+    body["by_peer"] = by_peer
+    return body
 
 
 # ----------------------------------------------------------------------------- replay

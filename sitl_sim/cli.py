@@ -4,7 +4,7 @@ Registered into the ``hazfleet`` command line by :func:`register` (called by
 ``planner.cli``)::
 
     hazfleet sim SCENARIO [--flavor px4|ardupilot] [--base-port P] [--speedup X]
-                          [--loss P] [--latency S] [--seed N]
+                          [--loss P] [--latency S] [--seed N] [--signing-key FILE]
 
 Prints one line per vehicle, then one for the world component, and flushes::
 
@@ -16,6 +16,17 @@ Vehicle ``sysid`` binds ``127.0.0.1:base_port + sysid`` and the world binds
 ``base_port`` (``--base-port 0``: OS-chosen ports, as printed); each waits for
 a ground station. Runs until SIGINT/SIGTERM, then closes every socket and
 exits 0. A bad scenario or option: one line on stderr, exit 2.
+
+``--signing-key FILE`` (or ``$HAZFLEET_SIGNING_KEY``): every vehicle and the
+world component sign what they send and accept only packets signed with that
+key (see :mod:`fleet_link.signing`; RADIO_STATUS and RADIO pass unsigned). Without
+a key the vehicles still honour a SETUP_SIGNING, so MAVProxy's ``signing setup
+PASS`` provisions them. On exit, one line per node gives its signing counters::
+
+    signing sysid=1 signed_ok=120 unsigned_allowed=0 unsigned_dropped=3 bad_signature=1 replayed=2 keys_provisioned=0
+
+(stdout; only when a node signs or was provisioned). The key is never printed or
+logged: stderr says ``signing: key from file FILE (fingerprint 1a2b3c4d)``.
 """
 
 from __future__ import annotations
@@ -23,10 +34,14 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import dataclasses
 import signal
 import sys
+import time
 from typing import Any
 
+from fleet_link.errors import SigningKeyError
+from fleet_link.signing import KINDS, add_signing_argument, signing_config_from_args
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
 from sitl_sim.errors import SimError
@@ -65,6 +80,7 @@ def register(sub: Any) -> None:
     p.add_argument("--record", metavar="FILE", default=None,
                    help="on exit, write every reading and cleaning the world produced to FILE "
                    "(JSON lines: kind, time, sysid, site, round, ...)")
+    add_signing_argument(p)
     p.set_defaults(func=run)
 
 
@@ -104,6 +120,23 @@ async def _serve(fleet: SimFleet, stop: asyncio.Event, record: str | None = None
         await fleet.stop()
         if record is not None:
             write_record(fleet, record)
+        write_signing_counters(fleet)
+
+
+def write_signing_counters(fleet: SimFleet) -> None:
+    """One ``signing sysid=N signed_ok=.. ...`` line per node that signs or was provisioned."""
+    if fleet.runtime is None:
+        return
+    lines = []
+    for info in fleet.endpoints():
+        c = fleet.counters(info.sysid)
+        if fleet.runtime.signing_of(info.sysid) is None and not c.keys_provisioned:
+            continue
+        fields = " ".join(f"{k}={getattr(c, k)}" for k in (*KINDS, "keys_provisioned"))
+        lines.append(f"signing sysid={info.sysid} {fields}\n")
+    if lines:
+        sys.stdout.write("".join(lines))
+        sys.stdout.flush()
 
 
 def write_record(fleet: SimFleet, path: str) -> None:
@@ -138,9 +171,15 @@ def run(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario)
         options = _options(args)
+        signing = signing_config_from_args(args, wall_clock=time.time)
+        if signing is not None:
+            options = dataclasses.replace(options, signing=signing)
         fleet = SimFleet(scenario, options)
-    except (ScenarioError, SimError) as exc:
+    except (ScenarioError, SimError, SigningKeyError) as exc:
         return _fail(f"error: {exc}", EXIT_USAGE)
+    if signing is not None:
+        sys.stderr.write(f"signing: {signing.describe()}\n")
+        sys.stderr.flush()
     try:
         asyncio.run(_main(fleet, args.record))
     except OSError as exc:

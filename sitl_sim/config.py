@@ -10,21 +10,39 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
-from fleet_link.firmware import ArduPilotFlavor, Flavor, PX4Flavor, VehicleKind
+from fleet_link.firmware import Flavor, VehicleKind
 from sitl_sim.errors import SimConfigError
+from sitl_sim.flavors import SIM_FLAVORS, SimFlavor
 
-__all__ = ["FlavorName", "VehicleFaults", "VehicleConfig", "LinkFaults", "make_flavor"]
+__all__ = [
+    "FLAVOR_NAMES",
+    "FlavorName",
+    "LinkFaults",
+    "VehicleConfig",
+    "VehicleFaults",
+    "make_flavor",
+    "make_sim_flavor",
+]
 
 FlavorName = Literal["px4", "ardupilot"]
+#: The firmware names a configuration may use (the keys of :data:`~sitl_sim.flavors.SIM_FLAVORS`).
+FLAVOR_NAMES: tuple[str, ...] = tuple(SIM_FLAVORS)
+
+
+def _sim_flavor_class(name: str) -> type[SimFlavor]:
+    if name not in FLAVOR_NAMES:
+        raise SimConfigError(f"unknown flavour {name!r} (use {' or '.join(FLAVOR_NAMES)})")
+    return SIM_FLAVORS[name]
 
 
 def make_flavor(name: str) -> Flavor:
     """The fleet_link firmware flavour object for ``"px4"`` / ``"ardupilot"``."""
-    if name == "px4":
-        return PX4Flavor()
-    if name == "ardupilot":
-        return ArduPilotFlavor()
-    raise SimConfigError(f"unknown flavour {name!r} (use px4 or ardupilot)")
+    return _sim_flavor_class(name).firmware_class()
+
+
+def make_sim_flavor(name: str, kind: VehicleKind) -> SimFlavor:
+    """The simulator's firmware behaviour for ``"px4"`` / ``"ardupilot"`` and ``kind``."""
+    return _sim_flavor_class(name)(kind)
 
 
 def _opt_time(name: str, value: float | None) -> None:
@@ -121,7 +139,7 @@ class VehicleConfig:
             raise SimConfigError(f"compid must be 0..255, got {self.compid}")
         if not isinstance(self.kind, VehicleKind):
             raise SimConfigError(f"kind must be a VehicleKind, got {self.kind!r}")
-        if self.flavor not in ("px4", "ardupilot"):
+        if self.flavor not in FLAVOR_NAMES:
             raise SimConfigError(f"unknown flavour {self.flavor!r}")
         lat, lon, alt = self.home
         if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
@@ -153,7 +171,11 @@ class VehicleConfig:
         """MISSION_ITEM_REACHED copies per item (PX4 repeats it, ArduPilot does not)."""
         if self.reached_repeats is not None:
             return self.reached_repeats
-        return 3 if self.flavor == "px4" else 1
+        return SIM_FLAVORS[self.flavor].reached_repeats
+
+    def sim_flavor(self) -> SimFlavor:
+        """A new :class:`~sitl_sim.flavors.SimFlavor` of this vehicle's firmware and kind."""
+        return make_sim_flavor(self.flavor, self.kind)
 
 
 @dataclass(frozen=True)

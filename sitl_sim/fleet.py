@@ -24,8 +24,9 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal
 
 from fleet_link.firmware import VehicleKind
+from fleet_link.signing import SigningConfig
 from sitl_sim.clock import ScaledClock, SimClock
-from sitl_sim.config import FlavorName, LinkFaults, VehicleConfig, VehicleFaults
+from sitl_sim.config import FLAVOR_NAMES, FlavorName, LinkFaults, VehicleConfig, VehicleFaults
 from sitl_sim.errors import SimConfigError
 from sitl_sim.runtime import EndpointCounters, EndpointSpec, SimRuntime
 from sitl_sim.truth import WORLD_SYSID, SimWorld, Truth, WorldComponent
@@ -76,9 +77,11 @@ class FleetOptions:
     battery_swap: bool = True  # fresh packs at home between sorties (VehicleConfig)
     vehicle_faults: Mapping[int, VehicleFaults] = field(default_factory=dict)
     link_faults: Mapping[int, LinkFaults] = field(default_factory=dict)
+    # MAVLink 2 signing of every node (fleet_link.signing.SigningConfig; None: unsigned)
+    signing: SigningConfig | None = None
 
     def __post_init__(self) -> None:
-        if self.flavor not in (None, "px4", "ardupilot"):
+        if self.flavor is not None and self.flavor not in FLAVOR_NAMES:
             raise SimConfigError(f"unknown flavour {self.flavor!r}")
         if not 0 <= self.base_port <= 65535:
             raise SimConfigError(f"base port must be 0..65535, got {self.base_port}")
@@ -192,7 +195,7 @@ class SimFleet:
             self._clock = ScaledClock(opts.speedup)
         clock = self._clock
         t0 = clock.now()
-        runtime = SimRuntime(clock, seed=opts.seed)
+        runtime = SimRuntime(clock, seed=opts.seed, signing=opts.signing)
         default_faults = LinkFaults.symmetric(opts.loss, opts.latency_s, opts.jitter_s)
         base = opts.base_port
         for cfg in vehicle_configs(self.scenario, opts, link_time_scale=clock.scale):

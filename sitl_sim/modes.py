@@ -1,7 +1,9 @@
 """Flight modes of the simulated vehicles and how each firmware numbers them.
 
-The simulator thinks in a handful of behaviours (:class:`SimMode`); the
-firmware tables map them to HEARTBEAT ``custom_mode`` numbers and back:
+The simulator thinks in a handful of behaviours (:class:`SimMode`); a
+:class:`ModeTable` per firmware and vehicle kind maps them to HEARTBEAT
+``custom_mode`` numbers and back (which table a vehicle uses is its
+:class:`~sitl_sim.flavors.SimFlavor`'s business):
 
 ============  =========================  ===============  ================
 SimMode       PX4 (main, sub)            ArduCopter       ArduRover
@@ -15,9 +17,10 @@ LAND          AUTO.LAND (4, 6)           LAND 9           --
 GUIDED        --                         GUIDED 4         GUIDED 15
 ============  =========================  ===============  ================
 
-PX4 packs ``custom_mode`` as ``main << 16 | sub << 24`` (px4_custom_mode.h);
-ArduPilot uses the mode number itself. A few more numbers are *accepted*
-(and behave as the nearest SimMode): PX4 MANUAL/ALTCTL/STABILIZED -> MANUAL,
+PX4 packs ``custom_mode`` as ``main << 16 | sub << 24`` (px4_custom_mode.h)
+and MAV_CMD_DO_SET_MODE carries main and sub in param2 and param3; ArduPilot
+uses the mode number itself (param2). A few more numbers are *accepted* (and
+behave as the nearest SimMode): PX4 MANUAL/ALTCTL/STABILIZED -> MANUAL,
 AUTO.READY -> HOLD; ArduCopter ALT_HOLD 2 / POSHOLD 16 / BRAKE 17 -> HOLD;
 ArduRover STEERING 3 -> MANUAL, LOITER 5 -> HOLD, SMART_RTL 12 -> RTL.
 """
@@ -25,10 +28,17 @@ ArduRover STEERING 3 -> MANUAL, LOITER 5 -> HOLD, SMART_RTL 12 -> RTL.
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping
 
-from fleet_link.firmware import VehicleKind
-
-__all__ = ["SimMode", "encode_mode", "decode_mode", "mode_name"]
+__all__ = [
+    "ARDUCOPTER_MODES",
+    "ARDUROVER_MODES",
+    "PX4_MODES",
+    "ModeTable",
+    "PX4ModeTable",
+    "SimMode",
+    "px4_custom_mode",
+]
 
 
 class SimMode(enum.Enum):
@@ -43,103 +53,112 @@ class SimMode(enum.Enum):
     GUIDED = "guided"
 
 
-def _px4(main: int, sub: int = 0) -> int:
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4's HEARTBEAT.custom_mode of a (main, sub) mode."""
     return (main << 16) | (sub << 24)
 
 
-_PX4_ENCODE = {
-    SimMode.MANUAL: _px4(3),
-    SimMode.HOLD: _px4(4, 3),
-    SimMode.TAKEOFF: _px4(4, 2),
-    SimMode.MISSION: _px4(4, 4),
-    SimMode.RTL: _px4(4, 5),
-    SimMode.LAND: _px4(4, 6),
-    SimMode.GUIDED: _px4(4, 3),  # PX4 holds after a takeoff command
-}
-_PX4_DECODE = {
-    (1, 0): SimMode.MANUAL,
-    (2, 0): SimMode.MANUAL,
-    (3, 0): SimMode.MANUAL,
-    (7, 0): SimMode.MANUAL,
-    (4, 1): SimMode.HOLD,
-    (4, 2): SimMode.TAKEOFF,
-    (4, 3): SimMode.HOLD,
-    (4, 4): SimMode.MISSION,
-    (4, 5): SimMode.RTL,
-    (4, 6): SimMode.LAND,
-}
-_COPTER_ENCODE = {
-    SimMode.MANUAL: 0,
-    SimMode.HOLD: 5,
-    SimMode.TAKEOFF: 4,
-    SimMode.MISSION: 3,
-    SimMode.RTL: 6,
-    SimMode.LAND: 9,
-    SimMode.GUIDED: 4,
-}
-_COPTER_DECODE = {0: SimMode.MANUAL, 2: SimMode.HOLD, 3: SimMode.MISSION, 4: SimMode.GUIDED,
-                  5: SimMode.HOLD, 6: SimMode.RTL, 9: SimMode.LAND, 16: SimMode.HOLD,
-                  17: SimMode.HOLD}
-_ROVER_ENCODE = {
-    SimMode.MANUAL: 0,
-    SimMode.HOLD: 4,
-    SimMode.TAKEOFF: 4,
-    SimMode.MISSION: 10,
-    SimMode.RTL: 11,
-    SimMode.LAND: 4,
-    SimMode.GUIDED: 15,
-}
-_ROVER_DECODE = {0: SimMode.MANUAL, 3: SimMode.MANUAL, 4: SimMode.HOLD, 5: SimMode.HOLD,
-                 10: SimMode.MISSION, 11: SimMode.RTL, 12: SimMode.RTL, 15: SimMode.GUIDED}
+class ModeTable:
+    """One firmware's modes for one vehicle kind: ``custom_mode`` <-> :class:`SimMode`, names.
 
-_NAMES = {
-    "px4": {SimMode.MANUAL: "POSCTL", SimMode.HOLD: "AUTO.LOITER", SimMode.TAKEOFF: "AUTO.TAKEOFF",
-            SimMode.MISSION: "AUTO.MISSION", SimMode.RTL: "AUTO.RTL", SimMode.LAND: "AUTO.LAND",
-            SimMode.GUIDED: "AUTO.LOITER"},
-    "copter": {SimMode.MANUAL: "STABILIZE", SimMode.HOLD: "LOITER", SimMode.TAKEOFF: "GUIDED",
-               SimMode.MISSION: "AUTO", SimMode.RTL: "RTL", SimMode.LAND: "LAND",
-               SimMode.GUIDED: "GUIDED"},
-    "rover": {SimMode.MANUAL: "MANUAL", SimMode.HOLD: "HOLD", SimMode.TAKEOFF: "HOLD",
-              SimMode.MISSION: "AUTO", SimMode.RTL: "RTL", SimMode.LAND: "HOLD",
-              SimMode.GUIDED: "GUIDED"},
-}
+    The base class numbers modes plainly (ArduPilot): ``custom_mode`` is the
+    mode number, and MAV_CMD_DO_SET_MODE carries it in param2.
+    """
+
+    def __init__(self, label: str, encode: Mapping[SimMode, int],
+                 decode: Mapping[int, SimMode], names: Mapping[SimMode, str]) -> None:
+        self.label = label
+        self._encode = dict(encode)
+        self._decode = dict(decode)
+        self._names = dict(names)
+
+    def __repr__(self) -> str:
+        return f"<ModeTable {self.label}>"
+
+    def encode(self, mode: SimMode) -> int:
+        """HEARTBEAT.custom_mode of ``mode``."""
+        return self._encode[mode]
+
+    def decode(self, custom_mode: int) -> SimMode | None:
+        """The SimMode a SET_MODE ``custom_mode`` selects (``None``: no such mode)."""
+        return self._decode.get(int(custom_mode))
+
+    def command_custom_mode(self, param2: float, param3: float) -> int:
+        """The ``custom_mode`` that MAV_CMD_DO_SET_MODE's param2/param3 stand for."""
+        return int(param2)
+
+    def decode_command(self, param1: float, param2: float, param3: float) -> SimMode | None:
+        """The SimMode selected by MAV_CMD_DO_SET_MODE params (custom flag in param1 required)."""
+        if not int(param1) & 1:  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            return None
+        return self.decode(self.command_custom_mode(param2, param3))
+
+    def name(self, mode: SimMode) -> str:
+        """The firmware's name for ``mode`` (for logs and events)."""
+        return self._names[mode]
 
 
-def _table(flavor: str, kind: VehicleKind) -> str:
-    if flavor == "px4":
-        return "px4"
-    return "rover" if kind is VehicleKind.ROVER else "copter"
+class PX4ModeTable(ModeTable):
+    """PX4's (main, sub) modes: the sub mode only counts for main mode AUTO (4)."""
 
-
-def encode_mode(flavor: str, kind: VehicleKind, mode: SimMode) -> int:
-    """HEARTBEAT.custom_mode of ``mode`` on this firmware and vehicle kind."""
-    table = _table(flavor, kind)
-    if table == "px4":
-        return _PX4_ENCODE[mode]
-    return (_ROVER_ENCODE if table == "rover" else _COPTER_ENCODE)[mode]
-
-
-def decode_mode(flavor: str, kind: VehicleKind, custom_mode: int) -> SimMode | None:
-    """The SimMode a SET_MODE ``custom_mode`` selects, or ``None`` if the firmware has no such mode."""
-    table = _table(flavor, kind)
-    if table == "px4":
+    def decode(self, custom_mode: int) -> SimMode | None:
         main = (custom_mode >> 16) & 0xFF
         sub = (custom_mode >> 24) & 0xFF
-        return _PX4_DECODE.get((main, sub if main == 4 else 0))
-    return (_ROVER_DECODE if table == "rover" else _COPTER_DECODE).get(int(custom_mode))
+        return self._decode.get(px4_custom_mode(main, sub if main == 4 else 0))
+
+    def command_custom_mode(self, param2: float, param3: float) -> int:
+        return px4_custom_mode(int(param2), int(param3))
 
 
-def decode_set_mode_command(
-    flavor: str, kind: VehicleKind, param1: float, param2: float, param3: float
-) -> SimMode | None:
-    """The SimMode selected by MAV_CMD_DO_SET_MODE params (custom flag in param1 required)."""
-    if not int(param1) & 1:  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        return None
-    if flavor == "px4":
-        return decode_mode(flavor, kind, _px4(int(param2), int(param3)))
-    return decode_mode(flavor, kind, int(param2))
+_P = px4_custom_mode
 
+PX4_MODES = PX4ModeTable(
+    "PX4",
+    encode={
+        SimMode.MANUAL: _P(3),
+        SimMode.HOLD: _P(4, 3),
+        SimMode.TAKEOFF: _P(4, 2),
+        SimMode.MISSION: _P(4, 4),
+        SimMode.RTL: _P(4, 5),
+        SimMode.LAND: _P(4, 6),
+        SimMode.GUIDED: _P(4, 3),  # PX4 holds after a takeoff command
+    },
+    decode={
+        _P(1): SimMode.MANUAL,
+        _P(2): SimMode.MANUAL,
+        _P(3): SimMode.MANUAL,
+        _P(7): SimMode.MANUAL,
+        _P(4, 1): SimMode.HOLD,
+        _P(4, 2): SimMode.TAKEOFF,
+        _P(4, 3): SimMode.HOLD,
+        _P(4, 4): SimMode.MISSION,
+        _P(4, 5): SimMode.RTL,
+        _P(4, 6): SimMode.LAND,
+    },
+    names={SimMode.MANUAL: "POSCTL", SimMode.HOLD: "AUTO.LOITER",
+           SimMode.TAKEOFF: "AUTO.TAKEOFF", SimMode.MISSION: "AUTO.MISSION",
+           SimMode.RTL: "AUTO.RTL", SimMode.LAND: "AUTO.LAND", SimMode.GUIDED: "AUTO.LOITER"},
+)
 
-def mode_name(flavor: str, kind: VehicleKind, mode: SimMode) -> str:
-    """The firmware's name for ``mode`` (for logs and STATUSTEXT)."""
-    return _NAMES[_table(flavor, kind)][mode]
+ARDUCOPTER_MODES = ModeTable(
+    "ArduCopter",
+    encode={SimMode.MANUAL: 0, SimMode.HOLD: 5, SimMode.TAKEOFF: 4, SimMode.MISSION: 3,
+            SimMode.RTL: 6, SimMode.LAND: 9, SimMode.GUIDED: 4},
+    decode={0: SimMode.MANUAL, 2: SimMode.HOLD, 3: SimMode.MISSION, 4: SimMode.GUIDED,
+            5: SimMode.HOLD, 6: SimMode.RTL, 9: SimMode.LAND, 16: SimMode.HOLD,
+            17: SimMode.HOLD},
+    names={SimMode.MANUAL: "STABILIZE", SimMode.HOLD: "LOITER", SimMode.TAKEOFF: "GUIDED",
+           SimMode.MISSION: "AUTO", SimMode.RTL: "RTL", SimMode.LAND: "LAND",
+           SimMode.GUIDED: "GUIDED"},
+)
+
+ARDUROVER_MODES = ModeTable(
+    "ArduRover",
+    encode={SimMode.MANUAL: 0, SimMode.HOLD: 4, SimMode.TAKEOFF: 4, SimMode.MISSION: 10,
+            SimMode.RTL: 11, SimMode.LAND: 4, SimMode.GUIDED: 15},
+    decode={0: SimMode.MANUAL, 3: SimMode.MANUAL, 4: SimMode.HOLD, 5: SimMode.HOLD,
+            10: SimMode.MISSION, 11: SimMode.RTL, 12: SimMode.RTL, 15: SimMode.GUIDED},
+    names={SimMode.MANUAL: "MANUAL", SimMode.HOLD: "HOLD", SimMode.TAKEOFF: "HOLD",
+           SimMode.MISSION: "AUTO", SimMode.RTL: "RTL", SimMode.LAND: "HOLD",
+           SimMode.GUIDED: "GUIDED"},
+)

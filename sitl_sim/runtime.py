@@ -23,6 +23,21 @@ socket:
   latency/jitter (link seconds) in both directions, from a
   ``numpy.random.Generator`` per node keyed by (seed, sysid).
 
+* **Signing.** A node with a :class:`~fleet_link.signing.SigningConfig`
+  (``SimRuntime(signing=...)`` for every node, or ``add(..., signing=...)``)
+  signs everything it sends and accepts only packets signed with its key
+  (RADIO_STATUS and RADIO pass unsigned), like ArduPilot with a key set; each
+  node keeps its own stream timestamp table, as each real vehicle does, and
+  counts ``signed_ok``, ``unsigned_allowed``, ``unsigned_dropped``,
+  ``bad_signature`` and ``replayed`` in :class:`EndpointCounters`. A
+  SETUP_SIGNING (256) addressed to the node is honoured from a ground station
+  it trusts: signed with its current key, or anything while it has no key (so
+  MAVProxy's ``signing setup PASS`` provisions it, as it provisions a vehicle);
+  an all-zero key with timestamp 0 turns signing off. The runtime logs that a
+  key was provisioned and its fingerprint, never the key; SETUP_SIGNING never
+  reaches the node. A node learns a ground station's address from any datagram
+  (a radio is heard by everyone in range), but only authentic packets reach it.
+
 With a :class:`~sitl_sim.clock.VirtualClock` nothing happens until the test
 advances the clock (datagrams are still delivered as they arrive).
 """
@@ -33,13 +48,14 @@ import asyncio
 import heapq
 import itertools
 import logging
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from fleet_link.signing import REJECT_REASON, SETUP_SIGNING_ID, SigningConfig, SigningSession
 from sitl_sim.clock import SimClock, TimerHandle
 from sitl_sim.config import LinkFaults
 from sitl_sim.errors import SimConfigError, SimStateError
@@ -92,6 +108,19 @@ class EndpointCounters:
     lost_out: int = 0  # dropped by the loss fault, from the vehicle
     send_errors: int = 0
     socket_errors: int = 0
+    # signing (all zero without a key): see fleet_link.signing
+    signed_ok: int = 0
+    unsigned_allowed: int = 0
+    unsigned_dropped: int = 0
+    bad_signature: int = 0
+    replayed: int = 0
+    keys_provisioned: int = 0  # SETUP_SIGNING honoured
+    setup_signing_ignored: int = 0  # SETUP_SIGNING addressed to another system or component
+
+    @property
+    def signing_dropped(self) -> int:
+        """Every packet the signing checks refused."""
+        return self.unsigned_dropped + self.bad_signature + self.replayed
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -119,6 +148,7 @@ class _Port:
         self.encoder = mavlink2.MAVLink(None, srcSystem=node.system_id,
                                         srcComponent=node.component_id)
         self.parsers: dict[Peer, mavlink2.MAVLink] = {}
+        self.signing: SigningSession | None = None
         self.peers: dict[Peer, float] = {}  # peer -> link time last heard
         self.transport: asyncio.DatagramTransport | None = None
         self.address: Peer | None = None
@@ -129,10 +159,26 @@ class _Port:
         if parser is None:
             if len(self.parsers) >= 64:
                 self.parsers.pop(next(iter(self.parsers)))
-            parser = mavlink2.MAVLink(None)
-            parser.robust_parsing = True
+            if self.signing is not None:
+                parser = self.signing.new_parser(peer)
+            else:
+                parser = mavlink2.MAVLink(None)
+                parser.robust_parsing = True
             self.parsers[peer] = parser
         return parser
+
+    def set_signing(self, config: SigningConfig | None) -> None:
+        """Sign with ``config``'s key from now on (None: signing off); the counters stay."""
+        if config is None:
+            self.signing = None
+            self.encoder.signing.secret_key = None
+            self.encoder.signing.sign_outgoing = False
+        elif self.signing is None:
+            self.signing = SigningSession(config, self.counters, max_peers=64, streams={})
+            self.signing.attach_encoder(self.encoder)
+        else:
+            self.signing.rekey(config)
+        self.parsers.clear()  # made with the old key
 
 
 class SimRuntime:
@@ -142,10 +188,20 @@ class SimRuntime:
         clock: the sim clock (:class:`ScaledClock` or :class:`VirtualClock`).
         seed: seeds every node's fault generator (with its sysid).
         peer_timeout_s: link seconds after which a silent ground station is forgotten.
+        signing: every node's signing key and wall clock (None: unsigned, unless
+            :meth:`add` gives a node its own).
+        wall_clock: Unix seconds, for the signing timestamps of a node provisioned
+            by SETUP_SIGNING while it had no key (default: ``signing``'s clock; with
+            neither, the provisioning message's initial timestamp is the start).
     """
 
-    def __init__(self, clock: SimClock, *, seed: int = 0, peer_timeout_s: float = 10.0) -> None:
+    def __init__(self, clock: SimClock, *, seed: int = 0, peer_timeout_s: float = 10.0,
+                 signing: SigningConfig | None = None,
+                 wall_clock: Callable[[], float] | None = None) -> None:
         self.clock = clock
+        self.signing = signing
+        self._wall_clock = wall_clock or (signing.wall_clock if signing is not None
+                                          else (lambda: 0.0))
         self.seed = int(seed)
         self.peer_timeout_s = float(peer_timeout_s)
         self._ports: dict[int, _Port] = {}
@@ -160,15 +216,20 @@ class SimRuntime:
 
     # ------------------------------------------------------------- set-up
     def add(self, node: SimNode, spec: EndpointSpec | None = None,
-            faults: LinkFaults | None = None) -> None:
-        """Register a node (before :meth:`start`); its sysid must be unique."""
+            faults: LinkFaults | None = None, *,
+            signing: SigningConfig | None | Literal["runtime"] = "runtime") -> None:
+        """Register a node (before :meth:`start`); its sysid must be unique. ``signing``:
+        the node's key (None: none, until a SETUP_SIGNING provisions one; default: the
+        runtime's)."""
         if self._started:
             raise SimStateError("add nodes before start()")
         sysid = int(node.system_id)
         if sysid in self._ports:
             raise SimConfigError(f"two nodes with sysid {sysid}")
         rng = np.random.default_rng([self.seed, sysid, _LINK_STREAM])
-        self._ports[sysid] = _Port(self, node, spec or EndpointSpec(), faults or LinkFaults(), rng)
+        port = _Port(self, node, spec or EndpointSpec(), faults or LinkFaults(), rng)
+        port.set_signing(self.signing if signing == "runtime" else signing)
+        self._ports[sysid] = port
 
     async def start(self) -> None:
         """Bind every socket and start the scheduler. A failure closes what was opened."""
@@ -236,6 +297,11 @@ class SimRuntime:
 
     def counters(self, sysid: int) -> EndpointCounters:
         return self._port(sysid).counters
+
+    def signing_of(self, sysid: int) -> SigningConfig | None:
+        """Node ``sysid``'s signing configuration now (None: unsigned)."""
+        session = self._port(sysid).signing
+        return None if session is None else session.config
 
     def set_faults(self, sysid: int, faults: LinkFaults) -> None:
         """Change a node's link faults at run time."""
@@ -337,6 +403,9 @@ class SimRuntime:
     def _deliver(self, port: _Port, data: bytes, peer: Peer) -> None:
         if self._closed:
             return
+        if not data:  # a zero-length datagram carries no packet: junk, counted
+            port.counters.parse_errors += 1
+            return
         port.peers[peer] = self._link_now()
         parser = port.parser_for(peer)
         try:
@@ -357,10 +426,16 @@ class SimRuntime:
             except Exception:  # pragma: no cover - defensive
                 port.counters.parse_errors += 1
                 continue
+            if mtype == "BAD_DATA" and port.signing is not None \
+                    and getattr(msg, "reason", "") == REJECT_REASON:
+                continue  # refused by the signing checks: counted by kind there
             if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
                 port.counters.parse_errors += 1
                 continue
             port.counters.messages_in += 1
+            if msg.get_msgId() == SETUP_SIGNING_ID:
+                self._setup_signing(port, msg, peer)
+                continue
             try:
                 port.node.receive(msg, now)
             except Exception:
@@ -368,6 +443,37 @@ class SimRuntime:
         self._flush(port)
         self._reschedule(port.node.system_id)
         self._arm()
+
+    def _setup_signing(self, port: _Port, msg: Any, peer: Peer) -> None:
+        """SETUP_SIGNING: honoured when addressed to the node and from a trusted ground
+        station (signed with the node's key, or anything while it has none)."""
+        node = port.node
+        sysid = node.system_id
+        if msg.target_system != sysid or msg.target_component not in (0, node.component_id):
+            port.counters.setup_signing_ignored += 1
+            return
+        if port.signing is not None and not getattr(msg, "_signed", False):
+            # only reachable if SETUP_SIGNING was allowed unsigned: never trust it
+            port.counters.setup_signing_ignored += 1
+            log.warning("sysid %d: unsigned SETUP_SIGNING from %s:%d ignored", sysid, *peer)
+            return
+        key = bytes(msg.secret_key).ljust(32, b"\0")[:32]
+        if not any(key) and not msg.initial_timestamp:
+            port.set_signing(None)
+            port.counters.keys_provisioned += 1
+            log.info("sysid %d: signing turned off by SETUP_SIGNING from %s:%d", sysid, *peer)
+            return
+        source = f"SETUP_SIGNING from {peer[0]}:{peer[1]}"
+        if port.signing is not None:
+            config = port.signing.config.with_key(key, source)
+        else:
+            config = SigningConfig(key, self._wall_clock, source=source)
+        port.set_signing(config)
+        assert port.signing is not None
+        port.signing.advance_to(int(msg.initial_timestamp))
+        port.counters.keys_provisioned += 1
+        log.info("sysid %d: signing key provisioned by %s:%d (fingerprint %s)", sysid, *peer,
+                 config.fingerprint)
 
     # --------------------------------------------------------------- output
     def _destinations(self, port: _Port) -> list[Peer]:
@@ -389,6 +495,8 @@ class SimRuntime:
         enc = port.encoder
         for msg in messages:
             try:
+                if port.signing is not None:
+                    port.signing.stamp()
                 buf = msg.pack(enc)
             except Exception:
                 log.exception("sysid %d: cannot pack %r", port.node.system_id, msg)

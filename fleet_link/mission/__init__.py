@@ -1,5 +1,7 @@
 """The MAVLink mission protocol as pure state machines (see :mod:`fleet_link.mission_protocol`).
 
+* :mod:`fleet_link.mission.machine` -- the base of every machine: stage enum, transition
+  table checked by ``_move``, named timers (``next_timer()`` their minimum).
 * :mod:`fleet_link.mission.items` -- MissionItem, Timeouts, MissionResult, missions_equal.
 * :mod:`fleet_link.mission.ground` -- MissionUpload, MissionDownload, MissionClear.
 * :mod:`fleet_link.mission.vehicle` -- VehicleMissionServer (PX4 / ArduPilot behaviour).

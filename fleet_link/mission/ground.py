@@ -31,10 +31,11 @@ Protocol rules (MAVLink mission protocol, see ``shared/notes/MAVLINK.md``):
   precision). Every request in range is answered, repeated or not. After the
   first request the machine waits silently, giving up after ``max_retries + 1``
   consecutive windows without hearing the vehicle. MISSION_ACK ACCEPTED ends it
-  successfully only once the last item has been sent (an earlier ACCEPTED is a
-  stale duplicate and ignored); INVALID_SEQUENCE (ArduPilot's reply to a
+  successfully only once every item has been sent (an earlier ACCEPTED is a
+  stale duplicate, or a vehicle that skipped items, and is ignored: sending the
+  last item is not enough); INVALID_SEQUENCE (ArduPilot's reply to a
   duplicated item) is non-fatal; any other error ACK ends the transfer -- except
-  that an error ACK arriving after the last item was sent is held for one
+  that an error ACK arriving once every item was sent is held for one
   ``timeouts.item`` in case the vehicle's ACCEPTED is just behind it (a
   duplicated last item makes ArduPilot answer ERROR right after ACCEPTED, and
   the two can swap in transit).
@@ -43,20 +44,52 @@ Protocol rules (MAVLink mission protocol, see ``shared/notes/MAVLINK.md``):
   seq and duplicate MISSION_COUNTs are ignored; the final MISSION_ACK ACCEPTED is
   sent once every item is in.
 * Clear: MISSION_CLEAR_ALL is resent until a MISSION_ACK arrives.
+
+The machines are state tables (see :mod:`fleet_link.mission.machine`): each has
+a stage enum (:class:`UploadStage`, :class:`DownloadStage`, :class:`ClearStage`),
+a ``TRANSITIONS`` table every stage change is checked against, and named
+timers (``resend_at``, and ``hold_until`` for the upload's held error ACK) whose
+minimum is ``next_timer()``. Messages that are not for the transfer are
+counted in ``ignored`` by reason.
+
+=========== ===========================================================
+upload      IDLE -> COUNT -> ITEMS -> ACK -> DONE (ACK once every item has
+            gone out; COUNT -> ACK for a one-item mission; COUNT -> DONE for
+            an empty one); any live stage -> FAILED | CANCELLED
+download    IDLE -> LIST -> ITEMS -> DONE (LIST -> DONE for an empty
+            mission); any live stage -> FAILED | CANCELLED
+clear       IDLE -> CLEAR -> DONE; CLEAR -> FAILED | CANCELLED
+=========== ===========================================================
+
+``result.stage`` is ``"done"`` on success, ``"cancelled"`` after ``cancel``,
+and otherwise the stage the transfer failed in (``"count"``, ``"items"``,
+``"ack"``, ``"list"``, ``"clear"``); the machine itself is then in FAILED.
 """
 
 from __future__ import annotations
 
+import enum
 import logging
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fleet_link.errors import InvalidMissionError, ProtocolStateError
+from fleet_link.errors import InvalidMissionError
 from fleet_link.mission.items import MissionItem, MissionResult, Timeouts, ack_name
+from fleet_link.mission.machine import GroundMachine, check_table
 
-__all__ = ["MissionClear", "MissionDownload", "MissionUpload"]
+__all__ = [
+    "CLEAR_TRANSITIONS",
+    "DOWNLOAD_TRANSITIONS",
+    "UPLOAD_TRANSITIONS",
+    "ClearStage",
+    "DownloadStage",
+    "MissionClear",
+    "MissionDownload",
+    "MissionUpload",
+    "UploadStage",
+]
 
 log = logging.getLogger(__name__)
 
@@ -64,11 +97,98 @@ _ACCEPTED = mavlink2.MAV_MISSION_ACCEPTED
 _INVALID_SEQUENCE = mavlink2.MAV_MISSION_INVALID_SEQUENCE
 _CANCELLED = mavlink2.MAV_MISSION_OPERATION_CANCELLED
 
+_f = frozenset
 
-class _GroundTransfer:
-    """Common machinery: peer filtering, outbox, timer, retry accounting, results."""
 
-    _kind = "transfer"
+# ------------------------------------------------------------------ tables
+class UploadStage(enum.StrEnum):
+    """Stages of :class:`MissionUpload`."""
+
+    IDLE = "idle"  #: not started
+    COUNT = "count"  #: MISSION_COUNT sent (and resent) until the first request
+    ITEMS = "items"  #: answering requests; some item not sent yet
+    ACK = "ack"  #: every item sent at least once; waiting for the vehicle's MISSION_ACK
+    DONE = "done"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+_U = UploadStage
+UPLOAD_TRANSITIONS: dict[UploadStage, frozenset[UploadStage]] = {
+    _U.IDLE: _f({_U.COUNT}),
+    _U.COUNT: _f({_U.ITEMS, _U.ACK, _U.DONE, _U.FAILED, _U.CANCELLED}),
+    _U.ITEMS: _f({_U.ITEMS, _U.ACK, _U.FAILED, _U.CANCELLED}),
+    _U.ACK: _f({_U.ACK, _U.DONE, _U.FAILED, _U.CANCELLED}),
+    _U.DONE: _f(),
+    _U.FAILED: _f(),
+    _U.CANCELLED: _f(),
+}
+
+
+class DownloadStage(enum.StrEnum):
+    """Stages of :class:`MissionDownload`."""
+
+    IDLE = "idle"
+    LIST = "list"  #: MISSION_REQUEST_LIST sent (and resent) until MISSION_COUNT
+    ITEMS = "items"  #: requesting item after item
+    DONE = "done"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+_D = DownloadStage
+DOWNLOAD_TRANSITIONS: dict[DownloadStage, frozenset[DownloadStage]] = {
+    _D.IDLE: _f({_D.LIST}),
+    _D.LIST: _f({_D.ITEMS, _D.DONE, _D.FAILED, _D.CANCELLED}),
+    _D.ITEMS: _f({_D.ITEMS, _D.DONE, _D.FAILED, _D.CANCELLED}),
+    _D.DONE: _f(),
+    _D.FAILED: _f(),
+    _D.CANCELLED: _f(),
+}
+
+
+class ClearStage(enum.StrEnum):
+    """Stages of :class:`MissionClear`."""
+
+    IDLE = "idle"
+    CLEAR = "clear"  #: MISSION_CLEAR_ALL sent (and resent) until a MISSION_ACK
+    DONE = "done"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+
+
+_C = ClearStage
+CLEAR_TRANSITIONS: dict[ClearStage, frozenset[ClearStage]] = {
+    _C.IDLE: _f({_C.CLEAR}),
+    _C.CLEAR: _f({_C.DONE, _C.FAILED, _C.CANCELLED}),
+    _C.DONE: _f(),
+    _C.FAILED: _f(),
+    _C.CANCELLED: _f(),
+}
+
+for _stages, _table in (
+    (UploadStage, UPLOAD_TRANSITIONS),
+    (DownloadStage, DOWNLOAD_TRANSITIONS),
+    (ClearStage, CLEAR_TRANSITIONS),
+):
+    check_table(
+        _stages,
+        _table,
+        _stages.IDLE,
+        _f({_stages.DONE, _stages.FAILED, _stages.CANCELLED}),
+        always=_f({_stages.FAILED, _stages.CANCELLED}),
+    )
+
+
+# -------------------------------------------------------------------- base
+class _GroundTransfer(GroundMachine):
+    """What the three mission transfers share on top of :class:`GroundMachine`:
+    the mission_type filter, ACK sending, the MissionResult and retry accounting."""
+
+    kind = "transfer"
+    TIMERS: ClassVar[tuple[str, ...]] = ("resend_at",)
+    #: Stages in which a cancel tells the vehicle (ACK OPERATION_CANCELLED).
+    _CANCEL_TELLS: ClassVar[frozenset[str]] = frozenset()
 
     def __init__(
         self,
@@ -82,95 +202,23 @@ class _GroundTransfer:
     ) -> None:
         if not 1 <= target_system <= 255:
             raise InvalidMissionError(f"target_system must be 1..255, not {target_system}")
-        self.target_system = target_system
-        self.target_component = target_component
+        super().__init__(
+            target_system, target_component, gcs_system=gcs_system, gcs_component=gcs_component
+        )
         self.mission_type = mission_type
         self.timeouts = timeouts
-        self.gcs_system = gcs_system
-        self.gcs_component = gcs_component
-        #: True once the transfer has ended (either way).
-        self.done = False
-        #: The outcome, set when ``done`` becomes True.
+        #: Deadline of the current message window (resend / re-request / give up).
+        self.resend_at: float | None = None
         self.result: MissionResult | None = None
-        self.stage = "idle"
-        self._outbox: list[Any] = []
-        self._timer: float | None = None
-        self._stage_retries = 0
-        self._retries = 0
-        self._started_at: float | None = None
-
-    # ------------------------------------------------------------- public API
-    def start(self, now: float) -> None:
-        """Begin the transfer at time ``now`` (queues the first message).
-
-        Raises:
-            ProtocolStateError: when called twice.
-        """
-        if self._started_at is not None:
-            raise ProtocolStateError(f"{self._kind} already started")
-        self._started_at = now
-        self._start(now)
-
-    def receive(self, msg: Any, now: float) -> None:
-        """Feed one decoded incoming message. Never raises."""
-        if self.done or self._started_at is None:
-            return
-        try:
-            if not self._accepts(msg):
-                return
-            self._receive(msg, now)
-        except Exception as exc:  # a malformed message must not escape
-            log.exception("%s: error handling %r", self._kind, msg)
-            self._finish(False, None, f"{self.stage}: internal error on {msg!r}: {exc}")
-
-    def handle_timer(self, now: float) -> None:
-        """Process the timer if it is due (``now >= next_timer()``). Never raises."""
-        if self.done or self._timer is None or now < self._timer:
-            return
-        try:
-            self._retries += 1
-            self._on_timeout(now)
-        except Exception as exc:
-            log.exception("%s: error handling timer", self._kind)
-            self._finish(False, None, f"{self.stage}: internal error on timer: {exc}")
-
-    def next_timer(self) -> float | None:
-        """When ``handle_timer`` must next be called, or ``None`` (done / not started)."""
-        return None if self.done else self._timer
-
-    def drain(self) -> list[Any]:
-        """Outgoing pymavlink messages queued since the last call, in order."""
-        out, self._outbox = self._outbox, []
-        return out
-
-    def cancel(self, now: float) -> None:
-        """Abandon the transfer: tell the vehicle (ACK OPERATION_CANCELLED) and fail."""
-        if self.done or self._started_at is None:
-            return
-        if self.stage in ("items", "ack"):
-            self._send_ack(_CANCELLED)
-        self._finish(False, None, f"{self.stage}: cancelled by the ground station", "cancelled")
+        self._stage_retries = 0  # consecutive windows without progress in this stage
+        self._retries = 0  # timer expiries over the whole transfer
 
     # ---------------------------------------------------------------- helpers
-    def _accepts(self, msg: Any) -> bool:
-        if msg.get_srcSystem() != self.target_system:
-            return False
-        if self.target_component != 0 and msg.get_srcComponent() != self.target_component:
-            return False
-        if getattr(msg, "mission_type", self.mission_type) != self.mission_type:
-            return False
-        if self.gcs_system is not None:
-            ts = getattr(msg, "target_system", 0)
-            if ts not in (0, self.gcs_system):
-                return False
-        if self.gcs_component is not None:
-            tc = getattr(msg, "target_component", 0)
-            if tc not in (0, self.gcs_component):
-                return False
-        return True
-
-    def _send(self, msg: Any) -> None:
-        self._outbox.append(msg)
+    def _ignore_reason(self, msg: Any) -> str | None:
+        reason = super()._ignore_reason(msg)
+        if reason is None and getattr(msg, "mission_type", self.mission_type) != self.mission_type:
+            return "other_mission_type"
+        return reason
 
     def _send_ack(self, result: int) -> None:
         self._send(
@@ -179,43 +227,57 @@ class _GroundTransfer:
             )
         )
 
-    def _finish(
-        self,
-        ok: bool,
-        ack: int | None,
-        error: str | None,
-        stage: str | None = None,
-        items: tuple[MissionItem, ...] | None = None,
-    ) -> None:
-        stage = stage or ("done" if ok else self.stage)
-        self.done = True
-        self._timer = None
-        self.stage = stage
-        self.result = MissionResult(
-            ok=ok, ack=ack, error=error, retries=self._retries, items=items, stage=stage
+    def _on_timer(self, now: float) -> None:
+        self._retries += 1
+        self._on_timeout(now)
+
+    def _succeed(self, ack: int | None, items: tuple[MissionItem, ...]) -> None:
+        self._end(
+            type(self._stage).DONE,
+            MissionResult(
+                ok=True, ack=ack, error=None, retries=self._retries, items=items, stage="done"
+            ),
         )
-        if ok:
-            log.info("%s to %d/%d done", self._kind, self.target_system, self.target_component)
-        else:
-            log.warning(
-                "%s to %d/%d failed: %s",
-                self._kind,
-                self.target_system,
-                self.target_component,
-                error,
-            )
+        log.info("%s to %d/%d done", self.kind, self.target_system, self.target_component)
 
-    # ------------------------------------------------------------ subclass API
-    def _start(self, now: float) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
+    def _fail(self, error: str, ack: int | None = None) -> None:
+        """End failed in the current stage (``result.stage`` names it)."""
+        where = str(self._stage)
+        self._end(
+            type(self._stage).FAILED,
+            MissionResult(
+                ok=False, ack=ack, error=error, retries=self._retries, items=None, stage=where
+            ),
+        )
+        log.warning(
+            "%s to %d/%d failed: %s", self.kind, self.target_system, self.target_component, error
+        )
 
-    def _receive(self, msg: Any, now: float) -> None:  # pragma: no cover - abstract
-        raise NotImplementedError
+    def _on_cancel(self, now: float) -> None:
+        where = str(self._stage)
+        if where in self._CANCEL_TELLS:
+            self._send_ack(_CANCELLED)
+        error = f"{where}: cancelled by the ground station"
+        self._end(
+            type(self._stage).CANCELLED,
+            MissionResult(
+                ok=False,
+                ack=None,
+                error=error,
+                retries=self._retries,
+                items=None,
+                stage="cancelled",
+            ),
+        )
+        log.warning(
+            "%s to %d/%d failed: %s", self.kind, self.target_system, self.target_component, error
+        )
 
     def _on_timeout(self, now: float) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
 
 
+# ------------------------------------------------------------------ upload
 class MissionUpload(_GroundTransfer):
     """Upload ``items`` (seq 0..n-1) to a vehicle; an empty list clears it.
 
@@ -225,11 +287,21 @@ class MissionUpload(_GroundTransfer):
 
     Shape the items for the firmware first (``flavor.prepare_upload``).
 
+    Timers: ``resend_at`` (COUNT: resend it; ITEMS/ACK: the end of a silent
+    window) and ``hold_until`` (an error ACK once every item is out, held for one
+    ``timeouts.item`` in case the vehicle's ACCEPTED is right behind it; the
+    window timer is suspended meanwhile).
+
     Raises:
         InvalidMissionError: items are not numbered 0..n-1 in order.
     """
 
-    _kind = "mission upload"
+    kind = "mission upload"
+    INITIAL = UploadStage.IDLE
+    TRANSITIONS = UPLOAD_TRANSITIONS
+    TERMINAL = _f({_U.DONE, _U.FAILED, _U.CANCELLED})
+    TIMERS = ("resend_at", "hold_until")
+    _CANCEL_TELLS = _f({"items", "ack"})
 
     def __init__(
         self,
@@ -260,13 +332,15 @@ class MissionUpload(_GroundTransfer):
             it if it.mission_type == mission_type else it.replace(mission_type=mission_type)
             for it in items
         )
+        #: Deadline of the held error ACK's verdict (see the class docstring).
+        self.hold_until: float | None = None
         self._sent: set[int] = set()
         self._held_error: int | None = None
 
     def _start(self, now: float) -> None:
-        self.stage = "count"
+        self._move(_U.COUNT)
         self._send_count()
-        self._timer = now + self.timeouts.message
+        self.resend_at = now + self.timeouts.message
 
     def _send_count(self) -> None:
         self._send(
@@ -276,8 +350,15 @@ class MissionUpload(_GroundTransfer):
         )
 
     @property
-    def _last_sent(self) -> bool:
-        return bool(self.items) and (len(self.items) - 1) in self._sent
+    def _all_sent(self) -> bool:
+        """Every item has gone out at least once (only then can the vehicle hold the mission)."""
+        return bool(self.items) and len(self._sent) == len(self.items)
+
+    def _open_window(self, now: float) -> None:
+        """Start a new silent window (progress was made); suspended while an error is held."""
+        self._stage_retries = 0
+        if self._held_error is None:
+            self.resend_at = now + self.timeouts.message
 
     def _receive(self, msg: Any, now: float) -> None:
         mtype = msg.get_type()
@@ -285,56 +366,61 @@ class MissionUpload(_GroundTransfer):
             seq = int(msg.seq)
             if not 0 <= seq < len(self.items):
                 log.warning("upload: vehicle requested seq %d of %d; ignored", seq, len(self.items))
+                self.ignored["request_out_of_range"] += 1
                 return
             self._send(self.items[seq].to_int_message(self.target_system, self.target_component))
             self._sent.add(seq)
-            self.stage = "ack" if self._last_sent else "items"
-            self._stage_retries = 0
-            self._timer = now + self.timeouts.message
+            self._move(_U.ACK if self._all_sent else _U.ITEMS)
+            self._open_window(now)
         elif mtype == "MISSION_ACK":
-            result = int(msg.type)
-            if result == _ACCEPTED:
-                if not self.items or self._last_sent:
-                    self._finish(True, result, None, items=self.items)
-                else:
-                    log.debug("upload: ACCEPTED before the last item was sent: stale, ignored")
-            elif result == _INVALID_SEQUENCE:
-                # ArduPilot's answer to a duplicated item: the transfer goes on.
-                log.debug("upload: INVALID_SEQUENCE (non-fatal)")
-                if self.stage != "count":
-                    self._stage_retries = 0
-                    self._timer = now + self.timeouts.message
-            elif self.stage == "ack":
-                # Every item is out. An error now may be the vehicle complaining
-                # about a duplicated copy of the last item after it completed
-                # (ArduPilot answers MAV_MISSION_ERROR, "no transfer"), racing its
-                # ACCEPTED: hold the verdict for one item timeout.
-                if self._held_error is None:
-                    log.debug("upload: %s after the last item; holding", ack_name(result))
-                    self._held_error = result
-                    self._timer = now + self.timeouts.item
-            else:
-                self._fail_ack(result)
+            self._on_ack(int(msg.type), now)
+        else:
+            self.ignored["unexpected_" + mtype.lower()] += 1
 
-    def _fail_ack(self, result: int) -> None:
-        self._finish(
-            False, result, f"{self.stage}: vehicle refused the upload with {ack_name(result)}"
-        )
+    def _on_ack(self, result: int, now: float) -> None:
+        if result == _ACCEPTED:
+            if not self.items or self._all_sent:
+                self._succeed(result, self.items)
+            else:
+                # stale (a previous upload's), or a vehicle that skipped items: either way
+                # it cannot hold this mission yet
+                log.debug("upload: ACCEPTED before every item was sent: stale, ignored")
+                self.ignored["stale_accepted"] += 1
+        elif result == _INVALID_SEQUENCE:
+            # ArduPilot's answer to a duplicated item: the transfer goes on.
+            log.debug("upload: INVALID_SEQUENCE (non-fatal)")
+            if self._stage is not _U.COUNT:
+                self._open_window(now)
+        elif self._stage is _U.ACK:
+            # Every item is out. An error now may be the vehicle complaining about a
+            # duplicated copy of the last item after it completed (ArduPilot answers
+            # MAV_MISSION_ERROR, "no transfer"), racing its ACCEPTED: hold the verdict
+            # for one item timeout.
+            if self._held_error is None:
+                log.debug("upload: %s after the last item; holding", ack_name(result))
+                self._held_error = result
+                self.hold_until = now + self.timeouts.item
+                self.resend_at = None
+        else:
+            self._refused(result)
+
+    def _refused(self, result: int) -> None:
+        self._fail(f"{self._stage}: vehicle refused the upload with {ack_name(result)}", result)
 
     def _on_timeout(self, now: float) -> None:
-        if self._held_error is not None:
-            self._fail_ack(self._held_error)
+        if self._held_error is not None and self._due("hold_until", now):
+            self._refused(self._held_error)
             return
         budget = self.timeouts.max_retries
-        if self.stage == "ack":
+        if self._stage is _U.ACK:
             budget = min(budget, self.timeouts.final_ack_windows - 1)
         if self._stage_retries >= budget:
-            if self.stage == "count":
+            if self._stage is _U.COUNT:
                 error = (
                     f"count: no MISSION_REQUEST after sending MISSION_COUNT "
                     f"{self.timeouts.max_retries + 1} times"
                 )
-            elif self.stage == "ack":
+            elif self._stage is _U.ACK:
                 error = (
                     "ack: all items sent but no MISSION_ACK; the vehicle may hold "
                     "the new mission (verify by download)"
@@ -344,23 +430,31 @@ class MissionUpload(_GroundTransfer):
                 missing = min(set(range(len(self.items))) - self._sent, default=len(self.items))
                 error = f"items: the vehicle stopped requesting items (next unsent seq {missing})"
                 self._send_ack(_CANCELLED)
-            self._finish(False, None, error)
+            self._fail(error)
             return
         self._stage_retries += 1
-        if self.stage == "count":
+        if self._stage is _U.COUNT:
             log.debug("upload: resending MISSION_COUNT (%d)", self._stage_retries)
             self._send_count()
-        self._timer = now + self.timeouts.message
+        self.resend_at = now + self.timeouts.message
 
 
+# ---------------------------------------------------------------- download
 class MissionDownload(_GroundTransfer):
     """Download the vehicle's mission; ``result.items`` holds it on success.
 
     The items are as the vehicle reports them (ArduPilot's seq 0 is its home:
     ``flavor.strip_download`` removes it). The final MISSION_ACK is sent.
+    Timer: ``resend_at`` (LIST: resend MISSION_REQUEST_LIST; ITEMS: re-request
+    the awaited item). An item that does not decode (non-finite coordinates)
+    is ignored and counted (``ignored["bad_item"]``) and asked again.
     """
 
-    _kind = "mission download"
+    kind = "mission download"
+    INITIAL = DownloadStage.IDLE
+    TRANSITIONS = DOWNLOAD_TRANSITIONS
+    TERMINAL = _f({_D.DONE, _D.FAILED, _D.CANCELLED})
+    _CANCEL_TELLS = _f({"items"})
 
     def __init__(
         self,
@@ -384,9 +478,9 @@ class MissionDownload(_GroundTransfer):
         self._items: list[MissionItem] = []
 
     def _start(self, now: float) -> None:
-        self.stage = "list"
+        self._move(_D.LIST)
         self._send_list()
-        self._timer = now + self.timeouts.message
+        self.resend_at = now + self.timeouts.message
 
     def _send_list(self) -> None:
         self._send(
@@ -402,49 +496,62 @@ class MissionDownload(_GroundTransfer):
             )
         )
 
+    def _complete(self) -> None:
+        self._send_ack(_ACCEPTED)
+        self._succeed(_ACCEPTED, tuple(self._items))
+
     def _receive(self, msg: Any, now: float) -> None:
         mtype = msg.get_type()
         if mtype == "MISSION_COUNT":
-            if self.stage != "list":
+            if self._stage is not _D.LIST:
                 if int(msg.count) != self.count:
                     log.warning(
                         "download: second MISSION_COUNT %d (first %s); ignored",
                         msg.count,
                         self.count,
                     )
+                self.ignored["repeated_count"] += 1
                 return
             self.count = int(msg.count)
             self._stage_retries = 0
             if self.count == 0:
-                self._send_ack(_ACCEPTED)
-                self._finish(True, _ACCEPTED, None, items=())
+                self._complete()
                 return
-            self.stage = "items"
+            self._move(_D.ITEMS)
             self._request(0)
-            self._timer = now + self.timeouts.item
+            self.resend_at = now + self.timeouts.item
         elif mtype in ("MISSION_ITEM_INT", "MISSION_ITEM"):
-            if self.stage != "items" or int(msg.seq) != len(self._items):
+            if self._stage is not _D.ITEMS or int(msg.seq) != len(self._items):
+                self.ignored["stale_item"] += 1
                 return  # stale or duplicate
-            self._items.append(MissionItem.from_message(msg))
+            try:
+                item = MissionItem.from_message(msg)
+            except InvalidMissionError as exc:
+                log.warning("download: %s; asking again", exc)
+                self.ignored["bad_item"] += 1
+                return
+            self._items.append(item)
             self._stage_retries = 0
             if len(self._items) == self.count:
-                self._send_ack(_ACCEPTED)
-                self._finish(True, _ACCEPTED, None, items=tuple(self._items))
+                self._complete()
                 return
+            self._move(_D.ITEMS)
             self._request(len(self._items))
-            self._timer = now + self.timeouts.item
+            self.resend_at = now + self.timeouts.item
         elif mtype == "MISSION_ACK":
             result = int(msg.type)
             if result != _ACCEPTED:
-                self._finish(
-                    False,
-                    result,
-                    f"{self.stage}: vehicle refused the download with {ack_name(result)}",
+                self._fail(
+                    f"{self._stage}: vehicle refused the download with {ack_name(result)}", result
                 )
+            else:
+                self.ignored["stray_accepted"] += 1
+        else:
+            self.ignored["unexpected_" + mtype.lower()] += 1
 
     def _on_timeout(self, now: float) -> None:
         if self._stage_retries >= self.timeouts.max_retries:
-            if self.stage == "list":
+            if self._stage is _D.LIST:
                 error = (
                     f"list: no MISSION_COUNT after sending MISSION_REQUEST_LIST "
                     f"{self.timeouts.max_retries + 1} times"
@@ -455,26 +562,33 @@ class MissionDownload(_GroundTransfer):
                     f"{self.timeouts.max_retries + 1} requests"
                 )
                 self._send_ack(_CANCELLED)
-            self._finish(False, None, error)
+            self._fail(error)
             return
         self._stage_retries += 1
-        if self.stage == "list":
+        if self._stage is _D.LIST:
             self._send_list()
-            self._timer = now + self.timeouts.message
+            self.resend_at = now + self.timeouts.message
         else:
             self._request(len(self._items))
-            self._timer = now + self.timeouts.item
+            self.resend_at = now + self.timeouts.item
 
 
+# ------------------------------------------------------------------- clear
 class MissionClear(_GroundTransfer):
-    """Clear the vehicle's mission of ``mission_type`` (MISSION_CLEAR_ALL until ACKed)."""
+    """Clear the vehicle's mission of ``mission_type`` (MISSION_CLEAR_ALL until ACKed).
 
-    _kind = "mission clear"
+    Timer: ``resend_at`` (resend MISSION_CLEAR_ALL, or give up).
+    """
+
+    kind = "mission clear"
+    INITIAL = ClearStage.IDLE
+    TRANSITIONS = CLEAR_TRANSITIONS
+    TERMINAL = _f({_C.DONE, _C.FAILED, _C.CANCELLED})
 
     def _start(self, now: float) -> None:
-        self.stage = "clear"
+        self._move(_C.CLEAR)
         self._send_clear()
-        self._timer = now + self.timeouts.message
+        self.resend_at = now + self.timeouts.message
 
     def _send_clear(self) -> None:
         self._send(
@@ -485,22 +599,21 @@ class MissionClear(_GroundTransfer):
 
     def _receive(self, msg: Any, now: float) -> None:
         if msg.get_type() != "MISSION_ACK":
+            self.ignored["unexpected_" + msg.get_type().lower()] += 1
             return
         result = int(msg.type)
         if result == _ACCEPTED:
-            self._finish(True, result, None, items=())
+            self._succeed(result, ())
         else:
-            self._finish(False, result, f"clear: vehicle refused with {ack_name(result)}")
+            self._fail(f"clear: vehicle refused with {ack_name(result)}", result)
 
     def _on_timeout(self, now: float) -> None:
         if self._stage_retries >= self.timeouts.max_retries:
-            self._finish(
-                False,
-                None,
+            self._fail(
                 f"clear: no MISSION_ACK after sending MISSION_CLEAR_ALL "
-                f"{self.timeouts.max_retries + 1} times",
+                f"{self.timeouts.max_retries + 1} times"
             )
             return
         self._stage_retries += 1
         self._send_clear()
-        self._timer = now + self.timeouts.message
+        self.resend_at = now + self.timeouts.message

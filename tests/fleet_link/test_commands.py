@@ -228,3 +228,47 @@ def test_progress_jump_back_allows_reaching_again_and_ignores_others():
     assert p.receive(reached(4, src=(9, 1)), 0.4) == []
     p.set_count(2)
     assert p.current is None and not p.reached
+
+
+def test_command_state_table_and_named_timers():
+    """IDLE -> SENDING -> IN_PROGRESS -> DONE through the table; ``resend_at`` while sending,
+    ``progress_deadline`` after IN_PROGRESS; an illegal move raises ProtocolStateError."""
+    from fleet_link.commands import COMMAND_TRANSITIONS, CommandStage
+
+    assert set(COMMAND_TRANSITIONS) == set(CommandStage)
+    tx = takeoff(7, 1, 10.0)
+    assert tx.stage is CommandStage.IDLE
+    tx.start(0.0)
+    assert tx.stage == "sending"
+    assert tx.timers() == {"resend_at": 1.0, "progress_deadline": None}
+    tx.receive(cack(M.MAV_CMD_NAV_TAKEOFF, M.MAV_RESULT_IN_PROGRESS, progress=10), 0.5)
+    assert tx.stage is CommandStage.IN_PROGRESS
+    assert tx.timers() == {"resend_at": None, "progress_deadline": 5.5}
+    with pytest.raises(ProtocolStateError):
+        tx._move(CommandStage.SENDING)
+    tx.receive(cack(M.MAV_CMD_NAV_TAKEOFF, M.MAV_RESULT_ACCEPTED), 1.0)
+    assert tx.stage is CommandStage.DONE and tx.result.ok and tx.next_timer() is None
+
+
+def test_command_cancel_and_counted_ignores():
+    """cancel() ends the command failed (nothing sent); foreign ACKs are counted by reason."""
+    tx = CommandTransaction(7, 1, M.MAV_CMD_MISSION_START, gcs_system=255)
+    tx.start(0.0)
+    tx.drain()
+    tx.receive(cack(M.MAV_CMD_COMPONENT_ARM_DISARM, 0), 0.1)
+    tx.receive(cack(M.MAV_CMD_MISSION_START, 0, src=(8, 1)), 0.1)
+    assert dict(tx.ignored) == {"other_command": 1, "other_system": 1}
+    tx.cancel(0.2)
+    assert tx.done and tx.stage == "cancelled" and not tx.result.ok and tx.drain() == []
+    assert "cancelled" in tx.result.error
+
+
+def test_command_illegal_move_in_a_handler_is_a_failed_result(monkeypatch):
+    """An exception (here an illegal move) inside receive never escapes."""
+    from fleet_link.commands import CommandStage
+
+    tx = arm(7, 1)
+    tx.start(0.0)
+    monkeypatch.setattr(tx, "_receive", lambda msg, now: tx._move(CommandStage.IDLE))
+    tx.receive(cack(M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_RESULT_ACCEPTED), 0.1)
+    assert tx.done and not tx.result.ok and "illegal move" in tx.result.error

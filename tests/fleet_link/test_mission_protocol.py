@@ -442,3 +442,122 @@ def test_upload_error_after_last_item_is_held_briefly_for_a_racing_accept():
     up.receive(ack(M.MAV_MISSION_ERROR), 0.2)
     up.handle_timer(up.next_timer())
     assert not up.result.ok and up.result.ack == M.MAV_MISSION_ERROR and up.result.stage == "ack"
+
+
+# ---------------------------------------------------------- state tables
+def test_upload_reports_ok_only_once_every_item_went_out():
+    """A request for the last item alone, then ACCEPTED (a stale ACK of an earlier upload of
+    the same length, or a vehicle skipping items) is not success: the other items never went
+    out. The upload goes on and succeeds once every item has been sent."""
+    up = MissionUpload(7, 1, wps(3))
+    up.start(0.0)
+    up.receive(req(2), 0.1)
+    assert up.stage == "items"  # not "ack": items 0 and 1 are still unsent
+    up.receive(ack(M.MAV_MISSION_ACCEPTED), 0.2)
+    assert not up.done and up.ignored["stale_accepted"] == 1
+    up.receive(req(0), 0.3)
+    up.receive(req(1), 0.4)
+    assert up.stage == "ack"
+    up.receive(ack(M.MAV_MISSION_ACCEPTED), 0.5)
+    assert up.result.ok
+
+
+def test_ground_tables_are_data_and_every_move_is_checked():
+    """Each ground machine's stages are an enum and its moves a table; an illegal move raises
+    ProtocolStateError."""
+    from fleet_link.mission.ground import (
+        CLEAR_TRANSITIONS,
+        DOWNLOAD_TRANSITIONS,
+        UPLOAD_TRANSITIONS,
+        ClearStage,
+        DownloadStage,
+        UploadStage,
+    )
+
+    for cls, stages, table in (
+        (MissionUpload, UploadStage, UPLOAD_TRANSITIONS),
+        (MissionDownload, DownloadStage, DOWNLOAD_TRANSITIONS),
+        (MissionClear, ClearStage, CLEAR_TRANSITIONS),
+    ):
+        assert cls.TRANSITIONS is table and set(table) == set(stages)
+        for end in (stages.DONE, stages.FAILED, stages.CANCELLED):
+            assert table[end] == frozenset() and end in cls.TERMINAL
+    assert UPLOAD_TRANSITIONS[UploadStage.ACK] == {
+        UploadStage.ACK, UploadStage.DONE, UploadStage.FAILED, UploadStage.CANCELLED
+    }
+    up = MissionUpload(7, 1, wps(2))
+    assert up.stage is UploadStage.IDLE and up.timers() == {"resend_at": None, "hold_until": None}
+    up.start(0.0)
+    assert up.stage is UploadStage.COUNT and up.stage == "count"
+    with pytest.raises(ProtocolStateError, match="illegal move count -> idle"):
+        up._move(UploadStage.IDLE)
+    up.receive(req(0), 0.1)
+    with pytest.raises(ProtocolStateError):
+        up._move(UploadStage.COUNT)  # no way back
+
+
+def test_an_illegal_move_inside_a_handler_becomes_a_failed_result(monkeypatch):
+    """receive/handle_timer never raise: an illegal move (a bug) ends the transfer failed."""
+    from fleet_link.mission.ground import UploadStage
+
+    up = MissionUpload(7, 1, wps(2))
+    up.start(0.0)
+    monkeypatch.setattr(up, "_on_ack", lambda result, now: up._move(UploadStage.IDLE))
+    up.receive(ack(M.MAV_MISSION_ACCEPTED), 0.1)
+    assert up.done and not up.result.ok and up.stage == "failed"
+    assert up.result.stage == "count" and "illegal move count -> idle" in up.result.error
+    assert up.next_timer() is None
+
+    dn = MissionDownload(7, 1)
+    dn.start(0.0)
+    monkeypatch.setattr(dn, "_on_timeout", lambda now: dn._move(dn.stage))  # LIST -> LIST
+    dn.handle_timer(dn.next_timer())
+    assert dn.done and not dn.result.ok and "internal error on timer" in dn.result.error
+
+
+def test_named_timers_and_next_timer_is_their_minimum():
+    """The upload's timers are named fields; next_timer() is the earliest armed one, and a
+    held error ACK suspends the silent window until its verdict."""
+    up = MissionUpload(7, 1, wps(1))
+    up.start(0.0)
+    assert up.timers() == {"resend_at": 1.5, "hold_until": None} and up.next_timer() == 1.5
+    up.receive(req(0), 0.1)
+    assert up.timers()["resend_at"] == pytest.approx(1.6)
+    up.receive(ack(M.MAV_MISSION_ERROR), 0.2)
+    assert up.timers() == {"resend_at": None, "hold_until": pytest.approx(0.45)}
+    dn = MissionDownload(7, 1)
+    dn.start(0.0)
+    assert dn.timers() == {"resend_at": 1.5}
+
+
+def test_download_ignores_an_undecodable_item_and_asks_again():
+    """A legacy item with a NaN latitude is counted and asked again, not a crash."""
+    dn = MissionDownload(7, 1)
+    dn.start(0.0)
+    dn.receive(veh(M.MAVLink_mission_count_message(255, 190, 1, 0)), 0.1)
+    bad = wps(1)[0].to_float_message(255, 190, frame=3)
+    bad.x = math.nan
+    dn.receive(veh(bad), 0.2)
+    assert not dn.done and dn.ignored["bad_item"] == 1
+    dn.handle_timer(dn.next_timer())
+    assert types(dn.drain())[-1] == "MISSION_REQUEST_INT"
+    dn.receive(veh(wps(1)[0].to_int_message(255, 190)), 0.5)
+    assert dn.result.ok and dn.result.items[0].same_as(wps(1)[0])
+
+
+def test_ignored_messages_are_counted_by_reason():
+    """Messages that are not for the transfer are counted, not silently lost."""
+    up = MissionUpload(7, 1, wps(1), gcs_system=255, gcs_component=190)
+    up.start(0.0)
+    up.receive(req(0, src=(8, 1)), 0.1)
+    up.receive(req(0, src=(7, 2)), 0.1)
+    up.receive(req(0, mission_type=1), 0.1)
+    up.receive(veh(M.MAVLink_mission_request_int_message(254, 190, 0, 0)), 0.1)
+    up.receive(req(9), 0.1)
+    assert dict(up.ignored) == {
+        "other_system": 1,
+        "other_component": 1,
+        "other_mission_type": 1,
+        "other_ground_station": 1,
+        "request_out_of_range": 1,
+    }

@@ -471,3 +471,175 @@ def test_fence_mission_type_is_separate():
     )
     down, _ = rig.download(mission_type=1)
     assert down.ok and missions_equal(down.items, fence)
+
+
+# ------------------------------------------------------- hostile input
+@pytest.mark.parametrize("flavor_cls", FLAVORS)
+def test_count_65535_is_refused_no_space_with_nothing_allocated(flavor_cls):
+    """MISSION_COUNT 65535 (the uint16 maximum) is a clear NO_SPACE refusal: no upload starts,
+    no timer, the stored mission is untouched (ArduPilot does not truncate), and it is counted."""
+    flavor = flavor_cls()
+    v = VehicleMissionServer(7, 1, flavor, home=HOME)
+    old = flavor.prepare_upload(user_mission(), HOME)
+    v.load(old)
+    changes = v.changes
+    v.receive(g(M.MAVLink_mission_count_message(7, 1, 65535, 0)), 0.0)
+    assert out_types(v) == [("MISSION_ACK", M.MAV_MISSION_NO_SPACE)]
+    assert not v.busy and v.stage == "idle" and v.next_timer() is None and v._rx is None
+    assert v.items() == old and v.changes == changes and v.ignored["no_space"] == 1
+
+
+def test_configured_capacity_bounds_the_count():
+    """``capacity`` overrides the flavour's limit: one more than it is NO_SPACE, it itself is fine."""
+    v = VehicleMissionServer(7, 1, PX4Flavor(), capacity=10)
+    assert v.capacity == 10
+    v.receive(g(M.MAVLink_mission_count_message(7, 1, 11, 0)), 0.0)
+    assert out_types(v) == [("MISSION_ACK", M.MAV_MISSION_NO_SPACE)] and not v.busy
+    v.receive(g(M.MAVLink_mission_count_message(7, 1, 10, 0)), 0.1)
+    assert out_types(v) == [("MISSION_REQUEST_INT", 0)] and v.busy
+    with pytest.raises(ValueError):
+        VehicleMissionServer(7, 1, PX4Flavor(), capacity=70_000)
+
+
+@pytest.mark.parametrize("flavor_cls", FLAVORS)
+@pytest.mark.parametrize("legacy", [False, True])
+def test_item_for_a_mission_never_announced_is_refused_counted_and_changes_nothing(
+    flavor_cls, legacy
+):
+    """A MISSION_ITEM(_INT) with no MISSION_COUNT before it: ACK ERROR, counted, no state change."""
+    flavor = flavor_cls()
+    v = VehicleMissionServer(7, 1, flavor, home=HOME)
+    old = flavor.prepare_upload(user_mission(), HOME)
+    v.load(old)
+    changes, events = v.changes, list(v.events)
+    for seq in (0, 1, 3, 65535):
+        it = _item(seq)
+        msg = it.to_float_message(7, 1) if legacy else it.to_int_message(7, 1)
+        v.receive(g(msg), 0.1)
+        assert out_types(v) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
+    assert v.ignored["item_without_upload"] == 4
+    assert v.items() == old and v.changes == changes and v.events == events
+    assert not v.busy and v.next_timer() is None
+
+
+@pytest.mark.parametrize("flavor_cls", FLAVORS)
+def test_out_of_range_seq_during_an_upload_changes_nothing(flavor_cls):
+    """Items with seq beyond the count (or 65535) mid-upload: PX4 ignores, ArduPilot answers
+    INVALID_SEQUENCE; either way the transfer still waits for seq 0, and it is counted."""
+    flavor = flavor_cls()
+    v = VehicleMissionServer(7, 1, flavor)
+    _start_upload(v, count=3)
+    for seq in (3, 4, 65535):
+        v.receive(g(_item(seq).to_int_message(7, 1)), 0.1)
+    expected = [] if flavor.wrong_seq_ack is None else [("MISSION_ACK", flavor.wrong_seq_ack)] * 3
+    assert out_types(v) == expected
+    assert v.busy and v._rx.next_seq == 0 and v.ignored["wrong_seq"] == 3
+
+
+@pytest.mark.parametrize("flavor_cls", FLAVORS)
+def test_wrong_mission_type_item_is_refused_and_the_upload_goes_on(flavor_cls):
+    """An item of another mission_type during a mission upload: ACK ERROR, nothing stored,
+    the upload continues and completes with the right items only."""
+    v = VehicleMissionServer(7, 1, flavor_cls(), home=HOME)
+    _start_upload(v, count=2)
+    v.receive(g(_item(0).replace(mission_type=1).to_int_message(7, 1)), 0.1)
+    assert out_types(v) == [("MISSION_ACK", M.MAV_MISSION_ERROR)]
+    assert v.busy and v._rx.next_seq == 0 and v.ignored["wrong_mission_type"] == 1
+    assert v.items(1) == ()
+    v.receive(g(_item(0).to_int_message(7, 1)), 0.2)
+    v.receive(g(_item(1).to_int_message(7, 1)), 0.3)
+    assert out_types(v)[-1] == ("MISSION_ACK", M.MAV_MISSION_ACCEPTED)
+    assert v.items()[1].same_as(_item(1))
+
+
+@pytest.mark.parametrize("flavor_cls", FLAVORS)
+def test_messages_with_a_wrong_target_are_ignored_and_counted(flavor_cls):
+    """COUNT, items and CLEAR_ALL for another vehicle or component: no answer, no change."""
+    flavor = flavor_cls()
+    v = VehicleMissionServer(7, 1, flavor, home=HOME)
+    old = flavor.prepare_upload(user_mission(), HOME)
+    v.load(old)
+    for ts, tc in ((8, 1), (7, 2), (9, 0)):
+        v.receive(g(M.MAVLink_mission_count_message(ts, tc, 2, 0)), 0.0)
+        v.receive(g(_item(0).to_int_message(ts, tc)), 0.0)
+        v.receive(g(M.MAVLink_mission_clear_all_message(ts, tc, 0)), 0.0)
+    assert v.drain() == [] and v.items() == old and not v.busy
+    assert v.ignored["not_for_us"] == 9
+
+
+@pytest.mark.parametrize("flavor_cls", FLAVORS)
+def test_duplicated_and_reordered_items_store_the_mission_exactly_once(flavor_cls):
+    """Items duplicated and out of order: only the awaited seq is taken; one ACCEPTED at the end."""
+    flavor = flavor_cls()
+    v = VehicleMissionServer(7, 1, flavor, home=HOME)
+    _start_upload(v, count=3)
+    for t, seq in enumerate((0, 0, 2, 1, 1, 0, 2, 2)):
+        v.receive(g(_item(seq).to_int_message(7, 1)), 0.1 * (t + 1))
+    acks = [r for kind, r in out_types(v) if kind == "MISSION_ACK"]
+    assert acks.count(M.MAV_MISSION_ACCEPTED) == 1 + (1 if flavor.reack_last_item else 0)
+    stored = v.items()
+    assert len(stored) == 3 and all(stored[i].same_as(_item(i)) for i in (1, 2))
+    assert not v.busy
+
+
+def test_px4_reack_of_the_last_item_stops_once_the_mission_changed():
+    """PX4 re-ACKs a repeated last item (its ACK was lost) only while that mission is still
+    stored: after a clear the same item is an item with no upload, refused with ERROR."""
+    v = VehicleMissionServer(7, 1, PX4Flavor())
+    _start_upload(v, count=1)
+    v.receive(g(_item(0).to_int_message(7, 1)), 0.1)
+    assert out_types(v) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED)]
+    v.receive(g(_item(0).to_int_message(7, 1)), 0.2)
+    assert out_types(v) == [("MISSION_ACK", M.MAV_MISSION_ACCEPTED)]
+    v.receive(g(M.MAVLink_mission_clear_all_message(7, 1, 0), (254, 190)), 0.3)
+    v.drain()
+    v.receive(g(_item(0).to_int_message(7, 1)), 0.4)
+    assert out_types(v) == [("MISSION_ACK", M.MAV_MISSION_ERROR)] and v.items() == ()
+
+
+def test_ardupilot_in_place_upload_after_an_empty_load_keeps_home_at_seq0():
+    """ArduPilot loaded with nothing (not even home) still writes item 1 at seq 1."""
+    v = VehicleMissionServer(7, 1, ArduPilotFlavor(), home=HOME)
+    v.load([])
+    _start_upload(v, count=3)
+    for seq in range(3):
+        v.receive(g(_item(seq).to_int_message(7, 1)), 0.1 * (seq + 1))
+    stored = v.items()
+    assert len(stored) == 3 and stored[1].same_as(_item(1)) and stored[2].same_as(_item(2))
+
+
+def test_vehicle_stage_table_and_named_timers():
+    """The vehicle's stages move IDLE <-> RECEIVING only through the table; its timers are
+    ``request_at`` and ``abandon_at`` and next_timer() is their minimum."""
+    from fleet_link.errors import ProtocolStateError
+    from fleet_link.mission.vehicle import VEHICLE_TRANSITIONS, VehicleStage
+
+    assert VEHICLE_TRANSITIONS == {
+        VehicleStage.IDLE: frozenset({VehicleStage.RECEIVING}),
+        VehicleStage.RECEIVING: frozenset({VehicleStage.IDLE}),
+    }
+    v = VehicleMissionServer(7, 1, PX4Flavor())
+    assert v.timers() == {"request_at": None, "abandon_at": None}
+    _start_upload(v)
+    assert v.stage is VehicleStage.RECEIVING
+    assert v.timers() == {"request_at": 0.25, "abandon_at": 5.0} and v.next_timer() == 0.25
+    with pytest.raises(ProtocolStateError):
+        v._move(VehicleStage.RECEIVING)
+
+
+def test_vehicle_internal_error_abandons_the_upload_and_is_counted(monkeypatch):
+    """An exception inside a handler never escapes: it is counted and the upload abandoned
+    (PX4 keeps its old mission)."""
+    flavor = PX4Flavor()
+    v = VehicleMissionServer(7, 1, flavor)
+    old = flavor.prepare_upload(user_mission())
+    v.load(old)
+    _start_upload(v, count=2)
+
+    def boom(item):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(flavor, "check_item", boom)
+    v.receive(g(_item(0).to_int_message(7, 1)), 0.1)  # must not raise
+    assert v.ignored["internal_error"] == 1 and not v.busy and v.items() == old
+    assert v.next_timer() is None

@@ -114,10 +114,12 @@ def test_config_rejects_bad_values(kwargs, needle):
 
 
 def test_cli_options_build_the_config():
-    """--zenoh-connect/--zenoh-listen repeat; a monitor falls back to the default endpoint."""
+    """--zenoh-connect/--zenoh-listen repeat; a monitor falls back to the default endpoint.
+    (Listening beyond loopback takes --zenoh-auth, or --zenoh-insecure as here:
+    tests/planner/test_bus_auth.py.)"""
     parser = argparse.ArgumentParser()
     add_zenoh_arguments(parser)
-    args = parser.parse_args(["--zenoh-listen", "tcp/0.0.0.0:7447",
+    args = parser.parse_args(["--zenoh-listen", "tcp/0.0.0.0:7447", "--zenoh-insecure",
                               "--zenoh-connect", "tcp/10.0.0.2:7447",
                               "--zenoh-connect", "tcp/10.0.0.3:7447"])
     cfg = bus_config_from_args(args, "m1", "peer")

@@ -50,9 +50,12 @@ def mavproxy_env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(CACHE), os.environ.get("PYTHONPATH", "")])}
 
 
-async def _mavproxy(env, tmp_path: Path, connect: str, sysid: int, command: str, until: str,
-                    timeout: float = 30.0) -> list[str]:
+async def _mavproxy(env, tmp_path: Path, connect: str, sysid: int, command: str,
+                    until: str | None, timeout: float = 30.0, modules: str = "wp") -> list[str]:
     """Run MAVProxy headless with one startup command; stop it once a line contains ``until``.
+
+    With ``until`` None it runs for ``timeout`` and returns every line (for a
+    check that something never comes).
 
     The startup command runs before MAVProxy has heard the vehicle, so the
     target is named (``--target-system``): without it MAVProxy sends the upload
@@ -66,7 +69,7 @@ async def _mavproxy(env, tmp_path: Path, connect: str, sysid: int, command: str,
     proc = await asyncio.create_subprocess_exec(
         sys.executable, "-m", "MAVProxy.mavproxy", f"--master={connect}",
         f"--target-system={sysid}", "--target-component=1", "--non-interactive",
-        "--default-modules=wp", f"--state-basedir={tmp_path}", f"--cmd={command}",
+        f"--default-modules={modules}", f"--state-basedir={tmp_path}", f"--cmd={command}",
         cwd=tmp_path, env=env, stdin=asyncio.subprocess.DEVNULL,
         stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT)
     lines: list[str] = []
@@ -77,7 +80,7 @@ async def _mavproxy(env, tmp_path: Path, connect: str, sysid: int, command: str,
                 if not raw:
                     break
                 lines.append(raw.decode(errors="replace").rstrip())
-                if until in lines[-1]:
+                if until is not None and until in lines[-1]:
                     return lines
     except TimeoutError:
         pass
@@ -89,6 +92,8 @@ async def _mavproxy(env, tmp_path: Path, connect: str, sysid: int, command: str,
             except TimeoutError:
                 proc.kill()
                 await proc.wait()
+    if until is None:
+        return lines
     raise AssertionError(f"MAVProxy never printed {until!r}; its output:\n" + "\n".join(lines[-40:]))
 
 
