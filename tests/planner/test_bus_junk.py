@@ -205,7 +205,9 @@ async def test_a_rehearsal_under_bus_junk_ends_as_the_headless_engine():
                     seen["replies"].append(await asyncio.to_thread(
                         control_get, attacker, bus_cfg.keys.control, payload))
                     await asyncio.sleep(0.05)
-                await asyncio.sleep(0.5)
+                # the last puts may still be on their way (a busy machine): wait for them
+                await wait_for(lambda: monitor.stats.rejected >= seen["probes"] + seen["puts"],
+                               30.0, "the last junk samples")
             finally:
                 attacker.close()
             for update in monitor.pending():
