@@ -172,12 +172,51 @@ class EventMessage(BusMessage):
     message: str = Field(default="", max_length=500)
 
 
+class SitePosition(BusPayload):
+    """Where one site is: kilometres east (``x_km``) and north (``y_km``) of home."""
+
+    id: int = Field(ge=0)
+    x_km: float
+    y_km: float
+
+
+class HomePosition(BusPayload):
+    """Home (the depot, the origin of the site positions): WGS-84 degrees, metres."""
+
+    lat: float = Field(ge=-90.0, le=90.0)
+    lon: float = Field(ge=-180.0, le=180.0)
+    alt: float = 0.0
+
+
+class AreaMessage(BusMessage):
+    """``hazfleet/M/area``: the operating area, published once before the first round.
+
+    ``half_width_km``: the sites lie in ``[-hw, hw]^2`` km around home; every picture
+    of the area (the web map, the terminal's character map, the report's figures)
+    places them with :class:`hazmodel.projection.AreaProjection` of it.
+    """
+
+    half_width_km: float = Field(gt=0.0)
+    home: HomePosition
+    sites: tuple[SitePosition, ...]
+
+    @model_validator(mode="after")
+    def _check(self) -> AreaMessage:
+        ids = [s.id for s in self.sites]
+        if len(set(ids)) != len(ids):
+            raise ValueError("site ids repeat")
+        return self
+
+
 class SnapshotMessage(BusMessage):
     """The reply of the ``hazfleet/M/snapshot`` queryable: the whole current state.
 
     ``seq`` is the highest ``seq`` the snapshot includes; each nested message
     keeps its own ``seq``. ``links`` maps every vehicle whose link was ever
-    declared to whether its liveliness token is declared now.
+    declared to whether its liveliness token is declared now. ``area`` (the operating
+    area, once published) and ``remaining_history`` (``(round, remaining belief)`` of
+    every round so far, for a late joiner's chart) are optional: a planner that does
+    not send them is still understood.
     """
 
     mission: Name
@@ -187,6 +226,8 @@ class SnapshotMessage(BusMessage):
     vehicles: dict[Name, VehicleMessage] = Field(default_factory=dict)
     events: tuple[EventMessage, ...] = ()
     links: dict[Name, bool] = Field(default_factory=dict)
+    area: AreaMessage | None = None
+    remaining_history: tuple[tuple[int, float], ...] = ()
 
 
 #: the model of each topic (see :func:`planner.bus.classify_key`)
@@ -197,6 +238,7 @@ TOPIC_MODELS: dict[str, type[BusMessage]] = {
     "vehicle": VehicleMessage,
     "event": EventMessage,
     "snapshot": SnapshotMessage,
+    "area": AreaMessage,
 }
 
 

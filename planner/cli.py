@@ -28,8 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # modules that register a subcommand, in help order; a module not built yet is skipped,
 # but an error inside one that exists is not hidden
-_SUBCOMMANDS = ("planner.experiment_cli", "fleet_link.cli", "sitl_sim.cli", "planner.service_cli",
-               "planner.monitor_cli", "planner.control_cli")
+_SUBCOMMANDS = ("planner.experiment_cli", "planner.report_cli", "fleet_link.cli", "sitl_sim.cli",
+               "planner.service_cli", "planner.monitor_cli", "planner.control_cli")
 
 
 def _load_subcommand_modules() -> list:

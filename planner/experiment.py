@@ -1,6 +1,6 @@
 """The paper's experiment: many headless runs in parallel, written to CSV and JSON.
 
-Every (scenario, strategy, seed, rho_max) is one task, run by
+Every (scenario, strategy, seed, rho_max[, baseline score scale]) is one task, run by
 :func:`planner.headless.run_episode` in a worker process (spawn start method;
 forked children of a process with a Zenoh session hang). Results are written
 in task order, so the files do not depend on which worker finished first. Every run
@@ -30,10 +30,13 @@ from planner.scenario import Scenario
 
 log = logging.getLogger(__name__)
 
+# the baselines' score scale is the last column (the first ones are the paper's keys)
 RUN_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [
     f.name for f in fields(EpisodeMetrics)
-]
-ROUND_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [f.name for f in fields(RoundTrace)]
+] + ["baseline_score_scale"]
+ROUND_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [
+    f.name for f in fields(RoundTrace)
+] + ["baseline_score_scale"]
 METRICS = ("termination_round", "cumulative_hazard", "cleaning_rate", "final_mae",
            "final_mae_before_cleaning")
 
@@ -44,22 +47,72 @@ class Task:
     strategy: str
     seed: int
     rho_max: float | None  # None: the scenario's own growth_rate_max
+    # the baselines' score scale of a scale sweep (the scenario already carries it); None:
+    # the scenario's own, and the run's key does not name it
+    score_scale: float | None = None
+
+
+#: strategies whose scores the baseline score scale does not touch (a scale sweep runs
+#: them once per scenario, rho_max and seed, at the scenario's own scale)
+SCALE_FREE = frozenset({"bucb", "oracle"})
 
 
 def make_tasks(
     scenarios: Sequence[Scenario], strategies: Sequence[str], seeds: Sequence[int],
     rho_max: Sequence[float | None] = (None,),
+    score_scales: Sequence[float | None] = (None,),
 ) -> list[Task]:
-    return [
-        Task(sc, strategy, seed, rho)
-        for sc in scenarios for rho in rho_max for strategy in strategies for seed in seeds
-    ]
+    """Every run of a sweep, in the order the files list them: scenario, rho_max, score
+    scale, strategy, seed. With ``score_scales`` (a scale sweep), each baseline runs at
+    every scale, each scenario overridden with ``scoring.baseline_score_scale``; BUCB and
+    the Oracle (:data:`SCALE_FREE`) run once, at the scenario's own scale."""
+    tasks: list[Task] = []
+    scaled = list(score_scales) != [None]
+    for sc in scenarios:
+        variants = {s: sc if s is None else sc.with_overrides(
+            scoring={"baseline_score_scale": float(s)}) for s in score_scales}
+        for rho in rho_max:
+            if scaled:
+                for strategy in strategies:
+                    if strategy in SCALE_FREE:
+                        tasks.extend(Task(sc, strategy, seed, rho) for seed in seeds)
+            for scale in score_scales:
+                for strategy in strategies:
+                    if scaled and strategy in SCALE_FREE:
+                        continue
+                    tasks.extend(Task(variants[scale], strategy, seed, rho, scale)
+                                 for seed in seeds)
+    return tasks
 
 
 def task_key(task: Task) -> str:
-    """A file-safe name of one run: ``scenario1__bucb__rho-default__seed7``."""
+    """A file-safe name of one run: ``scenario1__bucb__rho-default__seed7`` (in a score-scale
+    sweep ``scenario1__random__rho-default__scale-10.0__seed7``)."""
     rho = "default" if task.rho_max is None else repr(float(task.rho_max))
-    return f"{task.scenario.name}__{task.strategy}__rho-{rho}__seed{task.seed}"
+    scale = "" if task.score_scale is None else f"__scale-{float(task.score_scale)!r}"
+    return f"{task.scenario.name}__{task.strategy}__rho-{rho}{scale}__seed{task.seed}"
+
+
+@dataclass(frozen=True)
+class SweepResult(EpisodeResult):
+    """One run of a sweep: the episode and the baselines' score scale it ran with."""
+
+    baseline_score_scale: float = 1.0
+
+    def run_row(self) -> dict:
+        return {**super().run_row(), "baseline_score_scale": self.baseline_score_scale}
+
+    def round_rows(self) -> list[dict]:
+        return [{**row, "baseline_score_scale": self.baseline_score_scale}
+                for row in super().round_rows()]
+
+
+def _sweep_result(task: Task, result: EpisodeResult) -> SweepResult:
+    if isinstance(result, SweepResult):
+        return result
+    return SweepResult(scenario=result.scenario, strategy=result.strategy, seed=result.seed,
+                       rho_max=result.rho_max, metrics=result.metrics, rounds=result.rounds,
+                       baseline_score_scale=float(task.scenario.scoring.baseline_score_scale))
 
 
 class StoreError(PlannerError):
@@ -101,10 +154,10 @@ class RunStore:
                 raise StoreError(f"{path}: was run with another {task.scenario.name} "
                                  "(scenario file or options changed); use a new --out")
             r = body["result"]
-            return EpisodeResult(
+            return _sweep_result(task, EpisodeResult(
                 scenario=r["scenario"], strategy=r["strategy"], seed=r["seed"],
                 rho_max=r["rho_max"], metrics=EpisodeMetrics(**r["metrics"]),
-                rounds=tuple(RoundTrace(**t) for t in r["rounds"]))
+                rounds=tuple(RoundTrace(**t) for t in r["rounds"])))
         except StoreError:
             raise
         except (ValueError, KeyError, TypeError) as error:
@@ -112,8 +165,9 @@ class RunStore:
                              "again") from None
 
 
-def _run(task: Task) -> EpisodeResult:
-    return run_episode(task.scenario, task.strategy, task.seed, task.rho_max)
+def _run(task: Task) -> SweepResult:
+    return _sweep_result(task, run_episode(task.scenario, task.strategy, task.seed,
+                                           task.rho_max))
 
 
 def _quiet_worker() -> None:
@@ -264,14 +318,20 @@ def _stats(values: list[float]) -> dict[str, float]:
     }
 
 
+def _scale(result: EpisodeResult) -> float:
+    return float(getattr(result, "baseline_score_scale", 1.0))
+
+
 def summarise(results: Sequence[EpisodeResult]) -> list[dict]:
-    """One entry per (scenario, strategy, rho_max), in first-seen order."""
-    groups: dict[tuple[str, str, float], list[EpisodeResult]] = {}
+    """One entry per (scenario, strategy, rho_max, baseline score scale), in first-seen
+    order."""
+    groups: dict[tuple[str, str, float, float], list[EpisodeResult]] = {}
     for r in results:
-        groups.setdefault((r.scenario, r.strategy, r.rho_max), []).append(r)
+        groups.setdefault((r.scenario, r.strategy, r.rho_max, _scale(r)), []).append(r)
     summary = []
-    for (scenario, strategy, rho), runs in groups.items():
-        entry = {"scenario": scenario, "strategy": strategy, "rho_max": rho, "n": len(runs),
+    for (scenario, strategy, rho, scale), runs in groups.items():
+        entry = {"scenario": scenario, "strategy": strategy, "rho_max": rho,
+                 "baseline_score_scale": scale, "n": len(runs),
                  "cleared_fraction": sum(r.metrics.cleared for r in runs) / len(runs)}
         for name in METRICS:
             entry[name] = _stats([float(getattr(r.metrics, name)) for r in runs])
@@ -308,7 +368,8 @@ def write_outputs(out: Path, results: Sequence[EpisodeResult]) -> list[dict]:
 
 def format_summary(summary: Sequence[dict]) -> str:
     """The summary in the paper's form, median (mean +- std), beside the paper's numbers."""
-    cols = [("scenario", 10), ("strategy", 15), ("rho_max", 7), ("n", 4), ("cleared", 7),
+    cols = [("scenario", 10), ("strategy", 15), ("rho_max", 7), ("scale", 5), ("n", 4),
+            ("cleared", 7),
             ("termination round", 22), ("paper", 20), ("cum. hazard", 11),
             ("cleaning rate", 13), ("final MAE", 9)]
 
@@ -320,7 +381,8 @@ def format_summary(summary: Sequence[dict]) -> str:
     for e in summary:
         t = e["termination_round"]
         lines.append(row([
-            e["scenario"], e["strategy"], f"{e['rho_max']:g}", e["n"],
+            e["scenario"], e["strategy"], f"{e['rho_max']:g}",
+            f"{e.get('baseline_score_scale', 1.0):g}", e["n"],
             f"{100 * e['cleared_fraction']:.0f}%",
             f"{t['median']:g} ({t['mean']:.2f} +- {t['std']:.2f})",
             paper_termination(e["scenario"], e["strategy"], e["rho_max"]),

@@ -54,6 +54,19 @@ def _rhos(text: str) -> list[float]:
     return values
 
 
+def _scales(text: str) -> list[float]:
+    try:
+        values = [float(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a comma-separated list of numbers: {text!r}") from None
+    if not values or any(not (v > 0 and v < float("inf")) for v in values):
+        raise argparse.ArgumentTypeError(f"score scales must be positive numbers: {text!r}")
+    if len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"a score scale is named twice in {text!r}")
+    return values
+
+
 def _number(kind: type, minimum: float, inclusive: bool = True):
     """An argparse type: a number of ``kind`` that is >= (or >) ``minimum``."""
 
@@ -73,7 +86,6 @@ def _number(kind: type, minimum: float, inclusive: bool = True):
 
 _positive_int = _number(int, 1)
 _non_negative_int = _number(int, 0)
-_positive_float = _number(float, 0.0, inclusive=False)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -90,8 +102,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed-start", type=_non_negative_int, default=0, help="first seed (0)")
     p.add_argument("--rho-max", type=_rhos, default=None,
                    help="comma-separated growth-rate maxima (default: the scenario's)")
-    p.add_argument("--baseline-score-scale", type=_positive_float, default=None,
-                   help="multiply the baselines' 0-1 scores (METHOD.md: 1 = paper, 200)")
+    p.add_argument("--baseline-score-scale", type=_scales, default=None, metavar="S[,S...]",
+                   help="multiply the baselines' 0-1 scores (METHOD.md: 1 = paper, 200); "
+                   "several values (1,10,200) sweep the scale: each baseline runs at each, "
+                   "BUCB and the Oracle once (the report draws termination against scale)")
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
                    help="worker processes (default: one per core)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -103,17 +117,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", type=Path, default=None, metavar="DIR",
                    help="continue the interrupted sweep in DIR (the same scenarios and "
                    "options): the runs it finished are kept, the others are run")
+    p.add_argument("--report", action="store_true",
+                   help="also draw the report (hazfleet report DIR) into DIR/report/")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         scenarios = [load_scenario(path) for path in args.scenarios]
-        if args.baseline_score_scale is not None:
-            scenarios = [
-                s.with_overrides(scoring={"baseline_score_scale": args.baseline_score_scale})
-                for s in scenarios
-            ]
+        scales: list[float | None] = [None]
+        given = args.baseline_score_scale or []
+        if len(given) == 1:  # one scale: every run's scenario says it (as a scenario file would)
+            scenarios = [s.with_overrides(scoring={"baseline_score_scale": given[0]})
+                         for s in scenarios]
+        elif given:  # a sweep: each baseline at each scale, keyed by it
+            scales = list(given)
+            for sc in scenarios:  # each scale is a valid scenario (checked before any run)
+                for scale in given:
+                    sc.with_overrides(scoring={"baseline_score_scale": scale})
     except ScenarioError as error:
         print(f"hazfleet experiment: error: {error}", file=sys.stderr)
         return 2
@@ -141,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     seeds = range(args.seed_start, args.seed_start + args.seeds)
-    tasks = make_tasks(scenarios, args.strategies, seeds, args.rho_max or [None])
+    tasks = make_tasks(scenarios, args.strategies, seeds, args.rho_max or [None], scales)
     started = time.perf_counter()
     store = RunStore(args.out)
     if args.resume is None:
@@ -172,6 +193,10 @@ def run(args: argparse.Namespace) -> int:
     engine = f"Dask {args.dask}" if args.dask else f"{args.workers} worker(s)"
     print(f"\n{len(tasks)} runs in {elapsed:.1f} s with {engine}; "
           f"wrote {args.out}/runs.csv, rounds.csv, summary.json")
+    if args.report:
+        from planner.report_cli import report_experiment
+
+        return report_experiment(args.out, args.out / "report")
     return 0
 
 

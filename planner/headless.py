@@ -53,8 +53,9 @@ from planner.mission_events import (
 from planner.scenario import Scenario
 from sitl_sim.world import HazardWorld
 
-__all__ = ["run_episode", "EpisodeResult", "EpisodeMetrics", "RoundTrace", "world_params",
-           "final_mae", "routes_text", "InstantFleet"]
+__all__ = ["run_episode", "run_episode_detail", "EpisodeDetail", "EpisodeResult",
+           "EpisodeMetrics", "RoundTrace", "world_params", "final_mae", "routes_text",
+           "InstantFleet"]
 
 
 @dataclass(frozen=True)
@@ -190,6 +191,44 @@ class InstantFleet:
         return span.all_safe
 
 
+@dataclass(frozen=True)
+class EpisodeDetail:
+    """One run with everything the report's single-run figures draw: the result, the
+    site layout, the planner's record of every round and the truth around each."""
+
+    result: EpisodeResult
+    positions_km: np.ndarray
+    initial_hazard: np.ndarray
+    records: tuple  # planner.mission.RoundRecord per round
+    truths: tuple[TruthSpan, ...]
+
+
+def run_episode_detail(
+    scenario: Scenario,
+    strategy: str,
+    seed: int,
+    rho_max: float | None = None,
+    on_round: Callable[[RoundTrace], None] | None = None,
+) -> EpisodeDetail:
+    """:func:`run_episode`, keeping the layout, the records and the truths (the same run:
+    the same seed gives the same result)."""
+    params = world_params(scenario, rho_max)
+    world = HazardWorld.draw(scenario.sites.count, params, seed)
+    initial = world.hazard
+    machine = MissionRun(scenario, world.positions_km,
+                         MissionConfig(strategy=strategy, seed=seed, world=True,
+                                       stop_rule="external"))
+    fleet = InstantFleet(machine, world, on_round)
+    ended = fleet.run()
+    traces = tuple(round_trace(rec, span) for rec, span in zip(machine.records, fleet.truths))
+    metrics = episode_metrics(machine.records, fleet.truths, ended.termination_round)
+    result = EpisodeResult(scenario=scenario.name, strategy=strategy, seed=int(seed),
+                           rho_max=float(params.growth_rate_max), metrics=metrics,
+                           rounds=traces)
+    return EpisodeDetail(result, np.asarray(world.positions_km, dtype=float), initial,
+                         tuple(machine.records), tuple(fleet.truths))
+
+
 def run_episode(
     scenario: Scenario,
     strategy: str,
@@ -198,14 +237,4 @@ def run_episode(
     on_round: Callable[[RoundTrace], None] | None = None,
 ) -> EpisodeResult:
     """One run of Algorithm 2 against the simulated world (the mission machine, headless)."""
-    params = world_params(scenario, rho_max)
-    world = HazardWorld.draw(scenario.sites.count, params, seed)
-    machine = MissionRun(scenario, world.positions_km,
-                         MissionConfig(strategy=strategy, seed=seed, world=True,
-                                       stop_rule="external"))
-    fleet = InstantFleet(machine, world, on_round)
-    ended = fleet.run()
-    traces = tuple(round_trace(rec, span) for rec, span in zip(machine.records, fleet.truths))
-    metrics = episode_metrics(machine.records, fleet.truths, ended.termination_round)
-    return EpisodeResult(scenario=scenario.name, strategy=strategy, seed=int(seed),
-                         rho_max=float(params.growth_rate_max), metrics=metrics, rounds=traces)
+    return run_episode_detail(scenario, strategy, seed, rho_max, on_round).result

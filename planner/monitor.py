@@ -2,14 +2,15 @@
 
 Three layers:
 
-- :class:`MonitorState`: pure state (no I/O, no clock). :meth:`MonitorState.apply`
-  takes the updates of :class:`planner.bus.MonitorBus` and keeps the latest
-  round, belief, routes, vehicle states, the last events and who is alive. It
-  uses each message's ``seq`` so a snapshot older than a live update it crossed
-  on the way changes nothing, and each message's ``run`` so a restarted
-  planner's state replaces the old one.
+- :class:`MonitorState`: pure state (no I/O, no clock), the one reducer
+  :class:`planner.mission_state.MissionState` (the planner's snapshot and the web
+  map use it too): ``apply`` takes the updates of :class:`planner.bus.MonitorBus`
+  and keeps the latest round, belief, routes, vehicle states, the last events and
+  who is alive, by each message's ``seq`` and ``run``.
 - :func:`render`: the state as a rich renderable (50 sites fit in a compact
-  multi-column table).
+  multi-column table), with a character map of the area once the planner has
+  published it: :func:`site_cells` places the sites with the area's one projection
+  (:class:`hazmodel.projection.AreaProjection`, as the web map and the figures do).
 - :func:`run_monitor`: the asyncio app: a rich ``Live`` view until cancelled,
   or ``once`` to print one snapshot and return 0 (1 if no planner answered).
 """
@@ -19,7 +20,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from rich import box
 from rich.console import Console, Group, RenderableType
@@ -31,156 +32,30 @@ from planner.bus import (
     BusAuthError,
     BusConfig,
     BusConnectError,
-    BusUpdate,
-    LivelinessUpdate,
-    MessageUpdate,
     MonitorBus,
-    RejectedUpdate,
     SnapshotDone,
 )
 from planner.bus_messages import (
     BeliefMessage,
-    BusMessage,
     EventMessage,
     PlanSummary,
     RoundMessage,
     RouteMessage,
-    SnapshotMessage,
-    VehicleMessage,
 )
+from planner.mission_state import EVENTS_KEPT, MissionState
 
 log = logging.getLogger(__name__)
 
-EVENTS_KEPT = 20
+__all__ = ["EVENTS_KEPT", "MonitorState", "render", "run_monitor", "site_cells", "area_map"]
 
 
 @dataclass
-class MonitorState:
-    """What a monitor knows about one mission; mutate only through :meth:`apply`."""
+class MonitorState(MissionState):
+    """What the terminal monitor knows about one mission: the shared reducer's state
+    (:class:`planner.mission_state.MissionState`, mutate only through ``apply``) plus
+    the connection line the dashboard shows."""
 
-    mission: str
-    events_kept: int = EVENTS_KEPT
-    run: str | None = None
-    round: RoundMessage | None = None
-    belief: BeliefMessage | None = None
-    routes: dict[str, RouteMessage] = field(default_factory=dict)
-    vehicles: dict[str, VehicleMessage] = field(default_factory=dict)
-    events: list[EventMessage] = field(default_factory=list)
-    planner_alive: bool | None = None
-    links: dict[str, bool] = field(default_factory=dict)
-    monitors: set[str] = field(default_factory=set)
-    snapshot_received: bool = False
-    snapshot_done: bool = False
-    received: int = 0
-    rejected: int = 0
-    stale: int = 0
-    last_rejection: str | None = None
     connection: str = ""
-    _seqs: dict[str, int] = field(default_factory=dict, repr=False)
-
-    # -- applying updates
-
-    def apply(self, update: BusUpdate) -> bool:
-        """Apply one bus update; return whether anything shown changed."""
-        if isinstance(update, MessageUpdate):
-            self.received += 1
-            return self._apply_message(update.message)
-        if isinstance(update, LivelinessUpdate):
-            return self._apply_alive(update)
-        if isinstance(update, RejectedUpdate):
-            self.rejected += 1
-            self.last_rejection = f"{update.key}: {update.reason}"
-            return True
-        if isinstance(update, SnapshotDone):
-            self.snapshot_done = True
-            return False
-        raise TypeError(f"not a bus update: {update!r}")
-
-    def _reset_content(self) -> None:
-        self.round = self.belief = None
-        self.routes.clear()
-        self.vehicles.clear()
-        self.events.clear()
-        self._seqs.clear()
-
-    def _newer(self, slot: str, message: BusMessage) -> bool:
-        if message.seq <= self._seqs.get(slot, -1):
-            self.stale += 1
-            return False
-        self._seqs[slot] = message.seq
-        return True
-
-    def _apply_message(self, message: BusMessage) -> bool:
-        if message.run != self.run:
-            if self.run is not None:
-                log.info("planner run changed (%s -> %s): state reset", self.run, message.run)
-                self._reset_content()
-            self.run = message.run
-        if isinstance(message, SnapshotMessage):
-            return self._apply_snapshot(message)
-        if isinstance(message, RoundMessage):
-            if self._newer("round", message):
-                self.round = message
-                return True
-        elif isinstance(message, BeliefMessage):
-            if self._newer("belief", message):
-                self.belief = message
-                return True
-        elif isinstance(message, RouteMessage):
-            if self._newer(f"route/{message.vehicle}", message):
-                self.routes[message.vehicle] = message
-                return True
-        elif isinstance(message, VehicleMessage):
-            if self._newer(f"vehicle/{message.vehicle}", message):
-                self.vehicles[message.vehicle] = message
-                return True
-        elif isinstance(message, EventMessage):
-            return self._add_event(message)
-        return False
-
-    def _add_event(self, event: EventMessage) -> bool:
-        if any(e.seq == event.seq for e in self.events):
-            self.stale += 1
-            return False
-        self.events.append(event)
-        self.events.sort(key=lambda e: e.seq)
-        del self.events[:-self.events_kept]
-        return True
-
-    def _apply_snapshot(self, snap: SnapshotMessage) -> bool:
-        self.snapshot_received = True
-        if self.planner_alive is None:
-            self.planner_alive = True
-        for vehicle, alive in snap.links.items():  # liveliness updates take precedence
-            self.links.setdefault(vehicle, alive)
-        parts: list[BusMessage] = [*snap.routes.values(), *snap.vehicles.values(), *snap.events]
-        if snap.round is not None:
-            parts.append(snap.round)
-        if snap.belief is not None:
-            parts.append(snap.belief)
-        for part in parts:
-            self._apply_message(part)
-        return True
-
-    def _apply_alive(self, update: LivelinessUpdate) -> bool:
-        if update.role == "planner":
-            self.planner_alive = update.alive
-            if not update.alive:  # its link tokens went with it
-                for vehicle in self.links:
-                    self.links[vehicle] = False
-        elif update.role == "link":
-            self.links[update.name] = update.alive
-        elif update.alive:
-            self.monitors.add(update.name)
-        else:
-            self.monitors.discard(update.name)
-        return True
-
-    # -- derived
-
-    @property
-    def remaining(self) -> float | None:
-        return None if self.belief is None else self.belief.remaining
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -337,10 +212,92 @@ def _events_table(events: list[EventMessage], limit: int) -> RenderableType:
     return table
 
 
+#: the terminal's character map: its width, and the terminal width from which it goes
+#: beside the sites' table
+MAP_COLS = 36
+MAP_BESIDE_WIDTH = 110
+
+
+def site_cells(state: MissionState, cols: int, rows: int) -> dict[int, tuple[int, int]]:
+    """Each site's (column, row) on a ``cols`` x ``rows`` character map, row 0 on top:
+    :meth:`hazmodel.projection.AreaProjection.to_grid` of the area's one projection
+    (empty until the planner published the area)."""
+    projection = state.projection()
+    positions = state.site_positions_km()
+    if projection is None or not positions:
+        return {}
+    ids = list(positions)
+    cells = projection.to_grid([positions[i] for i in ids], cols, rows)
+    return {i: (int(c), int(r)) for i, (c, r) in zip(ids, cells)}
+
+
+def _hazard_style(mu: float, scale: float) -> str:
+    level = mu / scale if scale > 0 else 0.0
+    return "red" if level > 2 / 3 else "yellow" if level > 1 / 3 else "green"
+
+
+def area_map(state: MissionState, cols: int = 40, rows: int = 20) -> RenderableType:
+    """The area as characters: ``o`` a site coloured by believed hazard (green, yellow,
+    red of the largest mean seen), ``x`` a resolved one, ``H`` home, ``A``/``G`` a UAV or
+    UGV; placed by :func:`site_cells` (the web map's and the figures' projection)."""
+    projection = state.projection()
+    if projection is None:
+        return Text("no area yet", style="dim")
+    grid: list[list[tuple[str, str]]] = [[(" ", "")] * cols for _ in range(rows)]
+    beliefs = {s.id: s for s in state.belief.sites} if state.belief is not None else {}
+    for site, (c, r) in site_cells(state, cols, rows).items():
+        b = beliefs.get(site)
+        if b is None:
+            grid[r][c] = ("o", "dim")
+        elif b.resolved:
+            grid[r][c] = ("x", "dim")
+        elif grid[r][c][0] != "o" or grid[r][c][1] != "red":  # the worst site of a cell shows
+            grid[r][c] = ("o", _hazard_style(b.mu, state.mu_scale))
+    hc, hr = (int(v) for v in projection.to_grid((0.0, 0.0), cols, rows))
+    grid[hr][hc] = ("H", "bold")
+    for name, v in sorted(state.vehicles.items()):
+        xy = state.vehicle_position_km(name)
+        if xy is not None:
+            vc, vr = (int(v_) for v_ in projection.to_grid(xy, cols, rows))
+            grid[vr][vc] = ("A" if v.kind == "uav" else "G",
+                            "bold cyan" if v.kind == "uav" else "bold magenta")
+    text = Text()
+    hw = state.area.half_width_km if state.area is not None else 0.0
+    text.append(f"area {2 * hw:g} x {2 * hw:g} km, north up\n", style="dim")
+    text.append("o site (hazard: ", style="dim")
+    for word, style in (("low", "green"), ("mid", "yellow"), ("high", "red")):
+        text.append(word + (" " if word != "high" else ""), style=style)
+    text.append(") x resolved\nH home  A UAV  G UGV\n", style="dim")
+    text.append("+" + "-" * cols + "+\n", style="dim")
+    for row in grid:
+        text.append("|", style="dim")
+        for ch, style in row:
+            text.append(ch, style=style)
+        text.append("|\n", style="dim")
+    text.append("+" + "-" * cols + "+", style="dim")
+    return text
+
+
 def render(state: MonitorState, *, width: int = 100, events: int = 10) -> RenderableType:
-    """The dashboard of ``state`` for a terminal ``width`` columns wide."""
+    """The dashboard of ``state`` for a terminal ``width`` columns wide (with the area's
+    character map once it is known)."""
+    sites: RenderableType = _sites_table(state.belief, width)
+    if state.area is not None:
+        # beside the sites' table when there is room, else above it; a character is
+        # about twice as tall as wide, so the square area takes half as many rows
+        if width >= MAP_BESIDE_WIDTH:
+            cols = MAP_COLS
+            grid = Table.grid(padding=(0, 2))
+            grid.add_column(width=cols + 2)
+            grid.add_column()
+            grid.add_row(area_map(state, cols, cols // 2),
+                         _sites_table(state.belief, width - cols - 8))
+            sites = grid
+        else:
+            cols = max(10, min(MAP_COLS, width - 8))
+            sites = Group(area_map(state, cols, cols // 2), Text(""), sites)
     return Panel(
-        Group(_header(state), Text(""), _sites_table(state.belief, width), Text(""),
+        Group(_header(state), Text(""), sites, Text(""),
               _vehicles_table(state), Text(""), _events_table(state.events, events)),
         title="hazfleet monitor", title_align="left", box=box.ROUNDED, padding=(0, 1),
     )

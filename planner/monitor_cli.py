@@ -1,4 +1,5 @@
-"""``hazfleet monitor``: join a running mission over Zenoh and show it in the terminal.
+"""``hazfleet monitor``: join a running mission over Zenoh and show it in the terminal,
+or (``--web``) on a live map in the browser (:mod:`planner.web`).
 
 A planner started with ``--zenoh-auth FILE`` lets in only its users: give
 ``--zenoh-user NAME`` (a viewer is enough) and the password in
@@ -56,7 +57,32 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="print one snapshot and exit: 0 if a planner answered, 1 if none did")
     p.add_argument("--timeout", type=_timeout, default=3.0, metavar="S",
                    help="with --once: how long to wait for a planner (default 3 s)")
+    web = p.add_argument_group("live map in the browser (--web)")
+    web.add_argument("--web", action="store_true",
+                     help="serve a live map of the mission (sites, vehicles, routes, rounds, "
+                     "events) on a local web page instead of the terminal view; it needs no "
+                     "internet")
+    web.add_argument("--port", type=_port, default=8765, metavar="P",
+                     help="with --web: the page's TCP port (default 8765; 0: any free port, "
+                     "the URL is printed)")
+    web.add_argument("--host", default="127.0.0.1", metavar="ADDRESS",
+                     help="with --web: the address to serve on (default 127.0.0.1; the page "
+                     "has no login, so anyone who reaches another address sees the mission)")
+    web.add_argument("--tiles", default=None, metavar="URL_TEMPLATE",
+                     help="with --web: a basemap from your own tile server, e.g. "
+                     "http://tiles.local/{z}/{x}/{y}.png (web-mercator tiles; without it the "
+                     "map shows the area in metres)")
     p.set_defaults(func=run)
+
+
+def _port(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be in 0..65535 (got {value})")
+    return value
 
 
 def run(args: argparse.Namespace) -> int:
@@ -72,6 +98,16 @@ def _err(text: str) -> None:
 
 async def _main(args: argparse.Namespace) -> int:
     from rich.console import Console
+
+    if args.web and args.once:
+        _err("--web and --once do not go together")
+        return 2
+    if args.tiles is not None and not args.web:
+        _err("--tiles needs --web")
+        return 2
+    if args.tiles is not None and not all(f"{{{k}}}" in args.tiles for k in "zxy"):
+        _err(f"--tiles {args.tiles!r}: the template needs {{z}}, {{x}} and {{y}}")
+        return 2
 
     connect = tuple(args.zenoh_connect or (DEFAULT_ENDPOINT,))
     console = Console()
@@ -109,6 +145,20 @@ async def _main(args: argparse.Namespace) -> int:
     except BusConfigError as error:
         _err(str(error))
         return 2
+    if args.web:
+        from planner.web.server import run_web_monitor  # aiohttp loads only for --web
+
+        def on_url(url: str) -> None:
+            sys.stdout.write(f"hazfleet monitor: live map of mission {mission} at {url} "
+                             "(Ctrl-C to stop)\n")
+            sys.stdout.flush()
+
+        try:
+            return await run_web_monitor(cfg, host=args.host, port=args.port,
+                                         tiles=args.tiles, on_url=on_url)
+        except OSError as error:  # the port is taken, the address is not ours
+            _err(f"cannot serve on {args.host}:{args.port}: {error.strerror or error}")
+            return 1
     from planner.monitor import run_monitor  # rich and the app load only for this command
 
     return await run_monitor(cfg, once=args.once, timeout_s=args.timeout, console=console)

@@ -395,6 +395,7 @@ class PlannerService:
         """Run the mission to its end; :meth:`discover` first (done here if not yet)."""
         if not self.slots:
             await self.discover()
+        self._publish_area()
         state_loop = self._spawn(self._state_loop(), "state publisher")
         fleet = FleetFound(tuple((r.name, r.sysid, r.kind) for r in self.roles))
         await self._step(fleet)
@@ -671,6 +672,12 @@ class PlannerService:
                 self._publish_vehicle(slot)
         elif topic in ("link_alive", "link_lost"):
             self._pub(topic, f["vehicle"])
+
+    def _publish_area(self) -> None:
+        """The operating area on the bus (once, before round 1): the maps place the sites
+        with it (hazmodel.projection)."""
+        self._pub("publish_area", self.scenario.sites.half_width_km, self.positions_km,
+                  home=(self.home.lat, self.home.lon, self.home.alt))
 
     def _publish_vehicle(self, slot: _Slot) -> None:
         pos = slot.client.position
