@@ -1,41 +1,59 @@
-"""Routing benchmark: solve time and objective gap of the sensing and cleaning VRPPs.
+"""Routing benchmark: round time, solve time and objective gap of the sensing and cleaning VRPPs.
 
 Instances are drawn as in the paper: the sensing and cleaning problems that
 BUCB actually meets, captured from headless runs of scenario 1 (20 sites) and
-scenario 2 (50 sites) at every round. For each instance the benchmark solves
-with the settings the planner uses (the scenario's iteration counts), then with
-PyVRP run for ``--reference-seconds`` (the paper's 30 s), and reports
+scenario 2 (50 sites) at every round, each with what the planner passed with
+it (its settings and its warm start, if any: the instance is solved exactly as
+the planner solved it). The same runs time the planner's whole round (the four
+:class:`~planner.core.RoundPlanner` steps: scoring and the sensing solve, the
+belief update, the cleaning solve, the cleaning reports). For each sampled
+instance the benchmark solves again with the planner's call, then with PyVRP
+run for ``--reference-seconds`` (the paper's 30 s), and reports
 
-* the median solve time of our setting,
+* the median round time and the median solve time of our setting,
 * the mean and worst objective gap to the reference, plain PyVRP with its
   default parameters and no warm start (gap = (ref - ours) / ref, with the
   better of the two as the reference, so a gap is never negative),
 * on instances small enough (``--exact-max-sites``), the gap to the proven
   optimum from a brute-force subset enumeration with Held-Karp tours.
 
+Our solves are timed first, one at a time; the reference solves run after
+them, ``--jobs`` at a time (each a process; under load a MaxRuntime reference
+does fewer iterations, which can only shrink the gaps: say so with the
+figures). References are cached in ``--cache`` (default ``out/bench-cache``)
+by instance, seconds and seed, so a rerun on the same instances costs nothing.
+
 Usage::
 
-    python benchmarks/routing.py [--instances 10] [--reference-seconds 30]
+    python benchmarks/routing.py [--instances 30] [--seeds 10] [--reference-seconds 30]
+        [--sizes 20,50] [--phases sensing,cleaning] [--jobs 2]
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
+import os
+import pickle
 import random
 import statistics
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 import pyvrp  # noqa: E402
 from pyvrp.stop import MaxRuntime  # noqa: E402
 
 import planner.core as core  # noqa: E402
-from planner.core import CLEANING, SENSING, solver_settings  # noqa: E402
 from planner.headless import run_episode  # noqa: E402
 from planner.routing import (  # noqa: E402
     CleaningProblem,
@@ -48,30 +66,62 @@ from planner.routing import (  # noqa: E402
 )
 from planner.scenario import load_scenario  # noqa: E402
 
-MISSIONS = Path(__file__).resolve().parents[1] / "missions"
+MISSIONS = ROOT / "missions"
+ROUND_STEPS = ("sensing_plan", "ingest_readings", "cleaning_plan", "ingest_reports")
 
 
-def capture(scenario_file: str, seeds: range) -> tuple[list, list]:
-    """Every sensing and cleaning problem BUCB solves in these runs."""
-    sensing, cleaning = [], []
+@dataclass
+class Captured:
+    """One solve as the planner made it: the problem and the rest of its call."""
+
+    problem: Any
+    args: tuple
+    kwargs: dict
+    seed: int  # the run it came from
+    round: int
+
+
+def capture(scenario, seeds, strategy: str = "bucb") -> tuple[list, list, list[float]]:
+    """Every sensing and cleaning solve of these runs, and every round's planner time (s)."""
+    sensing: list[Captured] = []
+    cleaning: list[Captured] = []
     real_s, real_c = core.solve_sensing, core.solve_cleaning
+    rounds: list[float] = []
+    state = {"seed": 0, "round": {}}
 
-    def grab_s(problem, settings, round_index=0):
-        sensing.append(problem)
-        return real_s(problem, settings, round_index)
+    def grab(store, real):
+        def solve(problem, *args, **kwargs):
+            r = args[1] if len(args) > 1 else kwargs.get("round_index", 0)
+            store.append(Captured(problem, args, kwargs, state["seed"], r))
+            return real(problem, *args, **kwargs)
+        return solve
 
-    def grab_c(problem, settings, round_index=0):
-        cleaning.append(problem)
-        return real_c(problem, settings, round_index)
+    originals = {name: getattr(core.RoundPlanner, name) for name in ROUND_STEPS}
 
-    core.solve_sensing, core.solve_cleaning = grab_s, grab_c
+    def timed(name):
+        real = originals[name]
+
+        def step(self, round_index, *args, **kwargs):
+            t0 = time.perf_counter()
+            out = real(self, round_index, *args, **kwargs)
+            per = state["round"]
+            per[round_index] = per.get(round_index, 0.0) + time.perf_counter() - t0
+            return out
+        return step
+
+    core.solve_sensing, core.solve_cleaning = grab(sensing, real_s), grab(cleaning, real_c)
+    for name in ROUND_STEPS:
+        setattr(core.RoundPlanner, name, timed(name))
     try:
-        scenario = load_scenario(MISSIONS / scenario_file)
         for seed in seeds:
-            run_episode(scenario, "bucb", seed)
+            state["seed"], state["round"] = seed, {}
+            run_episode(scenario, strategy, seed)
+            rounds.extend(state["round"].values())
     finally:
         core.solve_sensing, core.solve_cleaning = real_s, real_c
-    return sensing, cleaning
+        for name, fn in originals.items():
+            setattr(core.RoundPlanner, name, fn)
+    return sensing, cleaning, rounds
 
 
 # --- exact optimum by enumeration (small instances only) ------------------------------
@@ -201,62 +251,155 @@ def gap(ours: float, ref: float) -> float:
     return 0.0 if ref <= 0 else (ref - ours) / ref
 
 
-def reference(problem, seconds: float, seed: int):
-    """The paper's setting: plain PyVRP (default parameters, no warm start) for ``seconds``."""
+# --- the reference: plain PyVRP for a fixed time, cached ------------------------------
+
+
+def problem_key(problem, seconds: float, seed: int) -> str:
+    """A digest of everything that defines the instance, the time and the seed."""
+    h = hashlib.sha256()
+    h.update(type(problem).__name__.encode())
+    h.update(np.ascontiguousarray(problem.positions_km, dtype=float).tobytes())
+    if isinstance(problem, SensingProblem):
+        h.update(np.ascontiguousarray(problem.values, dtype=float).tobytes())
+        extra = (problem.vehicles, problem.max_distance_km, problem.cost_per_km)
+    else:
+        h.update(np.ascontiguousarray(problem.mu, dtype=float).tobytes())
+        extra = (problem.vehicles, problem.capacity, problem.unit_removal, problem.cost_per_km,
+                 problem.copy_prize)
+    h.update(repr((extra, problem.depot_km, float(seconds), int(seed))).encode())
+    return h.hexdigest()[:32]
+
+
+def reference(problem, seconds: float, seed: int) -> tuple[float, bool, int]:
+    """The paper's setting: plain PyVRP (default parameters, no warm start) for ``seconds``.
+
+    Returns the objective, feasibility and the iterations PyVRP made."""
     if isinstance(problem, SensingProblem):
         instance = sensing_instance(problem, SolverSettings())
     else:
         instance = cleaning_instance(problem, SolverSettings(), warm_start=False)
+    if instance is None:
+        return 0.0, True, 0
     result = pyvrp.solve(instance.data, MaxRuntime(seconds), seed=seed, collect_stats=False)
-    return instance.decode(result.best)
+    plan = instance.decode(result.best)
+    return float(plan.objective), bool(plan.feasible), int(result.num_iterations)
 
 
-def bench(label, problems, solve, ours_settings, ref_seconds, exact=None, exact_sites=0):
-    times, gaps, exact_gaps = [], [], []
-    for i, problem in enumerate(problems):
+def _reference_job(job: tuple) -> tuple[str, dict]:
+    key, problem, seconds, seed = job
+    objective, feasible, iters = reference(problem, seconds, seed)
+    return key, {"objective": objective, "feasible": feasible, "iterations": iters,
+                 "seconds": seconds, "load": os.getloadavg()[0]}
+
+
+def references(jobs: list[tuple], cache: Path, workers: int) -> dict[str, dict]:
+    """Reference results for (key, problem, seconds, seed) jobs, from the cache or solved."""
+    cache.mkdir(parents=True, exist_ok=True)
+    out: dict[str, dict] = {}
+    todo = []
+    for job in jobs:
+        path = cache / f"{job[0]}.json"
+        if path.exists():
+            out[job[0]] = json.loads(path.read_text())
+        elif job[0] not in {j[0] for j in todo}:
+            todo.append(job)
+    if todo:
+        total = sum(j[2] for j in todo)
+        print(f"reference solves: {len(todo)} to run ({len(out)} cached), "
+              f"about {total / max(workers, 1) / 60:.1f} min with {workers} at a time",
+              flush=True)
+        with ProcessPoolExecutor(max_workers=max(workers, 1)) as pool:
+            for key, res in pool.map(_reference_job, todo):
+                tmp = cache / f"{key}.json.tmp"
+                tmp.write_text(json.dumps(res))
+                tmp.replace(cache / f"{key}.json")
+                out[key] = res
+    return out
+
+
+def ours(item: Captured):
+    solve = solve_sensing if isinstance(item.problem, SensingProblem) else solve_cleaning
+    return solve(item.problem, *item.args, **item.kwargs)
+
+
+def time_ours(label: str, items: list[Captured], exact=None, exact_sites: int = 0) -> dict:
+    times, objectives, exact_gaps = [], [], []
+    for i, item in enumerate(items):
         t0 = time.perf_counter()
-        plan = solve(problem, ours_settings)
+        plan = ours(item)
         times.append(time.perf_counter() - t0)
         assert plan.feasible, f"{label}: infeasible plan on instance {i}"
-        ref = reference(problem, ref_seconds, seed=i + 1)
-        gaps.append(gap(plan.objective, ref.objective if ref.feasible else -np.inf))
-        if exact is not None:
-            small = shrink(problem, exact_sites, random.Random(i))
-            opt = exact(small)
-            mine = solve(small, ours_settings).objective
-            exact_gaps.append(gap(mine, opt))
-    line = (f"{label:<26} n={len(problems):>3}  median {1000 * statistics.median(times):7.1f} ms"
-            f"  mean gap {100 * np.mean(gaps):6.3f}%  worst {100 * max(gaps):6.3f}%"
-            f"  (vs PyVRP {ref_seconds:g} s)")
-    if exact_gaps:
-        line += (f"  | exact {exact_sites} sites: mean gap {100 * np.mean(exact_gaps):.3f}%"
-                 f" worst {100 * max(exact_gaps):.3f}%")
-    print(line, flush=True)
+        objectives.append(plan.objective)
+        if exact is not None and exact_sites:
+            small = shrink(item.problem, exact_sites, random.Random(i))
+            settings = item.args[0] if item.args else item.kwargs["settings"]
+            solve = solve_sensing if isinstance(small, SensingProblem) else solve_cleaning
+            exact_gaps.append(gap(solve(small, settings).objective, exact(small)))
+    return {"times": times, "objectives": objectives, "exact_gaps": exact_gaps}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--instances", type=int, default=10, help="instances per size and phase")
+    ap.add_argument("--instances", type=int, default=30, help="instances per size and phase")
     ap.add_argument("--reference-seconds", type=float, default=30.0)
     ap.add_argument("--exact-max-sites", type=int, default=10)
-    ap.add_argument("--seeds", type=int, default=3, help="BUCB runs to capture instances from")
+    ap.add_argument("--seeds", type=int, default=10, help="BUCB runs to capture instances from")
+    ap.add_argument("--sizes", default="20,50", help="site counts: 20 (scenario 1), 50 (2)")
+    ap.add_argument("--phases", default="sensing,cleaning")
+    ap.add_argument("--jobs", type=int, default=1, help="reference solves at a time")
+    ap.add_argument("--cache", type=Path, default=ROOT / "out" / "bench-cache")
+    ap.add_argument("--dump", type=Path, help="pickle the sampled instances here")
     args = ap.parse_args(argv)
-    sc1 = load_scenario(MISSIONS / "scenario1.toml")
-    s_settings = solver_settings(sc1, SENSING)
-    c_settings = solver_settings(sc1, CLEANING)
-    print(f"our settings: sensing {s_settings}; cleaning {c_settings}")
+    files = {20: "scenario1.toml", 50: "scenario2.toml"}
+    sizes = [int(s) for s in args.sizes.split(",")]
+    phases = args.phases.split(",")
+    print(f"load average {os.getloadavg()[0]:.2f} at the start; "
+          f"{args.instances} instances per row from {args.seeds} BUCB seeds", flush=True)
     rng = random.Random(0)
-    for label, file in (("20 sites", "scenario1.toml"), ("50 sites", "scenario2.toml")):
-        sensing, cleaning = capture(file, range(args.seeds))
-        n_sites = len(sensing[0].positions_km)
-        sensing = [p for p in sensing if (p.values > 0).sum() >= min(n_sites, 20) * 0.5]
-        cleaning = [p for p in cleaning if p.copies]
-        sensing = rng.sample(sensing, min(args.instances, len(sensing)))
-        cleaning = rng.sample(cleaning, min(args.instances, len(cleaning)))
-        bench(f"sensing {label}", sensing, solve_sensing, s_settings, args.reference_seconds,
-              exact_sensing, args.exact_max_sites)
-        bench(f"cleaning {label}", cleaning, solve_cleaning, c_settings, args.reference_seconds,
-              exact_cleaning, args.exact_max_sites)
+    rows, jobs, dump = [], [], {}
+    for n in sizes:
+        scenario = load_scenario(MISSIONS / files[n])
+        t0 = time.perf_counter()
+        sensing, cleaning, rounds = capture(scenario, range(args.seeds))
+        load = os.getloadavg()[0]
+        print(f"round, {n} sites: median {1000 * statistics.median(rounds):.1f} ms, mean "
+              f"{1000 * statistics.fmean(rounds):.1f} ms over {len(rounds)} rounds "
+              f"({args.seeds} BUCB runs in {time.perf_counter() - t0:.1f} s; "
+              f"load {load:.2f})", flush=True)
+        pools = {
+            "sensing": [c for c in sensing
+                        if (c.problem.values > 0).sum() >= min(n, 20) * 0.5],
+            "cleaning": [c for c in cleaning if c.problem.copies],
+        }
+        for phase in phases:
+            items = rng.sample(pools[phase], min(args.instances, len(pools[phase])))
+            dump[f"{phase}{n}"] = items
+            exact = exact_sensing if phase == "sensing" else exact_cleaning
+            res = time_ours(f"{phase} {n}", items, exact, args.exact_max_sites)
+            res["load"] = os.getloadavg()[0]
+            res["keys"] = [problem_key(c.problem, args.reference_seconds, i + 1)
+                           for i, c in enumerate(items)]
+            jobs += [(k, c.problem, args.reference_seconds, i + 1)
+                     for i, (k, c) in enumerate(zip(res["keys"], items))]
+            rows.append((f"{phase} {n} sites", res, len({c.seed for c in items})))
+    if args.dump:
+        args.dump.write_bytes(pickle.dumps(dump))
+    refs = references(jobs, args.cache, args.jobs)
+    for label, res, n_seeds in rows:
+        gaps = []
+        for k, obj in zip(res["keys"], res["objectives"]):
+            ref = refs[k]
+            gaps.append(gap(obj, ref["objective"] if ref["feasible"] else -np.inf))
+        ref_load = statistics.fmean(refs[k]["load"] for k in res["keys"])
+        line = (f"{label:<20} n={len(gaps):>3} ({n_seeds} seeds)  median "
+                f"{1000 * statistics.median(res['times']):6.1f} ms (load {res['load']:.2f})  "
+                f"mean gap {100 * np.mean(gaps):6.3f}%  worst {100 * max(gaps):6.3f}%  "
+                f"(vs PyVRP {args.reference_seconds:g} s, load {ref_load:.2f})")
+        if res["exact_gaps"]:
+            line += (f"  | exact {args.exact_max_sites} sites: mean gap "
+                     f"{100 * np.mean(res['exact_gaps']):.3f}% "
+                     f"worst {100 * max(res['exact_gaps']):.3f}%")
+        print(line, flush=True)
     return 0
 
 

@@ -152,6 +152,11 @@ class RoutingConfig(_Section):
     cleaning_iterations: Annotated[int, Field(ge=1)] = 50
     cleaning_neighbours: Annotated[int, Field(ge=1)] = 10
     history_length: Annotated[int, Field(ge=1)] = 100
+    # fleets of this many UGVs or more: loads assigned first, then one PyVRP route per UGV
+    # (one instance for the whole fleet needs a distance matrix per UGV over every copy)
+    cleaning_split_from_ugvs: Annotated[int, Field(ge=1)] = 4
+    # load assignments with more (copy, UGV) pairs than this: tank by tank, not the MIP
+    cleaning_mip_max_columns: Annotated[int, Field(ge=1)] = 1000
 
 
 class RunConfig(_Section):

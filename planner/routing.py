@@ -11,7 +11,13 @@ starts and ends at the depot (the origin).
   ``min(Q_unit, mu_i - (k-1) Q_unit)``. No UGV may take two copies of one site:
   each copy of a multi-copy site belongs to one UGV, and each UGV routes in its
   own PyVRP profile where the copies of other UGVs are unreachable
-  (notes/PYVRP.md). A single-copy site is reachable by every UGV.
+  (notes/PYVRP.md). A single-copy site is reachable by every UGV. Large fleets
+  (``SolverSettings.split_cleaning_from`` UGVs or more) assign the loads first
+  and route each UGV on its own copies (:func:`solve_cleaning`).
+
+The search is PyVRP's own, run by :func:`iterated_local_search` (the same
+routes as ``pyvrp.solve``, less bookkeeping); a layout's distances are
+computed once (:func:`site_distances`).
 
 Problems are frozen dataclasses validated on construction (precise errors);
 :func:`solve_sensing` and :func:`solve_cleaning` are pure functions of the
@@ -36,12 +42,27 @@ from typing import Literal
 
 import highspy
 import numpy as np
-from pyvrp import Client, Depot, Location, ProblemData, SolveParams, VehicleType, solve
+from pyvrp import (
+    Client,
+    Depot,
+    Location,
+    ProblemData,
+    RandomNumberGenerator,
+    SolveParams,
+    VehicleType,
+    solve,
+)
 from pyvrp import Route as PyVRPRoute
 from pyvrp import Solution as PyVRPSolution
 from pyvrp.IteratedLocalSearch import IteratedLocalSearchParams
-from pyvrp.PenaltyManager import PenaltyParams
-from pyvrp.search import NeighbourhoodParams, PerturbationParams
+from pyvrp.PenaltyManager import PenaltyManager, PenaltyParams
+from pyvrp.search import (
+    LocalSearch,
+    NeighbourhoodParams,
+    PerturbationManager,
+    PerturbationParams,
+    compute_neighbours,
+)
 from pyvrp.stop import MaxIterations, MaxRuntime, MultipleCriteria, NoImprovement
 
 from planner.errors import RoutingError
@@ -101,6 +122,10 @@ class SolverSettings:
     history_length: int = 100  # ILS acceptance history (PyVRP's default 300 suits long runs)
     max_perturbations: int = 25  # PyVRP's default; larger escapes poor basins in orienteering
     load_penalty_factor: float = 2.0  # cleaning: max load penalty / best prize per load unit
+    # cleaning with this many UGVs or more: loads assigned first, then one route per UGV
+    # (see solve_cleaning); None = always one PyVRP instance for the whole fleet
+    split_cleaning_from: int | None = None
+    mip_max_columns: int = 1000  # larger load assignments: tank by tank, not the MIP
 
     def __post_init__(self):
         if (self.iterations is None) == (self.runtime_s is None):
@@ -269,6 +294,36 @@ def _int_distances(km: np.ndarray) -> np.ndarray:
     return np.ceil(km * DIST_SCALE - 1e-9).astype(np.int64)
 
 
+_site_matrix_lock = threading.Lock()
+_site_matrices: dict[bytes, np.ndarray] = {}  # a few layouts (positions do not move)
+
+
+def site_distances(positions_km: np.ndarray, depot_km) -> np.ndarray:
+    """PyVRP's integer distances between the depot (index 0) and every site (site s at
+    s + 1), computed once per layout and kept (the last few layouts): a round's instance
+    takes its rows and columns from it, which gives the same integers as computing them
+    for the round's points."""
+    depot = np.asarray(depot_km, dtype=float)
+    key = depot.tobytes() + np.ascontiguousarray(positions_km, dtype=float).tobytes()
+    with _site_matrix_lock:
+        found = _site_matrices.get(key)
+        if found is not None:
+            return found
+    full = _int_distances(_distance_matrix(np.vstack([depot, positions_km])))
+    full.setflags(write=False)
+    with _site_matrix_lock:
+        while len(_site_matrices) >= 4:
+            _site_matrices.pop(next(iter(_site_matrices)))
+        _site_matrices[key] = full
+    return full
+
+
+def _sub_distances(problem, sites: np.ndarray) -> np.ndarray:
+    """The integer distance matrix of the depot and ``sites`` (repeats allowed)."""
+    idx = np.concatenate([[0], np.asarray(sites, dtype=np.int64) + 1])
+    return site_distances(problem.positions_km, problem.depot_km)[np.ix_(idx, idx)]
+
+
 def _prize(value: float, cost_per_km: float) -> int:
     return max(int(round(value / cost_per_km * DIST_SCALE)), 0)
 
@@ -301,9 +356,94 @@ class Instance:
     initial: PyVRPSolution | None = None
 
     def solve(self, settings: SolverSettings) -> Plan:
-        result = solve(self.data, settings.stop(), seed=settings.seed, collect_stats=False,
-                       params=self.params, initial_solution=self.initial)
-        return self.decode(result.best)
+        if settings.runtime_s is not None:  # not reproducible anyway: PyVRP's own loop
+            result = solve(self.data, settings.stop(), seed=settings.seed, collect_stats=False,
+                           params=self.params, initial_solution=self.initial)
+            return self.decode(result.best)
+        return self.decode(iterated_local_search(self.data, settings.stop(), settings.seed,
+                                                 self.params, self.initial))
+
+
+def iterated_local_search(
+    data: ProblemData, stop, seed: int, params: SolveParams,
+    initial: PyVRPSolution | None = None,
+) -> PyVRPSolution:
+    """PyVRP 0.14's ``solve`` (its IteratedLocalSearch.run), without its per-iteration overhead.
+
+    The same objects in the same order (random number generator, neighbours,
+    local search, penalty manager, initial solution), the same late-acceptance
+    loop and the same calls to the local search, so the best solution is the one
+    ``pyvrp.solve(data, stop, seed, params=params, initial_solution=initial)``
+    returns (tested). What it leaves out is bookkeeping our stops never read:
+    statistics, progress printing, callbacks, a new cost evaluator and four
+    penalised costs every iteration (the penalties change only once every
+    ``solutions_between_updates`` registrations; the costs are kept until then).
+    """
+    rng = RandomNumberGenerator(seed=seed)
+    neighbours = compute_neighbours(data, params.neighbourhood)
+    ls = LocalSearch(data, rng, neighbours, PerturbationManager(params.perturbation))
+    for op in params.operators:
+        if op.supports(data):
+            ls.add_operator(op(data))
+    pm = PenaltyManager(params.penalty.midpoint_penalties(data), params.penalty)
+    init = initial
+    if init is None:
+        init = ls(PyVRPSolution.make_random(data, rng), pm.max_cost_evaluator(), exhaustive=True)
+    ils = params.ils
+    between = params.penalty.solutions_between_updates
+    size = ils.history_length
+    history: list[PyVRPSolution | None] = [None] * size
+    hist_cost: list[int] = [0] * size  # penalised cost of each entry under `version`
+    hist_version: list[int] = [-1] * size
+    h_idx = 0
+    best = curr = init
+    cost_eval = pm.cost_evaluator()
+    version, registered = 0, 0
+    best_cost = cost_eval.cost(best)
+    curr_cost = cost_eval.penalised_cost(curr)
+    init_cost = curr_cost if curr is init else cost_eval.penalised_cost(init)
+    no_improvement = 0
+    while not stop(best_cost):
+        if no_improvement == ils.num_iters_no_improvement:
+            history = [None] * size
+            hist_version = [-1] * size
+            h_idx = 0
+            curr = best
+            curr_cost = cost_eval.penalised_cost(curr)
+            no_improvement = 0
+        if registered and registered % between == 0 and registered // between != version:
+            version = registered // between  # the penalties were updated: new costs
+            cost_eval = pm.cost_evaluator()
+            curr_cost = cost_eval.penalised_cost(curr)
+            init_cost = cost_eval.penalised_cost(init)
+        cand = ls(curr, cost_eval, exhaustive=False)
+        pm.register(cand)
+        registered += 1
+        no_improvement += 1
+        cand_true = cost_eval.cost(cand)
+        if cand_true < best_cost:
+            best, best_cost = cand, cand_true
+            no_improvement = 0
+            if ils.exhaustive_on_best:
+                cand = ls(cand, cost_eval, exhaustive=True)
+                if cand.is_feasible():
+                    best, best_cost = cand, cost_eval.cost(cand)
+        cand_cost = cost_eval.penalised_cost(cand)
+        slot = h_idx % size
+        late = history[slot]
+        if late is None:
+            late_cost = init_cost
+        else:
+            if hist_version[slot] != version:
+                hist_cost[slot] = cost_eval.penalised_cost(late)
+                hist_version[slot] = version
+            late_cost = hist_cost[slot]
+        if cand_cost < late_cost or cand_cost < curr_cost:
+            curr, curr_cost = cand, cand_cost
+        if curr_cost < late_cost or late is None:
+            history[slot], hist_cost[slot], hist_version[slot] = curr, curr_cost, version
+        h_idx += 1
+    return best
 
 
 def sensing_instance(
@@ -319,7 +459,7 @@ def sensing_instance(
     if not offered.size:
         return None
     all_pts = np.vstack([depot, pts])
-    dist = _int_distances(_distance_matrix(all_pts))
+    dist = _sub_distances(problem, offered)
     clients = [
         Client(location=i + 1, prize=_prize(problem.values[s], problem.cost_per_km), required=False)
         for i, s in enumerate(offered)
@@ -466,24 +606,56 @@ def assign_loads_greedy(copies: tuple[CleaningCopy, ...], capacity: float, n_veh
     return assigned
 
 
-def _warm_start_cleaning(
-    copies: tuple[CleaningCopy, ...], weights: list[int], capacity: int, n_veh: int,
-    points: np.ndarray,
-) -> list[list[int]]:
-    """A warm start for PyVRP: the loads per UGV, each route by cheapest insertion.
+def assign_loads_tanks(
+    copies: tuple[CleaningCopy, ...], capacity: float, n_veh: int, depth: float = 3.0,
+) -> np.ndarray:
+    """The load assignment for large fleets: each tank filled by an exact 0/1 knapsack in
+    turn, then each refilled once (as :func:`assign_loads_greedy`), each knapsack over the
+    copies it may take, best value per unit of load first, until their loads add up to
+    ``depth`` tanks (the rest could only enter an optimal tank in place of a better copy).
+    Measured on the 200-site scenario (8 UGVs): plans within 0.03% of the MIP's (node
+    limit 20) at 16 ms, where first fit by value per unit of load was 2% off and the MIP
+    (node limit 200) took up to 17 s."""
+    resolution = 100  # knapsack weights in 1/100 load units, rounded up
+    weights = np.array([math.ceil(c.demand * resolution - 1e-9) for c in copies])
+    values = np.array([c.value for c in copies])
+    cap = int(math.floor(capacity * resolution + 1e-9))
+    density = values / np.maximum(weights, 1)
+    order = np.lexsort((np.arange(len(copies)), -density))  # best first, ties by index
+    owners = np.array([-1 if c.owner is None else c.owner for c in copies])
+    assigned = np.full(len(copies), -1)
+    for _ in range(2):
+        for v in range(n_veh):
+            assigned[assigned == v] = -1
+            free = order[(assigned[order] < 0) & ((owners[order] < 0) | (owners[order] == v))]
+            reach = np.searchsorted(np.cumsum(weights[free]), depth * cap) + 1
+            allowed = np.sort(free[:reach])
+            chosen = [int(allowed[i]) for i in knapsack(values[allowed], weights[allowed], cap)]
+            assigned[chosen] = v
+    return assigned
 
-    Cleaning prizes dwarf travel costs, so the cleaning VRPP is nearly a
-    multiple knapsack, and PyVRP's local search alone packs the tanks poorly
-    within a short budget (about 1% off after 150 iterations, measured; the
-    knapsack start brings it within 0.02%). PyVRP then improves the routes.
-    """
+
+def _assign_loads(
+    copies: tuple[CleaningCopy, ...], weights, capacity: int, n_veh: int, max_columns: int,
+) -> np.ndarray:
+    """Which UGV takes which copy: all of them if they fit, else the knapsack MIP (HiGHS),
+    or, beyond ``max_columns`` (copy, UGV) pairs, tank by tank (:func:`assign_loads_tanks`)."""
     weights = np.asarray(weights, dtype=np.int64)  # PyVRP's integer loads: same feasibility
     owner = assign_all_if_they_fit(copies, weights, capacity, n_veh)
-    if owner is None:
-        owner = assign_loads_mip(copies, weights, capacity, n_veh)
+    if owner is not None:
+        return owner
+    columns = sum(1 if c.owner is not None else n_veh for c in copies)
+    if columns > max_columns:
+        return assign_loads_tanks(copies, capacity / LOAD_SCALE, n_veh)
+    owner = assign_loads_mip(copies, weights, capacity, n_veh)
     if owner is None:
         log.warning("cleaning MIP found no solution; using the greedy knapsack start")
         owner = assign_loads_greedy(copies, capacity / LOAD_SCALE, n_veh)
+    return owner
+
+
+def _insertion_routes(owner: np.ndarray, n_veh: int, points: np.ndarray) -> list[list[int]]:
+    """Each UGV's copies (``owner``) in a route by cheapest insertion (points[0]: depot)."""
     routes: list[list[int]] = []
     for v in range(n_veh):
         seq: list[int] = []
@@ -497,6 +669,89 @@ def _warm_start_cleaning(
     return routes
 
 
+def _warm_start_cleaning(
+    copies: tuple[CleaningCopy, ...], weights: list[int], capacity: int, n_veh: int,
+    points: np.ndarray, max_columns: int = 1000,
+) -> list[list[int]]:
+    """A warm start for PyVRP: the loads per UGV, each route by cheapest insertion.
+
+    Cleaning prizes dwarf travel costs, so the cleaning VRPP is nearly a
+    multiple knapsack, and PyVRP's local search alone packs the tanks poorly
+    within a short budget (about 1% off after 150 iterations, measured; the
+    knapsack start brings it within 0.02%). PyVRP then improves the routes.
+    """
+    owner = _assign_loads(copies, weights, capacity, n_veh, max_columns)
+    return _insertion_routes(owner, n_veh, points)
+
+
+def _solve_cleaning_split(
+    problem: CleaningProblem, settings: SolverSettings, round_index: int
+) -> Plan:
+    """Cleaning for a large fleet: the loads assigned to UGVs first (every copy if all
+    fit, else tank by tank: :func:`assign_loads_tanks`), then each UGV's route on
+    its own copies by PyVRP (one vehicle, its copies optional, from the cheapest-insertion
+    route). Not the knapsack MIP: with eight identical tanks or more its branch and bound
+    meets the tanks' symmetry (measured: 5-17 s for some rounds of the 200-site scenario). One PyVRP instance for the whole fleet
+    needs one distance matrix per UGV over every copy (notes/PYVRP.md: the profiles that
+    keep a UGV off other UGVs' copies), about n_UGV x n_copies^2 integers: 20 UGVs and
+    1,500 copies are 360 MB a round. The assignment is where the value is (a unit of load
+    is worth about 25 km); PyVRP still orders each route and may drop a visit not worth
+    its detour. No UGV gets two copies of a site: owned copies go to their owner only."""
+    depot = np.asarray(problem.depot_km, dtype=float)
+    n_veh = len(problem.vehicles)
+    copies = problem.copies
+    sites = np.array([c.site for c in copies])
+    all_pts = np.vstack([depot, problem.positions_km[sites]])
+    demands = [int(math.ceil(c.demand * LOAD_SCALE - 1e-9)) for c in copies]
+    cap = int(math.floor(problem.capacity * LOAD_SCALE + 1e-9))
+    owner = assign_all_if_they_fit(copies, np.asarray(demands, dtype=np.int64), cap, n_veh)
+    if owner is None:  # the MIP is for small fleets: with many identical tanks it stalls
+        owner = assign_loads_tanks(copies, problem.capacity, n_veh)
+    starts = _insertion_routes(owner, n_veh, all_pts)
+    out, feasible, collected = [], True, 0.0
+    for v, start in enumerate(starts):
+        seq = start
+        if len(start) > 1:
+            mine = np.array(start)
+            prizes = [_prize(copies[c].value, problem.cost_per_km) for c in mine]
+            data = ProblemData(
+                locations=[Location(float(x), float(y)) for x, y in all_pts[np.r_[0, mine + 1]]],
+                clients=[Client(location=i + 1, delivery=[demands[c]], prize=p, required=False)
+                         for i, (c, p) in enumerate(zip(mine, prizes))],
+                depots=[Depot(location=0)],
+                vehicle_types=[VehicleType(num_available=1, capacity=[cap])],
+                distance_matrices=[_sub_distances(problem, sites[mine])],
+                duration_matrices=[np.zeros((len(mine) + 1, len(mine) + 1), dtype=np.int64)],
+            )
+            ratio = max(p / demands[c] for c, p in zip(mine, prizes) if demands[c] > 0)
+            penalty = PenaltyParams(max_penalty=max(settings.load_penalty_factor * ratio, 1.0))
+            initial = PyVRPSolution(data, [PyVRPRoute(data, list(range(len(mine))), 0)])
+            best = iterated_local_search(data, settings.stop(), settings.seed + v,
+                                         _params(settings, penalty), initial)
+            routes = best.routes()
+            seq = [int(mine[a.idx]) for a in routes[0] if a.is_client()] if routes else []
+            feasible = feasible and bool(best.is_feasible())
+        route, value, ok = _cleaning_route(problem, copies, v, seq, depot)
+        feasible = feasible and ok
+        collected += value
+        out.append(route)
+    km = sum(r.distance_km for r in out)
+    return Plan("cleaning", tuple(out), collected - problem.cost_per_km * km, feasible,
+                round_index)
+
+
+
+def _cleaning_route(problem: CleaningProblem, copies, v: int, seq, depot) -> tuple[Route, float, bool]:
+    """UGV ``v``'s route over copy indices ``seq``: the route, the value it collects, and
+    whether it is acceptable (no blocked copy, no two copies of one site, within the tank)."""
+    seq_sites = [copies[c].site for c in seq]
+    ok = len(set(seq_sites)) == len(seq) and all(copies[c].owner in (None, v) for c in seq)
+    loads = tuple(copies[c].demand for c in seq)
+    ok = ok and sum(loads) <= problem.capacity + 1e-9
+    route = Route(problem.vehicles[v], tuple(seq_sites),
+                  _route_km(problem.positions_km, seq_sites, depot), loads)
+    return route, sum(copies[c].value for c in seq), ok
+
 def cleaning_instance(
     problem: CleaningProblem, settings: SolverSettings, round_index: int = 0,
     warm_start: bool = True,
@@ -509,7 +764,7 @@ def cleaning_instance(
         return None
     sites = np.array([c.site for c in copies])
     all_pts = np.vstack([depot, problem.positions_km[sites]])
-    base = _int_distances(_distance_matrix(all_pts))
+    base = _sub_distances(problem, sites)
     matrices = []
     for v in range(n_veh):
         m = base.copy()
@@ -532,7 +787,7 @@ def cleaning_instance(
         vehicle_types=[VehicleType(num_available=1, capacity=[cap], profile=v)
                        for v in range(n_veh)],
         distance_matrices=matrices,
-        duration_matrices=[np.zeros_like(base) for _ in range(n_veh)],
+        duration_matrices=[np.zeros_like(base)] * n_veh,
     )
     # a load penalty a little above the best prize per unit of load keeps the
     # search near feasibility (notes/PYVRP.md)
@@ -540,7 +795,8 @@ def cleaning_instance(
     penalty = PenaltyParams(max_penalty=max(settings.load_penalty_factor * ratio, 1.0))
     initial = None
     if warm_start:
-        warm = _warm_start_cleaning(copies, demands, cap, n_veh, all_pts)
+        warm = _warm_start_cleaning(copies, demands, cap, n_veh, all_pts,
+                                    settings.mip_max_columns)
         initial = PyVRPSolution(
             data, [PyVRPRoute(data, seq, v) for v, seq in enumerate(warm) if seq]
         )
@@ -553,15 +809,10 @@ def cleaning_instance(
         feasible = bool(sol.is_feasible())
         collected = 0.0
         for v, seq in enumerate(per_vehicle):
-            seq_sites = [copies[c].site for c in seq]
-            if any(copies[c].owner not in (None, v) for c in seq) or len(set(seq_sites)) != len(seq):
-                feasible = False  # a blocked copy or two copies of one site: never accept it
-            loads = tuple(copies[c].demand for c in seq)
-            if sum(loads) > problem.capacity + 1e-9:
-                feasible = False
-            collected += sum(copies[c].value for c in seq)
-            out.append(Route(problem.vehicles[v], tuple(seq_sites),
-                             _route_km(problem.positions_km, seq_sites, depot), loads))
+            route, value, ok = _cleaning_route(problem, copies, v, seq, depot)
+            feasible = feasible and ok
+            collected += value
+            out.append(route)
         km = sum(r.distance_km for r in out)
         return Plan("cleaning", tuple(out), collected - problem.cost_per_km * km, feasible,
                     round_index)
@@ -570,7 +821,13 @@ def cleaning_instance(
 
 
 def solve_cleaning(problem: CleaningProblem, settings: SolverSettings, round_index: int = 0) -> Plan:
-    """Solve the cleaning VRPP: knapsack-MIP warm start, then PyVRP. Pure: same input, same plan."""
+    """Solve the cleaning VRPP: knapsack-MIP warm start, then PyVRP. Pure: same input, same plan.
+
+    With ``settings.split_cleaning_from`` UGVs or more, the loads are assigned first and
+    each UGV's route is solved on its own (:func:`_solve_cleaning_split`)."""
+    split = settings.split_cleaning_from
+    if split is not None and len(problem.vehicles) >= split and problem.copies:
+        return _solve_cleaning_split(problem, settings, round_index)
     instance = cleaning_instance(problem, settings, round_index)
     if instance is None:
         empty = tuple(Route(v, (), 0.0, ()) for v in problem.vehicles)

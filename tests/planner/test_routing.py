@@ -162,3 +162,92 @@ def test_a_cleaning_solve_writes_nothing_to_stdout_in_a_fresh_process():
     assert done.returncode == 0, done.stderr
     assert "feasible=True" in done.stderr  # the MIP path ran (30 sites cannot all fit in 200)
     assert done.stdout == ""
+
+
+def _sensing_instance_args(seed: int, n: int = 40):
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-0.5, 0.5, (n, 2))
+    values = rng.uniform(1, 200, n)
+    values[rng.choice(n, 5, replace=False)] = 0.0
+    return SensingProblem(pos, values, ("a", "b"), 1.5)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_the_lean_search_loop_returns_what_pyvrp_solve_returns(seed):
+    """iterated_local_search is PyVRP's solve without its bookkeeping: the same best solution
+    for sensing (random start) and cleaning (the MIP warm start), whatever the penalties do
+    (a 300-iteration budget crosses a penalty update at 500 registrations only with 600)."""
+    import pyvrp
+
+    from planner.routing import cleaning_instance, iterated_local_search, sensing_instance
+
+    settings = SolverSettings(iterations=600, seed=seed, num_neighbours=15, history_length=20)
+    inst = sensing_instance(_sensing_instance_args(seed), settings)
+    ref = pyvrp.solve(inst.data, settings.stop(), seed=seed, collect_stats=False,
+                      params=inst.params).best
+    assert iterated_local_search(inst.data, settings.stop(), seed, inst.params) == ref
+    rng = np.random.default_rng(seed)
+    clean = CleaningProblem(rng.uniform(-0.5, 0.5, (30, 2)), rng.uniform(5, 90, 30),
+                            ("g1", "g2"), 100.0, 25.0)
+    inst = cleaning_instance(clean, settings)
+    ref = pyvrp.solve(inst.data, settings.stop(), seed=seed, collect_stats=False,
+                      params=inst.params, initial_solution=inst.initial).best
+    assert iterated_local_search(inst.data, settings.stop(), seed, inst.params,
+                                 inst.initial) == ref
+
+
+def test_site_distances_are_computed_once_per_layout_and_match_a_fresh_matrix():
+    """The per-layout matrix gives the integers a round's own points would give."""
+    from planner.routing import _distance_matrix, _int_distances, _sub_distances, site_distances
+
+    p = _sensing_instance_args(7)
+    full = site_distances(p.positions_km, p.depot_km)
+    assert site_distances(p.positions_km.copy(), p.depot_km) is full  # kept, not rebuilt
+    assert not full.flags.writeable
+    sites = np.array([3, 1, 1, 20])
+    fresh = _int_distances(_distance_matrix(np.vstack([[0.0, 0.0], p.positions_km[sites]])))
+    assert np.array_equal(_sub_distances(p, sites), fresh)
+
+
+def _big_cleaning(seed: int, n: int = 120, ugvs: int = 6):
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-1.0, 1.0, (n, 2))
+    mu = rng.uniform(0, 120, n)
+    mu[rng.choice(n, 10, replace=False)] = 0.0
+    return CleaningProblem(pos, mu, tuple(f"g{i + 1}" for i in range(ugvs)), 100.0, 25.0)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_split_cleaning_keeps_every_constraint_and_packs_the_tanks(seed):
+    """A large fleet (6 UGVs, split from 4): loads assigned first (tank by tank), one
+    route per UGV. Tanks within Q_m, no site twice on a UGV,
+    owned copies on their owner only, planned loads within mu, nearly every tank full (the
+    instance holds far more hazard than the fleet's 600), and the same plan twice."""
+    problem = _big_cleaning(seed)
+    settings = SolverSettings(iterations=50, seed=3, split_cleaning_from=4)
+    plan = solve_cleaning(problem, settings)
+    assert plan.feasible and [r.vehicle for r in plan.routes] == list(problem.vehicles)
+    planned = np.zeros(len(problem.mu))
+    owners = {(c.site, c.owner) for c in problem.copies}
+    for v, route in enumerate(plan.routes):
+        assert len(route.sites) == len(set(route.sites))
+        assert sum(route.loads) <= 100.0 + 1e-9
+        assert route.distance_km == pytest.approx(_route_km(problem.positions_km, route.sites))
+        for s, load in zip(route.sites, route.loads):
+            assert (s, None) in owners or (s, v) in owners
+            planned[s] += load
+    assert np.all(planned <= problem.mu + 1e-9)
+    assert planned.sum() > 0.97 * 600
+    assert plan == solve_cleaning(problem, settings)
+
+
+def test_split_cleaning_is_as_good_as_one_instance_for_the_whole_fleet():
+    """On fleets small enough for both, the split solve's objective is within 0.5% of the
+    one-instance solve's (the assignment holds the value; each route is short)."""
+    for seed in range(3):
+        problem = _big_cleaning(seed, n=60, ugvs=4)
+        whole = solve_cleaning(problem, SolverSettings(iterations=150, seed=seed))
+        split = solve_cleaning(problem, SolverSettings(iterations=50, seed=seed,
+                                                       split_cleaning_from=4))
+        assert whole.feasible and split.feasible
+        assert split.objective >= 0.995 * whole.objective
