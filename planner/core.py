@@ -78,7 +78,9 @@ def solver_settings(scenario: Scenario, phase: int, seed: int = 0) -> SolverSett
                               max_perturbations=r.sensing_max_perturbations,
                               history_length=r.history_length)
     return SolverSettings(iterations=r.cleaning_iterations, seed=seed,
-                          num_neighbours=r.cleaning_neighbours, history_length=r.history_length)
+                          num_neighbours=r.cleaning_neighbours, history_length=r.history_length,
+                          split_cleaning_from=r.cleaning_split_from_ugvs,
+                          mip_max_columns=r.cleaning_mip_max_columns)
 
 
 @dataclass(frozen=True)
@@ -133,6 +135,9 @@ class RoundPlanner:
         self.belief = BeliefState(n, belief_params(scenario))
         self.sensing_counts = np.zeros(n, dtype=int)
         self.depot_km = np.sqrt((self.positions_km**2).sum(axis=1))  # d_i, depot at origin
+        bind = getattr(self.strategy, "bind", None)  # a policy with its own state (policy.py)
+        if bind is not None:
+            bind(self)
 
     @property
     def n_sites(self) -> int:
@@ -193,6 +198,9 @@ class RoundPlanner:
         else:
             observed = self.belief.update(round_index, readings)
         self.sensing_counts[observed] += 1
+        observe = getattr(self.strategy, "observe_readings", None)
+        if observe is not None:
+            observe(self, round_index, readings)
         return observed
 
     # -- step 7-8 ------------------------------------------------------------------------
@@ -205,6 +213,9 @@ class RoundPlanner:
         vehicles = self.ugvs if vehicles is None else tuple(vehicles)
         if not vehicles:
             return Plan("cleaning", (), 0.0, True, round_index)
+        custom = getattr(self.strategy, "cleaning_plan", None)  # a policy's own prizes
+        if custom is not None:
+            return custom(self, round_index, vehicles)
         mu = np.where(self.belief.resolved, 0.0, self.belief.mu)
         sc = self.scenario
         problem = CleaningProblem(
@@ -222,4 +233,8 @@ class RoundPlanner:
     # -- step 9-10 -----------------------------------------------------------------------
     def ingest_reports(self, round_index: int, reports: Iterable[CleanReport]) -> None:
         """Steps 9-10: resolve clean sites, lower the others' means, boost residues."""
+        reports = list(reports)
+        observe = getattr(self.strategy, "observe_reports", None)
+        if observe is not None:
+            observe(self, round_index, reports)
         self.belief.apply_cleaning(round_index, reports)

@@ -740,7 +740,6 @@ def _solve_cleaning_split(
                 round_index)
 
 
-
 def _cleaning_route(problem: CleaningProblem, copies, v: int, seq, depot) -> tuple[Route, float, bool]:
     """UGV ``v``'s route over copy indices ``seq``: the route, the value it collects, and
     whether it is acceptable (no blocked copy, no two copies of one site, within the tank)."""

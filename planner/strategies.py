@@ -125,6 +125,11 @@ STRATEGIES: dict[str, type] = {
     cls.name: cls for cls in (BUCB, PointEstimate, Random, RoundRobin, Oracle)
 }
 
+# the model-based policy beyond the paper and its bound (planner/policy.py)
+from planner.policy import POLICIES  # noqa: E402  (policy.py needs the names above)
+
+STRATEGIES.update(POLICIES)
+
 
 def make_strategy(name: str) -> SensingStrategy:
     """The strategy called ``name`` (one of :data:`STRATEGIES`)."""

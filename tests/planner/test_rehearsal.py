@@ -114,11 +114,13 @@ async def test_rehearsal_matches_headless_and_late_monitors_see_the_current_roun
 @pytest.mark.asyncio
 @pytest.mark.timeout(400)
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
-async def test_rehearsal_matches_headless_for_seeds_0_to_4(seed):
-    """Scenario 1, BUCB, seeds 0-4, no loss: same termination round and routes per round."""
+@pytest.mark.parametrize("strategy", ["bucb", "best"])
+async def test_rehearsal_matches_headless_for_seeds_0_to_4(seed, strategy):
+    """Scenario 1, BUCB and the model policy (``best``), seeds 0-4, no loss: same
+    termination round and routes per round."""
     sc = load_scenario(SC1)
-    result = await rehearse(sc, RehearsalOptions(seed=seed, speedup=FAST))
-    _assert_equivalent(result, run_episode(sc, "bucb", seed))
+    result = await rehearse(sc, RehearsalOptions(seed=seed, speedup=FAST, strategy=strategy))
+    _assert_equivalent(result, run_episode(sc, strategy, seed))
 
 
 @pytest.mark.asyncio

@@ -87,7 +87,12 @@ def test_oracle_scores_the_truth_and_needs_it():
 
 
 def test_strategy_registry_names_and_unknown_name():
-    """The five names used on the command line; an unknown name lists the known ones."""
-    assert set(STRATEGIES) == {"bucb", "point_estimate", "random", "round_robin", "oracle"}
+    """The paper's five names and the model policy's (planner/policy.py) used on the
+    command line; an unknown name lists the known ones."""
+    from planner.policy import POLICIES
+
+    paper = {"bucb", "point_estimate", "random", "round_robin", "oracle"}
+    assert set(STRATEGIES) == paper | set(POLICIES)
+    assert {"best", "oracle_plus"} <= set(POLICIES)
     with pytest.raises(PlannerError, match="known: bucb"):
         make_strategy("greedy")

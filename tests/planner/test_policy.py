@@ -1,0 +1,200 @@
+"""The model-based policy (planner/policy.py): its equations by hand, its belief, its
+registration and short headless runs."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from planner.beliefs import CleanReport, Reading
+from planner.core import RoundPlanner
+from planner.experiment_cli import _strategies
+from planner.headless import run_episode, world_params
+from planner.policy import (
+    POLICIES,
+    GivenCopiesProblem,
+    ParticleBelief,
+    critical_sites,
+    endgame_amounts,
+    marginal_growth,
+    model_step,
+    reading_loglik,
+    sensing_value,
+    site_copies,
+    spread_kernel,
+    unit_prize,
+    visit_removal,
+)
+from planner.scenario import load_scenario
+from planner.strategies import STRATEGIES, make_strategy
+from sitl_sim.world import HazardWorld, next_hazard
+from sitl_sim.world import spread_kernel as world_kernel
+
+ROOT = Path(__file__).resolve().parents[2]
+MISSIONS = ROOT / "missions"
+
+
+# --- the equations ---------------------------------------------------------------------
+
+
+def test_model_step_is_the_worlds_equation():
+    """The planner's copy of the dynamics gives the simulator's next hazard (known rho)."""
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(-0.5, 0.5, (6, 2))
+    h, rho = rng.uniform(0, 150, 6), rng.uniform(0, 0.1, 6)
+    sc = load_scenario(MISSIONS / "scenario1.toml")
+    params = world_params(sc)
+    k = spread_kernel(pos, "m")
+    assert k == pytest.approx(world_kernel(pos, "m"))
+    mine = model_step(h, rho, params.spread_coefficient * (k @ h), params.carrying_capacity)
+    truth = next_hazard(h, rho, k, params, np.zeros(6, bool))
+    assert mine == pytest.approx(truth)
+
+
+def test_reading_loglik_gaussian_and_clipped_zero():
+    """A positive reading: -z^2/2; a zero reading: log Phi(-H/s)."""
+    h = np.array([10.0, 20.0])
+    assert reading_loglik(h, 15.0, 5.0) == pytest.approx([-0.5, -0.5])
+    assert np.exp(reading_loglik(np.array([0.0]), 0.0, 5.0)) == pytest.approx([0.5])
+    assert np.exp(reading_loglik(np.array([5.0]), 0.0, 5.0)) == pytest.approx([0.158655], rel=1e-4)
+
+
+def test_visit_removal_is_min_of_hazard_unit_and_tank():
+    h = np.array([10.0, 40.0, 40.0])
+    assert visit_removal(h, 25.0, 100.0) == pytest.approx([10, 25, 25])
+    assert visit_removal(h, 25.0, 15.0) == pytest.approx([10, 15, 15])
+    assert visit_removal(h, 25.0, -1.0) == pytest.approx([0, 0, 0])
+
+
+def test_marginal_growth_and_unit_prize():
+    """g = rho (1 - 2H/K) + outflow; prize m (1 + h g); horizon 0 is the paper's mu."""
+    m, rho = np.array([0.0, 100.0, 150.0]), np.array([0.1, 0.1, 0.1])
+    g = marginal_growth(m, rho, 200.0, np.array([0.01, 0.01, 0.01]))
+    assert g == pytest.approx([0.11, 0.01, -0.04])
+    assert unit_prize(m, g, 0.0) == pytest.approx(m)
+    assert unit_prize(m, g, 10.0) == pytest.approx([0.0, 110.0, 150.0])
+    assert unit_prize(m, g, 10.0, power=0.0) == pytest.approx([2.1, 1.1, 1.0])
+
+
+def test_endgame_amounts_and_critical_sites():
+    assert endgame_amounts(np.array([0.0, 10.0]), np.array([0.1, 2.0]), 2.0, 1.0) == \
+        pytest.approx([1.0, 14.0])
+    # 120 + 20 + 20 = 160 over 200 per round: 0.8 rounds left; 120 / 50 = 2.4 rounds
+    crit = critical_sites(np.array([120.0, 20.0, 20.0]), 50.0, 200.0, 1.0)
+    assert crit.tolist() == [True, True, True]
+    crit = critical_sites(np.array([120.0, 20.0, 20.0] + [100.0] * 10), 50.0, 200.0, 1.0)
+    assert crit.tolist() == [False] * 13
+
+
+def test_sensing_value_is_the_bucb_form():
+    assert sensing_value(np.array([3.0]), np.array([2.0]), 20.0) == pytest.approx([43.0])
+
+
+def test_site_copies_decreasing_loads_one_per_ugv_prize_per_unit():
+    """60 over two UGVs: copies 25 and 25 (owned), worth 25 u each; 10: one shared copy."""
+    copies = site_copies(np.array([60.0, 10.0, 0.0]), np.array([2.0, 3.0, 9.0]), 25.0, 2)
+    assert [(c.site, c.k, c.demand, c.value, c.owner) for c in copies] == [
+        (0, 1, 25.0, 50.0, 0), (0, 2, 25.0, 50.0, 1), (1, 1, 10.0, 30.0, None)]
+    problem = GivenCopiesProblem(np.zeros((3, 2)) + 0.1, np.array([60.0, 10.0, 0.0]),
+                                 ("a", "b"), 100.0, 25.0, given=tuple(copies))
+    assert problem.copies == tuple(copies)
+
+
+# --- the model belief ------------------------------------------------------------------
+
+
+def _pf(n=2, seed=0):
+    return ParticleBelief(n, 400, 100.0, 0.1, np.zeros((n, n)), 0.0, 200.0, 5.0,
+                          np.random.default_rng(seed))
+
+
+def test_particles_concentrate_on_repeated_readings():
+    pf = _pf()
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        pf.observe(0, 40.0, rng)
+    assert pf.mean[0] == pytest.approx(40.0, abs=3.0)
+    assert pf.std[0] < 4.0
+    assert pf.std[1] > 20.0  # the other site is still the prior U(0, 100)
+
+
+def test_a_dirty_report_keeps_a_residue_and_a_clean_one_resolves():
+    pf = _pf()
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        pf.observe(0, 24.0, rng)
+    pf.clean(0, 25.0, 100.0, remains=True, safe=1.0, rng=rng)
+    assert pf.mean[0] >= 1.0 and (pf.h[0] >= 1.0).all()  # the residue the report says
+    pf.clean(1, 25.0, 100.0, remains=False, safe=1.0, rng=rng)
+    assert pf.resolved[1] and pf.mean[1] == 0.0
+
+
+# --- registration and the policy in the planner --------------------------------------
+
+
+def test_best_and_oracle_plus_are_registered_everywhere():
+    assert {"best", "model", "oracle_plus"} <= set(STRATEGIES) & set(POLICIES)
+    assert _strategies("best,bucb,oracle,oracle_plus") == ["best", "bucb", "oracle",
+                                                           "oracle_plus"]
+    assert make_strategy("oracle_plus").uses_truth and not make_strategy("best").uses_truth
+    assert make_strategy("best").params == make_strategy("model").params
+
+
+def test_the_policy_is_deterministic_and_keyed_by_seed():
+    """Two planners with the same seed and inputs give the same plans; the model belief
+    is a function of the seed (no global randomness)."""
+    sc = load_scenario(MISSIONS / "scenario1.toml")
+    world = HazardWorld.draw(sc.sites.count, world_params(sc), 4)
+
+    def plans(seed):
+        p = RoundPlanner(world.positions_km, sc, make_strategy("best"), seed)
+        s = p.sensing_plan(1)
+        p.ingest_readings(1, [Reading(x, world.sense(x, 1), 1) for x in s.visited])
+        c = p.cleaning_plan(1)
+        p.ingest_reports(1, [CleanReport(v.site, v.planned, True, 1)
+                             for v in p.cleaning_visits(c)])
+        return s.routes, c.routes, p.strategy.pf.h.copy()
+
+    a, b = plans(4), plans(4)
+    assert a[0] == b[0] and a[1] == b[1] and np.array_equal(a[2], b[2])
+    assert not np.array_equal(a[2], plans(5)[2])
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("scenario,limit", [("scenario1", 12), ("scenario2", 30),
+                                            ("scenario3", 20)])
+def test_best_clears_each_scenario_headless(scenario, limit):
+    sc = load_scenario(MISSIONS / f"{scenario}.toml")
+    r = run_episode(sc, "best", 1)
+    assert r.metrics.cleared and r.metrics.termination_round <= limit
+    assert all(t.cleaning_feasible for t in r.rounds)
+
+
+@pytest.mark.timeout(120)
+def test_oracle_plus_clears_scenario1():
+    r = run_episode(load_scenario(MISSIONS / "scenario1.toml"), "oracle_plus", 2)
+    assert r.metrics.cleared and r.metrics.termination_round <= 10
+
+
+def test_a_journaled_best_mission_replays_identically(tmp_path, capsys):
+    """The policy's state moves only with the machine's events: ``hazfleet replay`` of a
+    headless mission journaled with ``best`` gives every recorded action back."""
+    from planner.cli import main
+    from planner.headless import InstantFleet
+    from planner.journal import Journal
+    from planner.mission import MissionConfig, MissionRun
+    from planner.replay import JournaledMission, mission_meta
+
+    sc = load_scenario(MISSIONS / "scenario1.toml").with_overrides(
+        sites={"count": 8}, fleet={"uavs": 1, "ugvs": 1},
+        routing={"sensing_iterations": 60, "cleaning_iterations": 20}, run={"max_rounds": 5})
+    world = HazardWorld.draw(sc.sites.count, world_params(sc), 2)
+    cfg = MissionConfig(strategy="best", seed=2, world=True, stop_rule="external")
+    path = tmp_path / "j.sqlite"
+    journal = Journal.create(path, mission_meta(sc, world.positions_km, cfg, command="test"),
+                             sync="normal")
+    machine = MissionRun(sc, world.positions_km, cfg)
+    InstantFleet(machine, world, step=JournaledMission(machine, journal).step).run()
+    journal.close()
+    assert main(["replay", str(path)]) == 0
+    assert "replayed identically" in capsys.readouterr().out
