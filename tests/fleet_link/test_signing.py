@@ -29,6 +29,8 @@ from fleet_link.signing import (
     wall_timestamp,
 )
 from fleet_link.tlog import TlogWriter
+from tests.sitl_sim.test_mavproxy import CACHE as MAVPROXY_CACHE
+from tests.sitl_sim.test_mavproxy import mavproxy_env  # noqa: F401 (fixture: installs MAVProxy)
 
 NOW = 1.8e9  # a fixed wall clock (2027)
 KEY = passphrase_key("PASS")
@@ -78,12 +80,9 @@ def test_hex_key_is_the_raw_key_and_a_passphrase_is_hashed_as_mavproxy_does():
     assert key_from_text(HEXKEY.hex()[:63]) == hashlib.sha256(HEXKEY.hex()[:63].encode()).digest()
 
 
-def test_the_passphrase_hash_equals_mavproxys_own_function():
-    """MAVProxy's signing module, if the MAVProxy test install is there, gives the same key."""
-    root = os.path.join(os.path.dirname(__file__), "..", "..", ".cache", "mavproxy-1.8.75")
-    path = os.path.join(root, "MAVProxy", "modules", "mavproxy_signing.py")
-    if not os.path.exists(path):
-        pytest.skip("MAVProxy is installed by tests/sitl_sim/test_mavproxy.py on first use")
+def test_the_passphrase_hash_equals_mavproxys_own_function(mavproxy_env):  # noqa: F811
+    """MAVProxy's own signing module (the tests' pinned install) gives the same key."""
+    path = os.path.join(MAVPROXY_CACHE, "MAVProxy", "modules", "mavproxy_signing.py")
     source = open(path, encoding="utf-8").read()
     start = source.index("    def passphrase_to_key")
     body = source[start:source.index("    def ", start + 10)]
