@@ -708,7 +708,7 @@ def _solve_cleaning_split(
     if owner is None:  # the MIP is for small fleets: with many identical tanks it stalls
         owner = assign_loads_tanks(copies, problem.capacity, n_veh)
     starts = _insertion_routes(owner, n_veh, all_pts)
-    out, feasible, collected = [], True, 0.0
+    sequences, feasible = [], True
     for v, start in enumerate(starts):
         seq = start
         if len(start) > 1:
@@ -731,25 +731,29 @@ def _solve_cleaning_split(
             routes = best.routes()
             seq = [int(mine[a.idx]) for a in routes[0] if a.is_client()] if routes else []
             feasible = feasible and bool(best.is_feasible())
-        route, value, ok = _cleaning_route(problem, copies, v, seq, depot)
-        feasible = feasible and ok
-        collected += value
-        out.append(route)
+        sequences.append(seq)
+    return _cleaning_plan(problem, sequences, depot, feasible, round_index)
+
+
+def _cleaning_plan(problem: CleaningProblem, sequences, depot, solver_feasible: bool,
+                   round_index: int) -> Plan:
+    """The cleaning Plan of per-UGV copy-index sequences; feasible only if the solver said
+    so and every route is acceptable (no blocked copy, no two copies of one site, within
+    the tank)."""
+    copies = problem.copies
+    out, feasible, collected = [], solver_feasible, 0.0
+    for v, seq in enumerate(sequences):
+        seq_sites = [copies[c].site for c in seq]
+        ok = len(set(seq_sites)) == len(seq) and all(copies[c].owner in (None, v) for c in seq)
+        loads = tuple(copies[c].demand for c in seq)
+        feasible = feasible and ok and sum(loads) <= problem.capacity + 1e-9
+        collected += sum(copies[c].value for c in seq)
+        out.append(Route(problem.vehicles[v], tuple(seq_sites),
+                         _route_km(problem.positions_km, seq_sites, depot), loads))
     km = sum(r.distance_km for r in out)
     return Plan("cleaning", tuple(out), collected - problem.cost_per_km * km, feasible,
                 round_index)
 
-
-def _cleaning_route(problem: CleaningProblem, copies, v: int, seq, depot) -> tuple[Route, float, bool]:
-    """UGV ``v``'s route over copy indices ``seq``: the route, the value it collects, and
-    whether it is acceptable (no blocked copy, no two copies of one site, within the tank)."""
-    seq_sites = [copies[c].site for c in seq]
-    ok = len(set(seq_sites)) == len(seq) and all(copies[c].owner in (None, v) for c in seq)
-    loads = tuple(copies[c].demand for c in seq)
-    ok = ok and sum(loads) <= problem.capacity + 1e-9
-    route = Route(problem.vehicles[v], tuple(seq_sites),
-                  _route_km(problem.positions_km, seq_sites, depot), loads)
-    return route, sum(copies[c].value for c in seq), ok
 
 def cleaning_instance(
     problem: CleaningProblem, settings: SolverSettings, round_index: int = 0,
@@ -804,17 +808,8 @@ def cleaning_instance(
         per_vehicle: list[list[int]] = [[] for _ in range(n_veh)]
         for r in sol.routes():
             per_vehicle[r.vehicle_type()] = [a.idx for a in r if a.is_client()]
-        out = []
-        feasible = bool(sol.is_feasible())
-        collected = 0.0
-        for v, seq in enumerate(per_vehicle):
-            route, value, ok = _cleaning_route(problem, copies, v, seq, depot)
-            feasible = feasible and ok
-            collected += value
-            out.append(route)
-        km = sum(r.distance_km for r in out)
-        return Plan("cleaning", tuple(out), collected - problem.cost_per_km * km, feasible,
-                    round_index)
+        return _cleaning_plan(problem, per_vehicle, depot, bool(sol.is_feasible()),
+                              round_index)
 
     return Instance(data, decode, _params(settings, penalty), initial)
 
