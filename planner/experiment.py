@@ -216,18 +216,28 @@ def run_tasks(
             results[i] = store.load(task)
     todo = [i for i, r in enumerate(results) if r is None]
 
-    def finished(i: int, result: EpisodeResult) -> None:
-        results[i] = result
-        if store is not None:
-            store.save(tasks[i], result)
-        if on_done:
-            on_done(result)
-
     stop: list[int] = []
+    # A signal that lands while a finished run is being recorded waits until it is
+    # recorded whole (in ``results`` and on disk), so what is counted is what is stored.
+    recording = [False]
+
+    def finished(i: int, result: EpisodeResult) -> None:
+        recording[0] = True
+        try:
+            if store is not None:
+                store.save(tasks[i], result)
+            results[i] = result
+            if on_done:
+                on_done(result)
+        finally:
+            recording[0] = False
+        if stop:
+            raise KeyboardInterrupt
 
     def on_signal(signum: int, _frame: object) -> None:
         stop.append(signum)
-        raise KeyboardInterrupt
+        if not recording[0]:
+            raise KeyboardInterrupt
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:

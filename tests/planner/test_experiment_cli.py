@@ -185,3 +185,29 @@ def test_a_resumed_sweep_runs_only_what_is_missing_and_writes_the_same_files(tmp
     assert len(lines) == 1 and "another scenario1" in lines[0]
     empty = hazfleet(*args, "--resume", str(tmp_path / "nothing"))
     assert empty.returncode == 2 and "no interrupted sweep" in empty.stderr
+
+
+@pytest.mark.timeout(240)
+def test_a_signal_while_a_run_is_being_recorded_waits_until_it_is_stored(tmp_path):
+    """A signal that lands while a finished run is being saved does not cut the save
+    short: the run is counted as finished exactly when its file is on disk (the race
+    behind an interrupted sweep that reported 2 finished runs with 1 stored)."""
+    import os
+    import signal
+
+    from planner.experiment import Interrupted, RunStore, make_tasks, run_tasks
+    from planner.scenario import load_scenario
+
+    class SignalledStore(RunStore):
+        def save(self, task, result):
+            os.kill(os.getpid(), signal.SIGTERM)  # arrives before the file is written
+            super().save(task, result)
+
+    tasks = make_tasks([load_scenario(SCENARIO1)], ["bucb"], range(3))
+    store = SignalledStore(tmp_path)
+    with pytest.raises(Interrupted) as stop:
+        run_tasks(tasks, workers=1, store=store)
+    assert stop.value.signum == signal.SIGTERM
+    assert len(stop.value.done) == 1
+    assert len(list(store.dir.glob("*.json"))) == 1
+    assert [store.load(t) for t in tasks if store.load(t)] == stop.value.done
