@@ -25,7 +25,7 @@ by instance, seconds and seed, so a rerun on the same instances costs nothing.
 
 Usage::
 
-    python benchmarks/routing.py [--instances 30] [--seeds 10] [--reference-seconds 30]
+    python benchmarks/routing.py [--instances 30] [--seeds 10] [--seed-start 0] [--reference-seconds 30]
         [--sizes 20,50] [--phases sensing,cleaning] [--jobs 2]
 """
 
@@ -344,6 +344,8 @@ def main(argv=None) -> int:
     ap.add_argument("--reference-seconds", type=float, default=30.0)
     ap.add_argument("--exact-max-sites", type=int, default=10)
     ap.add_argument("--seeds", type=int, default=10, help="BUCB runs to capture instances from")
+    ap.add_argument("--seed-start", type=int, default=0,
+                    help="first BUCB seed (another sample: a check on seeds not tuned on)")
     ap.add_argument("--sizes", default="20,50", help="site counts: 20 (scenario 1), 50 (2)")
     ap.add_argument("--phases", default="sensing,cleaning")
     ap.add_argument("--jobs", type=int, default=1, help="reference solves at a time")
@@ -354,13 +356,14 @@ def main(argv=None) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     phases = args.phases.split(",")
     print(f"load average {os.getloadavg()[0]:.2f} at the start; "
-          f"{args.instances} instances per row from {args.seeds} BUCB seeds", flush=True)
+          f"{args.instances} instances per row from {args.seeds} BUCB seeds "
+          f"({args.seed_start}-{args.seed_start + args.seeds - 1})", flush=True)
     rng = random.Random(0)
     rows, jobs, dump = [], [], {}
     for n in sizes:
         scenario = load_scenario(MISSIONS / files[n])
         t0 = time.perf_counter()
-        sensing, cleaning, rounds = capture(scenario, range(args.seeds))
+        sensing, cleaning, rounds = capture(scenario, range(args.seed_start, args.seed_start + args.seeds))
         load = os.getloadavg()[0]
         print(f"round, {n} sites: median {1000 * statistics.median(rounds):.1f} ms, mean "
               f"{1000 * statistics.fmean(rounds):.1f} ms over {len(rounds)} rounds "

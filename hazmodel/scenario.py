@@ -146,12 +146,16 @@ class RoutingConfig(_Section):
 
     cost_per_km: PositiveFloat = 1.0  # c
     # measured by benchmarks/routing.py against 30-s PyVRP runs (see README)
-    sensing_iterations: Annotated[int, Field(ge=1)] = 750
+    # two searches of 300 iterations each, on two threads when the machine has them
+    sensing_iterations: Annotated[int, Field(ge=1)] = 300
+    sensing_starts: Annotated[int, Field(ge=1, le=64)] = 2
     sensing_neighbours: Annotated[int, Field(ge=1)] = 15
     sensing_max_perturbations: Annotated[int, Field(ge=1)] = 40
+    sensing_history_length: Annotated[int, Field(ge=1)] = 20
+    sensing_penalty_updates: Annotated[int, Field(ge=1)] = 50  # PyVRP's default is 500
     cleaning_iterations: Annotated[int, Field(ge=1)] = 50
     cleaning_neighbours: Annotated[int, Field(ge=1)] = 10
-    history_length: Annotated[int, Field(ge=1)] = 100
+    history_length: Annotated[int, Field(ge=1)] = 100  # the cleaning search's
     # fleets of this many UGVs or more: loads assigned first, then one PyVRP route per UGV
     # (one instance for the whole fleet needs a distance matrix per UGV over every copy)
     cleaning_split_from_ugvs: Annotated[int, Field(ge=1)] = 4

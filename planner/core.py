@@ -76,7 +76,8 @@ def solver_settings(scenario: Scenario, phase: int, seed: int = 0) -> SolverSett
         return SolverSettings(iterations=r.sensing_iterations, seed=seed,
                               num_neighbours=r.sensing_neighbours,
                               max_perturbations=r.sensing_max_perturbations,
-                              history_length=r.history_length)
+                              history_length=r.sensing_history_length,
+                              starts=r.sensing_starts, penalty_updates=r.sensing_penalty_updates)
     return SolverSettings(iterations=r.cleaning_iterations, seed=seed,
                           num_neighbours=r.cleaning_neighbours, history_length=r.history_length,
                           split_cleaning_from=r.cleaning_split_from_ugvs,
@@ -95,20 +96,27 @@ class CleaningVisit:
 
 def cleaning_visit_order(
     positions_km: np.ndarray, routes: Sequence[tuple[str, Sequence[int], Sequence[float]]],
+    dwell_km: float = 0.0,
 ) -> list[CleaningVisit]:
     """Every visit of ``routes`` (vehicle, sites, loads) in the order vehicles of equal
-    speed reach them: by distance along the route from the depot, ties by route order.
-    That is the order in which the ground truth sees the visits when several UGVs serve
-    one site."""
+    speed reach them: by distance along the route from the depot plus ``dwell_km`` for
+    each visit before (the way a rover would have covered while it dwelt at a site:
+    ``cleaning_dwell_s * ugv_speed_mps``), ties by route order. That is the order in
+    which the ground truth sees the visits when several UGVs serve one site."""
     visits = []
     for v_index, (vehicle, sites, loads) in enumerate(routes):
         here, km = np.zeros(2), 0.0
-        for site, load in zip(sites, loads):
+        for k, (site, load) in enumerate(zip(sites, loads)):
             km += float(np.linalg.norm(positions_km[site] - here))
             here = positions_km[site]
-            visits.append((km, v_index, CleaningVisit(vehicle, site, load, km)))
+            visits.append((km + k * dwell_km, v_index, CleaningVisit(vehicle, site, load, km)))
     visits.sort(key=lambda item: (item[0], item[1]))
     return [v for _, _, v in visits]
+
+
+def dwell_km(scenario: Scenario) -> float:
+    """The way a UGV covers in one cleaning dwell (:func:`cleaning_visit_order`)."""
+    return scenario.fleet.cleaning_dwell_s * scenario.fleet.ugv_speed_mps / 1000.0
 
 
 class RoundPlanner:
@@ -228,7 +236,8 @@ class RoundPlanner:
         """The plan's visits in the order vehicles of equal speed reach them
         (:func:`cleaning_visit_order`)."""
         return cleaning_visit_order(self.positions_km,
-                                    [(r.vehicle, r.sites, r.loads) for r in plan.routes])
+                                    [(r.vehicle, r.sites, r.loads) for r in plan.routes],
+                                    dwell_km(self.scenario))
 
     # -- step 9-10 -----------------------------------------------------------------------
     def ingest_reports(self, round_index: int, reports: Iterable[CleanReport]) -> None:

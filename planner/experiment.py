@@ -26,6 +26,7 @@ from pathlib import Path
 from planner.errors import PlannerError
 from planner.headless import EpisodeMetrics, EpisodeResult, RoundTrace, run_episode
 from planner.paper import paper_termination
+from planner.routing import solver_threads
 from planner.scenario import Scenario
 
 log = logging.getLogger(__name__)
@@ -170,8 +171,10 @@ def _run(task: Task) -> SweepResult:
                                            task.rho_max))
 
 
-def _quiet_worker() -> None:
-    """Workers report through pickled results only; silence their stdout.
+def _quiet_worker(solver_threads: int | None = None) -> None:
+    """Workers report through pickled results only; silence their stdout. With
+    ``solver_threads``, each solve's searches share that many threads (the machine's
+    cores split between the workers; the routes do not depend on it).
 
     HiGHS (the cleaning MIP) now and then prints a debug line with a raw
     printf that no option turns off; in a worker it would cut into the
@@ -182,6 +185,8 @@ def _quiet_worker() -> None:
     os.close(devnull)
     # Ctrl-C reaches the whole process group: the parent alone decides what stops
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if solver_threads is not None:
+        os.environ.setdefault("HAZFLEET_SOLVER_THREADS", str(solver_threads))
 
 
 class Interrupted(Exception):  # noqa: N818 (it is a stop, not an error)
@@ -257,8 +262,10 @@ def run_tasks(
 def _run_in_pool(tasks: Sequence[Task], todo: list[int], workers: int,
                  finished: Callable[[int, EpisodeResult], None]) -> None:
     ctx = multiprocessing.get_context("spawn")
-    pool = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=ctx,
-                               initializer=_quiet_worker)
+    workers = max(1, workers)
+    threads = max(1, solver_threads() // workers)
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                               initializer=_quiet_worker, initargs=(threads,))
     try:
         futures = {pool.submit(_run, tasks[i]): i for i in todo}
         for future in as_completed(futures):

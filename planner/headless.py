@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from hazmodel.world_params import WorldParams, world_params  # noqa: F401  (re-exported)
-from planner.core import cleaning_visit_order
+from planner.core import cleaning_visit_order, dwell_km
 from planner.metrics import (  # noqa: F401  (re-exported for experiment and tests)
     EpisodeMetrics,
     RoundTrace,
@@ -167,7 +167,8 @@ class InstantFleet:
         self._removed_by = dict.fromkeys(tank, 0.0)
         by_vehicle = {up.vehicle: up for up in flights}
         routes = [(up.vehicle, up.sites, up.loads) for up in flights]
-        for visit in cleaning_visit_order(self.machine.positions_km, routes):
+        for visit in cleaning_visit_order(self.machine.positions_km, routes,
+                                          dwell_km(self.machine.scenario)):
             vehicle, site = visit.vehicle, visit.site
             outcome = self.world.clean(site, tank[vehicle], visit.planned)
             tank[vehicle] -= outcome.removed

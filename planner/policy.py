@@ -24,10 +24,21 @@ belief (the mission records and the monitor show it) but plans from its own:
   removes what is there up to ``Q_unit`` per visit until its tank is empty, so
   planned loads that overshoot are cut at the route's last visit, while loads
   that undershoot (the belief overestimated) would leave tank unused.
+* **Expected loads** (:func:`expected_copies`): outside the endgame, copy ``k`` of a
+  site is planned at what its visit is expected to remove,
+  ``E[clip(H - (k-1) Q_unit, 0, load)]`` over the particles, and priced at that, so a
+  site the UAVs have not read yet (prior mean, wide spread) does not book tank it will
+  not use.
+* **Copies in arrival order** (:func:`arrival_owners`; ``best_arrival_copies``, not in
+  ``best``): the first UGV to reach a site removes up to ``Q_unit`` whichever copy it
+  was planned with, so after a solve the copies of each multi-copy site are given to
+  the UGVs in the order they arrive and the plan is solved again if that changed
+  anything (a few hundredths of a round, for a second solve).
 * **Endgame** (:func:`endgame_amounts`): once everything the belief holds (mean
   plus ``endgame_sigmas`` deviations per site) fits in the fleet's tanks, every
   unresolved site is planned at that amount, so one round clears and verifies
-  what is left.
+  what is left; each copy is then worth at least ``slack_copy_value`` (a residue left
+  behind costs a whole round).
 * **Sensing** (:func:`sensing_value`): ``m + beta s`` from the model belief, or,
   with ``sensing="cleaning"``, the deviation of sites the cleaning plan would
   touch.
@@ -121,6 +132,15 @@ def endgame_amounts(m: np.ndarray, s: np.ndarray, z: float, floor: float) -> np.
     return np.maximum(m + z * s, floor)
 
 
+def robust_sigmas(m: np.ndarray, s: np.ndarray, capacity: float, z_max: float) -> float | None:
+    """The largest ``z <= z_max`` with ``sum (m + z s) <= capacity``, or None if even the
+    means exceed it."""
+    total_m, total_s = float(m.sum()), float(s.sum())
+    if total_m > capacity:
+        return None
+    return z_max if total_s <= 0 else min(z_max, (capacity - total_m) / total_s)
+
+
 def sensing_value(m: np.ndarray, s: np.ndarray, beta: float) -> np.ndarray:
     """``m + beta s`` from the model belief (the BUCB form)."""
     return m + beta * s
@@ -141,6 +161,45 @@ def site_copies(amount: np.ndarray, unit_value: np.ndarray, unit: float, n_veh: 
             owner = None if n == 1 else (int(site) + k - 1) % n_veh
             out.append(CleaningCopy(int(site), k, demand, float(unit_value[site]) * demand, owner))
     return out
+
+
+def expected_removal(h: np.ndarray, offset: float, load: float) -> np.ndarray:
+    """``E[clip(H - offset, 0, load)]`` over particles ``h`` (rows: sites): what the
+    visit that finds ``offset`` already removed takes, planned at ``load``."""
+    return np.clip(h - offset, 0.0, load).mean(axis=-1)
+
+
+def expected_copies(copies: tuple[CleaningCopy, ...], h: np.ndarray, unit_value: np.ndarray,
+                    unit: float, minimum: float = 1e-3) -> tuple[CleaningCopy, ...]:
+    """Each copy's load and prize at its expected removal (:func:`expected_removal`,
+    copy ``k`` after ``k - 1`` full visits); copies expected to find nothing are dropped."""
+    out = []
+    for c in copies:
+        load = float(expected_removal(h[c.site], (c.k - 1) * unit, c.demand))
+        if load > minimum:
+            out.append(replace(c, demand=load, value=float(unit_value[c.site]) * load))
+    return tuple(out)
+
+
+def arrival_owners(copies: tuple[CleaningCopy, ...], visits, vehicles: tuple[str, ...]
+                   ) -> tuple[CleaningCopy, ...]:
+    """Copies of multi-copy sites re-owned so that copy ``k`` (the larger loads first)
+    belongs to the ``k``-th UGV to reach the site in ``visits`` (arrival order): a UGV
+    removes what is there up to ``Q_unit``, so the first to arrive takes the largest share
+    whichever copy it was planned with. Sites not visited by all their copies keep theirs."""
+    index = {v: i for i, v in enumerate(vehicles)}
+    order: dict[int, list[int]] = {}
+    for visit in visits:
+        order.setdefault(visit.site, []).append(index[visit.vehicle])
+    out = []
+    for c in copies:
+        arrived = order.get(c.site, [])
+        n = sum(1 for d in copies if d.site == c.site)
+        if c.owner is None or len(arrived) != n or c.k > len(arrived):
+            out.append(c)
+        else:
+            out.append(replace(c, owner=arrived[c.k - 1]))
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -259,6 +318,17 @@ class PolicyParams:
     endgame_sigmas: float = 2.0
     endgame_fill: float = 1.0  # endgame once sum(m + z s) <= fill * fleet capacity
     endgame_floor: float = 1.0
+    endgame_overbook: float = 0.0  # the endgame's tanks at Q_m (1 + this)
+    # copies re-owned in arrival order (the first UGV to reach a site takes copy 1) and
+    # the plan solved again when that changed who carries which copy
+    arrival_copies: bool = False
+    # outside the endgame, copy k's load and prize count what its visit is expected to
+    # remove under the model belief, E[clip(H - (k-1) Q_unit, 0, load)], not its load
+    expected_loads: bool = False
+    # rounds whose mean loads fit the fleet's tanks: sites planned at m + z s, z as large
+    # as fits (at most endgame_sigmas), tanks at Q_m: the slack covers the belief's error
+    robust_fill: bool = False
+    slack_copy_value: float = 0.0  # in endgame and robust rounds each copy is worth >= this
     density_assignment: bool = False  # warm start without the knapsack MIP (faster)
     endgame_unit_value: float = 0.0  # > 0: every endgame unit is worth at least this
     sensing: Literal["bucb", "cleaning"] = "bucb"
@@ -340,11 +410,24 @@ class ModelPolicy:
         return bool(need.sum() <= p.endgame_fill * n_veh * sc.fleet.ugv_capacity
                     and (need <= per_site_max).all())
 
+    def _robust_z(self, m: np.ndarray, s: np.ndarray, n_veh: int) -> float | None:
+        """The deviations a round with slack plans at (:attr:`PolicyParams.robust_fill`), or
+        None in a round whose mean loads exceed the fleet's tanks."""
+        p, sc = self.params, self._planner.scenario
+        if not p.robust_fill:
+            return None
+        live = ~self.pf.resolved
+        return robust_sigmas(m[live], s[live], n_veh * sc.fleet.ugv_capacity,
+                             p.endgame_sigmas)
+
     def _cleaning_amounts(self, m: np.ndarray, s: np.ndarray, vehicles) -> np.ndarray:
         live = ~self.pf.resolved
+        p = self.params
         if self._endgame(m, s, len(vehicles)):
-            p = self.params
             return np.where(live, endgame_amounts(m, s, p.endgame_sigmas, p.endgame_floor), 0.0)
+        z = self._robust_z(m, s, len(vehicles))
+        if z is not None:
+            return np.where(live, m + z * s, 0.0)
         return np.where(live, m, 0.0)
 
     def cleaning_plan(self, planner: RoundPlanner, round_index: int,
@@ -365,20 +448,33 @@ class ModelPolicy:
                                   n_veh * sc.cleaning.unit_removal,
                                   n_veh * sc.fleet.ugv_capacity, p.critical_slack)
             value = np.where(crit, value * (1.0 + p.critical_weight), value)
-        capacity = sc.fleet.ugv_capacity * (1.0 if endgame else 1.0 + p.overbook)
+        slack = endgame or self._robust_z(m, s, len(vehicles)) is not None
+        capacity = sc.fleet.ugv_capacity * (1.0 + (p.endgame_overbook if slack else p.overbook))
         copies = tuple(site_copies(amounts, value, sc.cleaning.unit_removal, len(vehicles)))
-        problem = GivenCopiesProblem(
-            planner.positions_km, amounts, tuple(vehicles), capacity,
-            sc.cleaning.unit_removal, sc.routing.cost_per_km, given=copies)
+        if slack and p.slack_copy_value > 0:  # a residue left costs a round: visit them all
+            copies = tuple(replace(c, value=max(c.value, p.slack_copy_value)) for c in copies)
+        if p.expected_loads and p.model_belief and not slack:
+            copies = expected_copies(copies, self.pf.h, value, sc.cleaning.unit_removal)
         if not copies:
             empty = tuple(Route(v, (), 0.0, ()) for v in vehicles)
-            plan = Plan("cleaning", empty, 0.0, True, round_index)
-        else:
-            from planner.core import CLEANING
-            settings = planner._settings(round_index, CLEANING)
-            if p.density_assignment:  # the loads' warm start by density first fit, no MIP
-                settings = replace(settings, mip_max_columns=1)
-            plan = solve_cleaning(problem, settings, round_index)
+            self._plan = Plan("cleaning", empty, 0.0, True, round_index)
+            return self._plan
+        from planner.core import CLEANING
+        settings = planner._settings(round_index, CLEANING)
+        if p.density_assignment:  # the loads' warm start by density first fit, no MIP
+            settings = replace(settings, mip_max_columns=1)
+
+        def solve(given: tuple) -> Plan:
+            problem = GivenCopiesProblem(
+                planner.positions_km, amounts, tuple(vehicles), capacity,
+                sc.cleaning.unit_removal, sc.routing.cost_per_km, given=given)
+            return solve_cleaning(problem, settings, round_index)
+
+        plan = solve(copies)
+        if p.arrival_copies:
+            owned = arrival_owners(copies, planner.cleaning_visits(plan), tuple(vehicles))
+            if owned != copies:
+                plan = solve(owned)
         self._plan = plan
         return plan
 
@@ -419,15 +515,19 @@ def policy_class(name: str, params: PolicyParams, uses_truth: bool = False) -> t
 
 
 __all__ = ["ModelPolicy", "ParticleBelief", "PolicyParams", "GivenCopiesProblem", "POLICIES",
-           "BEST", "critical_sites", "ndtr",
+           "BEST", "critical_sites", "ndtr", "arrival_owners", "expected_copies",
+           "expected_removal", "robust_sigmas",
            "policy_class", "spread_kernel", "model_step", "reading_loglik",
            "visit_removal", "marginal_growth", "unit_prize", "endgame_amounts",
            "sensing_value", "site_copies"]
 
 
 #: the policy as shipped (``best``): model belief, growth-aware prizes, 10% overbooked
-#: tanks and the endgame (README, "Beyond the paper"; tuned on seeds 0-29)
-BEST = PolicyParams(horizon=20.0, prize_power=0.5, overbook=0.1, endgame=True)
+#: tanks, loads at their expected removal and the endgame (README, "Beyond the paper";
+#: tuned on seeds 0-99). Copies in arrival order (``best_arrival_copies``) bought
+#: 0.01-0.07 rounds for a second cleaning solve: 3.4x BUCB's planner time in scenario 3
+BEST = PolicyParams(horizon=20.0, prize_power=0.5, overbook=0.1, endgame=True,
+                    expected_loads=True, slack_copy_value=50.0)
 #: the model belief alone, with the paper's cleaning (prizes mu R, tanks at Q_m, no endgame)
 MODEL_ONLY = PolicyParams(horizon=0.0, prize_power=1.0, overbook=0.0, endgame=False)
 
@@ -442,9 +542,15 @@ POLICIES: dict[str, type] = {
         policy_class("model_pf_endgame_ob", replace(MODEL_ONLY, endgame=True, overbook=0.1)),
         # ... and taken away one at a time
         policy_class("best_paper_belief", replace(BEST, model_belief=False)),
+        policy_class("best_paper_prizes", replace(BEST, horizon=0.0, prize_power=1.0)),
+        policy_class("best_no_expected_loads", replace(BEST, expected_loads=False)),
+        policy_class("best_arrival_copies", replace(BEST, arrival_copies=True)),
+        policy_class("best_no_slack_value", replace(BEST, slack_copy_value=0.0)),
         policy_class("best_no_endgame", replace(BEST, endgame=False)),
         policy_class("best_no_overbook", replace(BEST, overbook=0.0)),
         policy_class("best_growth_only", replace(BEST, prize_power=0.0)),
         policy_class("best_critical", replace(BEST, critical_weight=3.0)),
+        # tried, not adopted: rounds with slack planned at m + z s (README)
+        policy_class("best_robust_fill", replace(BEST, robust_fill=True)),
     )
 }

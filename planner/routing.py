@@ -36,7 +36,9 @@ import math
 import os
 import sys
 import threading
+import warnings
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -54,6 +56,7 @@ from pyvrp import (
 )
 from pyvrp import Route as PyVRPRoute
 from pyvrp import Solution as PyVRPSolution
+from pyvrp.exceptions import PenaltyBoundWarning
 from pyvrp.IteratedLocalSearch import IteratedLocalSearchParams
 from pyvrp.PenaltyManager import PenaltyManager, PenaltyParams
 from pyvrp.search import (
@@ -68,6 +71,12 @@ from pyvrp.stop import MaxIterations, MaxRuntime, MultipleCriteria, NoImprovemen
 from planner.errors import RoutingError
 
 log = logging.getLogger(__name__)
+
+# The sensing search (penalties updated every 50 registrations) can hold the distance
+# penalty at PyVRP's maximum while it explores beyond the range, and PyVRP then warns
+# that it "struggles to find a feasible solution"; the plans it returns are checked
+# (Plan.feasible), so the warning says nothing to a user of hazfleet.
+warnings.filterwarnings("ignore", category=PenaltyBoundWarning)
 
 DIST_SCALE = 10_000  # integer distance units per km
 LOAD_SCALE = 1_000  # integer load units per hazard unit
@@ -126,6 +135,11 @@ class SolverSettings:
     # (see solve_cleaning); None = always one PyVRP instance for the whole fleet
     split_cleaning_from: int | None = None
     mip_max_columns: int = 1000  # larger load assignments: tank by tank, not the MIP
+    # independent searches from seeds derived from ``seed``, the best kept (ties: the
+    # first); they run on up to :func:`solver_threads` threads, with the same routes
+    # whatever the number of threads (PyVRP's search releases the GIL)
+    starts: int = 1
+    penalty_updates: int | None = None  # PyVRP's solutions_between_updates (None: 500)
 
     def __post_init__(self):
         if (self.iterations is None) == (self.runtime_s is None):
@@ -140,6 +154,17 @@ class SolverSettings:
             raise RoutingError(f"history_length must be >= 1 (got {self.history_length})")
         if self.num_neighbours < 1:
             raise RoutingError(f"num_neighbours must be >= 1 (got {self.num_neighbours})")
+        if self.starts < 1:
+            raise RoutingError(f"starts must be >= 1 (got {self.starts})")
+        if self.penalty_updates is not None and self.penalty_updates < 1:
+            raise RoutingError(f"penalty_updates must be >= 1 (got {self.penalty_updates})")
+
+    def start_seed(self, start: int) -> int:
+        """The PyVRP seed of search ``start`` (0: ``seed`` itself)."""
+        if start == 0:
+            return self.seed
+        ss = np.random.SeedSequence([self.seed, start])
+        return int(ss.generate_state(1, np.uint32)[0] & 0x7FFFFFFF)
 
     def stop(self):
         main = (MaxIterations(self.iterations) if self.iterations is not None
@@ -334,6 +359,11 @@ def _params(settings: SolverSettings, penalty: PenaltyParams | None = None) -> S
         "ils": IteratedLocalSearchParams(history_length=settings.history_length),
         "perturbation": PerturbationParams(1, settings.max_perturbations),
     }
+    if penalty is None and settings.penalty_updates is not None:
+        penalty = PenaltyParams(solutions_between_updates=settings.penalty_updates)
+    elif penalty is not None and settings.penalty_updates is not None:
+        penalty = PenaltyParams(solutions_between_updates=settings.penalty_updates,
+                                max_penalty=penalty.max_penalty)
     if penalty is not None:
         kwargs["penalty"] = penalty
     return SolveParams(**kwargs)
@@ -360,8 +390,50 @@ class Instance:
             result = solve(self.data, settings.stop(), seed=settings.seed, collect_stats=False,
                            params=self.params, initial_solution=self.initial)
             return self.decode(result.best)
-        return self.decode(iterated_local_search(self.data, settings.stop(), settings.seed,
-                                                 self.params, self.initial))
+
+        def search(start: int) -> PyVRPSolution:
+            # a stop per search: NoImprovement keeps state
+            return iterated_local_search(self.data, settings.stop(), settings.start_seed(start),
+                                         self.params, self.initial)
+
+        if settings.starts == 1:
+            return self.decode(search(0))
+        plans = [self.decode(sol) for sol in _map_starts(search, settings.starts)]
+        return max(plans, key=lambda plan: (plan.feasible, plan.objective))  # first of ties
+
+
+_pool_lock = threading.Lock()
+_pool: tuple[int, ThreadPoolExecutor] | None = None
+
+
+def solver_threads() -> int:
+    """Threads for a solve's independent searches: ``HAZFLEET_SOLVER_THREADS``, or the
+    machine's cores. Only the time changes with it, never the routes."""
+    env = os.environ.get("HAZFLEET_SOLVER_THREADS", "").strip()
+    if env:
+        try:
+            return max(1, int(env))
+        except ValueError:
+            raise RoutingError(f"HAZFLEET_SOLVER_THREADS must be an integer (got {env!r})") \
+                from None
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else (os.cpu_count() or 1))
+
+
+def _map_starts(search: Callable[[int], PyVRPSolution], starts: int) -> list[PyVRPSolution]:
+    """``[search(0), ..., search(starts - 1)]``, on a shared thread pool when there are
+    threads to spare (results in start order, whatever order they finish in)."""
+    global _pool
+    threads = min(solver_threads(), starts)
+    if threads == 1 or threading.current_thread().name.startswith("hazfleet-solve"):
+        return [search(j) for j in range(starts)]
+    with _pool_lock:
+        if _pool is None or _pool[0] != threads:
+            if _pool is not None:
+                _pool[1].shutdown(wait=False)
+            _pool = (threads, ThreadPoolExecutor(threads, thread_name_prefix="hazfleet-solve"))
+        pool = _pool[1]
+    return list(pool.map(search, range(starts)))
 
 
 def iterated_local_search(
@@ -516,8 +588,16 @@ def assign_loads_mip(
     copy_of = np.array([c for c, _ in pairs])
     veh_of = np.array([v for _, v in pairs])
     h = _new_highs()
+    # RINS, RENS and the root reduced-cost heuristic took ~60% of the time on the hard
+    # (symmetric, near-uniform value per load) 2-UGV cases, in sub-MIPs at the root.
+    # Without them the MIP takes half the time (scenario 3: 31.7 against 62.9 ms a call,
+    # worst 250 against 471 ms) at a small cost in value (30 captured scenario-2 cleaning
+    # plans: 0.10% mean, 2.3% worst, against 0.00% with them); the node limit stays at
+    # 200: at 5000 the same values as with them, but calls of up to 1.6 s (README)
     for option, value in (("output_flag", False), ("threads", 1), ("mip_rel_gap", rel_gap),
-                          ("mip_max_nodes", node_limit)):
+                          ("mip_max_nodes", node_limit), ("mip_heuristic_run_rins", False),
+                          ("mip_heuristic_run_rens", False),
+                          ("mip_heuristic_run_root_reduced_cost", False)):
         h.setOptionValue(option, value)
     lp = highspy.HighsLp()
     lp.num_col_, lp.num_row_ = n, n_veh + len(copies)

@@ -41,6 +41,20 @@ def test_cleaning_visits_follow_arrival_distance_then_vehicle_order():
     assert visits[-1].arrival_km == pytest.approx(0.5)
 
 
+def test_cleaning_visits_count_the_dwell_at_each_earlier_site():
+    """A rover dwells at every site it cleans (30 s at 2 m/s: 0.06 km of way), so a UGV
+    that reaches a site by a shorter way but after one more stop arrives later."""
+    from planner.core import cleaning_visit_order, dwell_km
+
+    pos = np.array([[0.1, 0.0], [0.5, 0.0], [0.0, 0.53]])
+    routes = [("a", (0, 1), (5.0, 25.0)), ("b", (1,), (25.0,))]
+    plain = cleaning_visit_order(pos, routes)
+    timed = cleaning_visit_order(pos, routes, 0.06)
+    assert [(v.vehicle, v.site) for v in plain] == [("a", 0), ("a", 1), ("b", 1)]
+    assert [(v.vehicle, v.site) for v in timed] == [("a", 0), ("b", 1), ("a", 1)]
+    assert dwell_km(_planner().scenario) == pytest.approx(0.06)
+
+
 def test_four_steps_update_the_belief_in_order():
     """Readings raise the sensed sites' means; a clean report resolves the site."""
     p = _planner()

@@ -14,17 +14,22 @@ from planner.policy import (
     POLICIES,
     GivenCopiesProblem,
     ParticleBelief,
+    arrival_owners,
     critical_sites,
     endgame_amounts,
+    expected_copies,
+    expected_removal,
     marginal_growth,
     model_step,
     reading_loglik,
+    robust_sigmas,
     sensing_value,
     site_copies,
     spread_kernel,
     unit_prize,
     visit_removal,
 )
+from planner.routing import CleaningCopy
 from planner.scenario import load_scenario
 from planner.strategies import STRATEGIES, make_strategy
 from sitl_sim.world import HazardWorld, next_hazard
@@ -98,6 +103,50 @@ def test_site_copies_decreasing_loads_one_per_ugv_prize_per_unit():
     problem = GivenCopiesProblem(np.zeros((3, 2)) + 0.1, np.array([60.0, 10.0, 0.0]),
                                  ("a", "b"), 100.0, 25.0, given=tuple(copies))
     assert problem.copies == tuple(copies)
+
+
+def test_expected_removal_counts_what_the_visit_finds_after_earlier_visits():
+    """Particles 0, 10, 30, 60: the first visit (load 25) takes 0, 10, 25, 25 (mean 15);
+    the second, after 25 removed, 0, 0, 5, 25 (mean 7.5)."""
+    h = np.array([[0.0, 10.0, 30.0, 60.0]])
+    assert expected_removal(h, 0.0, 25.0) == pytest.approx([15.0])
+    assert expected_removal(h, 25.0, 25.0) == pytest.approx([7.5])
+
+
+def test_expected_copies_price_the_expected_load_and_drop_empty_ones():
+    """Each copy's load and prize become its expected removal (prize = unit value x load);
+    a copy whose visit is expected to find nothing is dropped."""
+    h = np.array([[20.0, 40.0], [0.0, 0.0]])
+    copies = (CleaningCopy(0, 1, 25.0, 50.0, 0), CleaningCopy(0, 2, 15.0, 30.0, 1),
+              CleaningCopy(1, 1, 5.0, 10.0, None))
+    out = expected_copies(copies, h, np.array([2.0, 2.0]), 25.0)
+    assert [(c.site, c.k, c.owner) for c in out] == [(0, 1, 0), (0, 2, 1)]
+    assert [c.demand for c in out] == pytest.approx([22.5, 7.5])
+    assert [c.value for c in out] == pytest.approx([45.0, 15.0])
+
+
+def test_arrival_owners_give_copy_one_to_the_first_ugv_to_arrive():
+    """Site 0 (copies owned by a, b) is reached by b first: b takes copy 1, a copy 2. A
+    shared single copy and a site not reached by all its copies keep their owners."""
+    from planner.core import CleaningVisit
+
+    copies = (CleaningCopy(0, 1, 25.0, 50.0, 0), CleaningCopy(0, 2, 10.0, 20.0, 1),
+              CleaningCopy(1, 1, 5.0, 10.0, None),
+              CleaningCopy(2, 1, 25.0, 50.0, 1), CleaningCopy(2, 2, 5.0, 10.0, 0))
+    visits = [CleaningVisit("b", 0, 10.0, 0.1), CleaningVisit("a", 1, 5.0, 0.2),
+              CleaningVisit("a", 0, 25.0, 0.3), CleaningVisit("b", 2, 25.0, 0.4)]
+    out = arrival_owners(copies, visits, ("a", "b"))
+    assert [c.owner for c in out] == [1, 0, None, 1, 0]
+    assert arrival_owners(copies, [], ("a", "b")) == copies
+
+
+def test_robust_sigmas_is_the_largest_z_that_fits():
+    """m 10 + 20 with s 2 + 3 in a 40 tank: z = (40 - 30) / 5 = 2, capped at z_max; means
+    that exceed the tanks give None."""
+    m, s = np.array([10.0, 20.0]), np.array([2.0, 3.0])
+    assert robust_sigmas(m, s, 40.0, 3.0) == pytest.approx(2.0)
+    assert robust_sigmas(m, s, 40.0, 1.5) == pytest.approx(1.5)
+    assert robust_sigmas(m, s, 25.0, 2.0) is None
 
 
 # --- the model belief ------------------------------------------------------------------

@@ -251,3 +251,50 @@ def test_split_cleaning_is_as_good_as_one_instance_for_the_whole_fleet():
                                                        split_cleaning_from=4))
         assert whole.feasible and split.feasible
         assert split.objective >= 0.995 * whole.objective
+
+
+def test_the_lean_search_loop_matches_pyvrp_across_frequent_penalty_updates():
+    """With the sensing default's penalty update every 50 registrations, 300 iterations
+    cross six updates: the lean loop still returns pyvrp.solve's best."""
+    import pyvrp
+
+    from planner.routing import iterated_local_search, sensing_instance
+
+    for seed in range(2):
+        settings = SolverSettings(iterations=300, seed=seed, num_neighbours=15,
+                                  history_length=20, penalty_updates=50, max_perturbations=40)
+        inst = sensing_instance(_sensing_instance_args(seed), settings)
+        ref = pyvrp.solve(inst.data, settings.stop(), seed=seed, collect_stats=False,
+                          params=inst.params).best
+        assert iterated_local_search(inst.data, settings.stop(), seed, inst.params) == ref
+
+
+def test_several_starts_keep_the_best_and_give_the_same_routes_on_any_number_of_threads(
+        monkeypatch):
+    """``starts`` independent searches: the first uses ``seed`` itself, so the best of
+    several is never worse than one; the plan is the same on one thread or four."""
+    from planner.routing import solve_sensing
+
+    problem = _sensing_instance_args(3, n=45)
+    one = solve_sensing(problem, SolverSettings(iterations=80, seed=5))
+    plans = {}
+    for threads in ("1", "4"):
+        monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", threads)
+        plans[threads] = solve_sensing(problem, SolverSettings(iterations=80, seed=5, starts=3))
+    assert plans["1"] == plans["4"]
+    assert plans["1"].feasible and plans["1"].objective >= one.objective
+    seeds = [SolverSettings(seed=5, starts=3).start_seed(j) for j in range(3)]
+    assert seeds[0] == 5 and len(set(seeds)) == 3
+
+
+def test_starts_and_solver_threads_are_checked(monkeypatch):
+    """Zero starts or a non-integer HAZFLEET_SOLVER_THREADS: a precise RoutingError."""
+    from planner.routing import solver_threads
+
+    with pytest.raises(RoutingError, match="starts must be >= 1"):
+        SolverSettings(starts=0)
+    with pytest.raises(RoutingError, match="penalty_updates must be >= 1"):
+        SolverSettings(penalty_updates=0)
+    monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "two")
+    with pytest.raises(RoutingError, match="HAZFLEET_SOLVER_THREADS"):
+        solver_threads()

@@ -61,9 +61,9 @@ async def test_the_200_site_scenario_rehearses_end_to_end():
     mission cleared within one round of the headless engine, round 1 planned as headless.
 
     Not route for route every round, as scenario 1 is (test_rehearsal.py): where several
-    UGVs serve one site, the engine orders their visits by distance along the routes
-    (equal speeds: planner.core.cleaning_visit_order) while SITL rovers also dwell at each
-    site and start seconds apart, so a near tie can go the other way and the hazard each
+    UGVs serve one site, the engine orders their visits by distance along the routes plus
+    the dwell at each earlier site (planner.core.cleaning_visit_order) while SITL rovers
+    also start seconds apart, so a near tie can go the other way and the hazard each
     removes (then the beliefs) may differ. Measured with seed 0: all 20 rounds route for
     route the same, both clear after round 20, but rounds 13 and 17 remove slightly
     different amounts (764.18 in SITL, 762.55 headless in round 13); with an earlier load
