@@ -51,6 +51,7 @@ journaled mission restored or replayed gives the same plans.
 from __future__ import annotations
 
 import math
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, ClassVar, Literal
@@ -191,11 +192,11 @@ def arrival_owners(copies: tuple[CleaningCopy, ...], visits, vehicles: tuple[str
     order: dict[int, list[int]] = {}
     for visit in visits:
         order.setdefault(visit.site, []).append(index[visit.vehicle])
+    count = Counter(c.site for c in copies)
     out = []
     for c in copies:
         arrived = order.get(c.site, [])
-        n = sum(1 for d in copies if d.site == c.site)
-        if c.owner is None or len(arrived) != n or c.k > len(arrived):
+        if c.owner is None or len(arrived) != count[c.site] or c.k > len(arrived):
             out.append(c)
         else:
             out.append(replace(c, owner=arrived[c.k - 1]))
