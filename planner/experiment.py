@@ -171,9 +171,9 @@ def _run(task: Task) -> SweepResult:
                                            task.rho_max))
 
 
-def _quiet_worker(solver_threads: int | None = None) -> None:
+def _quiet_worker(threads: int | None = None) -> None:
     """Workers report through pickled results only; silence their stdout. With
-    ``solver_threads``, each solve's searches share that many threads (the machine's
+    ``threads``, each solve's searches share that many threads (the machine's
     cores split between the workers; the routes do not depend on it).
 
     HiGHS (the cleaning MIP) now and then prints a debug line with a raw
@@ -185,8 +185,8 @@ def _quiet_worker(solver_threads: int | None = None) -> None:
     os.close(devnull)
     # Ctrl-C reaches the whole process group: the parent alone decides what stops
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if solver_threads is not None:
-        os.environ.setdefault("HAZFLEET_SOLVER_THREADS", str(solver_threads))
+    if threads is not None:
+        os.environ.setdefault("HAZFLEET_SOLVER_THREADS", str(threads))
 
 
 class Interrupted(Exception):  # noqa: N818 (it is a stop, not an error)
