@@ -153,6 +153,9 @@ class RoutingConfig(_Section):
     sensing_max_perturbations: Annotated[int, Field(ge=1)] = 40
     sensing_history_length: Annotated[int, Field(ge=1)] = 20
     sensing_penalty_updates: Annotated[int, Field(ge=1)] = 50  # PyVRP's default is 500
+    # a search whose best plan still senses nothing after this many iterations stops:
+    # nothing pays (a stalled baseline's tiny scores); 0 = never stop early
+    sensing_empty_patience: Annotated[int, Field(ge=0)] = 20
     cleaning_iterations: Annotated[int, Field(ge=1)] = 50
     cleaning_neighbours: Annotated[int, Field(ge=1)] = 10
     history_length: Annotated[int, Field(ge=1)] = 100  # the cleaning search's

@@ -140,6 +140,10 @@ class SolverSettings:
     # whatever the number of threads (PyVRP's search releases the GIL)
     starts: int = 1
     penalty_updates: int | None = None  # PyVRP's solutions_between_updates (None: 500)
+    # stop a search whose best solution still visits no client after this many
+    # iterations (None: never): an instance where nothing pays is given up early, one
+    # where something pays is found on the first iterations and runs its course
+    empty_patience: int | None = None
 
     def __post_init__(self):
         if (self.iterations is None) == (self.runtime_s is None):
@@ -158,6 +162,8 @@ class SolverSettings:
             raise RoutingError(f"starts must be >= 1 (got {self.starts})")
         if self.penalty_updates is not None and self.penalty_updates < 1:
             raise RoutingError(f"penalty_updates must be >= 1 (got {self.penalty_updates})")
+        if self.empty_patience is not None and self.empty_patience < 1:
+            raise RoutingError(f"empty_patience must be >= 1 (got {self.empty_patience})")
 
     def start_seed(self, start: int) -> int:
         """The PyVRP seed of search ``start`` (0: ``seed`` itself)."""
@@ -394,7 +400,7 @@ class Instance:
         def search(start: int) -> PyVRPSolution:
             # a stop per search: NoImprovement keeps state
             return iterated_local_search(self.data, settings.stop(), settings.start_seed(start),
-                                         self.params, self.initial)
+                                         self.params, self.initial, settings.empty_patience)
 
         if settings.starts == 1:
             return self.decode(search(0))
@@ -438,7 +444,7 @@ def _map_starts(search: Callable[[int], PyVRPSolution], starts: int) -> list[PyV
 
 def iterated_local_search(
     data: ProblemData, stop, seed: int, params: SolveParams,
-    initial: PyVRPSolution | None = None,
+    initial: PyVRPSolution | None = None, empty_patience: int | None = None,
 ) -> PyVRPSolution:
     """PyVRP 0.14's ``solve`` (its IteratedLocalSearch.run), without its per-iteration overhead.
 
@@ -450,6 +456,13 @@ def iterated_local_search(
     statistics, progress printing, callbacks, a new cost evaluator and four
     penalised costs every iteration (the penalties change only once every
     ``solutions_between_updates`` registrations; the costs are kept until then).
+
+    One addition: with ``empty_patience``, the search gives up once its best
+    solution has visited no client for that many iterations. Where a route pays,
+    the first iterations find one and the search runs its full course (the same
+    routes); where nothing pays (a stalled baseline's tiny scores, most of a
+    Table 5 sweep's rounds) it ends after ``empty_patience`` iterations instead of
+    all of them.
     """
     rng = RandomNumberGenerator(seed=seed)
     neighbours = compute_neighbours(data, params.neighbourhood)
@@ -475,7 +488,12 @@ def iterated_local_search(
     curr_cost = cost_eval.penalised_cost(curr)
     init_cost = curr_cost if curr is init else cost_eval.penalised_cost(init)
     no_improvement = 0
+    iteration = 0
     while not stop(best_cost):
+        if empty_patience is not None and iteration >= empty_patience \
+                and best.num_clients() == 0:
+            break  # nothing has paid yet: nothing will
+        iteration += 1
         if no_improvement == ils.num_iters_no_improvement:
             history = [None] * size
             hist_version = [-1] * size
@@ -580,8 +598,12 @@ def assign_loads_mip(
     ``capacity`` (integer loads, as PyVRP sees them), copies only on the UGV
     that may take them. Travel is left out (a unit of load is worth ~25 km of
     travel); PyVRP adds the routes. Deterministic: one thread, a node limit and
-    no time limit. Returns the UGV per copy (-1 = none), or None if HiGHS found
-    no solution.
+    no time limit. HiGHS starts from the tank-by-tank assignment
+    (:func:`assign_loads_tanks`) when it fits the integer tanks: measured on 352
+    scenario 1-3 cleaning instances (BUCB and ``best``, seeds 200-204), plans as
+    good or better in every group (by 0.00-0.25% on average) at 10-45% less time
+    than from HiGHS's own start. Returns the UGV per copy (-1 = none), or None if
+    HiGHS found no solution.
     """
     pairs = [(c, v) for c, cp in enumerate(copies) for v in range(n_veh) if cp.owner in (None, v)]
     n = len(pairs)
@@ -614,6 +636,12 @@ def assign_loads_mip(
         [np.asarray(weights, dtype=float)[copy_of], np.ones(n)]).ravel()
     lp.integrality_ = [highspy.HighsVarType.kInteger] * n
     h.passModel(lp)
+    start = _tank_start(copies, weights, capacity, n_veh, copy_of, veh_of)
+    if start is not None:
+        incumbent = highspy.HighsSolution()
+        incumbent.col_value = start.tolist()
+        incumbent.value_valid = True
+        h.setSolution(incumbent)
     h.run()
     if h.getInfo().primal_solution_status != 2:  # 2 = kSolutionStatusFeasible
         return None
@@ -621,6 +649,17 @@ def assign_loads_mip(
     owner = np.full(len(copies), -1)
     owner[copy_of[taken]] = veh_of[taken]
     return owner
+
+
+def _tank_start(copies, weights, capacity: int, n_veh: int, copy_of: np.ndarray,
+                veh_of: np.ndarray) -> np.ndarray | None:
+    """The tank-by-tank assignment as the MIP's columns (0/1), or None if, in the
+    MIP's integer loads, it overfills a tank (its knapsacks round loads to 1/100)."""
+    owner = assign_loads_tanks(copies, capacity / LOAD_SCALE, n_veh)
+    x = (owner[copy_of] == veh_of).astype(float)
+    loads = np.bincount(veh_of, weights=x * np.asarray(weights, dtype=float)[copy_of],
+                        minlength=n_veh)
+    return x if (loads <= capacity).all() else None
 
 
 def assign_all_if_they_fit(

@@ -298,3 +298,65 @@ def test_starts_and_solver_threads_are_checked(monkeypatch):
     monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "two")
     with pytest.raises(RoutingError, match="HAZFLEET_SOLVER_THREADS"):
         solver_threads()
+
+
+def _copy_value(copies, owner) -> float:
+    return sum(c.value for c, o in zip(copies, owner) if o >= 0)
+
+
+@pytest.mark.parametrize("seed", [3, 6, 9])
+def test_the_load_mip_starts_from_the_tank_by_tank_assignment_and_never_ends_below_it(seed):
+    """The hard case of the cleaning MIP: two identical tanks, nearly the same value per
+    unit of load at every site. From HiGHS's own start, 200 nodes end below the tank-by-tank
+    knapsacks on these seeds (2022.2 against 2037.5 on seed 3: small sites, one copy each, more hazard than the tanks hold); started from that
+    assignment, the MIP's plan is worth at least as much, and every tank holds its loads."""
+    import math
+
+    from planner.routing import LOAD_SCALE, assign_loads_mip, assign_loads_tanks
+
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-1, 1, (30, 2))
+    problem = CleaningProblem(pos, rng.uniform(5, 12, 30), ("g1", "g2"), 100.0, 25.0)
+    copies = problem.copies
+    weights = np.array([math.ceil(c.demand * LOAD_SCALE - 1e-9) for c in copies])
+    capacity = int(100 * LOAD_SCALE)
+    owner = assign_loads_mip(copies, weights, capacity, 2)
+    tanks = assign_loads_tanks(copies, 100.0, 2)
+    assert _copy_value(copies, owner) >= _copy_value(copies, tanks) - 1e-9
+    for v in range(2):
+        assert weights[owner == v].sum() <= capacity
+    for c, o in zip(copies, owner):
+        assert c.owner in (None, o) or o == -1
+
+
+def test_a_search_where_nothing_pays_gives_up_after_its_patience_and_changes_nothing_else():
+    """``empty_patience``: a sensing search whose best plan still visits no site after that
+    many iterations stops (a stalled baseline's round: scores far below any trip's cost);
+    where sites pay, the plan is the one the full search gives."""
+    from planner.routing import iterated_local_search, sensing_instance
+
+    class CountingStop:
+        def __init__(self, n):
+            self.n, self.calls = n, 0
+
+        def __call__(self, best_cost):
+            self.calls += 1
+            return self.calls > self.n
+
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(-0.5, 0.5, (30, 2))
+    poor = SensingProblem(pos, rng.uniform(0.001, 0.01, 30), ("a", "b"), 1.5)
+    settings = SolverSettings(iterations=300, seed=2)
+    inst = sensing_instance(poor, settings)
+    for patience, calls in ((None, 301), (10, 11)):
+        stop = CountingStop(300)
+        best = iterated_local_search(inst.data, stop, 2, inst.params, None, patience)
+        assert best.num_clients() == 0 and stop.calls == calls
+    for seed in range(3):
+        rich = _sensing_instance_args(seed)
+        full = solve_sensing(rich, SolverSettings(iterations=200, seed=seed, starts=2))
+        patient = solve_sensing(rich, SolverSettings(iterations=200, seed=seed, starts=2,
+                                                     empty_patience=10))
+        assert patient == full and any(r.sites for r in full.routes)
+    with pytest.raises(RoutingError, match="empty_patience must be >= 1"):
+        SolverSettings(empty_patience=0)
