@@ -39,6 +39,16 @@ belief (the mission records and the monitor show it) but plans from its own:
   unresolved site is planned at that amount, so one round clears and verifies
   what is left; each copy is then worth at least ``slack_copy_value`` (a residue left
   behind costs a whole round).
+* **Rounds with slack** (:func:`robust_sigmas`, ``robust_fill``): a round whose means
+  fit the fleet's tanks with room for at least ``robust_min_sigmas`` deviations plans
+  every site at ``m + z s``, ``z`` as large as fits, with the tanks planned
+  ``endgame_overbook`` over, as the endgame is: the round that may be the last is
+  about visits (a UGV removes what is there), and a site that may hold more than
+  ``Q_unit`` gets its second visit.
+* **Critical path** (:func:`critical_sites`, ``critical_weight``): a site that needs
+  at least as many rounds at ``n_UGV Q_unit`` a round as the whole load needs at the
+  fleet's rate (less ``critical_slack``) is worth ``1 + critical_weight`` times more,
+  so a big site starts early enough not to be the one that sets the end.
 * **Sensing** (:func:`sensing_value`): ``m + beta s`` from the model belief, or,
   with ``sensing="cleaning"``, the deviation of sites the cleaning plan would
   touch.
@@ -329,6 +339,7 @@ class PolicyParams:
     # rounds whose mean loads fit the fleet's tanks: sites planned at m + z s, z as large
     # as fits (at most endgame_sigmas), tanks at Q_m: the slack covers the belief's error
     robust_fill: bool = False
+    robust_min_sigmas: float = 0.0  # robust rounds only where z >= this (else as usual)
     slack_copy_value: float = 0.0  # in endgame and robust rounds each copy is worth >= this
     density_assignment: bool = False  # warm start without the knapsack MIP (faster)
     endgame_unit_value: float = 0.0  # > 0: every endgame unit is worth at least this
@@ -418,8 +429,8 @@ class ModelPolicy:
         if not p.robust_fill:
             return None
         live = ~self.pf.resolved
-        return robust_sigmas(m[live], s[live], n_veh * sc.fleet.ugv_capacity,
-                             p.endgame_sigmas)
+        z = robust_sigmas(m[live], s[live], n_veh * sc.fleet.ugv_capacity, p.endgame_sigmas)
+        return None if z is None or z < p.robust_min_sigmas else z
 
     def _cleaning_amounts(self, m: np.ndarray, s: np.ndarray, vehicles) -> np.ndarray:
         live = ~self.pf.resolved
@@ -523,12 +534,19 @@ __all__ = ["ModelPolicy", "ParticleBelief", "PolicyParams", "GivenCopiesProblem"
            "sensing_value", "site_copies"]
 
 
-#: the policy as shipped (``best``): model belief, growth-aware prizes, 10% overbooked
-#: tanks, loads at their expected removal and the endgame (README, "Beyond the paper";
-#: tuned on seeds 0-99). Copies in arrival order (``best_arrival_copies``) bought
-#: 0.01-0.07 rounds for a second cleaning solve: 3.4x BUCB's planner time in scenario 3
-BEST = PolicyParams(horizon=20.0, prize_power=0.5, overbook=0.1, endgame=True,
-                    expected_loads=True, slack_copy_value=50.0)
+#: the previous ``best`` (``best_v2``): model belief, growth-aware prizes, 10% overbooked
+#: tanks, loads at their expected removal and the endgame. Copies in arrival order
+#: (``best_arrival_copies``) bought 0.01-0.07 rounds for a second cleaning solve: 3.4x
+#: BUCB's planner time in scenario 3
+BEST_V2 = PolicyParams(horizon=20.0, prize_power=0.5, overbook=0.1, endgame=True,
+                       expected_loads=True, slack_copy_value=50.0)
+#: the policy as shipped (``best``; README, "Beyond the paper"; tuned on seeds 0-99):
+#: ``best_v2`` plus rounds with slack planned at ``m + z s`` where ``z >= 1`` fits, with
+#: every tank planned 10% over (the last round's plan is about visits: a UGV removes what
+#: is there), and the critical path's sites worth 4x (a site that needs more rounds at
+#: ``n_UGV Q_unit`` a round than the whole load at the fleet's rate starts at once)
+BEST = replace(BEST_V2, robust_fill=True, robust_min_sigmas=1.0, endgame_overbook=0.1,
+               critical_weight=3.0)
 #: the model belief alone, with the paper's cleaning (prizes mu R, tanks at Q_m, no endgame)
 MODEL_ONLY = PolicyParams(horizon=0.0, prize_power=1.0, overbook=0.0, endgame=False)
 
@@ -550,8 +568,10 @@ POLICIES: dict[str, type] = {
         policy_class("best_no_endgame", replace(BEST, endgame=False)),
         policy_class("best_no_overbook", replace(BEST, overbook=0.0)),
         policy_class("best_growth_only", replace(BEST, prize_power=0.0)),
-        policy_class("best_critical", replace(BEST, critical_weight=3.0)),
-        # tried, not adopted: rounds with slack planned at m + z s (README)
-        policy_class("best_robust_fill", replace(BEST, robust_fill=True)),
+        policy_class("best_no_robust", replace(BEST, robust_fill=False, endgame_overbook=0.0)),
+        policy_class("best_no_critical", replace(BEST, critical_weight=0.0)),
+        policy_class("best_v2", BEST_V2),
+        policy_class("best_v2_critical", replace(BEST_V2, critical_weight=3.0)),
+        policy_class("best_v2_robust_fill", replace(BEST_V2, robust_fill=True)),
     )
 }

@@ -1,6 +1,7 @@
 """The model-based policy (planner/policy.py): its equations by hand, its belief, its
 registration and short headless runs."""
 
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -247,3 +248,54 @@ def test_a_journaled_best_mission_replays_identically(tmp_path, capsys):
     journal.close()
     assert main(["replay", str(path)]) == 0
     assert "replayed identically" in capsys.readouterr().out
+
+
+def _last_round_planner(strategy: str) -> RoundPlanner:
+    """Scenario 1 near its end: eight sites left, the model belief sure of each (20 +- 3,
+    one at 23 +- 3), 163 units in all: the means fit the fleet's 200 with room for
+    z = 37 / 24 = 1.54 deviations, but not for the endgame's two (211)."""
+    sc = load_scenario(MISSIONS / "scenario1.toml")
+    world = HazardWorld.draw(sc.sites.count, world_params(sc), 3)
+    planner = RoundPlanner(world.positions_km, sc, make_strategy(strategy), 3)
+    pf = planner.strategy.pf
+    rng = np.random.default_rng(0)
+    live = np.arange(8)
+    pf.resolved[:] = True
+    pf.resolved[live] = False
+    for site in live:
+        centre = 23.0 if site == 0 else 20.0
+        z = rng.standard_normal(pf.m)
+        pf.h[site] = centre + 3.0 * (z - z.mean()) / z.std()
+    return planner
+
+
+def test_a_round_whose_means_fit_plans_every_site_at_m_plus_z_s_with_tank_to_spare():
+    """``best``'s rounds with slack (``robust_fill``, ``z >= robust_min_sigmas``): each site is
+    planned at ``m + z s`` with the largest ``z`` that fits, so the site at 23 +- 3 gets a
+    second visit (27.6 > Q_unit = 25: the last round clears it in more of the worlds the
+    belief allows), every live site is visited, and the tanks are planned 10% over (a UGV
+    removes what is there, so the plan is about visits, not loads). Without the slack rule
+    (``best_no_robust``) the same belief plans one visit there."""
+    plan = _last_round_planner("best").cleaning_plan(6)
+    visits = Counter(s for r in plan.routes for s in r.sites)
+    assert visits[0] == 2 and set(visits) == set(range(8))
+    planned = {s: 0.0 for s in range(8)}
+    for r in plan.routes:
+        assert sum(r.loads) <= 1.1 * 100.0 + 1e-6
+        for s, load in zip(r.sites, r.loads):
+            planned[s] += load
+    assert planned[0] == pytest.approx(23.0 + 3.0 * 37.0 / 24.0, abs=0.05)
+    plain = _last_round_planner("best_no_robust").cleaning_plan(6)
+    assert Counter(s for r in plain.routes for s in r.sites)[0] == 1
+
+
+def test_a_robust_round_needs_at_least_robust_min_sigmas():
+    """Below ``robust_min_sigmas`` deviations of room the round is planned as any other
+    (``_robust_z`` is None); at or above it, the largest z that fits."""
+    planner = _last_round_planner("best")
+    pol = planner.strategy
+    m, s, _ = pol._stats()
+    assert pol._robust_z(m, s, 2) == pytest.approx(37.0 / 24.0, abs=1e-6)
+    pol.pf.h[1] += 30.0  # 193 units: room for 7 / 24 of a deviation
+    m, s, _ = pol._stats()
+    assert pol._robust_z(m, s, 2) is None
