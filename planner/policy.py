@@ -337,7 +337,8 @@ class PolicyParams:
     # remove under the model belief, E[clip(H - (k-1) Q_unit, 0, load)], not its load
     expected_loads: bool = False
     # rounds whose mean loads fit the fleet's tanks: sites planned at m + z s, z as large
-    # as fits (at most endgame_sigmas), tanks at Q_m: the slack covers the belief's error
+    # as fits (at most endgame_sigmas), tanks at Q_m (1 + endgame_overbook): the slack
+    # covers the belief's error
     robust_fill: bool = False
     robust_min_sigmas: float = 0.0  # robust rounds only where z >= this (else as usual)
     slack_copy_value: float = 0.0  # in endgame and robust rounds each copy is worth >= this

@@ -307,9 +307,10 @@ def _copy_value(copies, owner) -> float:
 @pytest.mark.parametrize("seed", [3, 6, 9])
 def test_the_load_mip_starts_from_the_tank_by_tank_assignment_and_never_ends_below_it(seed):
     """The hard case of the cleaning MIP: two identical tanks, nearly the same value per
-    unit of load at every site. From HiGHS's own start, 200 nodes end below the tank-by-tank
-    knapsacks on these seeds (2022.2 against 2037.5 on seed 3: small sites, one copy each, more hazard than the tanks hold); started from that
-    assignment, the MIP's plan is worth at least as much, and every tank holds its loads."""
+    unit of load at every site (small sites, one copy each, more hazard than the tanks
+    hold). From HiGHS's own start, 200 nodes end below the tank-by-tank knapsacks on
+    these seeds (2022.2 against 2037.5 on seed 3); started from that assignment, the
+    MIP's plan is worth at least as much, and every tank holds its loads."""
     import math
 
     from planner.routing import LOAD_SCALE, assign_loads_mip, assign_loads_tanks
