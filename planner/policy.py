@@ -398,7 +398,7 @@ class ModelPolicy:
         m, s, _ = self._stats()
         beta = ctx.beta if self.params.beta is None else self.params.beta
         if self.params.sensing == "cleaning":
-            touched = self._cleaning_amounts(m, s, self._planner.ugvs) > 0
+            touched = self._cleaning_amounts(m, s, self._planner.ugvs)[0] > 0
             return np.where(touched, beta * s, 0.0) + 1e-3 * m
         return sensing_value(m, s, beta)
 
@@ -433,26 +433,29 @@ class ModelPolicy:
         z = robust_sigmas(m[live], s[live], n_veh * sc.fleet.ugv_capacity, p.endgame_sigmas)
         return None if z is None or z < p.robust_min_sigmas else z
 
-    def _cleaning_amounts(self, m: np.ndarray, s: np.ndarray, vehicles) -> np.ndarray:
+    def _cleaning_amounts(self, m: np.ndarray, s: np.ndarray,
+                          vehicles) -> tuple[np.ndarray, bool, bool]:
+        """The amount planned per site, whether the round is the endgame, and whether it
+        has slack (the endgame or a round with slack: tanks and copies planned as such)."""
         live = ~self.pf.resolved
         p = self.params
         if self._endgame(m, s, len(vehicles)):
-            return np.where(live, endgame_amounts(m, s, p.endgame_sigmas, p.endgame_floor), 0.0)
+            amounts = endgame_amounts(m, s, p.endgame_sigmas, p.endgame_floor)
+            return np.where(live, amounts, 0.0), True, True
         z = self._robust_z(m, s, len(vehicles))
         if z is not None:
-            return np.where(live, m + z * s, 0.0)
-        return np.where(live, m, 0.0)
+            return np.where(live, m + z * s, 0.0), False, True
+        return np.where(live, m, 0.0), False, False
 
     def cleaning_plan(self, planner: RoundPlanner, round_index: int,
                       vehicles: Sequence[str]) -> Plan:
         sc = planner.scenario
         m, s, rho = self._stats()
-        amounts = self._cleaning_amounts(m, s, vehicles)
+        amounts, endgame, slack = self._cleaning_amounts(m, s, vehicles)
         growth = marginal_growth(m, rho, sc.hazard.carrying_capacity, self.pf.outflow())
         value = unit_prize(np.maximum(amounts, 1.0), growth, self.params.horizon,
                            self.params.prize_power)
         p = self.params
-        endgame = self._endgame(m, s, len(vehicles))
         if endgame and p.endgame_unit_value > 0:  # every visit of the last round is worth it
             value = np.maximum(value, p.endgame_unit_value)
         if p.critical_weight > 0 and not endgame:
@@ -461,7 +464,6 @@ class ModelPolicy:
                                   n_veh * sc.cleaning.unit_removal,
                                   n_veh * sc.fleet.ugv_capacity, p.critical_slack)
             value = np.where(crit, value * (1.0 + p.critical_weight), value)
-        slack = endgame or self._robust_z(m, s, len(vehicles)) is not None
         capacity = sc.fleet.ugv_capacity * (1.0 + (p.endgame_overbook if slack else p.overbook))
         copies = tuple(site_copies(amounts, value, sc.cleaning.unit_removal, len(vehicles)))
         if slack and p.slack_copy_value > 0:  # a residue left costs a round: visit them all
