@@ -49,6 +49,11 @@ belief (the mission records and the monitor show it) but plans from its own:
   at least as many rounds at ``n_UGV Q_unit`` a round as the whole load needs at the
   fleet's rate (less ``critical_slack``) is worth ``1 + critical_weight`` times more,
   so a big site starts early enough not to be the one that sets the end.
+* **Routes the right way round** (:func:`orient_routes`, ``orient``): a route is as long
+  driven either way, but who reaches a shared site first is not, and the first UGV there
+  removes up to ``Q_unit`` whichever copy it was planned with. The routes that share a
+  site are driven whichever way round :func:`visit_outcome` rates best under the
+  particles: every site below ``h_safe`` in the most particles, then the most removed.
 * **Sensing** (:func:`sensing_value`): ``m + beta s`` from the model belief, or,
   with ``sensing="cleaning"``, the deviation of sites the cleaning plan would
   touch.
@@ -213,6 +218,61 @@ def arrival_owners(copies: tuple[CleaningCopy, ...], visits, vehicles: tuple[str
     return tuple(out)
 
 
+def visit_outcome(h: np.ndarray, visits, unit: float, tank: float, safe: float
+                  ) -> tuple[float, float]:
+    """What a round's visits (arrival order) leave under each particle of ``h``
+    (sites x particles): the share of particles in which every site ends below
+    ``h_safe``, and the mean hazard removed. A UGV removes ``min(H, Q_unit, tank left)``
+    at each visit, and a site left below ``h_safe`` is resolved."""
+    h = np.array(h, dtype=float)
+    left: dict[str, np.ndarray] = {}
+    removed = np.zeros(h.shape[1])
+    for v in visits:
+        tank_left = left.setdefault(v.vehicle, np.full(h.shape[1], float(tank)))
+        r = np.minimum(np.minimum(h[v.site], unit), tank_left)
+        tank_left -= r
+        removed += r
+        rest = h[v.site] - r
+        h[v.site] = np.where(rest < safe, 0.0, rest)
+    return float((h < safe).all(axis=0).mean()), float(removed.mean())
+
+
+def orient_routes(plan: Plan, score) -> Plan:
+    """``plan`` with the routes that share a site with another route driven either way
+    round, whichever way ``score(routes)`` rates highest (ties: as solved). A route's
+    length is the same both ways, but who reaches a shared site first is not, and the
+    first to arrive removes up to ``Q_unit`` whichever copy it was planned with."""
+    routes = plan.routes
+    seen: Counter = Counter(s for r in routes for s in set(r.sites))
+    shared = {s for s, n in seen.items() if n > 1}
+    flip = [i for i, r in enumerate(routes) if shared.intersection(r.sites)]
+    if not flip:
+        return plan
+
+    def flipped(rs, i):
+        r = rs[i]
+        return rs[:i] + (replace(r, sites=r.sites[::-1], loads=r.loads[::-1]),) + rs[i + 1:]
+
+    best, best_score = routes, score(routes)
+    if len(flip) <= 4:  # every combination (16 at most), in a fixed order
+        for mask in range(1, 1 << len(flip)):
+            rs = routes
+            for j, i in enumerate(flip):
+                if mask >> j & 1:
+                    rs = flipped(rs, i)
+            sc = score(rs)
+            if sc > best_score:
+                best, best_score = rs, sc
+    else:  # larger fleets: one route at a time, twice over
+        for _ in range(2):
+            for i in flip:
+                rs = flipped(best, i)
+                sc = score(rs)
+                if sc > best_score:
+                    best, best_score = rs, sc
+    return plan if best is routes else replace(plan, routes=best)
+
+
 @dataclass(frozen=True)
 class GivenCopiesProblem(CleaningProblem):
     """A :class:`CleaningProblem` whose copies (loads, prizes, owners) are given."""
@@ -347,6 +407,9 @@ class PolicyParams:
     sensing: Literal["bucb", "cleaning"] = "bucb"
     beta: float | None = None  # None: the scenario's beta
     exact_readings: bool = False  # oracle_plus: read every site without noise
+    # routes that share a site driven the way round the model belief expects to clear
+    # most: every site below h_safe in most particles, then the most removed
+    orient: bool = False
 
 
 class ModelPolicy:
@@ -479,11 +542,25 @@ class ModelPolicy:
         if p.density_assignment:  # the loads' warm start by density first fit, no MIP
             settings = replace(settings, mip_max_columns=1)
 
+        # who reaches a shared site first takes up to Q_unit there: only when a UGV removes
+        # what is there (removal "available"), not what it was planned to
+        orient = p.orient and sc.hazard.removal == "available"
+        h = np.where(self.pf.resolved[:, None], 0.0, self.pf.h)
+
         def solve(given: tuple) -> Plan:
             problem = GivenCopiesProblem(
                 planner.positions_km, amounts, tuple(vehicles), capacity,
                 sc.cleaning.unit_removal, sc.routing.cost_per_km, given=given)
-            return solve_cleaning(problem, settings, round_index)
+            plan = solve_cleaning(problem, settings, round_index)
+            if not orient:
+                return plan
+
+            def score(routes) -> tuple[float, float]:
+                visits = planner.cleaning_visits(replace(plan, routes=routes))
+                return visit_outcome(h, visits, sc.cleaning.unit_removal,
+                                     sc.fleet.ugv_capacity, sc.hazard.safe_level)
+
+            return orient_routes(plan, score)
 
         plan = solve(copies)
         if p.arrival_copies:
@@ -531,6 +608,7 @@ def policy_class(name: str, params: PolicyParams, uses_truth: bool = False) -> t
 
 __all__ = ["ModelPolicy", "ParticleBelief", "PolicyParams", "GivenCopiesProblem", "POLICIES",
            "BEST", "critical_sites", "ndtr", "arrival_owners", "expected_copies",
+           "orient_routes", "visit_outcome",
            "expected_removal", "robust_sigmas",
            "policy_class", "spread_kernel", "model_step", "reading_loglik",
            "visit_removal", "marginal_growth", "unit_prize", "endgame_amounts",
@@ -546,10 +624,11 @@ BEST_V2 = PolicyParams(horizon=20.0, prize_power=0.5, overbook=0.1, endgame=True
 #: the policy as shipped (``best``; README, "Beyond the paper"; tuned on seeds 0-99):
 #: ``best_v2`` plus rounds with slack planned at ``m + z s`` where ``z >= 1`` fits, with
 #: every tank planned 10% over (the last round's plan is about visits: a UGV removes what
-#: is there), and the critical path's sites worth 4x (a site that needs more rounds at
-#: ``n_UGV Q_unit`` a round than the whole load at the fleet's rate starts at once)
+#: is there), the critical path's sites worth 4x (a site that needs more rounds at
+#: ``n_UGV Q_unit`` a round than the whole load at the fleet's rate starts at once), and
+#: the routes that share a site driven the way round that clears most (``orient``)
 BEST = replace(BEST_V2, robust_fill=True, robust_min_sigmas=1.0, endgame_overbook=0.1,
-               critical_weight=3.0)
+               critical_weight=3.0, orient=True)
 #: the model belief alone, with the paper's cleaning (prizes mu R, tanks at Q_m, no endgame)
 MODEL_ONLY = PolicyParams(horizon=0.0, prize_power=1.0, overbook=0.0, endgame=False)
 
@@ -573,6 +652,7 @@ POLICIES: dict[str, type] = {
         policy_class("best_growth_only", replace(BEST, prize_power=0.0)),
         policy_class("best_no_robust", replace(BEST, robust_fill=False, endgame_overbook=0.0)),
         policy_class("best_no_critical", replace(BEST, critical_weight=0.0)),
+        policy_class("best_no_orient", replace(BEST, orient=False)),
         policy_class("best_v2", BEST_V2),
         policy_class("best_v2_critical", replace(BEST_V2, critical_weight=3.0)),
         policy_class("best_v2_robust_fill", replace(BEST_V2, robust_fill=True)),

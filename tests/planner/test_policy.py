@@ -22,12 +22,14 @@ from planner.policy import (
     expected_removal,
     marginal_growth,
     model_step,
+    orient_routes,
     reading_loglik,
     robust_sigmas,
     sensing_value,
     site_copies,
     spread_kernel,
     unit_prize,
+    visit_outcome,
     visit_removal,
 )
 from planner.routing import CleaningCopy
@@ -139,6 +141,42 @@ def test_arrival_owners_give_copy_one_to_the_first_ugv_to_arrive():
     out = arrival_owners(copies, visits, ("a", "b"))
     assert [c.owner for c in out] == [1, 0, None, 1, 0]
     assert arrival_owners(copies, [], ("a", "b")) == copies
+
+
+def test_visit_outcome_follows_the_arrival_order_and_the_tanks():
+    """Site 0 holds 30, site 1 holds 20 (every particle), tanks of 40, Q_unit 25. With b
+    first at site 0, b takes 25 there and has 15 left for site 1: 5 remain, nothing is
+    clear, 45 removed. With a first, b takes the last 5 at site 0 and all of site 1."""
+    from planner.core import CleaningVisit
+
+    h = np.array([[30.0, 30.0], [20.0, 20.0]])
+    b_first = [CleaningVisit("b", 0, 0.0, 1.0), CleaningVisit("a", 0, 0.0, 2.0),
+               CleaningVisit("b", 1, 0.0, 3.0)]
+    a_first = [b_first[1], b_first[0], b_first[2]]
+    assert visit_outcome(h, b_first, 25.0, 40.0, 1.0) == pytest.approx((0.0, 45.0))
+    assert visit_outcome(h, a_first, 25.0, 40.0, 1.0) == pytest.approx((1.0, 50.0))
+    assert h[0, 0] == 30.0  # the belief itself is not touched
+
+
+def test_orient_routes_tries_every_way_round_of_the_routes_that_share_a_site():
+    """Routes a and b share site 1, c shares nothing: only a and b are flipped, all four
+    ways are scored, the best is kept, and a tie keeps the plan as solved."""
+    from planner.routing import Plan, Route
+
+    plan = Plan("cleaning", (Route("a", (0, 1), 2.0, (5.0, 25.0)),
+                             Route("b", (1, 2), 2.0, (10.0, 5.0)),
+                             Route("c", (3, 4), 2.0, (5.0, 5.0))), 0.0, True, 1)
+    seen = []
+
+    def score(routes):
+        seen.append(tuple(r.sites for r in routes))
+        return 1.0 if routes[1].sites == (2, 1) and routes[0].sites == (0, 1) else 0.0
+
+    out = orient_routes(plan, score)
+    assert [r.sites for r in out.routes] == [(0, 1), (2, 1), (3, 4)]
+    assert out.routes[1].loads == (5.0, 10.0)  # the loads travel with their sites
+    assert len(seen) == 4 and all(s[2] == (3, 4) for s in seen)
+    assert orient_routes(plan, lambda routes: 0.0) is plan
 
 
 def test_robust_sigmas_is_the_largest_z_that_fits():
@@ -299,3 +337,47 @@ def test_a_robust_round_needs_at_least_robust_min_sigmas():
     pol.pf.h[1] += 30.0  # 193 units: room for 7 / 24 of a deviation
     m, s, _ = pol._stats()
     assert pol._robust_z(m, s, 2) is None
+
+
+def _two_big_sites_planner(strategy: str, world_seed: int) -> tuple[RoundPlanner, HazardWorld]:
+    """Scenario 1 near its end: seven sites left, two of them at 40 and 38 (two visits
+    each), the others at 15-20, 173 units for the fleet's 200; the belief is within one
+    unit of the world's truth."""
+    sc = load_scenario(MISSIONS / "scenario1.toml")
+    world = HazardWorld.draw(sc.sites.count, world_params(sc), world_seed)
+    planner = RoundPlanner(world.positions_km, sc, make_strategy(strategy), world_seed)
+    pf = planner.strategy.pf
+    rng = np.random.default_rng(0)
+    centres = np.array([40.0, 38.0, 20.0, 20.0, 20.0, 20.0, 15.0])
+    pf.resolved[:] = True
+    pf.resolved[:7] = False
+    truth = np.zeros(sc.sites.count)
+    truth[:7] = centres
+    world._hazard = truth
+    for site, centre in enumerate(centres):
+        z = rng.standard_normal(pf.m)
+        pf.h[site] = centre + (z - z.mean()) / z.std()
+    return planner, world
+
+
+@pytest.mark.parametrize("world_seed", [1, 3, 7])
+def test_best_drives_shared_routes_the_way_round_that_clears_everything(world_seed):
+    """Who reaches a shared site first takes up to Q_unit there, whichever copy it was
+    planned with. In these end states (three of the first twelve layouts) the solver's
+    routes, driven as solved, leave a residue in the world: the first UGV at a two-visit
+    site spends tank the plan gave another site. ``best`` drives them the other way round,
+    and the world's own cleaning, visit by visit in arrival order, leaves every site below
+    h_safe; without the rule (``best_no_orient``) a site is left dirty."""
+    def run(strategy):
+        planner, world = _two_big_sites_planner(strategy, world_seed)
+        plan = planner.cleaning_plan(6)
+        tank = {r.vehicle: planner.scenario.fleet.ugv_capacity for r in plan.routes}
+        for visit in planner.cleaning_visits(plan):
+            tank[visit.vehicle] -= world.clean(visit.site, tank[visit.vehicle]).removed
+        return world.all_safe(), plan
+
+    cleared, plan = run("best")
+    assert cleared
+    assert {s for r in plan.routes for s in r.sites} == set(range(7))
+    cleared, _ = run("best_no_orient")
+    assert not cleared
