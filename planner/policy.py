@@ -24,7 +24,8 @@ belief (the mission records and the monitor show it) but plans from its own:
   removes what is there up to ``Q_unit`` per visit until its tank is empty, so
   planned loads that overshoot are cut at the route's last visit, while loads
   that undershoot (the belief overestimated) would leave tank unused.
-* **Expected loads** (:func:`expected_copies`): outside the endgame, copy ``k`` of a
+* **Expected loads** (:func:`expected_copies`; ``best_expected_loads``, not in ``best``
+  since the routes are driven the right way round): outside the endgame, copy ``k`` of a
   site is planned at what its visit is expected to remove,
   ``E[clip(H - (k-1) Q_unit, 0, load)]`` over the particles, and priced at that, so a
   site the UAVs have not read yet (prior mean, wide spread) does not book tank it will
@@ -626,9 +627,11 @@ BEST_V2 = PolicyParams(horizon=20.0, prize_power=0.5, overbook=0.1, endgame=True
 #: every tank planned 10% over (the last round's plan is about visits: a UGV removes what
 #: is there), the critical path's sites worth 4x (a site that needs more rounds at
 #: ``n_UGV Q_unit`` a round than the whole load at the fleet's rate starts at once), and
-#: the routes that share a site driven the way round that clears most (``orient``)
+#: the routes that share a site driven the way round that clears most (``orient``);
+#: without ``best_v2``'s expected loads (with the orientation they cost rounds on every
+#: tuning range: ``best_expected_loads``)
 BEST = replace(BEST_V2, robust_fill=True, robust_min_sigmas=1.0, endgame_overbook=0.1,
-               critical_weight=3.0, orient=True)
+               critical_weight=3.0, orient=True, expected_loads=False)
 #: the model belief alone, with the paper's cleaning (prizes mu R, tanks at Q_m, no endgame)
 MODEL_ONLY = PolicyParams(horizon=0.0, prize_power=1.0, overbook=0.0, endgame=False)
 
@@ -644,7 +647,7 @@ POLICIES: dict[str, type] = {
         # ... and taken away one at a time
         policy_class("best_paper_belief", replace(BEST, model_belief=False)),
         policy_class("best_paper_prizes", replace(BEST, horizon=0.0, prize_power=1.0)),
-        policy_class("best_no_expected_loads", replace(BEST, expected_loads=False)),
+        policy_class("best_expected_loads", replace(BEST, expected_loads=True)),
         policy_class("best_arrival_copies", replace(BEST, arrival_copies=True)),
         policy_class("best_no_slack_value", replace(BEST, slack_copy_value=0.0)),
         policy_class("best_no_endgame", replace(BEST, endgame=False)),
