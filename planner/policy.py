@@ -657,6 +657,8 @@ POLICIES: dict[str, type] = {
         policy_class("best_no_critical", replace(BEST, critical_weight=0.0)),
         policy_class("best_no_orient", replace(BEST, orient=False)),
         policy_class("best_v2", BEST_V2),
+        # the previous best: before the orientation, with the expected loads
+        policy_class("best_v3", replace(BEST, orient=False, expected_loads=True)),
         policy_class("best_v2_critical", replace(BEST_V2, critical_weight=3.0)),
         policy_class("best_v2_robust_fill", replace(BEST_V2, robust_fill=True)),
     )

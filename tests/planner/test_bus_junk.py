@@ -177,7 +177,7 @@ async def test_junk_on_every_key_is_rejected_by_the_monitor_which_goes_on():
 
 
 @pytest.mark.asyncio
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(180)
 async def test_a_rehearsal_under_bus_junk_ends_as_the_headless_engine():
     """Scenario 1, seed 3, two rounds: while it runs, an attacker puts junk on every key and
     sends junk control requests, again and again. Every control request is refused, a
@@ -216,10 +216,23 @@ async def test_a_rehearsal_under_bus_junk_ends_as_the_headless_engine():
             seen["stats"] = monitor.stats
 
     def on_start(service, _fleet, bus_cfg):
-        tasks.append(asyncio.get_running_loop().create_task(attack(bus_cfg)))
+        task = asyncio.get_running_loop().create_task(attack(bus_cfg))
+        tasks.append(task)
+        close = service.aclose
+
+        async def close_after_the_attack():
+            # the attacker's and the monitor's sessions reach each other through the
+            # planner's: junk still in flight when it closes would be lost, so the attack
+            # stops, and its last samples are counted, while the planner is still up
+            stop.set()
+            try:
+                await asyncio.wait_for(asyncio.gather(task, return_exceptions=True), 60)
+            finally:
+                await close()
+
+        service.aclose = close_after_the_attack
 
     result = await rehearse(sc, RehearsalOptions(seed=3, speedup=1000.0), on_start=on_start)
-    stop.set()
     await asyncio.wait_for(asyncio.gather(*tasks), 30)
     assert result.summary["termination_round"] == ref.metrics.termination_round == 2
     got = [(r["sensing_routes"], r["cleaning_routes"], r["hazard_start"]) for r in result.rows]
