@@ -118,9 +118,9 @@ def reading_loglik(h: np.ndarray, y: float, noise_std: float) -> np.ndarray:
     return -0.5 * z * z
 
 
-def visit_removal(h: np.ndarray, unit: float, tank_left: float) -> np.ndarray:
+def visit_removal(h: np.ndarray, unit: float, tank_left) -> np.ndarray:
     """What one UGV visit removes: ``min(H, Q_unit, tank left)`` (METHOD.md, Cleaning)."""
-    return np.minimum(np.minimum(h, unit), max(tank_left, 0.0))
+    return np.minimum(np.minimum(h, unit), np.maximum(tank_left, 0.0))
 
 
 def marginal_growth(m: np.ndarray, rho: np.ndarray, k: float, outflow: np.ndarray) -> np.ndarray:
@@ -230,7 +230,7 @@ def visit_outcome(h: np.ndarray, visits, unit: float, tank: float, safe: float
     removed = np.zeros(h.shape[1])
     for v in visits:
         tank_left = left.setdefault(v.vehicle, np.full(h.shape[1], float(tank)))
-        r = np.minimum(np.minimum(h[v.site], unit), tank_left)
+        r = visit_removal(h[v.site], unit, tank_left)
         tank_left -= r
         removed += r
         rest = h[v.site] - r
@@ -546,7 +546,7 @@ class ModelPolicy:
         # who reaches a shared site first takes up to Q_unit there: only when a UGV removes
         # what is there (removal "available"), not what it was planned to
         orient = p.orient and sc.hazard.removal == "available"
-        h = np.where(self.pf.resolved[:, None], 0.0, self.pf.h)
+        h = np.where(self.pf.resolved[:, None], 0.0, self.pf.h) if orient else None
 
         def solve(given: tuple) -> Plan:
             problem = GivenCopiesProblem(
