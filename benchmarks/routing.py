@@ -27,6 +27,11 @@ Usage::
 
     python benchmarks/routing.py [--instances 30] [--seeds 10] [--seed-start 0] [--reference-seconds 30]
         [--sizes 20,50] [--phases sensing,cleaning] [--jobs 2]
+        [--set routing.sensing_penalty_scale=60 --set routing.sensing_iterations=400 ...]
+
+``--set SECTION.KEY=VALUE`` (repeatable, as ``hazfleet experiment --set``) changes a key
+of the scenarios before the runs: the instances are then those the planner meets with
+that setting, solved with it (new instances: new references, unless cached).
 """
 
 from __future__ import annotations
@@ -64,7 +69,7 @@ from planner.routing import (  # noqa: E402
     solve_cleaning,
     solve_sensing,
 )
-from planner.scenario import load_scenario  # noqa: E402
+from planner.scenario import ScenarioError, load_scenario, parse_overrides  # noqa: E402
 
 MISSIONS = ROOT / "missions"
 ROUND_STEPS = ("sensing_plan", "ingest_readings", "cleaning_plan", "ingest_reports")
@@ -351,17 +356,30 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1, help="reference solves at a time")
     ap.add_argument("--cache", type=Path, default=ROOT / "out" / "bench-cache")
     ap.add_argument("--dump", type=Path, help="pickle the sampled instances here")
+    ap.add_argument("--set", action="append", default=[], dest="overrides",
+                    metavar="SECTION.KEY=VALUE",
+                    help="change a key of the scenarios (repeatable)")
     args = ap.parse_args(argv)
+    try:
+        overrides = parse_overrides(args.overrides)
+    except ScenarioError as exc:
+        ap.error(str(exc))
     files = {20: "scenario1.toml", 50: "scenario2.toml"}
     sizes = [int(s) for s in args.sizes.split(",")]
     phases = args.phases.split(",")
     print(f"load average {os.getloadavg()[0]:.2f} at the start; "
           f"{args.instances} instances per row from {args.seeds} BUCB seeds "
-          f"({args.seed_start}-{args.seed_start + args.seeds - 1})", flush=True)
+          f"({args.seed_start}-{args.seed_start + args.seeds - 1})"
+          + (f"; with {' '.join(args.overrides)}" if overrides else ""), flush=True)
     rng = random.Random(0)
     rows, jobs, dump = [], [], {}
     for n in sizes:
         scenario = load_scenario(MISSIONS / files[n])
+        if overrides:
+            try:
+                scenario = scenario.with_overrides(**overrides)
+            except ScenarioError as exc:
+                ap.error(str(exc))
         t0 = time.perf_counter()
         sensing, cleaning, rounds = capture(scenario, range(args.seed_start, args.seed_start + args.seeds))
         load = os.getloadavg()[0]

@@ -156,6 +156,11 @@ class RoutingConfig(_Section):
     # a search whose best plan still senses nothing after this many iterations stops:
     # nothing pays (a stalled baseline's tiny scores); 0 = never stop early
     sensing_empty_patience: Annotated[int, Field(ge=0)] = 20
+    # the sensing search's first distance penalty as a multiple of the largest prize per
+    # unit of the range (0 = PyVRP's fixed midpoint, 50,000): at 60, one search of 400
+    # iterations has the default's mean gap at about 60% of its CPU (README, "Routing
+    # speed": the fast profile)
+    sensing_penalty_scale: Annotated[float, Field(ge=0)] = 0.0
     cleaning_iterations: Annotated[int, Field(ge=1)] = 50
     cleaning_neighbours: Annotated[int, Field(ge=1)] = 10
     history_length: Annotated[int, Field(ge=1)] = 100  # the cleaning search's
@@ -196,6 +201,27 @@ class Scenario(_Section):
                 raise ScenarioError(f"{self.name}: no section {section!r} to override")
             data[section].update(values)
         return _validate(data, source=self.name)
+
+
+def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, dict[str, Any]]:
+    """``["routing.sensing_iterations=400", ...]`` as :meth:`Scenario.with_overrides`
+    takes them: ``{"routing": {"sensing_iterations": 400}}``. A value is read as TOML
+    (``400``, ``60.0``, ``true``, ``"text"``), a bare word as a string
+    (``scoring.point_estimate_top=zero_reading``); the sections and keys are checked when
+    the overrides are applied."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        section, dot, key = name.strip().partition(".")
+        if not sep or not dot or not section or not key or "." in key:
+            raise ScenarioError(f"override {item!r}: want SECTION.KEY=VALUE "
+                                "(e.g. routing.sensing_iterations=400)")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        out.setdefault(section, {})[key] = value
+    return out
 
 
 def _format_error(error: ValidationError, source: str) -> str:

@@ -21,7 +21,7 @@ from planner.experiment import (
     task_key,
     write_outputs,
 )
-from planner.scenario import load_scenario
+from planner.scenario import load_scenario, parse_overrides
 from planner.strategies import STRATEGIES
 
 log = logging.getLogger(__name__)
@@ -106,6 +106,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="multiply the baselines' 0-1 scores (METHOD.md: 1 = paper, 200); "
                    "several values (1,10,200) sweep the scale: each baseline runs at each, "
                    "BUCB and the Oracle once (the report draws termination against scale)")
+    p.add_argument("--set", action="append", default=[], dest="overrides",
+                   metavar="SECTION.KEY=VALUE",
+                   help="change a key of every scenario (repeatable), e.g. "
+                   "routing.sensing_iterations=400; runs are stored with the scenario "
+                   "they ran, so --resume needs the same --set")
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
                    help="worker processes (default: one per core)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -125,6 +130,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         scenarios = [load_scenario(path) for path in args.scenarios]
+        if args.overrides:
+            sections = parse_overrides(args.overrides)
+            scenarios = [s.with_overrides(**sections) for s in scenarios]
         scales: list[float | None] = [None]
         given = args.baseline_score_scale or []
         if len(given) == 1:  # one scale: every run's scenario says it (as a scenario file would)

@@ -52,7 +52,6 @@ from pyvrp import (
     RandomNumberGenerator,
     SolveParams,
     VehicleType,
-    solve,
 )
 from pyvrp import Route as PyVRPRoute
 from pyvrp import Solution as PyVRPSolution
@@ -144,6 +143,10 @@ class SolverSettings:
     # iterations (None: never): an instance where nothing pays is given up early, one
     # where something pays is found on the first iterations and runs its course
     empty_patience: int | None = None
+    # sensing: the search's first distance penalty (per unit of distance beyond the range)
+    # as this multiple of the largest prize per unit of the range, instead of PyVRP's
+    # fixed midpoint (50,000 whatever the prizes); None = PyVRP's
+    penalty_scale: float | None = None
 
     def __post_init__(self):
         if (self.iterations is None) == (self.runtime_s is None):
@@ -164,6 +167,8 @@ class SolverSettings:
             raise RoutingError(f"penalty_updates must be >= 1 (got {self.penalty_updates})")
         if self.empty_patience is not None and self.empty_patience < 1:
             raise RoutingError(f"empty_patience must be >= 1 (got {self.empty_patience})")
+        if self.penalty_scale is not None and not self.penalty_scale > 0:
+            raise RoutingError(f"penalty_scale must be > 0 (got {self.penalty_scale})")
 
     def start_seed(self, start: int) -> int:
         """The PyVRP seed of search ``start`` (0: ``seed`` itself)."""
@@ -390,17 +395,14 @@ class Instance:
     decode: Callable[[PyVRPSolution], Plan]
     params: SolveParams
     initial: PyVRPSolution | None = None
+    penalties: tuple[list[float], float, float] | None = None  # None: PyVRP's midpoint
 
     def solve(self, settings: SolverSettings) -> Plan:
-        if settings.runtime_s is not None:  # not reproducible anyway: PyVRP's own loop
-            result = solve(self.data, settings.stop(), seed=settings.seed, collect_stats=False,
-                           params=self.params, initial_solution=self.initial)
-            return self.decode(result.best)
-
         def search(start: int) -> PyVRPSolution:
-            # a stop per search: NoImprovement keeps state
+            # a stop per search: NoImprovement (and MaxRuntime) keep state
             return iterated_local_search(self.data, settings.stop(), settings.start_seed(start),
-                                         self.params, self.initial, settings.empty_patience)
+                                         self.params, self.initial, settings.empty_patience,
+                                         self.penalties)
 
         if settings.starts == 1:
             return self.decode(search(0))
@@ -445,6 +447,7 @@ def _map_starts(search: Callable[[int], PyVRPSolution], starts: int) -> list[PyV
 def iterated_local_search(
     data: ProblemData, stop, seed: int, params: SolveParams,
     initial: PyVRPSolution | None = None, empty_patience: int | None = None,
+    penalties: tuple[list[float], float, float] | None = None,
 ) -> PyVRPSolution:
     """PyVRP 0.14's ``solve`` (its IteratedLocalSearch.run), without its per-iteration overhead.
 
@@ -462,7 +465,8 @@ def iterated_local_search(
     the first iterations find one and the search runs its full course (the same
     routes); where nothing pays (a stalled baseline's tiny scores, most of a
     Table 5 sweep's rounds) it ends after ``empty_patience`` iterations instead of
-    all of them.
+    all of them. ``penalties`` (load, duration, distance) replace PyVRP's midpoint
+    penalties as the penalty manager's start (:func:`initial_penalties`).
     """
     rng = RandomNumberGenerator(seed=seed)
     neighbours = compute_neighbours(data, params.neighbourhood)
@@ -470,7 +474,7 @@ def iterated_local_search(
     for op in params.operators:
         if op.supports(data):
             ls.add_operator(op(data))
-    pm = PenaltyManager(params.penalty.midpoint_penalties(data), params.penalty)
+    pm = PenaltyManager(penalties or params.penalty.midpoint_penalties(data), params.penalty)
     init = initial
     if init is None:
         init = ls(PyVRPSolution.make_random(data, rng), pm.max_cost_evaluator(), exhaustive=True)
@@ -576,7 +580,30 @@ def sensing_instance(
         )
         return Plan("sensing", out, collected - problem.cost_per_km * km, feasible, round_index)
 
-    return Instance(data, decode, _params(settings))
+    params = _params(settings)
+    penalties = None
+    if settings.penalty_scale is not None:
+        penalties = initial_penalties(data, settings.penalty_scale, max_dist, params.penalty)
+    return Instance(data, decode, params, penalties=penalties)
+
+
+def initial_penalties(data: ProblemData, scale: float, max_distance: int,
+                      penalty: PenaltyParams | None = None,
+                      ) -> tuple[list[float], float, float]:
+    """The penalty manager's start for a range-limited VRPP: PyVRP's midpoint for load
+    and duration, and for distance beyond the range ``scale`` times the largest prize per
+    unit of the range (both in PyVRP's integer units).
+
+    PyVRP's midpoint (50,000 per unit) is fixed, whatever the prizes: a few hundred
+    times the prize per unit of range for BUCB's early rounds, tens of thousands of
+    times for a baseline's 0-1 scores. Tied to the prizes, the search starts at the
+    same balance between prize and excess distance on every instance (README,
+    "Routing speed": on 90 captured 50-site instances, one search of 400 iterations at
+    scale 60 has the mean gap of two searches of 300 from PyVRP's start).
+    """
+    loads, duration, _ = (penalty or PenaltyParams()).midpoint_penalties(data)
+    top = max((c.prize for c in data.clients()), default=0)
+    return loads, duration, scale * top / max(max_distance, 1)
 
 
 def solve_sensing(problem: SensingProblem, settings: SolverSettings, round_index: int = 0) -> Plan:

@@ -17,6 +17,7 @@ from hazmodel.scenario import (
     ScoringConfig,
     SitesConfig,
     load_scenario,
+    parse_overrides,
     parse_scenario,
 )
 
@@ -35,5 +36,6 @@ __all__ = [
     "ScoringConfig",
     "SitesConfig",
     "load_scenario",
+    "parse_overrides",
     "parse_scenario",
 ]

@@ -211,3 +211,35 @@ def test_a_signal_while_a_run_is_being_recorded_waits_until_it_is_stored(tmp_pat
     assert len(stop.value.done) == 1
     assert len(list(store.dir.glob("*.json"))) == 1
     assert [store.load(t) for t in tasks if store.load(t)] == stop.value.done
+
+
+def test_set_changes_a_key_of_every_scenario_and_a_resume_must_repeat_it(tmp_path):
+    """``--set SECTION.KEY=VALUE`` overrides every scenario file of the sweep (here the
+    horizon T and the sensing budget of scenarios 1 and 3), the stored runs carry the
+    scenario they ran, so a resume with another ``--set`` is refused in one line; a bad
+    override is refused with exit 2 naming the key, before any run."""
+    scenario3 = str(ROOT / "missions" / "scenario3.toml")
+    sets = ["--set", "run.max_rounds=2", "--set", "routing.sensing_iterations=40"]
+    args = ["experiment", SCENARIO1, scenario3, "--strategies", "bucb", "--seeds", "1",
+            "--workers", "1"]
+    done = hazfleet(*args, *sets, "--out", str(tmp_path / "a"))
+    assert done.returncode == 0, done.stderr
+    runs = list(csv.DictReader((tmp_path / "a" / "runs.csv").open()))
+    assert {r["scenario"] for r in runs} == {"scenario1", "scenario3"}
+    assert all(int(r["termination_round"]) <= 2 for r in runs)
+    assert any(r["cleared"] == "false" for r in runs)  # neither clears in two rounds
+    for path in (tmp_path / "a" / "runs").glob("*.json"):
+        stored = json.loads(path.read_text())["scenario"]
+        assert stored["run"]["max_rounds"] == 2
+        assert stored["routing"]["sensing_iterations"] == 40
+    other = hazfleet(*args, "--set", "run.max_rounds=2", "--resume", str(tmp_path / "a"))
+    assert other.returncode == 2
+    lines = other.stderr.strip().splitlines()
+    assert len(lines) == 1 and "another scenario" in lines[0]
+    same = hazfleet(*args, *sets, "--resume", str(tmp_path / "a"))
+    assert same.returncode == 0 and "2 of 2 runs already done" in same.stdout
+    bad = hazfleet(*args, "--set", "routing.nope=1", "--out", str(tmp_path / "b"))
+    _assert_one_line_error(bad, "routing.nope", "unknown key")
+    assert not (tmp_path / "b").exists()
+    malformed = hazfleet(*args, "--set", "sensing_iterations=1", "--out", str(tmp_path / "c"))
+    _assert_one_line_error(malformed, "want SECTION.KEY=VALUE")

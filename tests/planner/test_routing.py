@@ -361,3 +361,68 @@ def test_a_search_where_nothing_pays_gives_up_after_its_patience_and_changes_not
         assert patient == full and any(r.sites for r in full.routes)
     with pytest.raises(RoutingError, match="empty_patience must be >= 1"):
         SolverSettings(empty_patience=0)
+
+
+def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(monkeypatch):
+    """``penalty_scale``: the sensing search's first distance penalty is that multiple of the
+    largest prize per unit of the range (PyVRP's midpoint for load and duration), so it
+    moves with the prizes where PyVRP's fixed midpoint does not; the penalty manager starts
+    from it, the midpoint passed explicitly is the default exactly, and the plans stay
+    feasible and reproducible. The scenario key sets it (0: PyVRP's midpoint)."""
+    import planner.routing as routing
+    from planner.core import SENSING, solver_settings
+    from planner.routing import initial_penalties, iterated_local_search, sensing_instance
+    from planner.scenario import load_scenario
+
+    problem = _sensing_instance_args(4)
+    settings = SolverSettings(iterations=200, seed=4, penalty_scale=60.0, penalty_updates=50)
+    inst = sensing_instance(problem, settings)
+    top = max(c.prize for c in inst.data.clients())
+    max_dist = inst.data.vehicle_type(0).max_distance
+    loads, duration, _ = routing.PenaltyParams().midpoint_penalties(inst.data)
+    assert inst.penalties == (loads, duration, pytest.approx(60.0 * top / max_dist))
+    assert 0 < inst.penalties[2] < 50_000  # BUCB-sized prizes: below PyVRP's fixed start
+    assert sensing_instance(problem, SolverSettings(iterations=200)).penalties is None
+    scaled = SensingProblem(problem.positions_km, problem.values * 1000, ("a", "b"), 1.5)
+    big = sensing_instance(scaled, settings).penalties[2]
+    assert big == pytest.approx(1000 * inst.penalties[2], rel=1e-3)
+    assert initial_penalties(inst.data, 1.0, max_dist)[2] == pytest.approx(top / max_dist)
+
+    starts = []
+
+    class Recording(routing.PenaltyManager):
+        def __init__(self, initial, params):
+            starts.append(initial)
+            super().__init__(initial, params)
+
+    monkeypatch.setattr(routing, "PenaltyManager", Recording)
+    tied = iterated_local_search(inst.data, settings.stop(), 4, inst.params, None, None,
+                                 inst.penalties)
+    fixed = iterated_local_search(inst.data, settings.stop(), 4, inst.params)
+    midpoint = inst.params.penalty.midpoint_penalties(inst.data)
+    explicit = iterated_local_search(inst.data, settings.stop(), 4, inst.params, None, None,
+                                     midpoint)
+    assert starts == [inst.penalties, midpoint, midpoint]
+    assert explicit == fixed and tied.is_feasible()
+    monkeypatch.undo()
+
+    plan = solve_sensing(problem, settings)
+    assert plan == solve_sensing(problem, settings) and plan.feasible
+    assert all(r.distance_km <= 1.5 + 1e-9 for r in plan.routes)
+    for bad in (0.0, -1.0):
+        with pytest.raises(RoutingError, match="penalty_scale must be > 0"):
+            SolverSettings(penalty_scale=bad)
+
+    from pathlib import Path
+
+    from pydantic import ValidationError
+
+    from hazmodel.scenario import RoutingConfig
+
+    root = Path(__file__).resolve().parents[2]
+    scenario = load_scenario(root / "missions" / "scenario2.toml")
+    assert solver_settings(scenario, SENSING).penalty_scale is None
+    tuned = scenario.model_copy(update={"routing": RoutingConfig(sensing_penalty_scale=60)})
+    assert solver_settings(tuned, SENSING).penalty_scale == 60.0
+    with pytest.raises(ValidationError, match="sensing_penalty_scale"):
+        RoutingConfig(sensing_penalty_scale=-1)

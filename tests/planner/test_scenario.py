@@ -75,3 +75,32 @@ def test_overrides_are_validated_again():
     assert s.with_overrides(hazard={"growth_rate_max": 0.05}).hazard.growth_rate_max == 0.05
     with pytest.raises(ScenarioError, match="fleet.ugv_capacity"):
         s.with_overrides(fleet={"ugv_capacity": 0})
+
+
+def test_command_line_overrides_are_read_as_toml_and_checked_when_applied():
+    """``SECTION.KEY=VALUE`` (``--set``): the value is read as TOML (integers, floats,
+    booleans, quoted strings), a bare word as a string; a malformed item is refused at
+    once, an unknown section or key, or a value out of range, when applied, naming it."""
+    from planner.scenario import parse_overrides
+
+    items = ["routing.sensing_iterations=400", "routing.sensing_penalty_scale = 60.5",
+             "scoring.point_estimate_top=zero_reading", 'name.x="q"', "run.max_rounds=7"]
+    got = parse_overrides(items)
+    assert got == {"routing": {"sensing_iterations": 400, "sensing_penalty_scale": 60.5},
+                   "scoring": {"point_estimate_top": "zero_reading"}, "name": {"x": "q"},
+                   "run": {"max_rounds": 7}}
+    assert type(got["routing"]["sensing_iterations"]) is int
+    s = parse_scenario('name = "x"').with_overrides(
+        **parse_overrides(items[:3] + items[4:]))
+    assert (s.routing.sensing_iterations, s.routing.sensing_penalty_scale,
+            s.scoring.point_estimate_top, s.run.max_rounds) == (400, 60.5, "zero_reading", 7)
+    for bad in ("routing.sensing_iterations", "routing=3", ".x=1", "routing.=1", "a.b.c=1"):
+        with pytest.raises(ScenarioError, match="want SECTION.KEY=VALUE"):
+            parse_overrides([bad])
+    base = parse_scenario('name = "x"')
+    for item, needle in (("routing.nope=1", "routing.nope: unknown key"),
+                         ("nosuch.key=1", "no section 'nosuch'"),
+                         ("routing.sensing_iterations=0", "routing.sensing_iterations"),
+                         ("routing.sensing_penalty_scale=-1", "sensing_penalty_scale")):
+        with pytest.raises(ScenarioError, match=needle):
+            base.with_overrides(**parse_overrides([item]))
