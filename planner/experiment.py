@@ -272,11 +272,18 @@ def _run_in_pool(tasks: Sequence[Task], todo: list[int], workers: int,
             finished(futures[future], future.result())
     except KeyboardInterrupt:
         processes = list(getattr(pool, "_processes", {}).values())
+        manager = getattr(pool, "_executor_manager_thread", None)
         pool.shutdown(wait=False, cancel_futures=True)
         for proc in processes:
             proc.terminate()
         for proc in processes:
             proc.join(5)
+        # shutdown(wait=False) lets go of the pool's manager thread, which closes its
+        # wake-up pipe when it ends; CPython 3.11's exit hook writes to that pipe without
+        # its lock, and if the thread is still closing it then, the exit prints an
+        # OSError traceback (EBADF) after our last line. Let it end first.
+        if manager is not None:
+            manager.join(10)
         raise
     finally:
         pool.shutdown(wait=True)

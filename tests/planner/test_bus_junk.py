@@ -150,8 +150,11 @@ async def test_junk_on_every_key_is_rejected_by_the_monitor_which_goes_on():
                 updates[:] = [u for u in updates if not isinstance(u, RejectedUpdate)]
                 pairs = junk_payloads(cfg.keys, np.random.default_rng(3))
                 put_all(attacker, pairs)
-                await wait_for(lambda: monitor.stats.rejected >= probes + len(pairs), 20.0,
-                               "every junk sample")
+                # the monitor counts a rejection as it receives the sample and hands the
+                # update to our follower task after: wait for both, then compare them
+                await wait_for(lambda: monitor.stats.rejected >= probes + len(pairs)
+                               and sum(isinstance(u, RejectedUpdate) for u in updates)
+                               >= len(pairs), 20.0, "every junk sample")
                 rejected = [u for u in updates if isinstance(u, RejectedUpdate)]
                 assert len(rejected) == len(pairs) == monitor.stats.rejected - probes
                 assert sorted(u.key for u in rejected) == sorted(k for k, _ in pairs)
