@@ -149,10 +149,13 @@ async def test_uploads_complete_with_20_percent_loss_both_ways():
     opts = FleetOptions(speedup=10.0, loss=0.2, seed=4)
     items = uav_mission([(0, 50), (50, 50), (50, 0), (0, 20)], hold=1.0)
     # the ground's silent window must outlast the vehicle's re-request period (PX4 0.25 s,
-    # ArduPilot 1 s) a few times over
-    configs = {1: ClientConfig(mission=Timeouts(message=0.25, item=0.15, max_retries=6),
+    # ArduPilot 1 s) a few times over. Retries: a request and its answer both get through
+    # with p = 0.8 x 0.8 = 0.64, so 7 tries in a row fail with p = 0.36^7 = 8e-4 and, over
+    # the ~40 exchanges here, one run in about 30 failed at random (seen in CI: "no
+    # MISSION_ITEM for seq 4 of 5 after 7 requests"); 13 tries: 0.36^13 = 2e-6 an exchange
+    configs = {1: ClientConfig(mission=Timeouts(message=0.25, item=0.15, max_retries=12),
                                heartbeat_timeout=5.0),
-               2: ClientConfig(mission=Timeouts(message=0.7, item=0.25, max_retries=6,
+               2: ClientConfig(mission=Timeouts(message=0.7, item=0.25, max_retries=12,
                                                 final_ack_windows=4),
                                heartbeat_timeout=5.0)}
     sc = scenario('[fleet]\nuavs = 1\nugvs = 1\nugv_flavor = "ardupilot"\nuav_flavor = "px4"\n')
