@@ -21,7 +21,7 @@ from fleet_link.geo import GeoPoint, Site
 from fleet_link.link import open_link
 from fleet_link.readings import ReadingCollector, ReadingKind
 from fleet_link.routes import RouteConfig, route_to_mission
-from sitl_sim.fleet import FleetOptions, SimFleet
+from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
 from sitl_sim.truth import ROUND_COMMAND
 from tests.sitl_sim.helpers import scenario
 
@@ -44,16 +44,28 @@ REPEATS = 6
 
 
 async def _fly(fleet, clients, routes, collector):
+    """Upload and start both routes, then wait (a generous real-time deadline, never a
+    fixed sleep) until both missions are complete and disarmed and this flight's readings
+    have all arrived; fail naming what is missing if the deadline passes."""
+    expected = len(collector.readings) + sum(len(r.seq_to_site) for r in routes.values())
     for sysid, client in clients.items():
         result = await client.upload_route(routes[sysid], collector=collector)
         assert result.ok, result.error
         assert (await client.start_mission()).ok
-    for _ in range(1000):
-        if all(fleet.vehicles[s].mission_state == m2.MISSION_STATE_COMPLETE
-               and not fleet.vehicles[s].armed for s in clients):
-            break
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + 120.0
+
+    def done() -> bool:
+        return (all(fleet.vehicles[s].mission_state == m2.MISSION_STATE_COMPLETE
+                    and not fleet.vehicles[s].armed for s in clients)
+                and len(collector.readings) >= expected)
+
+    while not done():
+        assert loop.time() < deadline, (
+            f"after 120 s: {len(collector.readings)} of {expected} readings, mission states "
+            f"{ {s: fleet.vehicles[s].mission_state for s in clients} }, counters "
+            f"{collector.counters}")
         await asyncio.sleep(0.02)
-    await asyncio.sleep(0.1)
 
 
 async def test_two_uavs_sense_ten_sites_with_the_scenario_noise():
@@ -63,7 +75,11 @@ async def test_two_uavs_sense_ten_sites_with_the_scenario_noise():
     sc = scenario(SCENARIO)
     link = await open_link("udpin:127.0.0.1:0")
     try:
-        opts = FleetOptions(seed=42, speedup=100.0, remote=link.local_address)
+        # telemetry at most 20 datagrams a stream per real second: at 100x the sim's
+        # default 10-Hz position stream is 1,000 a second per vehicle, which fills the
+        # ground socket's buffer in a stall of the test's loop and drops readings with it
+        opts = FleetOptions(seed=42, speedup=100.0, remote=link.local_address,
+                            **telemetry_rates(100.0, 20.0))
         async with SimFleet(sc, opts) as fleet:
             world = fleet.world
             home = GeoPoint(sc.home.lat, sc.home.lon, sc.home.alt)
