@@ -516,10 +516,14 @@ class VehicleClient:
         return await self._command(return_to_launch(self.sysid, self.compid, **self._cmd_kw()))
 
     async def start_mission(self, *, arm_first: bool = True) -> StartResult:
-        """Arm (unless already armed or ``arm_first=False``), then the flavour's start steps.
+        """Arm (unless ``arm_first=False``), then the flavour's start steps.
 
         PX4/generic: set AUTO.MISSION; ArduPilot Copter: AUTO then
         MISSION_START; ArduPilot Rover: AUTO. Stops at the first refusal.
+        The arm command is sent even when the last heartbeat said armed: that
+        heartbeat may predate a landing's disarm (a heartbeat a second at 1x), and a
+        start without it would be acknowledged while the vehicle stays on the ground;
+        an armed autopilot accepts it (PX4, ArduPilot and the simulator).
         """
         texts: list[StatusText] = []
         heard = asyncio.Event()
@@ -548,8 +552,7 @@ class VehicleClient:
         self, arm_first: bool
     ) -> tuple[bool, tuple[tuple[str, CommandResult], ...], str | None]:
         steps: list[tuple[str, CommandResult]] = []
-        info = self.info
-        if arm_first and not (info is not None and info.armed):
+        if arm_first:
             res = await self.arm()
             steps.append(("arm", res))
             if not res.ok:

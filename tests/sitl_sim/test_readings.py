@@ -53,7 +53,7 @@ async def _fly(fleet, clients, routes, collector):
         assert result.ok, result.error
         assert (await client.start_mission()).ok
     loop = asyncio.get_running_loop()
-    deadline = loop.time() + 120.0
+    deadline = loop.time() + 50.0
 
     def done() -> bool:
         return (all(fleet.vehicles[s].mission_state == m2.MISSION_STATE_COMPLETE
@@ -62,7 +62,7 @@ async def _fly(fleet, clients, routes, collector):
 
     while not done():
         assert loop.time() < deadline, (
-            f"after 120 s: {len(collector.readings)} of {expected} readings, mission states "
+            f"after 50 s: {len(collector.readings)} of {expected} readings, mission states "
             f"{ {s: fleet.vehicles[s].mission_state for s in clients} }, counters "
             f"{collector.counters}")
         await asyncio.sleep(0.02)

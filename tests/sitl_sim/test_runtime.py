@@ -212,3 +212,37 @@ async def test_killed_vehicle_stops_heartbeating_and_stays_silent():
         finally:
             client.close()
             await link.close()
+
+
+async def test_start_mission_arms_a_vehicle_whose_last_heartbeat_still_said_armed():
+    """start_mission sends the arm command whatever the last heartbeat said: a client whose
+    record still says armed (a heartbeat from before a landing's disarm) starts a disarmed
+    vehicle's mission, and the vehicle arms and flies it (it used to skip the arm, get
+    the mode change acknowledged and report a start while the vehicle stayed down)."""
+    async with SimFleet(TWO, FleetOptions(speedup=20.0)) as fleet:
+        link = await open_link(fleet.connect(1))
+        client = VehicleClient(link, 1)
+        beats = []
+        sub = link.subscribe(1, lambda msg, _peer: beats.append(msg)
+                             if msg.get_type() == "HEARTBEAT" else None)
+        try:
+            await client.connect(3.0)
+            assert (await client.upload_mission(uav_mission([(0, 300)], hold=1.0))).ok
+            deadline = time.monotonic() + 30.0
+            while not beats:
+                assert time.monotonic() < deadline, "no heartbeat from vehicle 1"
+                await asyncio.sleep(0.02)
+            vehicle = fleet.vehicles[1]
+            assert not vehicle.armed and not client.info.armed
+            stale = beats[-1]
+            stale.base_mode |= m2.MAV_MODE_FLAG_SAFETY_ARMED  # what it said before it landed
+            link.registry.accept(stale, link.registry.owner_peer(1))
+            assert client.info.armed and not vehicle.armed  # the client's view is stale
+            started = await client.start_mission()  # reads the record before any await
+            assert started.ok, started.error
+            assert [name for name, _ in started.steps][0] == "arm"
+            assert vehicle.armed and vehicle.mission_state == m2.MISSION_STATE_ACTIVE
+        finally:
+            sub.close()
+            client.close()
+            await link.close()
