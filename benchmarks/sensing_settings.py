@@ -21,7 +21,7 @@ Usage::
     python benchmarks/routing.py --sizes 50 --phases sensing --dump out/sens0-9.pkl
     python benchmarks/sensing_settings.py out/sens0-9.pkl --rounds 2 \\
         --setting default= \\
-        --setting "fast=routing.sensing_starts=1;routing.sensing_iterations=400;routing.sensing_penalty_scale=60"
+        --setting "previous=routing.sensing_starts=2;routing.sensing_iterations=300;routing.sensing_penalty_scale=0"
 """
 
 from __future__ import annotations

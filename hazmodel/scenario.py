@@ -145,10 +145,12 @@ class RoutingConfig(_Section):
     """Both VRPPs and the solver settings (iteration-based stops, so runs repeat exactly)."""
 
     cost_per_km: PositiveFloat = 1.0  # c
-    # measured by benchmarks/routing.py against 30-s PyVRP runs (see README)
-    # two searches of 300 iterations each, on two threads when the machine has them
-    sensing_iterations: Annotated[int, Field(ge=1)] = 300
-    sensing_starts: Annotated[int, Field(ge=1, le=64)] = 2
+    # measured by benchmarks/routing.py against 30-s PyVRP runs (see README): one search of
+    # 400 iterations from the prize-tied penalty (sensing_penalty_scale) has the mean gap
+    # of the former default, two searches of 300 from PyVRP's start, at 60-75% of its CPU;
+    # more starts run on more threads when the machine has them (the same routes on any)
+    sensing_iterations: Annotated[int, Field(ge=1)] = 400
+    sensing_starts: Annotated[int, Field(ge=1, le=64)] = 1
     sensing_neighbours: Annotated[int, Field(ge=1)] = 15
     sensing_max_perturbations: Annotated[int, Field(ge=1)] = 40
     sensing_history_length: Annotated[int, Field(ge=1)] = 20
@@ -157,10 +159,9 @@ class RoutingConfig(_Section):
     # nothing pays (a stalled baseline's tiny scores); 0 = never stop early
     sensing_empty_patience: Annotated[int, Field(ge=0)] = 20
     # the sensing search's first distance penalty as a multiple of the largest prize per
-    # unit of the range (0 = PyVRP's fixed midpoint, 50,000): at 60, one search of 400
-    # iterations has the default's mean gap at about 60% of its CPU (README, "Routing
-    # speed": the fast profile)
-    sensing_penalty_scale: Annotated[float, Field(ge=0)] = 0.0
+    # unit of the range (0 = PyVRP's fixed midpoint, 50,000, whatever the prizes; README,
+    # "Routing speed")
+    sensing_penalty_scale: Annotated[float, Field(ge=0)] = 60.0
     cleaning_iterations: Annotated[int, Field(ge=1)] = 50
     cleaning_neighbours: Annotated[int, Field(ge=1)] = 10
     history_length: Annotated[int, Field(ge=1)] = 100  # the cleaning search's

@@ -599,7 +599,8 @@ def initial_penalties(data: ProblemData, scale: float, max_distance: int,
     times for a baseline's 0-1 scores. Tied to the prizes, the search starts at the
     same balance between prize and excess distance on every instance (README,
     "Routing speed": on 90 captured 50-site instances, one search of 400 iterations at
-    scale 60 has the mean gap of two searches of 300 from PyVRP's start).
+    scale 60, the scenarios' default, has the mean gap of two searches of 300 from
+    PyVRP's start, the previous default).
     """
     loads, duration, _ = (penalty or PenaltyParams()).midpoint_penalties(data)
     top = max((c.prize for c in data.clients()), default=0)
@@ -629,13 +630,18 @@ def assign_loads_mip(
     (:func:`assign_loads_tanks`) when it fits the integer tanks: measured on 352
     scenario 1-3 cleaning instances (BUCB and ``best``, seeds 200-204), plans as
     good or better in every group (by 0.00-0.25% on average) at 10-45% less time
-    than from HiGHS's own start. Returns the UGV per copy (-1 = none), or None if
-    HiGHS found no solution.
+    than from HiGHS's own start. When that start is provably within ``rel_gap`` of the
+    optimum already (:func:`pooled_load_bound`), HiGHS is not run (:func:`_within_gap`).
+    Returns the UGV per copy (-1 = none), or None if HiGHS found no solution.
     """
     pairs = [(c, v) for c, cp in enumerate(copies) for v in range(n_veh) if cp.owner in (None, v)]
     n = len(pairs)
     copy_of = np.array([c for c, _ in pairs])
     veh_of = np.array([v for _, v in pairs])
+    start = _tank_start(copies, weights, capacity, n_veh, copy_of, veh_of)
+    if start is not None and _within_gap(start, copies, copy_of, weights, capacity, n_veh,
+                                         rel_gap):
+        return _owners(start, len(copies), copy_of, veh_of)
     h = _new_highs()
     # RINS, RENS and the root reduced-cost heuristic took ~60% of the time on the hard
     # (symmetric, near-uniform value per load) 2-UGV cases, in sub-MIPs at the root.
@@ -663,7 +669,6 @@ def assign_loads_mip(
         [np.asarray(weights, dtype=float)[copy_of], np.ones(n)]).ravel()
     lp.integrality_ = [highspy.HighsVarType.kInteger] * n
     h.passModel(lp)
-    start = _tank_start(copies, weights, capacity, n_veh, copy_of, veh_of)
     if start is not None:
         incumbent = highspy.HighsSolution()
         incumbent.col_value = start.tolist()
@@ -672,10 +677,47 @@ def assign_loads_mip(
     h.run()
     if h.getInfo().primal_solution_status != 2:  # 2 = kSolutionStatusFeasible
         return None
-    taken = np.round(np.array(h.getSolution().col_value)).astype(bool)
-    owner = np.full(len(copies), -1)
+    return _owners(np.array(h.getSolution().col_value), len(copies), copy_of, veh_of)
+
+
+def _owners(x, n_copies: int, copy_of: np.ndarray, veh_of: np.ndarray) -> np.ndarray:
+    """The MIP's 0/1 columns as the UGV per copy (-1 = none)."""
+    taken = np.round(np.asarray(x, dtype=float)).astype(bool)
+    owner = np.full(n_copies, -1)
     owner[copy_of[taken]] = veh_of[taken]
     return owner
+
+
+def pooled_load_bound(copies, weights, capacity: int, n_veh: int) -> float:
+    """An upper bound on the load MIP's value that needs no MIP: the LP of one knapsack of
+    ``n_veh * capacity`` (Dantzig's bound: copies by value per unit of load, the first that
+    does not fit taken in part). Dropping the owners, the split into tanks and integrality
+    only loosens the MIP, so no assignment is worth more."""
+    values = np.array([c.value for c in copies], dtype=float)
+    w = np.asarray(weights, dtype=float)
+    order = np.lexsort((np.arange(len(copies)), -values / np.maximum(w, 1e-12)))
+    filled = np.cumsum(w[order])
+    room = float(n_veh * capacity)
+    whole = filled <= room  # a prefix of the order
+    bound = float(values[order][whole].sum())
+    rest = np.flatnonzero(~whole)
+    if rest.size:
+        first = order[rest[0]]
+        bound += values[first] * (room - float(filled[rest[0]] - w[first])) / w[first]
+    return bound
+
+
+def _within_gap(x: np.ndarray, copies, copy_of: np.ndarray, weights, capacity: int,
+                n_veh: int, rel_gap: float) -> bool:
+    """Whether the assignment ``x`` (the MIP's columns) is provably within ``rel_gap`` of
+    the MIP's optimum (HiGHS's own stopping rule: bound - value <= rel_gap * value) by
+    :func:`pooled_load_bound`. Then HiGHS, started from ``x``, would stop at its root; on
+    98 of 270 assignments captured from scenarios 1-3 it did, returning ``x`` itself on
+    every one, at 12% of the MIP's time, and it is not run."""
+    values = np.array([c.value for c in copies], dtype=float)
+    value = float((np.asarray(x, dtype=float) * values[copy_of]).sum())
+    bound = pooled_load_bound(copies, weights, capacity, n_veh)
+    return value > 0 and bound - value <= rel_gap * value
 
 
 def _tank_start(copies, weights, capacity: int, n_veh: int, copy_of: np.ndarray,

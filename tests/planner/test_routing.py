@@ -330,6 +330,66 @@ def test_the_load_mip_starts_from_the_tank_by_tank_assignment_and_never_ends_bel
         assert c.owner in (None, o) or o == -1
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_the_load_mip_is_skipped_only_where_its_start_is_provably_within_its_gap(
+        seed, monkeypatch):
+    """The load MIP's shortcut: HiGHS is not run when the tank-by-tank start is within
+    the MIP's relative gap of ``pooled_load_bound`` (the tanks as one knapsack's LP), and
+    then the assignment is the start; elsewhere HiGHS runs. The bound is never below the
+    MIP's optimum (HiGHS to the end, small instances), and on both kinds of instance the
+    shortcut's assignment is exactly HiGHS's."""
+    import math
+
+    import planner.routing as routing
+    from planner.routing import (
+        LOAD_SCALE,
+        assign_loads_mip,
+        assign_loads_tanks,
+        pooled_load_bound,
+    )
+
+    runs = []
+    new_highs = routing._new_highs
+
+    def counted():
+        runs.append(1)
+        return new_highs()
+
+    monkeypatch.setattr(routing, "_new_highs", counted)
+
+    def inputs(mu):
+        problem = CleaningProblem(rng.uniform(-1, 1, (len(mu), 2)), mu, ("g1", "g2"),
+                                  100.0, 25.0)
+        copies = problem.copies
+        weights = np.array([math.ceil(c.demand * LOAD_SCALE - 1e-9) for c in copies])
+        return copies, weights, int(100 * LOAD_SCALE)
+
+    rng = np.random.default_rng(seed)
+    # easy: ten 25-unit sites (one copy each) for eight places in two tanks: the tank
+    # start fills both, which is the bound
+    easy = inputs(np.full(10, 25.0))
+    # hard: small sites of nearly equal value per unit, more than the tanks hold
+    hard = inputs(rng.uniform(5, 12, 30))
+    for (copies, weights, capacity), skipped in ((easy, True), (hard, False)):
+        runs.clear()
+        owner = assign_loads_mip(copies, weights, capacity, 2)
+        assert (len(runs) == 0) is skipped
+        monkeypatch.setattr(routing, "_within_gap", lambda *a: False)
+        assert (assign_loads_mip(copies, weights, capacity, 2) == owner).all()
+        monkeypatch.undo()
+        monkeypatch.setattr(routing, "_new_highs", counted)
+        if skipped:
+            assert (owner == assign_loads_tanks(copies, 100.0, 2)).all()
+        for v in range(2):
+            assert weights[owner == v].sum() <= capacity
+    for _ in range(5):  # the bound is an upper bound: HiGHS solved to the end
+        copies, weights, capacity = inputs(rng.uniform(5, 40, 8))
+        best = assign_loads_mip(copies, weights, capacity, 2, rel_gap=0.0,
+                                node_limit=10**6)
+        value = sum(c.value for c, o in zip(copies, best) if o >= 0)
+        assert pooled_load_bound(copies, weights, capacity, 2) >= value - 1e-6
+
+
 def test_a_search_where_nothing_pays_gives_up_after_its_patience_and_changes_nothing_else():
     """``empty_patience``: a sensing search whose best plan still visits no site after that
     many iterations stops (a stalled baseline's round: scores far below any trip's cost);
@@ -368,7 +428,8 @@ def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(
     largest prize per unit of the range (PyVRP's midpoint for load and duration), so it
     moves with the prizes where PyVRP's fixed midpoint does not; the penalty manager starts
     from it, the midpoint passed explicitly is the default exactly, and the plans stay
-    feasible and reproducible. The scenario key sets it (0: PyVRP's midpoint)."""
+    feasible and reproducible. The scenario key sets it (default 60, as the scenarios 1-3
+    run; 0: PyVRP's midpoint, as the 200- and 500-site scenarios keep)."""
     import planner.routing as routing
     from planner.core import SENSING, solver_settings
     from planner.routing import initial_penalties, iterated_local_search, sensing_instance
@@ -421,8 +482,13 @@ def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(
 
     root = Path(__file__).resolve().parents[2]
     scenario = load_scenario(root / "missions" / "scenario2.toml")
-    assert solver_settings(scenario, SENSING).penalty_scale is None
-    tuned = scenario.model_copy(update={"routing": RoutingConfig(sensing_penalty_scale=60)})
-    assert solver_settings(tuned, SENSING).penalty_scale == 60.0
+    default = solver_settings(scenario, SENSING)  # the default: one search of 400 at 60
+    assert (default.penalty_scale, default.starts, default.iterations) == (60.0, 1, 400)
+    pyvrp_start = scenario.model_copy(
+        update={"routing": RoutingConfig(sensing_penalty_scale=0)})
+    assert solver_settings(pyvrp_start, SENSING).penalty_scale is None
+    for name in ("scenario200", "scenario500"):  # measured from PyVRP's start: kept there
+        large = load_scenario(root / "missions" / f"{name}.toml")
+        assert solver_settings(large, SENSING).penalty_scale is None
     with pytest.raises(ValidationError, match="sensing_penalty_scale"):
         RoutingConfig(sensing_penalty_scale=-1)
