@@ -711,9 +711,10 @@ def _within_gap(x: np.ndarray, copies, copy_of: np.ndarray, weights, capacity: i
                 n_veh: int, rel_gap: float) -> bool:
     """Whether the assignment ``x`` (the MIP's columns) is provably within ``rel_gap`` of
     the MIP's optimum (HiGHS's own stopping rule: bound - value <= rel_gap * value) by
-    :func:`pooled_load_bound`. Then HiGHS, started from ``x``, would stop at its root; on
-    98 of 270 assignments captured from scenarios 1-3 it did, returning ``x`` itself on
-    every one, at 12% of the MIP's time, and it is not run."""
+    :func:`pooled_load_bound`. Then HiGHS, started from ``x``, would stop at its root, and
+    it is not run: on 98 of 270 assignments captured from scenarios 1-3 the shortcut
+    holds, and there HiGHS returned ``x`` itself every time (those 98 took 12% of the
+    MIP's time)."""
     values = np.array([c.value for c in copies], dtype=float)
     value = float((np.asarray(x, dtype=float) * values[copy_of]).sum())
     bound = pooled_load_bound(copies, weights, capacity, n_veh)
