@@ -238,10 +238,14 @@ async def test_start_mission_arms_a_vehicle_whose_last_heartbeat_still_said_arme
             stale.base_mode |= m2.MAV_MODE_FLAG_SAFETY_ARMED  # what it said before it landed
             link.registry.accept(stale, link.registry.owner_peer(1))
             assert client.info.armed and not vehicle.armed  # the client's view is stale
-            started = await client.start_mission()  # reads the record before any await
+            before = len(vehicle.events)
+            # (the old code read the record before its first await: deterministic here)
+            started = await client.start_mission()
             assert started.ok, started.error
             assert [name for name, _ in started.steps][0] == "arm"
-            assert vehicle.armed and vehicle.mission_state == m2.MISSION_STATE_ACTIVE
+            # the vehicle armed and began the mission (by its own record: it may have
+            # flown on by the time this runs)
+            assert {"armed", "mission_start"} <= {e.what for e in vehicle.events[before:]}
         finally:
             sub.close()
             client.close()
