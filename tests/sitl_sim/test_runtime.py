@@ -228,10 +228,8 @@ async def test_start_mission_arms_a_vehicle_whose_last_heartbeat_still_said_arme
         try:
             await client.connect(3.0)
             assert (await client.upload_mission(uav_mission([(0, 300)], hold=1.0))).ok
-            deadline = time.monotonic() + 30.0
-            while not beats:
-                assert time.monotonic() < deadline, "no heartbeat from vehicle 1"
-                await asyncio.sleep(0.02)
+            # connect() returned on a heartbeat, delivered to the subscription first
+            assert beats, "no heartbeat from vehicle 1"
             vehicle = fleet.vehicles[1]
             assert not vehicle.armed and not client.info.armed
             stale = beats[-1]
