@@ -16,7 +16,9 @@ the first run installs the pinned MAVProxy wheel alone (``--no-deps``) into
 from __future__ import annotations
 
 import asyncio
+import fcntl
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -38,15 +40,23 @@ CACHE = ROOT / ".cache" / "mavproxy-1.8.75"
 
 @pytest.fixture(scope="module")
 def mavproxy_env() -> dict[str, str]:
-    """The environment in which ``python -m MAVProxy.mavproxy`` runs (installing it once)."""
-    if not (CACHE / "MAVProxy" / "mavproxy.py").exists():
-        CACHE.parent.mkdir(parents=True, exist_ok=True)
-        tmp = CACHE.with_name(CACHE.name + ".partial")
-        done = subprocess.run(
-            [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(tmp), MAVPROXY],
-            capture_output=True, text=True, timeout=240)
-        assert done.returncode == 0, f"could not install {MAVPROXY}: {done.stderr[-2000:]}"
-        tmp.rename(CACHE)  # only a whole install is ever used
+    """The environment in which ``python -m MAVProxy.mavproxy`` runs (installing it once).
+
+    The suite runs on two pytest-xdist workers, and both MAVProxy modules use this
+    fixture: the install is made under a file lock, so the second worker waits for the
+    first one's and uses it."""
+    CACHE.parent.mkdir(parents=True, exist_ok=True)
+    with open(CACHE.parent / (CACHE.name + ".lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        if not (CACHE / "MAVProxy" / "mavproxy.py").exists():
+            tmp = CACHE.with_name(CACHE.name + ".partial")
+            shutil.rmtree(tmp, ignore_errors=True)  # what an interrupted install left
+            done = subprocess.run(
+                [sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(tmp),
+                 MAVPROXY],
+                capture_output=True, text=True, timeout=240)
+            assert done.returncode == 0, f"could not install {MAVPROXY}: {done.stderr[-2000:]}"
+            tmp.rename(CACHE)  # only a whole install is ever used
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(CACHE), os.environ.get("PYTHONPATH", "")])}
 
 
