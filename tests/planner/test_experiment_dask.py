@@ -89,6 +89,58 @@ def test_a_worker_killed_mid_sweep_costs_only_its_runs(tmp_path, pool_run):
     assert len(list((out / "runs").glob("*.json"))) == 12
 
 
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.mark.timeout(300)
+def test_a_cluster_started_with_dask_scheduler_and_dask_worker_gives_the_pools_files(
+        tmp_path, pool_run):
+    """A cluster as a field team starts one: ``dask scheduler`` and two ``dask worker``
+    processes from the command line, on loopback at ports the OS picks (the address read
+    from ``--scheduler-file``). ``--dask tcp://...`` against it writes the process pool's
+    files byte for byte, and the cluster's processes are all stopped afterwards."""
+    import json
+
+    from distributed import Client
+
+    sched_file = tmp_path / "scheduler.json"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "cwd": ROOT}
+    procs = [subprocess.Popen(
+        [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+         "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)], **quiet)]
+    try:
+        give_up = time.monotonic() + 120  # a generous deadline, not a measured duration
+        while not sched_file.exists() or not sched_file.read_text().strip():
+            if procs[0].poll() is not None:
+                pytest.fail(f"dask scheduler exited with {procs[0].returncode}")
+            if time.monotonic() > give_up:
+                pytest.fail("dask scheduler wrote no scheduler file within 120 s")
+            time.sleep(0.05)
+        address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        procs += [subprocess.Popen(
+            [sys.executable, "-m", "distributed.cli.dask_worker", address, "--host", "127.0.0.1",
+             "--nthreads", "1", "--no-dashboard"], **quiet) for _ in range(2)]
+        with Client(address, timeout="60s") as client:
+            client.wait_for_workers(2, timeout=120)
+        out = tmp_path / "out"
+        said = _finish(_hazfleet(*SWEEP, "--dask", address, "--out", str(out)))
+        assert address in said
+        _same_files(out, pool_run)
+    finally:
+        _stop(procs[::-1])  # workers first
+    assert all(proc.returncode is not None for proc in procs)
+
+
 def test_an_unreachable_scheduler_is_one_line_and_exit_1(tmp_path):
     """``--dask tcp://127.0.0.1:1`` (nothing listens): one line naming the address, exit 1."""
     proc = _hazfleet(*SWEEP, "--dask", "tcp://127.0.0.1:1", "--out", str(tmp_path / "o"))
