@@ -55,6 +55,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import machine_speed  # noqa: E402  (benchmarks/, on the path as this script's folder)
 import pyvrp  # noqa: E402
 from pyvrp.stop import MaxRuntime  # noqa: E402
 
@@ -371,6 +372,7 @@ def main(argv=None) -> int:
           f"{args.instances} instances per row from {args.seeds} BUCB seeds "
           f"({args.seed_start}-{args.seed_start + args.seeds - 1})"
           + (f"; with {' '.join(args.overrides)}" if overrides else ""), flush=True)
+    print(machine_speed.describe(), "(at the start)", flush=True)
     rng = random.Random(0)
     rows, jobs, dump = [], [], {}
     for n in sizes:
@@ -421,6 +423,7 @@ def main(argv=None) -> int:
                      f"{100 * np.mean(res['exact_gaps']):.3f}% "
                      f"worst {100 * max(res['exact_gaps']):.3f}%")
         print(line, flush=True)
+    print(machine_speed.describe(), "(at the end)", flush=True)
     return 0
 
 

@@ -42,6 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+import machine_speed  # noqa: E402
 import routing as bench  # noqa: E402
 
 from planner.core import SENSING, solver_settings  # noqa: E402
@@ -116,6 +117,7 @@ def main(argv=None) -> int:
         except ScenarioError as exc:
             ap.error(f"--setting {name}: {exc}")
     print(f"load average {os.getloadavg()[0]:.2f} at the start", flush=True)
+    print(machine_speed.describe(), "(at the start)", flush=True)
     if args.instances:
         items, missing = _load(args.instances, args.cache, args.reference_seconds)
         print(f"{len(items)} sensing instances with a cached {args.reference_seconds:g}-s "
@@ -137,6 +139,7 @@ def main(argv=None) -> int:
             print(f"pass {rep + 1}: {name:<12} round median {1000 * statistics.median(rounds):6.1f}"
                   f" ms, mean {1000 * statistics.fmean(rounds):6.1f} ms over {len(rounds)} "
                   f"rounds (load {os.getloadavg()[0]:.2f})", flush=True)
+    print(machine_speed.describe(), "(at the end)", flush=True)
     return 0
 
 
