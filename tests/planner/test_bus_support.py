@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import asyncio
-import time
 from collections.abc import Callable
 
 from planner.bus import BusConfig, PlannerBus, free_local_endpoint
 from planner.monitor import MonitorState
+from tests.waiting import wait_until_async
 
 MISSION = "scenario1"
 N_SITES = 50
@@ -78,12 +77,7 @@ def publish_mission(bus: PlannerBus, clock: FakeClock, rounds: range) -> None:
 async def wait_for(predicate: Callable[[], bool], timeout: float = 2.0,
                    what: str = "condition") -> float:
     """Poll ``predicate`` on the loop; return the seconds it took, fail after ``timeout``."""
-    start = time.monotonic()
-    while not predicate():
-        if time.monotonic() - start > timeout:
-            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        await asyncio.sleep(0.005)
-    return time.monotonic() - start
+    return await wait_until_async(predicate, timeout, what)
 
 
 async def follow(bus, state: MonitorState) -> None:

@@ -7,10 +7,11 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+
+from tests.waiting import wait_until
 
 distributed = pytest.importorskip("distributed")
 
@@ -32,13 +33,10 @@ def _finish(proc: subprocess.Popen) -> str:
 
 def _wait_for_a_stored_run(out: Path, proc: subprocess.Popen, deadline_s: float = 120.0) -> None:
     """Wait (a generous deadline, not a measured duration) until the first run is on disk."""
-    give_up = time.monotonic() + deadline_s
-    while not list((out / "runs").glob("*.json")):
-        if proc.poll() is not None:
-            pytest.fail(f"the sweep ended before a run was stored: {proc.stderr.read()[-3000:]}")
-        if time.monotonic() > give_up:
-            pytest.fail(f"no run was stored within {deadline_s:g} s")
-        time.sleep(0.05)
+    wait_until(lambda: bool(list((out / "runs").glob("*.json"))), deadline_s,
+               "the sweep's first stored run",
+               alive=lambda: None if proc.poll() is None
+               else f"the sweep ended first: {proc.stderr.read()[-3000:]}")
 
 
 def _same_files(a: Path, b: Path) -> None:
@@ -118,13 +116,10 @@ def test_a_cluster_started_with_dask_scheduler_and_dask_worker_gives_the_pools_f
         [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
          "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)], **quiet)]
     try:
-        give_up = time.monotonic() + 120  # a generous deadline, not a measured duration
-        while not sched_file.exists() or not sched_file.read_text().strip():
-            if procs[0].poll() is not None:
-                pytest.fail(f"dask scheduler exited with {procs[0].returncode}")
-            if time.monotonic() > give_up:
-                pytest.fail("dask scheduler wrote no scheduler file within 120 s")
-            time.sleep(0.05)
+        wait_until(lambda: sched_file.exists() and bool(sched_file.read_text().strip()), 120,
+                   "dask scheduler's scheduler file",
+                   alive=lambda: None if procs[0].poll() is None
+                   else f"dask scheduler exited with {procs[0].returncode}")
         address = json.loads(sched_file.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         procs += [subprocess.Popen(

@@ -8,7 +8,6 @@ CommandTransaction) in round 2. Readings are not clipped in this scenario, so
 ``reading - true hazard`` must be N(0, noise_std^2).
 """
 
-import asyncio
 
 import numpy as np
 import pytest
@@ -24,6 +23,7 @@ from fleet_link.routes import RouteConfig, route_to_mission
 from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
 from sitl_sim.truth import ROUND_COMMAND
 from tests.sitl_sim.helpers import scenario
+from tests.waiting import wait_until_async
 
 pytestmark = pytest.mark.asyncio
 
@@ -52,20 +52,16 @@ async def _fly(fleet, clients, routes, collector):
         result = await client.upload_route(routes[sysid], collector=collector)
         assert result.ok, result.error
         assert (await client.start_mission()).ok
-    loop = asyncio.get_running_loop()
-    deadline = loop.time() + 50.0
 
     def done() -> bool:
         return (all(fleet.vehicles[s].mission_state == m2.MISSION_STATE_COMPLETE
                     and not fleet.vehicles[s].armed for s in clients)
                 and len(collector.readings) >= expected)
 
-    while not done():
-        assert loop.time() < deadline, (
-            f"after 50 s: {len(collector.readings)} of {expected} readings, mission states "
-            f"{ {s: fleet.vehicles[s].mission_state for s in clients} }, counters "
-            f"{collector.counters}")
-        await asyncio.sleep(0.02)
+    await wait_until_async(done, 50.0, lambda: (
+        f"both missions and every reading: {len(collector.readings)} of {expected} readings, "
+        f"mission states { {s: fleet.vehicles[s].mission_state for s in clients} }, counters "
+        f"{collector.counters}"), interval=0.02)
 
 
 async def test_two_uavs_sense_ten_sites_with_the_scenario_noise():
