@@ -18,6 +18,7 @@ from sitl_sim.fleet import FleetOptions, SimFleet
 from sitl_sim.runtime import SimRuntime
 from sitl_sim.vehicle import SimVehicle
 from tests.sitl_sim.helpers import HOME, command, copter, scenario, uav_mission
+from tests.waiting import wait_until_async
 
 pytestmark = pytest.mark.asyncio
 
@@ -190,9 +191,8 @@ async def test_killed_vehicle_stops_heartbeating_and_stays_silent():
             assert (await client.upload_mission(uav_mission([(0, 300)], hold=1.0))).ok
             assert (await client.start_mission()).ok
             vehicle = fleet.vehicles[1]
-            while not vehicle.in_air:
-                await asyncio.sleep(0.02)
-            await asyncio.sleep(0.3)
+            await wait_until_async(lambda: vehicle.in_air, 60.0, "UAV 1 in the air", interval=0.02)
+            await asyncio.sleep(0.3)  # not a timing assertion: it flies on a little first
             fleet.kill(1)
             where = vehicle.position_geodetic
             sent = fleet.counters(1).datagrams_out
