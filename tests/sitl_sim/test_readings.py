@@ -8,7 +8,6 @@ CommandTransaction) in round 2. Readings are not clipped in this scenario, so
 ``reading - true hazard`` must be N(0, noise_std^2).
 """
 
-
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as m2
