@@ -22,6 +22,7 @@ import os
 import statistics
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,25 +31,32 @@ sys.path.insert(0, str(ROOT))
 WORKLOAD = "BUCB, scenario 2, seed 0, headless, one solver thread"
 
 
+@contextmanager
+def one_solver_thread():
+    """``HAZFLEET_SOLVER_THREADS=1`` inside the block (CPU time of one thread), as it was after."""
+    saved = os.environ.get("HAZFLEET_SOLVER_THREADS")
+    os.environ["HAZFLEET_SOLVER_THREADS"] = "1"
+    try:
+        yield
+    finally:
+        if saved is None:
+            del os.environ["HAZFLEET_SOLVER_THREADS"]
+        else:
+            os.environ["HAZFLEET_SOLVER_THREADS"] = saved
+
+
 def reference_seconds(repeats: int = 3) -> float:
     """The median CPU time (s) of :data:`WORKLOAD` over ``repeats`` runs."""
     from planner.headless import run_episode
     from planner.scenario import load_scenario
 
     scenario = load_scenario(ROOT / "missions" / "scenario2.toml")
-    saved = os.environ.get("HAZFLEET_SOLVER_THREADS")
-    os.environ["HAZFLEET_SOLVER_THREADS"] = "1"
-    try:
-        times = []
+    times = []
+    with one_solver_thread():
         for _ in range(repeats):
             t0 = time.process_time()
             run_episode(scenario, "bucb", 0)
             times.append(time.process_time() - t0)
-    finally:
-        if saved is None:
-            del os.environ["HAZFLEET_SOLVER_THREADS"]
-        else:
-            os.environ["HAZFLEET_SOLVER_THREADS"] = saved
     return statistics.median(times)
 
 

@@ -123,16 +123,9 @@ def main(argv=None) -> int:
         print(f"{len(items)} sensing instances with a cached {args.reference_seconds:g}-s "
               f"reference ({missing} without, skipped); {args.offsets} seed offsets, one "
               "thread", flush=True)
-        saved = os.environ.get("HAZFLEET_SOLVER_THREADS")
-        os.environ["HAZFLEET_SOLVER_THREADS"] = "1"
-        try:
+        with machine_speed.one_solver_thread():
             for name, scenario in settings.items():
                 _gaps(name, scenario, items, args.offsets)
-        finally:
-            if saved is None:
-                del os.environ["HAZFLEET_SOLVER_THREADS"]
-            else:
-                os.environ["HAZFLEET_SOLVER_THREADS"] = saved
     for rep in range(args.rounds):
         for name, scenario in settings.items():
             _, _, rounds = bench.capture(scenario, range(args.seeds))
