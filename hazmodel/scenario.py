@@ -145,26 +145,19 @@ class RoutingConfig(_Section):
     """Both VRPPs and the solver settings (iteration-based stops, so runs repeat exactly)."""
 
     cost_per_km: PositiveFloat = 1.0  # c
-    # measured by benchmarks/routing.py against 30-s PyVRP runs (see README, "Routing
-    # speed"): two searches of 200 iterations from a greedy plan, exchanging their best
-    # every 10, from the prize-tied penalty (sensing_penalty_scale), come closer to the
-    # optimum than the former default, one search of 400 from a random start, at its CPU;
-    # the searches run on two threads when the machine has them (the same routes on any)
-    sensing_iterations: Annotated[int, Field(ge=1)] = 200
-    sensing_starts: Annotated[int, Field(ge=1, le=64)] = 2
-    # with sensing_starts > 1: every this many iterations every search continues from the
-    # best solution found so far (0 = independent searches, the better plan kept)
-    sensing_exchange_every: Annotated[int, Field(ge=0)] = 10
-    # where the searches start: "greedy" (sites by prize, cheapest insertion within the
-    # range) or "random" (PyVRP's random solution)
-    sensing_start: Literal["greedy", "random"] = "greedy"
+    # measured by benchmarks/routing.py against 30-s PyVRP runs (see README): one search of
+    # 400 iterations from the prize-tied penalty (sensing_penalty_scale) has the mean gap
+    # of the former default, two searches of 300 from PyVRP's start, at 60-75% of its CPU;
+    # more starts run on more threads when the machine has them (the same routes on any)
+    sensing_iterations: Annotated[int, Field(ge=1)] = 400
+    sensing_starts: Annotated[int, Field(ge=1, le=64)] = 1
     sensing_neighbours: Annotated[int, Field(ge=1)] = 15
     sensing_max_perturbations: Annotated[int, Field(ge=1)] = 40
     sensing_history_length: Annotated[int, Field(ge=1)] = 20
     sensing_penalty_updates: Annotated[int, Field(ge=1)] = 50  # PyVRP's default is 500
     # a search whose best plan still senses nothing after this many iterations stops:
     # nothing pays (a stalled baseline's tiny scores); 0 = never stop early
-    sensing_empty_patience: Annotated[int, Field(ge=0)] = 10
+    sensing_empty_patience: Annotated[int, Field(ge=0)] = 20
     # the sensing search's first distance penalty as a multiple of the largest prize per
     # unit of the range (0 = PyVRP's fixed midpoint, 50,000, whatever the prizes; README,
     # "Routing speed")

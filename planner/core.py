@@ -77,10 +77,7 @@ def solver_settings(scenario: Scenario, phase: int, seed: int = 0) -> SolverSett
                               num_neighbours=r.sensing_neighbours,
                               max_perturbations=r.sensing_max_perturbations,
                               history_length=r.sensing_history_length,
-                              starts=r.sensing_starts,
-                              exchange_every=r.sensing_exchange_every or None,
-                              start=r.sensing_start,
-                              penalty_updates=r.sensing_penalty_updates,
+                              starts=r.sensing_starts, penalty_updates=r.sensing_penalty_updates,
                               empty_patience=r.sensing_empty_patience or None,
                               penalty_scale=r.sensing_penalty_scale or None)
     return SolverSettings(iterations=r.cleaning_iterations, seed=seed,

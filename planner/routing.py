@@ -40,7 +40,7 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Literal, TypeVar
+from typing import Literal
 
 import highspy
 import numpy as np
@@ -70,7 +70,6 @@ from pyvrp.stop import MaxIterations, MaxRuntime, MultipleCriteria, NoImprovemen
 from planner.errors import RoutingError
 
 log = logging.getLogger(__name__)
-T = TypeVar("T")
 
 # The sensing search (penalties updated every 50 registrations) can hold the distance
 # penalty at PyVRP's maximum while it explores beyond the range, and PyVRP then warns
@@ -139,19 +138,11 @@ class SolverSettings:
     # first); they run on up to :func:`solver_threads` threads, with the same routes
     # whatever the number of threads (PyVRP's search releases the GIL)
     starts: int = 1
-    # with ``starts`` > 1: the searches run side by side, and every this many iterations
-    # all but the one holding the best solution continue from it, each keeping its own
-    # acceptance history and penalties (:func:`lockstep_searches`);
-    # None: the searches are independent
-    exchange_every: int | None = None
     penalty_updates: int | None = None  # PyVRP's solutions_between_updates (None: 500)
     # stop a search whose best solution still visits no client after this many
     # iterations (None: never): an instance where nothing pays is given up early, one
     # where something pays is found on the first iterations and runs its course
     empty_patience: int | None = None
-    # sensing: where the searches start: "random" (PyVRP's random solution, improved by
-    # an exhaustive local search) or "greedy" (:func:`greedy_sensing_start`)
-    start: Literal["random", "greedy"] = "random"
     # sensing: the search's first distance penalty (per unit of distance beyond the range)
     # as this multiple of the largest prize per unit of the range, instead of PyVRP's
     # fixed midpoint (50,000 whatever the prizes); None = PyVRP's
@@ -172,18 +163,10 @@ class SolverSettings:
             raise RoutingError(f"num_neighbours must be >= 1 (got {self.num_neighbours})")
         if self.starts < 1:
             raise RoutingError(f"starts must be >= 1 (got {self.starts})")
-        if self.exchange_every is not None:
-            if self.exchange_every < 1:
-                raise RoutingError(f"exchange_every must be >= 1 (got {self.exchange_every})")
-            if self.iterations is None or self.no_improvement is not None:
-                raise RoutingError("exchange_every needs an iteration budget (iterations) "
-                                   "and no other stop (runtime_s, no_improvement)")
         if self.penalty_updates is not None and self.penalty_updates < 1:
             raise RoutingError(f"penalty_updates must be >= 1 (got {self.penalty_updates})")
         if self.empty_patience is not None and self.empty_patience < 1:
             raise RoutingError(f"empty_patience must be >= 1 (got {self.empty_patience})")
-        if self.start not in ("random", "greedy"):
-            raise RoutingError(f"start must be 'random' or 'greedy' (got {self.start!r})")
         if self.penalty_scale is not None and not self.penalty_scale > 0:
             raise RoutingError(f"penalty_scale must be > 0 (got {self.penalty_scale})")
 
@@ -421,20 +404,9 @@ class Instance:
                                          self.params, self.initial, settings.empty_patience,
                                          self.penalties)
 
-        def new_search(start: int) -> Search:
-            return Search(self.data, settings.start_seed(start), self.params, self.initial,
-                          self.penalties)
-
         if settings.starts == 1:
             return self.decode(search(0))
-        if settings.exchange_every is None:
-            solutions = _map_starts(search, settings.starts)
-        else:
-            searches = _map_starts(new_search, settings.starts)
-            lockstep_searches(searches, settings.iterations, settings.exchange_every,
-                              settings.empty_patience)
-            solutions = [s.best for s in searches]
-        plans = [self.decode(sol) for sol in solutions]
+        plans = [self.decode(sol) for sol in _map_starts(search, settings.starts)]
         return max(plans, key=lambda plan: (plan.feasible, plan.objective))  # first of ties
 
 
@@ -456,7 +428,7 @@ def solver_threads() -> int:
                else (os.cpu_count() or 1))
 
 
-def _map_starts(search: Callable[[int], T], starts: int) -> list[T]:
+def _map_starts(search: Callable[[int], PyVRPSolution], starts: int) -> list[PyVRPSolution]:
     """``[search(0), ..., search(starts - 1)]``, on a shared thread pool when there are
     threads to spare (results in start order, whatever order they finish in)."""
     global _pool
@@ -470,42 +442,6 @@ def _map_starts(search: Callable[[int], T], starts: int) -> list[T]:
             _pool = (threads, ThreadPoolExecutor(threads, thread_name_prefix="hazfleet-solve"))
         pool = _pool[1]
     return list(pool.map(search, range(starts)))
-
-
-def _never(best_cost: int) -> bool:
-    return False
-
-
-def lockstep_searches(searches: list[Search], iterations: int, every: int,
-                      empty_patience: int | None = None) -> None:
-    """Run ``searches`` side by side for ``iterations`` each, ``every`` iterations at a
-    time; after each stretch but the last, every search but the one holding the best
-    solution (ties: the first) continues from that solution (:meth:`Search.adopt`). A
-    search that gives up (``empty_patience``) stays stopped.
-
-    The searches share what they found without giving up their own acceptance
-    histories and penalties, so two searches of ``n`` iterations come as close to the
-    optimum as one of ``2 n`` (README, "Routing speed"), in the time of one of ``n`` on
-    two threads. Every exchange happens after the same iterations of every search, so
-    the routes are the same on any number of threads.
-    """
-    ended = [False] * len(searches)
-    done = 0
-    while done < iterations and not all(ended):
-        stretch = min(every, iterations - done)
-        live = [i for i, end in enumerate(ended) if not end]
-
-        def run(j: int, live: list[int] = live, stretch: int = stretch) -> bool:
-            return searches[live[j]].run(_never, empty_patience, stretch)
-
-        for i, end in zip(live, _map_starts(run, len(live))):
-            ended[i] = end
-        done += stretch
-        if done < iterations:
-            lead = min(range(len(searches)), key=lambda i: searches[i].best_cost)
-            for i in live:
-                if i != lead and not ended[i]:
-                    searches[i].adopt(searches[lead].best)
 
 
 def iterated_local_search(
@@ -532,122 +468,76 @@ def iterated_local_search(
     all of them. ``penalties`` (load, duration, distance) replace PyVRP's midpoint
     penalties as the penalty manager's start (:func:`initial_penalties`).
     """
-    search = Search(data, seed, params, initial, penalties)
-    search.run(stop, empty_patience)
-    return search.best
-
-
-class Search:
-    """One iterated local search (:func:`iterated_local_search`) that can be run in parts.
-
-    ``run(stop, empty_patience, limit)`` carries on where the last call stopped, for
-    at most ``limit`` more iterations: run in one call or in many, the search makes
-    the same moves. :meth:`adopt` lets a search continue from another's solution
-    (:func:`lockstep_searches`).
-    """
-
-    def __init__(self, data: ProblemData, seed: int, params: SolveParams,
-                 initial: PyVRPSolution | None = None,
-                 penalties: tuple[list[float], float, float] | None = None):
-        rng = RandomNumberGenerator(seed=seed)
-        neighbours = compute_neighbours(data, params.neighbourhood)
-        self._ls = ls = LocalSearch(data, rng, neighbours, PerturbationManager(params.perturbation))
-        for op in params.operators:
-            if op.supports(data):
-                ls.add_operator(op(data))
-        self._pm = pm = PenaltyManager(penalties or params.penalty.midpoint_penalties(data),
-                                       params.penalty)
-        init = initial
-        if init is None:
-            init = ls(PyVRPSolution.make_random(data, rng), pm.max_cost_evaluator(),
-                      exhaustive=True)
-        self._ils = params.ils
-        self._between = params.penalty.solutions_between_updates
-        self._size = params.ils.history_length
-        self._clear_history()
-        self._init = init
-        self.best = self._curr = init
-        self._cost_eval = pm.cost_evaluator()
-        self._version, self._registered = 0, 0
-        self.best_cost = self._cost_eval.cost(init)
-        self._curr_cost = self._cost_eval.penalised_cost(init)
-        self._init_cost = self._curr_cost
-        self._no_improvement = 0
-        self.iterations = 0
-
-    def _clear_history(self) -> None:
-        self._history: list[PyVRPSolution | None] = [None] * self._size
-        self._hist_cost: list[int] = [0] * self._size  # penalised cost under `_hist_version`
-        self._hist_version: list[int] = [-1] * self._size
-        self._h_idx = 0
-
-    def adopt(self, solution: PyVRPSolution) -> None:
-        """Continue from ``solution`` (another search's best), keeping this search's
-        acceptance history and penalties; it becomes this search's best if better."""
-        self._curr = solution
-        self._curr_cost = self._cost_eval.penalised_cost(solution)
-        cost = self._cost_eval.cost(solution)
-        if cost < self.best_cost:
-            self.best, self.best_cost = solution, cost
-            self._no_improvement = 0
-
-    def run(self, stop, empty_patience: int | None = None, limit: int | None = None) -> bool:
-        """Iterate until ``stop`` or ``empty_patience`` ends the search (True) or
-        ``limit`` more iterations are done (False)."""
-        ils, between, size = self._ils, self._between, self._size
-        ls, pm = self._ls, self._pm
-        cost_eval = self._cost_eval
-        done = 0
-        while True:
-            if limit is not None and done >= limit:
-                return False  # before ``stop``: a resumed run calls it as one run would
-            if stop(self.best_cost):
-                return True
-            if empty_patience is not None and self.iterations >= empty_patience \
-                    and self.best.num_clients() == 0:
-                return True  # nothing has paid yet: nothing will
-            done += 1
-            self.iterations += 1
-            if self._no_improvement == ils.num_iters_no_improvement:
-                self._clear_history()
-                self._curr = self.best
-                self._curr_cost = cost_eval.penalised_cost(self._curr)
-                self._no_improvement = 0
-            registered = self._registered
-            if registered and registered % between == 0 and registered // between != self._version:
-                self._version = registered // between  # the penalties were updated: new costs
-                self._cost_eval = cost_eval = pm.cost_evaluator()
-                self._curr_cost = cost_eval.penalised_cost(self._curr)
-                self._init_cost = cost_eval.penalised_cost(self._init)
-            cand = ls(self._curr, cost_eval, exhaustive=False)
-            pm.register(cand)
-            self._registered += 1
-            self._no_improvement += 1
-            cand_true = cost_eval.cost(cand)
-            if cand_true < self.best_cost:
-                self.best, self.best_cost = cand, cand_true
-                self._no_improvement = 0
-                if ils.exhaustive_on_best:
-                    cand = ls(cand, cost_eval, exhaustive=True)
-                    if cand.is_feasible():
-                        self.best, self.best_cost = cand, cost_eval.cost(cand)
-            cand_cost = cost_eval.penalised_cost(cand)
-            slot = self._h_idx % size
-            late = self._history[slot]
-            if late is None:
-                late_cost = self._init_cost
-            else:
-                if self._hist_version[slot] != self._version:
-                    self._hist_cost[slot] = cost_eval.penalised_cost(late)
-                    self._hist_version[slot] = self._version
-                late_cost = self._hist_cost[slot]
-            if cand_cost < late_cost or cand_cost < self._curr_cost:
-                self._curr, self._curr_cost = cand, cand_cost
-            if self._curr_cost < late_cost or late is None:
-                self._history[slot] = self._curr
-                self._hist_cost[slot] = self._curr_cost
-                self._hist_version[slot] = self._version
-            self._h_idx += 1
+    rng = RandomNumberGenerator(seed=seed)
+    neighbours = compute_neighbours(data, params.neighbourhood)
+    ls = LocalSearch(data, rng, neighbours, PerturbationManager(params.perturbation))
+    for op in params.operators:
+        if op.supports(data):
+            ls.add_operator(op(data))
+    pm = PenaltyManager(penalties or params.penalty.midpoint_penalties(data), params.penalty)
+    init = initial
+    if init is None:
+        init = ls(PyVRPSolution.make_random(data, rng), pm.max_cost_evaluator(), exhaustive=True)
+    ils = params.ils
+    between = params.penalty.solutions_between_updates
+    size = ils.history_length
+    history: list[PyVRPSolution | None] = [None] * size
+    hist_cost: list[int] = [0] * size  # penalised cost of each entry under `version`
+    hist_version: list[int] = [-1] * size
+    h_idx = 0
+    best = curr = init
+    cost_eval = pm.cost_evaluator()
+    version, registered = 0, 0
+    best_cost = cost_eval.cost(best)
+    curr_cost = cost_eval.penalised_cost(curr)
+    init_cost = curr_cost if curr is init else cost_eval.penalised_cost(init)
+    no_improvement = 0
+    iteration = 0
+    while not stop(best_cost):
+        if empty_patience is not None and iteration >= empty_patience \
+                and best.num_clients() == 0:
+            break  # nothing has paid yet: nothing will
+        iteration += 1
+        if no_improvement == ils.num_iters_no_improvement:
+            history = [None] * size
+            hist_version = [-1] * size
+            h_idx = 0
+            curr = best
+            curr_cost = cost_eval.penalised_cost(curr)
+            no_improvement = 0
+        if registered and registered % between == 0 and registered // between != version:
+            version = registered // between  # the penalties were updated: new costs
+            cost_eval = pm.cost_evaluator()
+            curr_cost = cost_eval.penalised_cost(curr)
+            init_cost = cost_eval.penalised_cost(init)
+        cand = ls(curr, cost_eval, exhaustive=False)
+        pm.register(cand)
+        registered += 1
+        no_improvement += 1
+        cand_true = cost_eval.cost(cand)
+        if cand_true < best_cost:
+            best, best_cost = cand, cand_true
+            no_improvement = 0
+            if ils.exhaustive_on_best:
+                cand = ls(cand, cost_eval, exhaustive=True)
+                if cand.is_feasible():
+                    best, best_cost = cand, cost_eval.cost(cand)
+        cand_cost = cost_eval.penalised_cost(cand)
+        slot = h_idx % size
+        late = history[slot]
+        if late is None:
+            late_cost = init_cost
+        else:
+            if hist_version[slot] != version:
+                hist_cost[slot] = cost_eval.penalised_cost(late)
+                hist_version[slot] = version
+            late_cost = hist_cost[slot]
+        if cand_cost < late_cost or cand_cost < curr_cost:
+            curr, curr_cost = cand, cand_cost
+        if curr_cost < late_cost or late is None:
+            history[slot], hist_cost[slot], hist_version[slot] = curr, curr_cost, version
+        h_idx += 1
+    return best
 
 
 def sensing_instance(
@@ -694,39 +584,7 @@ def sensing_instance(
     penalties = None
     if settings.penalty_scale is not None:
         penalties = initial_penalties(data, settings.penalty_scale, max_dist, params.penalty)
-    initial = None
-    if settings.start == "greedy":
-        initial = greedy_sensing_start(data, dist, len(problem.vehicles), max_dist)
-    return Instance(data, decode, params, initial, penalties)
-
-
-def greedy_sensing_start(data: ProblemData, dist: np.ndarray, vehicles: int,
-                         max_distance: int) -> PyVRPSolution:
-    """A first sensing plan: sites by prize, largest first, each put where it lengthens a
-    route least, if its prize pays for that and the route stays within the range.
-
-    A random start leaves the search in whichever part of the area its first routes
-    happen to cover; on some instances every seed then ends in the same wrong region
-    (README, "Routing speed"). Starting from the sites that pay most reaches the
-    regions that hold them. ``dist`` is the instance's integer matrix (depot first),
-    in the units of the prizes.
-    """
-    prizes = np.array([c.prize for c in data.clients()], dtype=np.int64)
-    routes: list[list[int]] = [[] for _ in range(vehicles)]  # client indices (node - 1)
-    lengths = [0] * vehicles
-    for client in np.argsort(-prizes, kind="stable"):
-        node, best = int(client) + 1, None
-        for v, route in enumerate(routes):
-            seq = np.array([0, *(c + 1 for c in route), 0])
-            added = dist[seq[:-1], node] + dist[node, seq[1:]] - dist[seq[:-1], seq[1:]]
-            at = int(np.argmin(added))  # the cheapest position; if it does not fit, none does
-            if lengths[v] + added[at] <= max_distance and (best is None or added[at] < best[0]):
-                best = (int(added[at]), v, at)
-        if best is not None and prizes[client] > best[0]:
-            added, v, at = best
-            routes[v].insert(at, int(client))
-            lengths[v] += added
-    return PyVRPSolution(data, [route for route in routes if route])
+    return Instance(data, decode, params, penalties=penalties)
 
 
 def initial_penalties(data: ProblemData, scale: float, max_distance: int,

@@ -287,76 +287,6 @@ def test_several_starts_keep_the_best_and_give_the_same_routes_on_any_number_of_
     assert seeds[0] == 5 and len(set(seeds)) == 3
 
 
-def test_a_search_run_in_stretches_makes_the_same_moves_as_one_run():
-    """``Search.run`` with a ``limit`` carries on where it stopped: 300 iterations in
-    stretches of 1, 7 and 50 (each across penalty updates every 50 registrations) end
-    on the best solution of one run, which is pyvrp.solve's."""
-    import pyvrp
-
-    from planner.routing import Search, sensing_instance
-
-    settings = SolverSettings(iterations=300, seed=2, num_neighbours=15, history_length=20,
-                              penalty_updates=50, max_perturbations=40)
-    inst = sensing_instance(_sensing_instance_args(2), settings)
-    ref = pyvrp.solve(inst.data, settings.stop(), seed=2, collect_stats=False,
-                      params=inst.params).best
-    for every in (1, 7, 50):
-        search, stop, stretches = Search(inst.data, 2, inst.params), settings.stop(), 0
-        while not search.run(stop, None, every):
-            stretches += 1
-            assert search.iterations == stretches * every
-        assert search.iterations == 300 and search.best == ref
-
-
-def test_lockstep_searches_share_their_best_and_give_the_same_routes_on_any_threads(
-        monkeypatch):
-    """``exchange_every``: the searches run stretch by stretch, and after each stretch but
-    the last every search but the one holding the best solution continues from it (the
-    same as doing so by hand with ``Search.run`` and ``Search.adopt``, and not what the
-    searches left alone find); with stretches as long as the budget, no exchange happens
-    and each search is the plain one; the plan is the same on one thread or four."""
-    from planner.routing import (
-        Search,
-        iterated_local_search,
-        lockstep_searches,
-        sensing_instance,
-    )
-
-    settings = SolverSettings(iterations=60, seed=5, starts=3, exchange_every=10)
-    problem = _sensing_instance_args(3, n=45)
-    inst = sensing_instance(problem, settings)
-    seeds = [settings.start_seed(j) for j in range(3)]
-
-    def searches():
-        return [Search(inst.data, seed, inst.params, None, inst.penalties) for seed in seeds]
-
-    by_hand, stops = searches(), [settings.stop() for _ in seeds]
-    for stretch in range(6):
-        assert not any(s.run(stop, None, 10) for s, stop in zip(by_hand, stops))
-        if stretch < 5:
-            lead = min(range(3), key=lambda i: by_hand[i].best_cost)
-            for i, search in enumerate(by_hand):
-                if i != lead:
-                    search.adopt(by_hand[lead].best)
-    together = searches()
-    lockstep_searches(together, 60, 10)
-    assert [s.best for s in together] == [s.best for s in by_hand]
-    assert all(s.iterations == 60 for s in together)
-    alone = [iterated_local_search(inst.data, settings.stop(), seed, inst.params, None, None,
-                                   inst.penalties) for seed in seeds]
-    assert [s.best for s in together] != alone
-    apart = searches()
-    lockstep_searches(apart, 60, 60)
-    assert [s.best for s in apart] == alone
-    plans = {}
-    for threads in ("1", "4"):
-        monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", threads)
-        plans[threads] = solve_sensing(problem, settings)
-    assert plans["1"] == plans["4"] and plans["1"].feasible
-    decoded = [inst.decode(s.best) for s in together]
-    assert plans["1"] == max(decoded, key=lambda plan: (plan.feasible, plan.objective))
-
-
 def test_starts_and_solver_threads_are_checked(monkeypatch):
     """Zero starts or a non-integer HAZFLEET_SOLVER_THREADS: a precise RoutingError."""
     from planner.routing import solver_threads
@@ -365,11 +295,6 @@ def test_starts_and_solver_threads_are_checked(monkeypatch):
         SolverSettings(starts=0)
     with pytest.raises(RoutingError, match="penalty_updates must be >= 1"):
         SolverSettings(penalty_updates=0)
-    with pytest.raises(RoutingError, match="exchange_every must be >= 1"):
-        SolverSettings(exchange_every=0)
-    for other_stop in ({"iterations": None, "runtime_s": 1.0}, {"no_improvement": 50}):
-        with pytest.raises(RoutingError, match="exchange_every needs an iteration budget"):
-            SolverSettings(starts=2, exchange_every=10, **other_stop)
     monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "two")
     with pytest.raises(RoutingError, match="HAZFLEET_SOLVER_THREADS"):
         solver_threads()
@@ -557,59 +482,13 @@ def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(
 
     root = Path(__file__).resolve().parents[2]
     scenario = load_scenario(root / "missions" / "scenario2.toml")
-    default = solver_settings(scenario, SENSING)  # two searches of 200 at 60, greedy start
-    assert (default.penalty_scale, default.starts, default.iterations) == (60.0, 2, 200)
-    assert (default.exchange_every, default.start, default.empty_patience) == (10, "greedy", 10)
+    default = solver_settings(scenario, SENSING)  # the default: one search of 400 at 60
+    assert (default.penalty_scale, default.starts, default.iterations) == (60.0, 1, 400)
     pyvrp_start = scenario.model_copy(
         update={"routing": RoutingConfig(sensing_penalty_scale=0)})
     assert solver_settings(pyvrp_start, SENSING).penalty_scale is None
     for name in ("scenario200", "scenario500"):  # measured from PyVRP's start: kept there
-        large = solver_settings(load_scenario(root / "missions" / f"{name}.toml"), SENSING)
-        assert large.penalty_scale is None and (large.starts, large.start) == (1, "random")
+        large = load_scenario(root / "missions" / f"{name}.toml")
+        assert solver_settings(large, SENSING).penalty_scale is None
     with pytest.raises(ValidationError, match="sensing_penalty_scale"):
         RoutingConfig(sensing_penalty_scale=-1)
-
-
-def test_the_greedy_sensing_start_takes_the_best_paying_sites_within_the_range():
-    """``start="greedy"``: sites by prize, each where it lengthens a route least, only if
-    its prize pays for that and the route stays within the range. Here A and B (10, 9)
-    share a route; E (5, 0.74 km out) needs a route of its own; C (1.3) pays for its
-    cheapest detour but no route has the range left for it; D (0.05) lies on E's way out
-    and costs nothing there. The search starts from that plan (its plan is never worse)
-    and a bad start name is refused."""
-    from planner.routing import greedy_sensing_start, sensing_instance
-
-    pos = np.array([[0.3, 0.0], [0.5, 0.0], [0.0, 0.6], [0.0, -0.05], [0.0, -0.74]])
-    values = np.array([10.0, 9.0, 1.3, 0.05, 5.0])
-    problem = SensingProblem(pos, values, ("a", "b"), 1.5)
-    settings = SolverSettings(iterations=20, seed=1, start="greedy")
-    inst = sensing_instance(problem, settings)
-    dist = np.asarray(inst.data.distance_matrix(0))
-    start = greedy_sensing_start(inst.data, dist, 2, inst.data.vehicle_type(0).max_distance)
-    routes = [[a.idx for a in r if a.is_client()] for r in start.routes()]
-    assert sorted(map(sorted, routes)) == [[0, 1], [3, 4]] and start.is_feasible()
-    assert inst.initial == start
-    greedy_value = 10 + 9 + 0.05 + 5 - (1.0 + 1.48)
-    plan = solve_sensing(problem, settings)
-    assert plan.feasible and plan.objective >= greedy_value - 1e-3
-    assert plan == solve_sensing(problem, settings)
-    with pytest.raises(RoutingError, match="start must be 'random' or 'greedy'"):
-        SolverSettings(start="best")
-
-
-@pytest.mark.parametrize("seed", range(3))
-def test_greedy_starts_respect_the_range_on_random_instances(seed):
-    """On random instances the greedy plan is feasible (every route within the range, each
-    site at most once) and every site on it is worth more than nothing."""
-    from planner.routing import greedy_sensing_start, sensing_instance
-
-    problem = _sensing_instance_args(seed, n=45)
-    inst = sensing_instance(problem, SolverSettings(iterations=10, start="greedy"))
-    max_dist = inst.data.vehicle_type(0).max_distance
-    start = greedy_sensing_start(inst.data, np.asarray(inst.data.distance_matrix(0)), 2,
-                                 max_dist)
-    assert start.is_feasible() and start.num_clients() > 0
-    assert all(r.distance() <= max_dist for r in start.routes())
-    visited = [a.idx for r in start.routes() for a in r if a.is_client()]
-    assert len(visited) == len(set(visited))
-    assert start == inst.initial
