@@ -21,6 +21,7 @@ from planner.bus import free_local_endpoint
 from planner.headless import run_episode
 from planner.journal import JournalError, JournalReader
 from planner.scenario import load_scenario
+from tests.processes import stop
 
 ROOT = Path(__file__).resolve().parents[2]
 SC1 = ROOT / "missions" / "scenario1.toml"
@@ -50,12 +51,7 @@ class Sim:
         return [a for c in self.connects for a in ("--connect", c)]
 
     def stop(self) -> list[dict]:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
+        stop(self.proc, grace_s=20)
         if not self.record.exists():
             return []
         return [json.loads(line) for line in self.record.read_text().splitlines()]

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.processes import stop
+
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO1 = str(ROOT / "missions" / "scenario1.toml")
 
@@ -128,12 +130,8 @@ def test_an_interrupted_sweep_stops_and_keeps_the_runs_that_finished(tmp_path, s
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(4.0)  # not a timing assertion: only so that some runs may have finished
-        proc.send_signal(getattr(signal, f"SIG{sig}"))
-        _out, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        _out, err = stop(proc, getattr(signal, f"SIG{sig}"), grace_s=60)
     assert proc.returncode == code, err[-2000:]
     line = err.strip().splitlines()[-1]
     match = re.search(r"interrupted by SIG\w+: (\d+) of 40 runs finished", line)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.processes import stop_all
 from tests.waiting import wait_until
 
 distributed = pytest.importorskip("distributed")
@@ -87,17 +88,6 @@ def test_a_worker_killed_mid_sweep_costs_only_its_runs(tmp_path, pool_run):
     assert len(list((out / "runs").glob("*.json"))) == 12
 
 
-def _stop(procs: list[subprocess.Popen]) -> None:
-    for proc in procs:
-        if proc.poll() is None:
-            proc.terminate()
-    for proc in procs:
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
 
 @pytest.mark.timeout(300)
 def test_a_cluster_started_with_dask_scheduler_and_dask_worker_gives_the_pools_files(
@@ -132,7 +122,7 @@ def test_a_cluster_started_with_dask_scheduler_and_dask_worker_gives_the_pools_f
         assert address in said
         _same_files(out, pool_run)
     finally:
-        _stop(procs[::-1])  # workers first
+        stop_all(procs[::-1])  # workers first
     assert all(proc.returncode is not None for proc in procs)
 
 

@@ -27,6 +27,7 @@ from planner.headless import run_episode
 from planner.monitor import MonitorState
 from planner.rehearsal import RehearsalOptions, rehearse
 from planner.scenario import load_scenario
+from tests.processes import stop
 
 ROOT = Path(__file__).resolve().parents[2]
 SC1 = ROOT / "missions" / "scenario1.toml"
@@ -295,12 +296,8 @@ def test_an_interrupted_rehearsal_keeps_what_it_did(tmp_path, sig, code):
             lines.append(line)
             if line.startswith("round 1:"):
                 break
-        proc.send_signal(sig)
-        rest, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        rest, err = stop(proc, sig, grace_s=60)
     assert proc.returncode == code, err[-2000:]
     assert "interrupted in round" in rest and signal.Signals(sig).name in err
     summary = json.loads((out / "summary.json").read_text())
@@ -365,12 +362,7 @@ def test_hazfleet_run_drives_a_hazfleet_sim_fleet_to_the_headless_result(tmp_pat
         assert summary["finished"] is True
         assert summary["termination_round"] == ref.metrics.termination_round
     finally:
-        sim.terminate()
-        try:
-            sim.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.wait()
+        stop(sim, grace_s=10)
     assert sim.returncode == 0
 
 

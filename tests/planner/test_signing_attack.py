@@ -44,6 +44,7 @@ from planner.bus import free_local_endpoint
 from planner.headless import run_episode
 from planner.journal import JournalError, JournalReader
 from planner.scenario import load_scenario
+from tests.processes import stop
 
 ROOT = Path(__file__).resolve().parents[2]
 SC1 = ROOT / "missions" / "scenario1.toml"
@@ -323,12 +324,7 @@ class Sim:
 
     def stop(self) -> dict[int, dict[str, int]]:
         """Stop it; each node's signing counters, as it printed them on exit."""
-        self.proc.terminate()
-        try:
-            out, err = self.proc.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, err = self.proc.communicate()
+        out, err = stop(self.proc)
         counts = {}
         for line in out.splitlines():
             if line.startswith("signing sysid="):

@@ -42,6 +42,7 @@ from tests.planner.test_bus_support import (
     publish_round,
     wait_for,
 )
+from tests.processes import stop
 
 ROOT = Path(__file__).resolve().parents[2]
 SC1 = ROOT / "missions" / "scenario1.toml"
@@ -323,14 +324,8 @@ def test_hazfleet_monitor_web_on_port_0_prints_its_url_and_serves_the_mission():
                 time.sleep(0.05)
             assert view["round"]["round"] == 1 and len(view["sites"]) == N_SITES
         finally:
-            proc.send_signal(signal.SIGINT)
-            try:
-                code = proc.wait(timeout=20)
-            finally:
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
-        assert code == 0, proc.stderr.read()
+            _out, err = stop(proc, signal.SIGINT, grace_s=20)
+        assert proc.returncode == 0, err
     for args in (["--web", "--once"], ["--tiles", "http://t/{z}/{x}/{y}.png"],
                  ["--web", "--tiles", "http://t/{z}/{x}.png"], ["--web", "--port", "70000"]):
         done = subprocess.run([sys.executable, "-m", "planner.cli", "monitor",

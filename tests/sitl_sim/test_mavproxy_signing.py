@@ -18,6 +18,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.processes import stop
 from tests.sitl_sim.test_mavproxy import EXAMPLES, mavproxy_env  # noqa: F401 (fixture)
 from tests.sitl_sim.test_mavproxy import _mavproxy as mavproxy
 
@@ -48,8 +49,7 @@ class Sim:
 
     def stop(self) -> dict[str, int]:
         """Stop it; the signing counters of sysid 1 it printed on exit."""
-        self.proc.terminate()
-        out, err = self.proc.communicate(timeout=30)
+        out, err = stop(self.proc)
         assert self.proc.returncode == 0, err
         for line in out.splitlines():
             if line.startswith("signing sysid=1 "):

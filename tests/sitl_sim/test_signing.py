@@ -16,6 +16,7 @@ from fleet_link.link import LinkConfig, MavlinkLink, open_link
 from fleet_link.mission import Timeouts
 from fleet_link.signing import SigningConfig, passphrase_key, wall_timestamp
 from sitl_sim.fleet import FleetOptions, SimFleet
+from tests.processes import stop
 from tests.sitl_sim.helpers import scenario, uav_mission
 
 TWO = scenario("[fleet]\nuavs = 1\nugvs = 1\n")
@@ -318,8 +319,7 @@ def test_sim_command_with_signing_key_answers_only_signed(tmp_path):
                                capture_output=True, text=True, timeout=60)
         assert plain.returncode == 1
     finally:
-        proc.terminate()
-        out, err = proc.communicate(timeout=30)
+        out, err = stop(proc)
     assert proc.returncode == 0, err
     assert f"signing: key from file {key} (fingerprint {cfg().fingerprint})" in err
     counts = [ln for ln in out.splitlines() if ln.startswith("signing sysid=1 ")]
