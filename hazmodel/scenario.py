@@ -162,6 +162,9 @@ class RoutingConfig(_Section):
     # unit of the range (0 = PyVRP's fixed midpoint, 50,000, whatever the prizes; README,
     # "Routing speed")
     sensing_penalty_scale: Annotated[float, Field(ge=0)] = 60.0
+    # one or two UAVs and at most this many sites worth sensing: the optimum by enumeration
+    # (a few ms up to 13 sites, where the search can stay in a poor arrangement); 0 = never
+    sensing_exact_max_sites: Annotated[int, Field(ge=0, le=16)] = 13
     cleaning_iterations: Annotated[int, Field(ge=1)] = 50
     cleaning_neighbours: Annotated[int, Field(ge=1)] = 10
     history_length: Annotated[int, Field(ge=1)] = 100  # the cleaning search's

@@ -79,7 +79,8 @@ def solver_settings(scenario: Scenario, phase: int, seed: int = 0) -> SolverSett
                               history_length=r.sensing_history_length,
                               starts=r.sensing_starts, penalty_updates=r.sensing_penalty_updates,
                               empty_patience=r.sensing_empty_patience or None,
-                              penalty_scale=r.sensing_penalty_scale or None)
+                              penalty_scale=r.sensing_penalty_scale or None,
+                              exact_max_sites=r.sensing_exact_max_sites or None)
     return SolverSettings(iterations=r.cleaning_iterations, seed=seed,
                           num_neighbours=r.cleaning_neighbours, history_length=r.history_length,
                           split_cleaning_from=r.cleaning_split_from_ugvs,

@@ -80,6 +80,7 @@ warnings.filterwarnings("ignore", category=PenaltyBoundWarning)
 DIST_SCALE = 10_000  # integer distance units per km
 LOAD_SCALE = 1_000  # integer load units per hazard unit
 _UNREACHABLE = 10**12  # distance of an edge a vehicle's profile may not use
+_INFINITE = 2**61  # an integer cost above any sum of distances and prizes
 
 _highs_banner_lock = threading.Lock()
 _highs_banner_done = False
@@ -143,6 +144,9 @@ class SolverSettings:
     # iterations (None: never): an instance where nothing pays is given up early, one
     # where something pays is found on the first iterations and runs its course
     empty_patience: int | None = None
+    # sensing with one or two vehicles and at most this many sites offered: the optimum
+    # by enumeration (:func:`exact_sensing_solution`) instead of a search; None = never
+    exact_max_sites: int | None = None
     # sensing: the search's first distance penalty (per unit of distance beyond the range)
     # as this multiple of the largest prize per unit of the range, instead of PyVRP's
     # fixed midpoint (50,000 whatever the prizes); None = PyVRP's
@@ -167,6 +171,8 @@ class SolverSettings:
             raise RoutingError(f"penalty_updates must be >= 1 (got {self.penalty_updates})")
         if self.empty_patience is not None and self.empty_patience < 1:
             raise RoutingError(f"empty_patience must be >= 1 (got {self.empty_patience})")
+        if self.exact_max_sites is not None and not 1 <= self.exact_max_sites <= 16:
+            raise RoutingError(f"exact_max_sites must be within 1..16 (got {self.exact_max_sites})")
         if self.penalty_scale is not None and not self.penalty_scale > 0:
             raise RoutingError(f"penalty_scale must be > 0 (got {self.penalty_scale})")
 
@@ -613,7 +619,89 @@ def solve_sensing(problem: SensingProblem, settings: SolverSettings, round_index
     if instance is None:
         empty = tuple(Route(v, (), 0.0) for v in problem.vehicles)
         return Plan("sensing", empty, 0.0, True, round_index)
+    if (settings.exact_max_sites is not None and instance.data.num_clients
+            <= settings.exact_max_sites and len(problem.vehicles) <= 2):
+        dist = np.asarray(instance.data.distance_matrix(0), dtype=np.int64)
+        max_dist = instance.data.vehicle_type(0).max_distance
+        return instance.decode(exact_sensing_solution(instance.data, dist,
+                                                      len(problem.vehicles), max_dist))
     return instance.solve(settings)
+
+
+def _subset_paths(dist: np.ndarray) -> np.ndarray:
+    """Held-Karp: ``paths[mask, j]``, the shortest path from the depot (node 0) through
+    the clients in ``mask`` (bit ``i`` = node ``i + 1``) ending at client ``j``."""
+    n = len(dist) - 1
+    full = 1 << n
+    paths = np.full((full, n), _INFINITE, dtype=np.int64)
+    clients = np.arange(n)
+    paths[1 << clients, clients] = dist[0, 1:]
+    between = dist[1:, 1:]
+    masks = np.arange(full)
+    size = np.zeros(full, dtype=np.int64)
+    for bit in clients:
+        size += (masks >> bit) & 1
+    for count in range(1, n):
+        layer = masks[size == count]
+        # cheapest way to go on to client k from each path through `layer` (one source
+        # mask per target mask and k, so a plain assignment)
+        onward = (paths[layer][:, :, None] + between[None, :, :]).min(axis=1)
+        row, k = np.nonzero(((layer[:, None] >> clients[None, :]) & 1) == 0)
+        paths[layer[row] | (1 << k), k] = onward[row, k]
+    return paths
+
+
+def _tour(paths: np.ndarray, dist: np.ndarray, mask: int) -> list[int]:
+    """The clients of ``mask`` (0-based) in the order of a shortest depot tour."""
+    n = paths.shape[1]
+    back = dist[1:, 0]
+    j = int(np.argmin(paths[mask] + back))
+    order = [j]
+    while mask & (mask - 1):  # more than one client left
+        rest = mask ^ (1 << j)
+        via = paths[rest] + dist[1:, j + 1]
+        via[[i for i in range(n) if not rest >> i & 1]] = _INFINITE
+        mask, j = rest, int(np.argmin(via))
+        order.append(j)
+    return order[::-1]
+
+
+def exact_sensing_solution(data: ProblemData, dist: np.ndarray, vehicles: int,
+                           max_distance: int) -> PyVRPSolution:
+    """The optimum of a small sensing VRPP (one or two vehicles), by enumeration.
+
+    Every subset of the clients gets its shortest depot tour (Held-Karp) and, if that
+    is within the range, its profit (prizes less the tour, PyVRP's objective); with two
+    vehicles the best subset within each complement (a max over subsets) pairs with it.
+    On a dozen sites the local search can stay in a poor arrangement (a 7.5% gap on a
+    13-site round of seed 2: README, "Routing speed"); there the optimum costs a few
+    milliseconds. Ties go to the lowest subset, so the plan is a function of the data.
+    """
+    if vehicles not in (1, 2):
+        raise RoutingError(f"exact sensing is for one or two vehicles (got {vehicles})")
+    n = data.num_clients
+    full = 1 << n
+    paths = _subset_paths(dist)
+    tours = (paths + dist[1:, 0][None, :]).min(axis=1)
+    tours[0] = 0
+    prizes = np.array([c.prize for c in data.clients()], dtype=np.int64)
+    masks = np.arange(full)
+    collected = (((masks[:, None] >> np.arange(n)[None, :]) & 1) * prizes[None, :]).sum(axis=1)
+    profit = np.where(tours <= max_distance, collected - tours, -_INFINITE)
+    profit[0] = 0
+    if vehicles == 1:
+        chosen = [int(np.argmax(profit))]
+    else:
+        within, arg = profit.copy(), masks.copy()  # best subset of each mask, and which
+        for bit in range(n):
+            has = masks[(masks >> bit) & 1 == 1]
+            better = within[has ^ (1 << bit)] > within[has]
+            within[has[better]] = within[has[better] ^ (1 << bit)]
+            arg[has[better]] = arg[has[better] ^ (1 << bit)]
+        first = int(np.argmax(profit + within[(full - 1) ^ masks]))
+        chosen = [first, int(arg[(full - 1) ^ first])]
+    routes = [_tour(paths, dist, mask) for mask in chosen if mask]
+    return PyVRPSolution(data, routes)
 
 
 def assign_loads_mip(

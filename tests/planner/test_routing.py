@@ -492,3 +492,84 @@ def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(
         assert solver_settings(large, SENSING).penalty_scale is None
     with pytest.raises(ValidationError, match="sensing_penalty_scale"):
         RoutingConfig(sensing_penalty_scale=-1)
+
+
+def _brute_force_sensing(problem: SensingProblem) -> float:
+    """The optimum by trying every assignment of sites to UAVs and every visiting order."""
+    import itertools
+
+    sites = [int(s) for s in np.flatnonzero(problem.values > 0)]
+    best = 0.0
+    for owners in itertools.product(range(len(problem.vehicles) + 1), repeat=len(sites)):
+        total = 0.0
+        for v in range(1, len(problem.vehicles) + 1):
+            mine = [s for s, o in zip(sites, owners) if o == v]
+            km = min(_route_km(problem.positions_km, order)
+                     for order in itertools.permutations(mine)) if mine else 0.0
+            if km > problem.max_distance_km:
+                total = -np.inf
+                break
+            total += problem.values[mine].sum() - problem.cost_per_km * km
+        best = max(best, total)
+    return best
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_small_sensing_instances_are_solved_to_the_optimum(seed):
+    """``exact_max_sites``: with one or two UAVs and few sites the plan is the optimum of
+    an enumeration over every assignment and order (to PyVRP's integer rounding), within
+    the range, never below the search's plan, and the same plan every time."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-0.5, 0.5, (6, 2))
+    values = rng.uniform(0.05, 1.0, 6)
+    for vehicles in (("a",), ("a", "b")):
+        problem = SensingProblem(pos, values, vehicles, 1.5)
+        exact = solve_sensing(problem, SolverSettings(iterations=10, exact_max_sites=13))
+        assert exact.feasible and all(r.distance_km <= 1.5 + 1e-9 for r in exact.routes)
+        assert exact.objective == pytest.approx(_brute_force_sensing(problem), abs=2e-3)
+        searched = solve_sensing(problem, SolverSettings(iterations=300, seed=seed))
+        assert exact.objective >= searched.objective - 1e-3
+        assert exact == solve_sensing(problem, SolverSettings(iterations=10, exact_max_sites=13))
+        visited = exact.visited
+        assert len(visited) == len(set(visited))
+
+
+def test_the_exact_sensing_solve_is_used_only_where_it_applies(monkeypatch):
+    """Above ``exact_max_sites`` sites, with three UAVs, or unset, the search runs; a bad
+    limit is refused; the scenarios' default is 13 (0 = never)."""
+    import planner.routing as routing
+
+    calls = []
+    real = routing.exact_sensing_solution
+
+    def spy(*args):
+        calls.append(args[0].num_clients)
+        return real(*args)
+
+    monkeypatch.setattr(routing, "exact_sensing_solution", spy)
+    rng = np.random.default_rng(0)
+    pos, values = rng.uniform(-0.5, 0.5, (9, 2)), rng.uniform(0.05, 1.0, 9)
+    settings = SolverSettings(iterations=20, exact_max_sites=9)
+    solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5), settings)
+    assert calls == [9]
+    solve_sensing(SensingProblem(pos, values, ("a", "b", "c"), 1.5), settings)
+    solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5),
+                  SolverSettings(iterations=20, exact_max_sites=8))
+    solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5), SolverSettings(iterations=20))
+    assert calls == [9]
+    for bad in (0, 17):
+        with pytest.raises(RoutingError, match="exact_max_sites must be within 1..16"):
+            SolverSettings(exact_max_sites=bad)
+    with pytest.raises(RoutingError, match="one or two vehicles"):
+        real(None, np.zeros((2, 2), dtype=np.int64), 3, 10)
+
+    from pathlib import Path
+
+    from hazmodel.scenario import RoutingConfig
+    from planner.core import SENSING, solver_settings
+    from planner.scenario import load_scenario
+
+    scenario = load_scenario(Path(__file__).resolve().parents[2] / "missions" / "scenario2.toml")
+    assert solver_settings(scenario, SENSING).exact_max_sites == 13
+    never = scenario.model_copy(update={"routing": RoutingConfig(sensing_exact_max_sites=0)})
+    assert solver_settings(never, SENSING).exact_max_sites is None
