@@ -659,7 +659,7 @@ def _tour(paths: np.ndarray, dist: np.ndarray, mask: int) -> list[int]:
     order = [j]
     while mask & (mask - 1):  # more than one client left
         rest = mask ^ (1 << j)
-        via = paths[rest] + dist[1:, j + 1]
+        via = paths[rest] + dist[1:, j + 1]  # through `rest`, ending at i, then i -> j
         via[[i for i in range(n) if not rest >> i & 1]] = _INFINITE
         mask, j = rest, int(np.argmin(via))
         order.append(j)
@@ -674,8 +674,9 @@ def exact_sensing_solution(data: ProblemData, dist: np.ndarray, vehicles: int,
     is within the range, its profit (prizes less the tour, PyVRP's objective); with two
     vehicles the best subset within each complement (a max over subsets) pairs with it.
     On a dozen sites the local search can stay in a poor arrangement (a 7.5% gap on a
-    13-site round of seed 2: README, "Routing speed"); there the optimum costs a few
-    milliseconds. Ties go to the lowest subset, so the plan is a function of the data.
+    13-site round, round 22 of seed 5 in a benchmark sample: README, "Routing speed");
+    there the optimum costs a few milliseconds. Ties go to the lowest subset, so the plan
+    is a function of the data.
     """
     if vehicles not in (1, 2):
         raise RoutingError(f"exact sensing is for one or two vehicles (got {vehicles})")
