@@ -165,6 +165,9 @@ class RoutingConfig(_Section):
     # one or two UAVs and at most this many sites worth sensing: the optimum by enumeration
     # (a few ms up to 13 sites, where the search can stay in a poor arrangement); 0 = never
     sensing_exact_max_sites: Annotated[int, Field(ge=0, le=16)] = 13
+    # after the search, drop-add moves (one site out of a route, one in at its cheapest
+    # place) until none pays: what PyVRP's in-place replacements miss at a route's range
+    sensing_drop_add: bool = True
     cleaning_iterations: Annotated[int, Field(ge=1)] = 50
     cleaning_neighbours: Annotated[int, Field(ge=1)] = 10
     history_length: Annotated[int, Field(ge=1)] = 100  # the cleaning search's

@@ -80,7 +80,8 @@ def solver_settings(scenario: Scenario, phase: int, seed: int = 0) -> SolverSett
                               starts=r.sensing_starts, penalty_updates=r.sensing_penalty_updates,
                               empty_patience=r.sensing_empty_patience or None,
                               penalty_scale=r.sensing_penalty_scale or None,
-                              exact_max_sites=r.sensing_exact_max_sites or None)
+                              exact_max_sites=r.sensing_exact_max_sites or None,
+                              drop_add=r.sensing_drop_add)
     return SolverSettings(iterations=r.cleaning_iterations, seed=seed,
                           num_neighbours=r.cleaning_neighbours, history_length=r.history_length,
                           split_cleaning_from=r.cleaning_split_from_ugvs,

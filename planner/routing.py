@@ -144,6 +144,8 @@ class SolverSettings:
     # iterations (None: never): an instance where nothing pays is given up early, one
     # where something pays is found on the first iterations and runs its course
     empty_patience: int | None = None
+    # sensing: after the search, drop-add moves until none pays (:func:`drop_add`)
+    drop_add: bool = False
     # sensing with one or two vehicles and at most this many sites offered: the optimum
     # by enumeration (:func:`exact_sensing_solution`) instead of a search; None = never
     exact_max_sites: int | None = None
@@ -402,13 +404,16 @@ class Instance:
     params: SolveParams
     initial: PyVRPSolution | None = None
     penalties: tuple[list[float], float, float] | None = None  # None: PyVRP's midpoint
+    # applied to each search's best solution before it is decoded (None: nothing)
+    finish: Callable[[PyVRPSolution], PyVRPSolution] | None = None
 
     def solve(self, settings: SolverSettings) -> Plan:
         def search(start: int) -> PyVRPSolution:
             # a stop per search: NoImprovement (and MaxRuntime) keep state
-            return iterated_local_search(self.data, settings.stop(), settings.start_seed(start),
+            best = iterated_local_search(self.data, settings.stop(), settings.start_seed(start),
                                          self.params, self.initial, settings.empty_patience,
                                          self.penalties)
+            return best if self.finish is None else self.finish(best)
 
         if settings.starts == 1:
             return self.decode(search(0))
@@ -590,7 +595,68 @@ def sensing_instance(
     penalties = None
     if settings.penalty_scale is not None:
         penalties = initial_penalties(data, settings.penalty_scale, max_dist, params.penalty)
-    return Instance(data, decode, params, penalties=penalties)
+    finish = None
+    if settings.drop_add:
+        def finish(sol: PyVRPSolution) -> PyVRPSolution:
+            if not sol.is_feasible():
+                return sol
+            routes = [[a.idx for a in r if a.is_client()] for r in sol.routes()]
+            routes += [[] for _ in range(len(problem.vehicles) - len(routes))]
+            better = drop_add(dist, _client_prizes(data), routes, max_dist)
+            return sol if better is None else PyVRPSolution(data, [r for r in better if r])
+    return Instance(data, decode, params, penalties=penalties, finish=finish)
+
+
+def _client_prizes(data: ProblemData) -> np.ndarray:
+    return np.array([c.prize for c in data.clients()], dtype=np.int64)
+
+
+def drop_add(dist: np.ndarray, prizes: np.ndarray, routes: list[list[int]],
+             max_distance: int) -> list[list[int]] | None:
+    """Improve a sensing plan by drop-add moves until none pays; None if none did.
+
+    A move takes at most one client out of a route and puts one unvisited client in
+    at its cheapest position in that route, within the range; the best move (largest
+    gain in PyVRP's units: prize in, less the detour, less the value of what went
+    out) is made first. PyVRP's operators replace a client only in place, so a route
+    at its range that should trade one site for another elsewhere on it stays as it
+    is (README, "Routing speed": the worst instance of a benchmark sample). Routes are
+    lists of client indices (0-based; node ``i + 1`` in ``dist``); ties go to the
+    first route, the first client taken out (none first) and the first client put in.
+    """
+    routes = [list(r) for r in routes]
+    changed = False
+    while True:
+        visited = np.zeros(len(prizes), dtype=bool)
+        visited[[c for r in routes for c in r]] = True
+        free = np.flatnonzero(~visited)
+        if not free.size:
+            break
+        nodes = free + 1
+        best_gain, move = 0, None
+        for ri, route in enumerate(routes):
+            seq = np.array([0, *(c + 1 for c in route), 0])
+            length = int(dist[seq[:-1], seq[1:]].sum())
+            for out in range(-1, len(route)):  # -1: nothing out
+                kept = seq if out < 0 else np.delete(seq, out + 1)
+                legs = dist[kept[:-1], kept[1:]]
+                lost = 0 if out < 0 else int(prizes[route[out]]) - (length - int(legs.sum()))
+                detour = (dist[kept[:-1][None, :], nodes[:, None]]
+                          + dist[nodes[:, None], kept[1:][None, :]] - legs[None, :])
+                at = detour.argmin(axis=1)
+                cheapest = detour[np.arange(len(nodes)), at]
+                gain = prizes[free] - cheapest - lost
+                gain[int(legs.sum()) + cheapest > max_distance] = -_INFINITE
+                j = int(np.argmax(gain))
+                if gain[j] > best_gain:
+                    best_gain, move = int(gain[j]), (ri, out, int(free[j]), int(at[j]))
+        if move is None:
+            break
+        ri, out, client, at = move
+        kept = [c for i, c in enumerate(routes[ri]) if i != out]
+        routes[ri] = kept[:at] + [client] + kept[at:]
+        changed = True
+    return routes if changed else None
 
 
 def initial_penalties(data: ProblemData, scale: float, max_distance: int,

@@ -573,3 +573,54 @@ def test_the_exact_sensing_solve_is_used_only_where_it_applies(monkeypatch):
     assert solver_settings(scenario, SENSING).exact_max_sites == 13
     never = scenario.model_copy(update={"routing": RoutingConfig(sensing_exact_max_sites=0)})
     assert solver_settings(never, SENSING).exact_max_sites is None
+
+
+def test_drop_add_trades_a_site_for_a_better_one_elsewhere_on_a_route_at_its_range():
+    """``drop_add``: a route at its range (A then B, 40 of 40) while C (the best prize)
+    lies beside the depot: C does not fit as well, and B out alone loses value (its prize
+    25 against the 20 it saves), but B out and C in before A gains 40 - 17 - 5 = 18, more
+    than C alone on the empty route (40 - 30); then nothing pays, and a plan with no
+    paying move comes back as None."""
+    from planner.routing import drop_add
+
+    #                 depot  A   B   C
+    dist = np.array([[0, 10, 20, 15],
+                     [10, 0, 10, 12],
+                     [20, 10, 0, 20],
+                     [15, 12, 20, 0]], dtype=np.int64)
+    prizes = np.array([30, 25, 40], dtype=np.int64)  # A, B, C (clients 0, 1, 2)
+    assert drop_add(dist, prizes, [[0, 1], []], max_distance=40) == [[2, 0], []]
+    assert drop_add(dist, prizes, [[2, 0], []], max_distance=40) is None
+    assert drop_add(dist, np.zeros(3, dtype=np.int64), [[], []], max_distance=40) is None
+
+
+def test_the_sensing_default_finishes_each_search_with_drop_add(monkeypatch):
+    """The scenarios' default runs ``drop_add`` after the search (the 200- and 500-site
+    scenarios keep their measured settings without it); the plan is never worse than the
+    search's alone, and with it off the plan is the search's."""
+    from pathlib import Path
+
+    import planner.routing as routing
+    from planner.core import SENSING, solver_settings
+    from planner.scenario import load_scenario
+
+    root = Path(__file__).resolve().parents[2]
+    assert solver_settings(load_scenario(root / "missions" / "scenario2.toml"), SENSING).drop_add
+    for name in ("scenario200", "scenario500"):
+        large = load_scenario(root / "missions" / f"{name}.toml")
+        assert not solver_settings(large, SENSING).drop_add
+    calls = []
+    real = routing.drop_add
+
+    def spy(*args):
+        calls.append(len(args[2]))
+        return real(*args)
+
+    monkeypatch.setattr(routing, "drop_add", spy)
+    for seed in range(3):
+        problem = _sensing_instance_args(seed, n=45)
+        plain = solve_sensing(problem, SolverSettings(iterations=60, seed=seed))
+        finished = solve_sensing(problem, SolverSettings(iterations=60, seed=seed, drop_add=True))
+        assert finished.feasible and finished.objective >= plain.objective - 1e-9
+        assert all(r.distance_km <= 1.5 + 1e-9 for r in finished.routes)
+    assert calls == [2, 2, 2]  # once per search, with a route per UAV
