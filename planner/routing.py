@@ -597,12 +597,14 @@ def sensing_instance(
         penalties = initial_penalties(data, settings.penalty_scale, max_dist, params.penalty)
     finish = None
     if settings.drop_add:
+        prizes = _client_prizes(data)
+
         def finish(sol: PyVRPSolution) -> PyVRPSolution:
             if not sol.is_feasible():
                 return sol
             routes = [[a.idx for a in r if a.is_client()] for r in sol.routes()]
             routes += [[] for _ in range(len(problem.vehicles) - len(routes))]
-            better = drop_add(dist, _client_prizes(data), routes, max_dist)
+            better = drop_add(dist, prizes, routes, max_dist)
             return sol if better is None else PyVRPSolution(data, [r for r in better if r])
     return Instance(data, decode, params, penalties=penalties, finish=finish)
 
@@ -640,13 +642,14 @@ def drop_add(dist: np.ndarray, prizes: np.ndarray, routes: list[list[int]],
             for out in range(-1, len(route)):  # -1: nothing out
                 kept = seq if out < 0 else np.delete(seq, out + 1)
                 legs = dist[kept[:-1], kept[1:]]
-                lost = 0 if out < 0 else int(prizes[route[out]]) - (length - int(legs.sum()))
+                kept_length = int(legs.sum())
+                lost = 0 if out < 0 else int(prizes[route[out]]) - (length - kept_length)
                 detour = (dist[kept[:-1][None, :], nodes[:, None]]
                           + dist[nodes[:, None], kept[1:][None, :]] - legs[None, :])
                 at = detour.argmin(axis=1)
                 cheapest = detour[np.arange(len(nodes)), at]
                 gain = prizes[free] - cheapest - lost
-                gain[int(legs.sum()) + cheapest > max_distance] = -_INFINITE
+                gain[kept_length + cheapest > max_distance] = -_INFINITE
                 j = int(np.argmax(gain))
                 if gain[j] > best_gain:
                     best_gain, move = int(gain[j]), (ri, out, int(free[j]), int(at[j]))
@@ -751,7 +754,7 @@ def exact_sensing_solution(data: ProblemData, dist: np.ndarray, vehicles: int,
     paths = _subset_paths(dist)
     tours = (paths + dist[1:, 0][None, :]).min(axis=1)
     tours[0] = 0
-    prizes = np.array([c.prize for c in data.clients()], dtype=np.int64)
+    prizes = _client_prizes(data)
     masks = np.arange(full)
     collected = (((masks[:, None] >> np.arange(n)[None, :]) & 1) * prizes[None, :]).sum(axis=1)
     profit = np.where(tours <= max_distance, collected - tours, -_INFINITE)
