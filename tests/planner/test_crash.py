@@ -8,6 +8,7 @@ generous deadline; nothing asserts a duration.
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -240,9 +241,11 @@ def test_killed_mid_flight_the_resumed_mission_finishes_and_loses_nothing_journa
 
 @pytest.mark.timeout(400)
 def test_sigterm_stops_run_cleanly_and_resume_finishes_the_mission(tmp_path):
-    """SIGTERM while round 2 flies: ``hazfleet run`` stops within the deadline, exits 143,
-    writes summary.json (interrupted, where it stopped) and rounds.csv for the rounds
-    closed, and keeps a journal that replays; ``--resume`` of it finishes the mission."""
+    """SIGTERM once round 2 flies (a reading of it journaled): ``hazfleet run`` stops within
+    the deadline, exits 143, names the round it stopped in (round 2, or a later one if round 2
+    closed before the signal landed), writes summary.json (interrupted) and
+    rounds.csv for exactly the rounds closed, and keeps a journal that replays to the
+    same place; ``--resume`` of it finishes the mission."""
     sim = Sim(tmp_path)
     journal = tmp_path / "run" / "journal.sqlite"
     try:
@@ -253,11 +256,20 @@ def test_sigterm_stops_run_cleanly_and_resume_finishes_the_mission(tmp_path):
         first.send_signal(signal.SIGTERM)
         out, err = first.communicate(timeout=60)
         assert first.returncode == 143, err[-2000:]
-        assert "interrupted in round 2" in out and "SIGTERM" in err
+        assert "SIGTERM" in err
+        where = re.search(r"interrupted in round (\d+), (\w+)", out)
+        assert where, out[-2000:]
+        stopped, stage = int(where.group(1)), where.group(2)
+        assert stopped >= 2  # a reading of round 2 was on disk before the signal
+        # in flight (or waiting for the truth) the named round is open; waiting for the
+        # world's step, a verdict or the operator, it has closed
+        closed = stopped if stage in ("world", "verdict", "paused") else stopped - 1
         summary = json.loads((tmp_path / "run" / "summary.json").read_text())
-        assert summary["interrupted"] is True and summary["rounds"] == 1
-        assert len((tmp_path / "run" / "rounds.csv").read_text().splitlines()) == 2
-        assert _replay(journal)["last_closed_round"] == 1
+        assert summary["interrupted"] is True and summary["rounds"] == closed
+        assert summary["stopped_in"].startswith(f"round {stopped}, {stage}")
+        rows = (tmp_path / "run" / "rounds.csv").read_text().splitlines()
+        assert len(rows) == 1 + closed  # the header and one row per closed round
+        assert _replay(journal)["last_closed_round"] == closed
         second = _run(sim, tmp_path, "run2", free_local_endpoint(), "--resume", str(journal))
         _finish(second, "the resumed planner")
     finally:
