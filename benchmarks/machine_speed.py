@@ -5,7 +5,8 @@ Table 5 (byte-identical files) took 1,147 s of CPU in one session and 1,778 s a 
 later, and one sensing solve's CPU time moved by 1.6x within an hour. A timing alone
 therefore does not say whether code got faster. The reference here is fixed,
 deterministic work of the same kind as everything else measured: BUCB's headless run of
-scenario 2, seed 0 (both VRPPs every round, one solver thread), its CPU time
+scenario 2, seed 0 (both VRPPs every round, one solver thread; the sensing VRPP by PyVRP's
+search of 400 iterations, the default until the team-orienteering search replaced it), its CPU time
 (``time.process_time``), the median of ``--repeats`` runs. Only the machine changes it.
 Printed before and after a measurement it brackets the machine's speed during it, and a
 CPU time divided by it compares across sessions (as far as the drift is the same for all
@@ -28,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-WORKLOAD = "BUCB, scenario 2, seed 0, headless, one solver thread"
+WORKLOAD = "BUCB, scenario 2 with PyVRP's sensing search, seed 0, headless, one solver thread"
 
 
 @contextmanager
@@ -50,7 +51,10 @@ def reference_seconds(repeats: int = 3) -> float:
     from planner.headless import run_episode
     from planner.scenario import load_scenario
 
-    scenario = load_scenario(ROOT / "missions" / "scenario2.toml")
+    # pinned to the sensing search of the sessions before the team-orienteering default
+    # (PyVRP, 400 iterations), so that the reference stays the same work across versions
+    scenario = load_scenario(ROOT / "missions" / "scenario2.toml").with_overrides(
+        routing={"sensing_solver": "pyvrp", "sensing_iterations": 400})
     times = []
     with one_solver_thread():
         for _ in range(repeats):

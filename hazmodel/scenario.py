@@ -145,12 +145,17 @@ class RoutingConfig(_Section):
     """Both VRPPs and the solver settings (iteration-based stops, so runs repeat exactly)."""
 
     cost_per_km: PositiveFloat = 1.0  # c
-    # measured by benchmarks/routing.py against 30-s PyVRP runs (see README): one search of
-    # 400 iterations from the prize-tied penalty (sensing_penalty_scale) has the mean gap
-    # of the former default, two searches of 300 from PyVRP's start, at 60-75% of its CPU;
+    # the sensing search: "ils", the team-orienteering search of planner/orienteering.py
+    # (measured by benchmarks/routing.py against 30-s PyVRP runs, README "Routing speed":
+    # 800 iterations have a third less gap than PyVRP's 400 at a third of its CPU), or
+    # "pyvrp", PyVRP's search (the keys down to sensing_drop_add are its own)
+    sensing_solver: Literal["ils", "pyvrp"] = "ils"
+    sensing_iterations: Annotated[int, Field(ge=1)] = 800
     # more starts run on more threads when the machine has them (the same routes on any)
-    sensing_iterations: Annotated[int, Field(ge=1)] = 400
     sensing_starts: Annotated[int, Field(ge=1, le=64)] = 1
+    # "ils": iterations without a new best before a fresh start from random sites
+    # (0 = never)
+    sensing_restart_after: Annotated[int, Field(ge=0)] = 25
     sensing_neighbours: Annotated[int, Field(ge=1)] = 15
     sensing_max_perturbations: Annotated[int, Field(ge=1)] = 40
     sensing_history_length: Annotated[int, Field(ge=1)] = 20

@@ -70,7 +70,7 @@ def solver_seed(seed: int, round_index: int, phase: int) -> int:
 
 
 def solver_settings(scenario: Scenario, phase: int, seed: int = 0) -> SolverSettings:
-    """The scenario's PyVRP settings for the sensing (1) or cleaning (2) phase."""
+    """The scenario's solver settings for the sensing (1) or cleaning (2) phase."""
     r = scenario.routing
     if phase == SENSING:
         return SolverSettings(iterations=r.sensing_iterations, seed=seed,
@@ -81,7 +81,8 @@ def solver_settings(scenario: Scenario, phase: int, seed: int = 0) -> SolverSett
                               empty_patience=r.sensing_empty_patience or None,
                               penalty_scale=r.sensing_penalty_scale or None,
                               exact_max_sites=r.sensing_exact_max_sites or None,
-                              drop_add=r.sensing_drop_add)
+                              drop_add=r.sensing_drop_add, solver=r.sensing_solver,
+                              restart_after=r.sensing_restart_after)
     return SolverSettings(iterations=r.cleaning_iterations, seed=seed,
                           num_neighbours=r.cleaning_neighbours, history_length=r.history_length,
                           split_cleaning_from=r.cleaning_split_from_ugvs,

@@ -15,9 +15,11 @@ starts and ends at the depot (the origin).
   (``SolverSettings.split_cleaning_from`` UGVs or more) assign the loads first
   and route each UGV on its own copies (:func:`solve_cleaning`).
 
-The search is PyVRP's own, run by :func:`iterated_local_search` (the same
-routes as ``pyvrp.solve``, less bookkeeping); a layout's distances are
-computed once (:func:`site_distances`).
+The sensing search is, by default, a team-orienteering ILS compiled with numba
+(:mod:`planner.orienteering`, ``SolverSettings.solver = "ils"``), or PyVRP's
+own; PyVRP's search (the cleaning VRPP's always) is run by
+:func:`iterated_local_search` (the same routes as ``pyvrp.solve``, less
+bookkeeping); a layout's distances are computed once (:func:`site_distances`).
 
 Problems are frozen dataclasses validated on construction (precise errors);
 :func:`solve_sensing` and :func:`solve_cleaning` are pure functions of the
@@ -40,7 +42,7 @@ import warnings
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, TypeVar
 
 import highspy
 import numpy as np
@@ -70,6 +72,7 @@ from pyvrp.stop import MaxIterations, MaxRuntime, MultipleCriteria, NoImprovemen
 from planner.errors import RoutingError
 
 log = logging.getLogger(__name__)
+_T = TypeVar("_T")
 
 # The sensing search (penalties updated every 50 registrations) can hold the distance
 # penalty at PyVRP's maximum while it explores beyond the range, and PyVRP then warns
@@ -153,6 +156,11 @@ class SolverSettings:
     # as this multiple of the largest prize per unit of the range, instead of PyVRP's
     # fixed midpoint (50,000 whatever the prizes); None = PyVRP's
     penalty_scale: float | None = None
+    # sensing: "pyvrp" (PyVRP's search, :func:`iterated_local_search`) or "ils" (the
+    # team-orienteering search of :mod:`planner.orienteering`; iterations only, and of
+    # the fields above it reads ``starts``, ``empty_patience`` and ``exact_max_sites``)
+    solver: Literal["pyvrp", "ils"] = "pyvrp"
+    restart_after: int = 25  # "ils": iterations without a new best before a fresh start
 
     def __post_init__(self):
         if (self.iterations is None) == (self.runtime_s is None):
@@ -177,6 +185,13 @@ class SolverSettings:
             raise RoutingError(f"exact_max_sites must be within 1..16 (got {self.exact_max_sites})")
         if self.penalty_scale is not None and not self.penalty_scale > 0:
             raise RoutingError(f"penalty_scale must be > 0 (got {self.penalty_scale})")
+        if self.solver not in ("pyvrp", "ils"):
+            raise RoutingError(f"solver must be 'pyvrp' or 'ils' (got {self.solver!r})")
+        if self.solver == "ils" and self.iterations is None:
+            raise RoutingError("solver 'ils' stops after its iterations: give iterations, "
+                               "not runtime_s")
+        if self.restart_after < 0:
+            raise RoutingError(f"restart_after must be >= 0 (got {self.restart_after})")
 
     def start_seed(self, start: int) -> int:
         """The PyVRP seed of search ``start`` (0: ``seed`` itself)."""
@@ -439,7 +454,7 @@ def solver_threads() -> int:
                else (os.cpu_count() or 1))
 
 
-def _map_starts(search: Callable[[int], PyVRPSolution], starts: int) -> list[PyVRPSolution]:
+def _map_starts(search: Callable[[int], _T], starts: int) -> list[_T]:
     """``[search(0), ..., search(starts - 1)]``, on a shared thread pool when there are
     threads to spare (results in start order, whatever order they finish in)."""
     global _pool
@@ -694,7 +709,46 @@ def solve_sensing(problem: SensingProblem, settings: SolverSettings, round_index
         max_dist = instance.data.vehicle_type(0).max_distance
         return instance.decode(exact_sensing_solution(instance.data, dist,
                                                       len(problem.vehicles), max_dist))
+    if settings.solver == "ils":
+        return instance.decode(_orienteering_solution(instance, len(problem.vehicles),
+                                                      settings))
     return instance.solve(settings)
+
+
+def _orienteering_solution(instance: Instance, vehicles: int,
+                           settings: SolverSettings) -> PyVRPSolution:
+    """The sensing instance solved by :func:`planner.orienteering.solve_orienteering`: with
+    several starts, independent searches from :meth:`SolverSettings.start_seed` (on
+    threads: the search runs without the GIL), the most profitable plan kept (ties: the
+    first start)."""
+    # imported here: numba (about a second to import, and its compiled search) is loaded
+    # by the processes that solve, not by every command that imports the planner
+    from planner.orienteering import solve_orienteering
+
+    data = instance.data
+    dist = np.asarray(data.distance_matrix(0), dtype=np.int64)
+    prizes = _client_prizes(data)
+    max_dist = data.vehicle_type(0).max_distance
+
+    def search(start: int) -> tuple[int, list[list[int]]]:
+        routes = solve_orienteering(dist, prizes, vehicles, max_dist, settings.iterations,
+                                    settings.start_seed(start), settings.restart_after,
+                                    settings.empty_patience)
+        return _plan_profit(dist, prizes, routes), routes
+
+    found = [search(0)] if settings.starts == 1 else _map_starts(search, settings.starts)
+    best = max(range(len(found)), key=lambda j: (found[j][0], -j))
+    return PyVRPSolution(data, [r for r in found[best][1] if r])
+
+
+def _plan_profit(dist: np.ndarray, prizes: np.ndarray, routes: list[list[int]]) -> int:
+    """Prizes visited less distance travelled, in PyVRP's units (clients 0-based)."""
+    total = 0
+    for route in routes:
+        if route:
+            seq = np.array([0, *(c + 1 for c in route), 0])
+            total += int(prizes[route].sum()) - int(dist[seq[:-1], seq[1:]].sum())
+    return total
 
 
 def _subset_paths(dist: np.ndarray) -> np.ndarray:

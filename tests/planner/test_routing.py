@@ -482,8 +482,8 @@ def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(
 
     root = Path(__file__).resolve().parents[2]
     scenario = load_scenario(root / "missions" / "scenario2.toml")
-    default = solver_settings(scenario, SENSING)  # the default: one search of 400 at 60
-    assert (default.penalty_scale, default.starts, default.iterations) == (60.0, 1, 400)
+    default = solver_settings(scenario, SENSING)  # PyVRP's, if chosen: from scale 60
+    assert (default.penalty_scale, default.starts, default.iterations) == (60.0, 1, 800)
     pyvrp_start = scenario.model_copy(
         update={"routing": RoutingConfig(sensing_penalty_scale=0)})
     assert solver_settings(pyvrp_start, SENSING).penalty_scale is None
