@@ -153,25 +153,35 @@ def _two_opt(D, route, k, rlen, length):
 @njit(cache=True, nogil=True)
 def _insert_best(D, P, L, route, rlen, length, where, held):
     """Best insertions (largest prize less detour, within the range; not ``held``) until
-    none pays."""
+    none pays. Each site's cheapest place per route is kept, and only the route that
+    changed is searched again after an insertion."""
     K = route.shape[0]
+    n = P.shape[0]
+    extra = np.empty((n, K), dtype=np.int64)
+    at = np.empty((n, K), dtype=np.int64)
+    for j in range(1, n):
+        if where[j] < 0 and not held[j]:
+            for k in range(K):
+                extra[j, k], at[j, k] = _cheapest_place(D, route, k, rlen, j, -1)
     changed = False
     while True:
         gain = np.int64(0)
-        bj, bk, bp, be = -1, -1, -1, np.int64(0)
-        for j in range(1, P.shape[0]):
+        bj, bk = -1, -1
+        for j in range(1, n):
             if where[j] >= 0 or held[j]:
                 continue
             for k in range(K):
-                extra, at = _cheapest_place(D, route, k, rlen, j, -1)
-                if length[k] + extra <= L and P[j] - extra > gain:
-                    gain = P[j] - extra
-                    bj, bk, bp, be = j, k, at, extra
+                if length[k] + extra[j, k] <= L and P[j] - extra[j, k] > gain:
+                    gain = P[j] - extra[j, k]
+                    bj, bk = j, k
         if bj < 0:
             return changed
-        _put(route, rlen, where, bk, bp, bj)
-        length[bk] += be
+        _put(route, rlen, where, bk, at[bj, bk], bj)
+        length[bk] += extra[bj, bk]
         changed = True
+        for j in range(1, n):
+            if where[j] < 0 and not held[j]:
+                extra[j, bk], at[j, bk] = _cheapest_place(D, route, bk, rlen, j, -1)
 
 
 @njit(cache=True, nogil=True)
