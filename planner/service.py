@@ -395,6 +395,12 @@ class PlannerService:
         """Run the mission to its end; :meth:`discover` first (done here if not yet)."""
         if not self.slots:
             await self.discover()
+        if self.scenario.routing.sensing_solver == "ils":
+            # compiled (or loaded from numba's cache) before the first round, in the
+            # machine's thread, not in round 1's plan while the vehicles wait
+            from planner.orienteering import warm_up
+
+            await asyncio.get_running_loop().run_in_executor(self._executor, warm_up)
         self._publish_area()
         state_loop = self._spawn(self._state_loop(), "state publisher")
         fleet = FleetFound(tuple((r.name, r.sysid, r.kind) for r in self.roles))
