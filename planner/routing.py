@@ -705,8 +705,7 @@ def solve_sensing(problem: SensingProblem, settings: SolverSettings, round_index
         return Plan("sensing", empty, 0.0, True, round_index)
     if (settings.exact_max_sites is not None and instance.data.num_clients
             <= settings.exact_max_sites and len(problem.vehicles) <= 2):
-        dist = np.asarray(instance.data.distance_matrix(0), dtype=np.int64)
-        max_dist = instance.data.vehicle_type(0).max_distance
+        dist, _, max_dist = sensing_arrays(instance.data)
         return instance.decode(exact_sensing_solution(instance.data, dist,
                                                       len(problem.vehicles), max_dist))
     if settings.solver == "ils":
@@ -725,20 +724,27 @@ def _orienteering_solution(instance: Instance, vehicles: int,
     # by the processes that solve, not by every command that imports the planner
     from planner.orienteering import solve_orienteering
 
-    data = instance.data
-    dist = np.asarray(data.distance_matrix(0), dtype=np.int64)
-    prizes = _client_prizes(data)
-    max_dist = data.vehicle_type(0).max_distance
+    dist, prizes, max_dist = sensing_arrays(instance.data)
 
-    def search(start: int) -> tuple[int, list[list[int]]]:
-        routes = solve_orienteering(dist, prizes, vehicles, max_dist, settings.iterations,
-                                    settings.start_seed(start), settings.restart_after,
-                                    settings.empty_patience)
-        return _plan_profit(dist, prizes, routes), routes
+    def search(start: int) -> list[list[int]]:
+        return solve_orienteering(dist, prizes, vehicles, max_dist, settings.iterations,
+                                  settings.start_seed(start), settings.restart_after,
+                                  settings.empty_patience)
 
-    found = [search(0)] if settings.starts == 1 else _map_starts(search, settings.starts)
-    best = max(range(len(found)), key=lambda j: (found[j][0], -j))
-    return PyVRPSolution(data, [r for r in found[best][1] if r])
+    if settings.starts == 1:
+        routes = search(0)
+    else:
+        found = _map_starts(search, settings.starts)
+        profits = [_plan_profit(dist, prizes, r) for r in found]
+        routes = found[profits.index(max(profits))]  # the first of ties
+    return PyVRPSolution(instance.data, [r for r in routes if r])
+
+
+def sensing_arrays(data: ProblemData) -> tuple[np.ndarray, np.ndarray, int]:
+    """A sensing instance's integer distances (node 0 the depot), its clients' prizes and
+    the range, as the exact solve and the team-orienteering search take them."""
+    return (np.asarray(data.distance_matrix(0), dtype=np.int64), _client_prizes(data),
+            data.vehicle_type(0).max_distance)
 
 
 def _plan_profit(dist: np.ndarray, prizes: np.ndarray, routes: list[list[int]]) -> int:

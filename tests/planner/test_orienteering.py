@@ -10,9 +10,9 @@ from planner.orienteering import solve_orienteering
 from planner.routing import (
     SensingProblem,
     SolverSettings,
-    _client_prizes,
     _plan_profit,
     exact_sensing_solution,
+    sensing_arrays,
     sensing_instance,
     solve_sensing,
 )
@@ -26,8 +26,7 @@ def _instance(n: int, seed: int, vehicles: int = 2, range_km: float = 1.5):
     problem = SensingProblem(rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(0.05, 1.0, n),
                              tuple(f"uav{k}" for k in range(vehicles)), range_km)
     inst = sensing_instance(problem, ILS)
-    dist = np.asarray(inst.data.distance_matrix(0), dtype=np.int64)
-    return problem, inst, dist, _client_prizes(inst.data), inst.data.vehicle_type(0).max_distance
+    return (problem, inst, *sensing_arrays(inst.data))
 
 
 def _check_plan(routes, dist, prizes, vehicles, max_dist):
@@ -88,8 +87,7 @@ def test_a_far_rich_cluster_is_found_by_a_fresh_start():
     values = np.array([0.5] * 6 + [1.0] * 4)
     problem = SensingProblem(pos, values, ("uav",), 1.4)
     inst = sensing_instance(problem, ILS)
-    dist = np.asarray(inst.data.distance_matrix(0), dtype=np.int64)
-    prizes, max_dist = _client_prizes(inst.data), inst.data.vehicle_type(0).max_distance
+    dist, prizes, max_dist = sensing_arrays(inst.data)
     exact = exact_sensing_solution(inst.data, dist, 1, max_dist)
     optimum = _plan_profit(dist, prizes, [[v.idx for v in r if v.is_client()]
                                           for r in exact.routes()])
