@@ -28,14 +28,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.bus import (  # noqa: E402
-    BusConfig,
-    MessageUpdate,
-    MonitorBus,
-    PlannerBus,
-    SnapshotDone,
-    free_local_endpoint,
-)
+from planner.bus.config import BusConfig, free_local_endpoint
+from planner.bus.monitor_side import MessageUpdate, MonitorBus, SnapshotDone
+from planner.bus.planner_side import PlannerBus
 
 MISSION = "bench"
 

@@ -2,12 +2,12 @@
 
 For each scenario (default: 2, the issue's target, and 1) it measures
 
-1. **write speed**: events per second :class:`planner.journal.Journal` commits
+1. **write speed**: events per second :class:`planner.mission.journal.Journal` commits
    (``record_event`` + ``record_actions``, one transaction per event), fed the
    event/action mix of a real headless mission of that scenario, for
    ``sync=normal`` and ``sync=full``;
 2. **cost per headless round**: the mission run headless
-   (:class:`planner.headless.InstantFleet`) with the same seed three times --
+   (:class:`planner.experiment.headless.InstantFleet`) with the same seed three times --
    plain (``step=machine.handle``, no journal), journaled with ``sync=normal``,
    journaled with ``sync=full`` -- reported as (journaled - plain) wall time per
    round, and, because solver noise can swamp that difference, also measured
@@ -25,7 +25,7 @@ For each scenario (default: 2, the issue's target, and 1) it measures
    service's per-round checkpoints timed directly inside the service (the
    rehearsal's sync);
 4. **size**: journal file (plus any ``-wal``) after close, per round and per event;
-5. **replay speed**: events per second of :func:`planner.replay.replay`.
+5. **replay speed**: events per second of :func:`planner.mission.replay.replay`.
 
 The target (the issue): the journal costs under 5 ms per round for scenario 2.
 Journals are written in a temporary directory under the repo's ``out/``.
@@ -53,13 +53,15 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.headless import InstantFleet, world_params  # noqa: E402
-from planner.journal import Journal, JournalReader  # noqa: E402
-from planner.mission import MissionConfig, MissionRun  # noqa: E402
-from planner.mission_events import RoundEnds  # noqa: E402
-from planner.rehearsal import RehearsalOptions, rehearse  # noqa: E402
-from planner.replay import JournaledMission, mission_meta, replay  # noqa: E402
-from planner.scenario import Scenario, load_scenario  # noqa: E402
+from hazmodel.scenario import Scenario, load_scenario
+from hazmodel.world_params import world_params
+from planner.experiment.headless import InstantFleet
+from planner.mission.data import MissionConfig
+from planner.mission.events import RoundEnds
+from planner.mission.journal import Journal, JournalReader
+from planner.mission.machine import MissionRun
+from planner.mission.replay import JournaledMission, mission_meta, replay
+from planner.service.rehearsal import RehearsalOptions, rehearse
 from sitl_sim.world import HazardWorld  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -48,8 +48,8 @@ def one_solver_thread():
 
 def reference_seconds(repeats: int = 3) -> float:
     """The median CPU time (s) of :data:`WORKLOAD` over ``repeats`` runs."""
-    from planner.headless import run_episode
-    from planner.scenario import load_scenario
+    from hazmodel.scenario import load_scenario
+    from planner.experiment.headless import run_episode
 
     # pinned to the sensing search of the sessions before the team-orienteering default
     # (PyVRP, 400 iterations), so that the reference stays the same work across versions

@@ -24,7 +24,7 @@ from fleet_link.client import ClientConfig, FleetClient
 from fleet_link.link import open_link
 from fleet_link.mission import MissionItem, missions_equal
 from fleet_link.signing import SigningConfig, passphrase_key
-from planner.scenario import parse_scenario
+from hazmodel.scenario import parse_scenario
 from sitl_sim.fleet import FleetOptions, SimFleet
 
 FLAVORS = ("px4", "ardupilot")

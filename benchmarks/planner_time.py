@@ -32,8 +32,8 @@ def main() -> None:
     os.environ["HAZFLEET_SOLVER_THREADS"] = "1"  # CPU time of one thread, no pool
 
     import planner.core as core
-    from planner.headless import run_episode
-    from planner.scenario import load_scenario
+    from hazmodel.scenario import load_scenario
+    from planner.experiment.headless import run_episode
 
     spent = {"s": 0.0}
     for name in STEPS:  # time each step of every RoundPlanner the engine builds

@@ -48,9 +48,11 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.bus import BusConfig, MessageUpdate, MonitorBus  # noqa: E402
-from planner.bus_messages import BeliefMessage  # noqa: E402
-from planner.mission_events import (  # noqa: E402
+from hazmodel.scenario import load_scenario
+from planner.bus.config import BusConfig
+from planner.bus.messages import BeliefMessage
+from planner.bus.monitor_side import MessageUpdate, MonitorBus
+from planner.mission.events import (
     CommandDone,
     Publish,
     ReadingAccepted,
@@ -59,8 +61,7 @@ from planner.mission_events import (  # noqa: E402
     Upload,
     WorldStepped,
 )
-from planner.rehearsal import RehearsalOptions, rehearse  # noqa: E402
-from planner.scenario import load_scenario  # noqa: E402
+from planner.service.rehearsal import RehearsalOptions, rehearse
 
 ROOT = Path(__file__).resolve().parents[1]
 

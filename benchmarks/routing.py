@@ -60,7 +60,8 @@ import pyvrp  # noqa: E402
 from pyvrp.stop import MaxRuntime  # noqa: E402
 
 import planner.core as core  # noqa: E402
-from planner.headless import run_episode  # noqa: E402
+from hazmodel.scenario import ScenarioError, load_scenario, parse_overrides  # noqa: E402
+from planner.experiment.headless import run_episode  # noqa: E402
 from planner.routing import (  # noqa: E402
     CleaningProblem,
     SensingProblem,
@@ -70,7 +71,6 @@ from planner.routing import (  # noqa: E402
     solve_cleaning,
     solve_sensing,
 )
-from planner.scenario import ScenarioError, load_scenario, parse_overrides  # noqa: E402
 
 MISSIONS = ROOT / "missions"
 ROUND_STEPS = ("sensing_plan", "ingest_readings", "cleaning_plan", "ingest_reports")

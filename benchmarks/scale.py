@@ -43,7 +43,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from routing import capture, gap, ours, problem_key, references  # noqa: E402
 
-from planner.scenario import load_scenario  # noqa: E402
+from hazmodel.scenario import load_scenario  # noqa: E402
 
 SIZES = {50: "scenario2.toml", 200: "scenario200.toml", 500: "scenario500.toml"}
 

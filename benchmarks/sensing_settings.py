@@ -45,9 +45,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import machine_speed  # noqa: E402
 import routing as bench  # noqa: E402
 
+from hazmodel.scenario import ScenarioError, load_scenario, parse_overrides  # noqa: E402
 from planner.core import SENSING, solver_settings  # noqa: E402
 from planner.routing import solve_sensing  # noqa: E402
-from planner.scenario import ScenarioError, load_scenario, parse_overrides  # noqa: E402
 
 OFFSETS = (0, 7919, 104729, 1299709, 15485863)
 

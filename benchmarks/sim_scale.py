@@ -34,7 +34,7 @@ SPEEDUPS = (1, 2, 5, 10, 20, 50, 100, 200, 500, 1000)
 
 # ------------------------------------------------------------------ child side
 async def _child(vehicles: int, speedup: float, window: float, port: int) -> None:
-    from planner.scenario import parse_scenario
+    from hazmodel.scenario import parse_scenario
     from sitl_sim.fleet import FleetOptions, SimFleet
 
     uavs = vehicles // 2

@@ -1,6 +1,6 @@
 """The `hazfleet` command line: one entry point, subcommands per job.
 
-Subcommands are registered by the package that owns them (``planner.experiment``
+Subcommands are registered by the package that owns them (``planner.experiment.runner``
 for ``experiment``, ``fleet_link.cli`` for ``mission``); each registered
 subcommand sets ``func`` to a callable taking the parsed arguments and
 returning the process exit status.
@@ -28,8 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 # modules that register a subcommand, in help order; a module not built yet is skipped,
 # but an error inside one that exists is not hidden
-_SUBCOMMANDS = ("planner.experiment_cli", "planner.report_cli", "fleet_link.cli", "sitl_sim.cli",
-               "planner.service_cli", "planner.monitor_cli", "planner.control_cli")
+_SUBCOMMANDS = ("planner.experiment.cli", "planner.report.cli", "fleet_link.cli", "sitl_sim.cli",
+               "planner.service.cli", "planner.monitor.cli", "planner.monitor.control_cli")
 
 
 def _load_subcommand_modules() -> list:

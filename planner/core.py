@@ -21,12 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from planner.beliefs import (
-    BeliefParams,
-    BeliefState,
-    CleanReport,
-    Reading,
-)
+from hazmodel.scenario import Scenario
+from planner.beliefs import BeliefParams, BeliefState, CleanReport, Reading
 from planner.errors import PlannerError
 from planner.routing import (
     CleaningProblem,
@@ -36,7 +32,6 @@ from planner.routing import (
     solve_cleaning,
     solve_sensing,
 )
-from planner.scenario import Scenario
 from planner.strategies import ScoreContext, SensingStrategy, distance_adjusted_score
 
 log = logging.getLogger(__name__)

@@ -1,15 +1,12 @@
 """The planner's error hierarchy: every error the planner raises on purpose is a PlannerError.
 
-The one exception is :class:`ScenarioError`, which lives with the scenario model in
-:mod:`hazmodel.errors` (a ``hazmodel.errors.ModelError``, not a PlannerError) and is
-re-exported here: ``planner.errors.ScenarioError is hazmodel.errors.ScenarioError``.
+A bad scenario is the one exception: :class:`hazmodel.errors.ScenarioError` lives with the
+scenario model (a ``hazmodel.errors.ModelError``, not a PlannerError).
 """
 
 from __future__ import annotations
 
-from hazmodel.errors import ScenarioError
-
-__all__ = ["PlannerError", "ScenarioError", "RoutingError", "BeliefError", "MissionError",
+__all__ = ["PlannerError", "RoutingError", "BeliefError", "MissionError",
            "FlightError"]
 
 

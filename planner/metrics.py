@@ -2,7 +2,7 @@
 ``rehearse`` and ``run``.
 
 The headless engine and a rehearsal measure the same mission the same way: from
-the planner's :class:`~planner.mission.RoundRecord` of each round and a
+the planner's :class:`~planner.mission.machine.RoundRecord` of each round and a
 :class:`TruthSpan` (the ground truth at the round's start and after its
 cleaning). ``hazfleet run`` has no truth: :func:`belief_row` gives the columns
 that need none.
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from planner.beliefs import CleanReport
-from planner.mission import RoundRecord
+from planner.mission.data import RoundRecord
 from planner.routing import Plan
 
 __all__ = ["RoundTrace", "EpisodeMetrics", "TruthSpan", "final_mae", "final_mae_belief",

@@ -3,7 +3,7 @@
 :class:`SimWorld` wraps :class:`sitl_sim.world.HazardWorld` (the lead's world
 model, unchanged) with what a fleet of vehicles needs:
 
-* the planning **round** (starts at 1, as in ``planner.headless``), advanced only by
+* the planning **round** (starts at 1, as in ``planner.experiment.headless``), advanced only by
   :meth:`SimWorld.signal_round` (or by sim time in the optional continuous mode);
 * site lookup by position: a waypoint is a site when it lies within
   ``site_tolerance_m`` (horizontal) of it -- missions carry only coordinates;

@@ -11,6 +11,6 @@ def pytest_sessionstart(session):
     deadline on it. The workers and the processes the tests start load the cache."""
     if hasattr(session.config, "workerinput"):  # an xdist worker: the controller did it
         return
-    from planner.orienteering import warm_up
+    from planner.routing.ils import warm_up
 
     warm_up()

@@ -741,9 +741,9 @@ async def fuzz_planner(budget: Budget, seed: int = 0, *, rounds: int = 2,
     engine's rounds, a lost reading, a failed callback, an error logged."""
     from pathlib import Path
 
-    from planner.headless import run_episode
-    from planner.rehearsal import RehearsalOptions, rehearse
-    from planner.scenario import load_scenario
+    from hazmodel.scenario import load_scenario
+    from planner.experiment.headless import run_episode
+    from planner.service.rehearsal import RehearsalOptions, rehearse
 
     root = Path(__file__).resolve().parents[1]
     sc = load_scenario(root / "missions" / "scenario1.toml").with_overrides(

@@ -29,10 +29,10 @@ ROOT = Path(__file__).resolve().parents[1]
 _IMPORT_FUNCTIONS = {"import_module", "__import__", "find_spec"}
 _MODULE_NAME = re.compile(r"[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*")
 
-# The only places in planner that may name sitl_sim: headless.py (the experiment runner
-# plays the vehicles against the simulated world in-process) and rehearsal.py (starts
-# the simulated fleet for `hazfleet rehearse`).
-PLANNER_SITL_WIRING = {"planner/headless.py", "planner/rehearsal.py"}
+# The only places in planner that may name sitl_sim: experiment/headless.py (the experiment
+# runner plays the vehicles against the simulated world in-process) and service/rehearsal.py
+# (starts the simulated fleet for `hazfleet rehearse`).
+PLANNER_SITL_WIRING = {"planner/experiment/headless.py", "planner/service/rehearsal.py"}
 # planner/cli.py is the `hazfleet` entry point: its subcommand table names "sitl_sim.cli"
 # so that `hazfleet sim` is registered, loaded lazily through importlib. That is the
 # command line wiring subcommands together, not the planner depending on the simulator,
@@ -136,7 +136,7 @@ def test_sitl_sim_never_imports_planner():
 
 
 def test_only_the_wiring_modules_of_planner_import_sitl_sim():
-    """In planner only headless.py and rehearsal.py import sitl_sim (same thoroughness,
+    """In planner only experiment/headless.py and service/rehearsal.py import sitl_sim (same thoroughness,
     string imports included); planner/cli.py may name exactly "sitl_sim.cli" as a string,
     in its subcommand table (the `hazfleet sim` entry point), and import nothing of it."""
     offences = [
@@ -179,28 +179,50 @@ def test_importing_hazmodel_loads_no_other_project_package():
     assert result.returncode == 0, result.stderr
 
 
-def test_old_import_paths_are_the_same_objects():
-    """The moved names are re-exported, not copied: planner.scenario, planner.layout,
-    planner.errors, planner.headless and sitl_sim.world give hazmodel's own objects, so
-    ``except ScenarioError`` and ``isinstance`` work whichever path a caller imports."""
-    import hazmodel.errors
-    import hazmodel.layout
-    import hazmodel.scenario
-    import hazmodel.world_params
-    import planner.errors
-    import planner.headless
-    import planner.layout
-    import planner.scenario
-    import sitl_sim.world
+#: modules that once re-exported names moved to hazmodel: gone, so that every name has one
+#: import path
+REMOVED_SHIMS = ("planner.scenario", "planner.layout")
 
-    assert planner.errors.ScenarioError is hazmodel.errors.ScenarioError
+
+@pytest.mark.parametrize("name", REMOVED_SHIMS)
+def test_no_reexport_shims(name):
+    """Each name has one import path: the former re-export modules do not import, and
+    ``planner.errors`` no longer carries the scenario's error (it is
+    ``hazmodel.errors.ScenarioError``, a ModelError, not a PlannerError)."""
+    import hazmodel.errors
+    import planner.errors
+
+    result = _run(f"import {name}")
+    assert result.returncode != 0 and "ModuleNotFoundError" in result.stderr, result.stderr
+    assert not hasattr(planner.errors, "ScenarioError")
     assert issubclass(hazmodel.errors.ScenarioError, hazmodel.errors.ModelError)
-    for name in planner.scenario.__all__:
-        assert getattr(planner.scenario, name) is getattr(hazmodel.scenario, name), name
-    for name in planner.layout.__all__:
-        assert getattr(planner.layout, name) is getattr(hazmodel.layout, name), name
-    assert planner.headless.world_params is hazmodel.world_params.world_params
-    assert sitl_sim.world.WorldParams is hazmodel.world_params.WorldParams
+
+
+def test_planner_modules_define_what_they_export():
+    """No module of planner lists in ``__all__`` a name it only imports (a re-export): the
+    name's one home is the module that defines it."""
+    offences = []
+    for path in _files("planner"):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        defined, imported, exported = set(), set(), []
+        for node in tree.body:
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                defined.add(node.name)
+            elif isinstance(node, ast.Assign | ast.AnnAssign):
+                targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+                for target in targets:
+                    for leaf in ast.walk(target):
+                        if isinstance(leaf, ast.Name):
+                            defined.add(leaf.id)
+                if (isinstance(node, ast.Assign) and any(
+                        isinstance(t, ast.Name) and t.id == "__all__" for t in node.targets)
+                        and isinstance(node.value, ast.List | ast.Tuple)):
+                    exported = [e.value for e in node.value.elts if isinstance(e, ast.Constant)]
+            elif isinstance(node, ast.ImportFrom):
+                imported.update(a.asname or a.name for a in node.names)
+        offences += [f"{path.relative_to(ROOT)}: {name}" for name in exported
+                     if name in imported and name not in defined]
+    assert offences == []
 
 
 @pytest.mark.parametrize(("source", "module", "expected"), [

@@ -1,7 +1,7 @@
 """The web monitor's server: joins a mission over Zenoh, reduces it, pushes it to browsers.
 
 :class:`WebMonitor` follows a :class:`planner.bus.MonitorBus` (reconnecting while no
-planner listens), applies every update to a :class:`planner.mission_state.MissionState`
+planner listens), applies every update to a :class:`planner.bus.state.MissionState`
 (the reducer the terminal monitor and the planner's snapshot use) and serves, with
 aiohttp on the asyncio loop it runs in:
 
@@ -26,9 +26,10 @@ from typing import Any
 
 from aiohttp import web
 
-from planner.bus import BusAuthError, BusConfig, BusConnectError, MonitorBus
-from planner.bus_config import is_loopback_host
-from planner.mission_state import MissionState
+from planner.bus.config import BusConfig, is_loopback_host
+from planner.bus.errors import BusAuthError, BusConnectError
+from planner.bus.monitor_side import MonitorBus
+from planner.bus.state import MissionState
 from planner.web.view import view_model
 
 log = logging.getLogger(__name__)

@@ -1,10 +1,10 @@
-"""What the web map draws, computed from a :class:`~planner.mission_state.MissionState`
+"""What the web map draws, computed from a :class:`~planner.bus.state.MissionState`
 (pure: no I/O, no clock).
 
 Every position on the page is placed here, server-side, with the area's one projection
 (:meth:`hazmodel.projection.AreaProjection.to_screen` on a ``CANVAS`` x ``CANVAS``
 SVG view box), so the map, the terminal's character map
-(:func:`planner.monitor.site_cells`, ``to_grid``) and the report's figures (``to_unit``)
+(:func:`planner.monitor.terminal.site_cells`, ``to_grid``) and the report's figures (``to_unit``)
 place the sites the same way from the same data. The page's JavaScript only draws the
 numbers it is given.
 
@@ -21,7 +21,7 @@ from typing import Any
 
 from fleet_link.geo import GeoPoint, enu_km_to_geodetic, geodetic_to_enu_km
 from hazmodel.projection import AreaProjection
-from planner.mission_state import MissionState
+from planner.bus.state import MissionState
 
 __all__ = ["CANVAS", "hazard_colour", "scale_bar", "tile_layout", "view_model"]
 

@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as m2
 from fleet_link.firmware import VehicleKind
 from fleet_link.geo import GeoPoint
 from fleet_link.mission import MissionItem
-from planner.scenario import parse_scenario
+from hazmodel.scenario import parse_scenario
 from sitl_sim.config import VehicleConfig
 from sitl_sim.truth import SimWorld
 from sitl_sim.world import HazardWorld, Layout, WorldParams

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as m2
 
+from hazmodel.world_params import world_params
 from planner.beliefs import CleanReport, Reading
 from planner.core import RoundPlanner
-from planner.headless import run_episode, world_params
+from planner.experiment.headless import run_episode
 from planner.strategies import make_strategy
 from sitl_sim.truth import ROUND_COMMAND, RoundSignal, SimWorld, WorldComponent
 from sitl_sim.world import HazardWorld, draw_layout

@@ -1,0 +1,226 @@
+"""``hazfleet experiment``: the paper's table, headless, in parallel worker processes."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+from hazmodel.errors import ScenarioError
+from hazmodel.scenario import load_scenario, parse_overrides
+from planner.errors import PlannerError
+from planner.experiment.runner import (
+    Interrupted,
+    RunStore,
+    StoreError,
+    format_summary,
+    make_tasks,
+    run_tasks,
+    task_key,
+    write_outputs,
+)
+from planner.strategies import STRATEGIES
+
+log = logging.getLogger(__name__)
+
+DEFAULT_STRATEGIES = "bucb,point_estimate,random,round_robin,oracle"
+
+
+def _strategies(text: str) -> list[str]:
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("give at least one strategy")
+    for name in names:
+        if name not in STRATEGIES:
+            raise argparse.ArgumentTypeError(
+                f"unknown strategy {name!r} (known: {', '.join(STRATEGIES)})"
+            )
+    if len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"a strategy is named twice in {text!r}")
+    return names
+
+
+def _rhos(text: str) -> list[float]:
+    try:
+        values = [float(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a comma-separated list of numbers: {text!r}") from None
+    if not values or any(not 0 <= v <= 10 for v in values):
+        raise argparse.ArgumentTypeError(f"rho_max values must be in [0, 10]: {text!r}")
+    return values
+
+
+def _scales(text: str) -> list[float]:
+    try:
+        values = [float(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"not a comma-separated list of numbers: {text!r}") from None
+    if not values or any(not (v > 0 and v < float("inf")) for v in values):
+        raise argparse.ArgumentTypeError(f"score scales must be positive numbers: {text!r}")
+    if len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"a score scale is named twice in {text!r}")
+    return values
+
+
+def _number(kind: type, minimum: float, inclusive: bool = True):
+    """An argparse type: a number of ``kind`` that is >= (or >) ``minimum``."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not {'an integer' if kind is int else 'a number'}: "
+                                             f"{text!r}") from None
+        if value < minimum or (not inclusive and value == minimum):
+            raise argparse.ArgumentTypeError(
+                f"must be {'>=' if inclusive else '>'} {minimum} (got {value})")
+        return value
+
+    return parse
+
+
+_positive_int = _number(int, 1)
+_non_negative_int = _number(int, 0)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "experiment", help="run the paper's experiment headless",
+        description="Run every (scenario, strategy, seed, rho_max) headless and write "
+        "DIR/runs.csv, DIR/rounds.csv and DIR/summary.json.",
+    )
+    p.add_argument("scenarios", nargs="+", type=Path, metavar="SCENARIO",
+                   help="scenario TOML files (e.g. missions/scenario1.toml)")
+    p.add_argument("--strategies", type=_strategies, default=_strategies(DEFAULT_STRATEGIES),
+                   help=f"comma-separated (default {DEFAULT_STRATEGIES})")
+    p.add_argument("--seeds", type=_positive_int, default=100, help="seeds per cell (100)")
+    p.add_argument("--seed-start", type=_non_negative_int, default=0, help="first seed (0)")
+    p.add_argument("--rho-max", type=_rhos, default=None,
+                   help="comma-separated growth-rate maxima (default: the scenario's)")
+    p.add_argument("--baseline-score-scale", type=_scales, default=None, metavar="S[,S...]",
+                   help="multiply the baselines' 0-1 scores (METHOD.md: 1 = paper, 200); "
+                   "several values (1,10,200) sweep the scale: each baseline runs at each, "
+                   "BUCB and the Oracle once (the report draws termination against scale)")
+    p.add_argument("--set", action="append", default=[], dest="overrides",
+                   metavar="SECTION.KEY=VALUE",
+                   help="change a key of every scenario (repeatable), e.g. "
+                   "routing.sensing_iterations=400; runs are stored with the scenario "
+                   "they ran, so --resume needs the same --set")
+    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
+                   help="worker processes (default: one per core)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory (a new sweep: runs kept there from an earlier one "
+                   "are discarded)")
+    p.add_argument("--dask", default=None, metavar="ADDRESS",
+                   help="run on a Dask distributed cluster (tcp://HOST:8786, or 'local' for "
+                   "a LocalCluster of --workers processes); needs pip install -e '.[dask]'")
+    p.add_argument("--resume", type=Path, default=None, metavar="DIR",
+                   help="continue the interrupted sweep in DIR (the same scenarios and "
+                   "options): the runs it finished are kept, the others are run")
+    p.add_argument("--report", action="store_true",
+                   help="also draw the report (hazfleet report DIR) into DIR/report/")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        scenarios = [load_scenario(path) for path in args.scenarios]
+        if args.overrides:
+            sections = parse_overrides(args.overrides)
+            scenarios = [s.with_overrides(**sections) for s in scenarios]
+        scales: list[float | None] = [None]
+        given = args.baseline_score_scale or []
+        if len(given) == 1:  # one scale: every run's scenario says it (as a scenario file would)
+            scenarios = [s.with_overrides(scoring={"baseline_score_scale": given[0]})
+                         for s in scenarios]
+        elif given:  # a sweep: each baseline at each scale, keyed by it
+            scales = list(given)
+            for sc in scenarios:  # each scale is a valid scenario (checked before any run)
+                for scale in given:
+                    sc.with_overrides(scoring={"baseline_score_scale": scale})
+    except ScenarioError as error:
+        print(f"hazfleet experiment: error: {error}", file=sys.stderr)
+        return 2
+    names = [s.name for s in scenarios]
+    if len(set(names)) != len(names):
+        print(f"hazfleet experiment: error: two scenario files share a name: {names}",
+              file=sys.stderr)
+        return 2
+    if args.resume is not None:
+        if args.out is not None and args.out != args.resume:
+            print("hazfleet experiment: error: --resume DIR writes to DIR; drop --out or "
+                  "give the same folder", file=sys.stderr)
+            return 2
+        if not (args.resume / "runs").is_dir():
+            print(f"hazfleet experiment: error: --resume {args.resume}: no interrupted sweep "
+                  "there (no runs/ folder)", file=sys.stderr)
+            return 2
+        args.out = args.resume
+    elif args.out is None:
+        print("hazfleet experiment: error: --out DIR (or --resume DIR) is required",
+              file=sys.stderr)
+        return 2
+    if args.out.exists() and not args.out.is_dir():
+        print(f"hazfleet experiment: error: --out {args.out} exists and is not a directory",
+              file=sys.stderr)
+        return 2
+    seeds = range(args.seed_start, args.seed_start + args.seeds)
+    tasks = make_tasks(scenarios, args.strategies, seeds, args.rho_max or [None], scales)
+    started = time.perf_counter()
+    store = RunStore(args.out)
+    if args.resume is None:
+        store.clear()  # a new sweep; its runs/ folder marks it resumable from the start
+        store.dir.mkdir(parents=True, exist_ok=True)
+    else:
+        print(f"resuming {args.resume}: {_stored(tasks, store)} of {len(tasks)} runs already "
+              "done", flush=True)
+    try:
+        results = _run_with_progress(tasks, args.workers, store, args.dask)
+    except StoreError as error:
+        print(f"hazfleet experiment: error: {error}", file=sys.stderr)
+        return 2
+    except PlannerError as error:
+        print(f"hazfleet experiment: error: {error}", file=sys.stderr)
+        return 1
+    except Interrupted as stop:
+        if stop.done:
+            write_outputs(args.out, stop.done)
+        print(f"hazfleet experiment: {stop}: {len(stop.done)} of {len(tasks)} runs finished"
+              + (f"; wrote them to {args.out}/runs.csv, rounds.csv, summary.json "
+                 f"(continue with --resume {args.out})" if stop.done else "; nothing written"),
+              file=sys.stderr)
+        return 130 if stop.signum == signal.SIGINT else 143
+    summary = write_outputs(args.out, results)
+    elapsed = time.perf_counter() - started
+    print(format_summary(summary))
+    engine = f"Dask {args.dask}" if args.dask else f"{args.workers} worker(s)"
+    print(f"\n{len(tasks)} runs in {elapsed:.1f} s with {engine}; "
+          f"wrote {args.out}/runs.csv, rounds.csv, summary.json")
+    if args.report:
+        from planner.report.cli import report_experiment
+
+        return report_experiment(args.out, args.out / "report")
+    return 0
+
+
+def _stored(tasks, store) -> int:
+    return sum((store.dir / f"{task_key(t)}.json").exists() for t in tasks)
+
+
+def _run_with_progress(tasks, workers, store, dask=None):
+    if not sys.stderr.isatty():
+        return run_tasks(tasks, workers, store=store, dask=dask)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    columns = (*Progress.get_default_columns()[:1], BarColumn(), MofNCompleteColumn(),
+               TimeRemainingColumn())
+    with Progress(*columns, transient=True) as progress:
+        bar = progress.add_task("runs", total=len(tasks), completed=_stored(tasks, store))
+        return run_tasks(tasks, workers, on_done=lambda _: progress.advance(bar), store=store,
+                         dask=dask)

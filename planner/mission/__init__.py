@@ -1,0 +1,1 @@
+"""The mission machine: its events and actions, flights, operator and resume handling, the journal and replay."""

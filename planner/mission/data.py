@@ -1,0 +1,138 @@
+"""The mission machine's plain data: its configuration, what a round leaves behind, its
+counters, what it knows of a vehicle, and the stage it is in (:mod:`planner.mission.machine`)."""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from planner.beliefs import CleanReport, Reading
+from planner.errors import MissionError
+from planner.mission.flights import FlightOutcome
+from planner.routing import Plan
+
+__all__ = ["Phase", "MissionConfig", "RoundRecord", "MissionCounters", "VehicleState", "Stage"]
+
+Phase = Literal["sensing", "cleaning"]
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """How a mission runs (journaled with it; every field is plain data).
+
+    ``time_scale``: vehicle seconds per second of the events' clock (a SITL
+    speedup; 1 for real vehicles); flight deadlines are divided by it.
+    ``deadline_factor``/``deadline_slack_s`` widen a flight's nominal duration
+    (vehicle seconds); ``protocol_slack_s`` is added for uploads and commands.
+    ``upload_attempts``/``command_attempts``: attempts around fleet_link's own retries.
+    ``world``: signal a simulator world's round after each round. ``stop_rule``:
+    ``belief`` (every site resolved in the belief) or ``external`` (ask with
+    :class:`NeedVerdict`: the simulator's truth, in a rehearsal or headless).
+    ``abort_grace_s``: after a flying vehicle says disarmed, how long before its
+    flight ends as aborted. ``max_rounds``: None is the scenario's T.
+    ``max_reading``: the largest hazard reading accepted; None derives it from the
+    scenario (:func:`hazmodel.scenario.reading_bounds`: K plus ten noise deviations).
+    """
+
+    strategy: str = "bucb"
+    seed: int = 0
+    time_scale: float = 1.0
+    deadline_factor: float = 1.5
+    deadline_slack_s: float = 60.0
+    protocol_slack_s: float = 10.0
+    upload_attempts: int = 3
+    command_attempts: int = 3
+    world: bool = False
+    stop_rule: Literal["belief", "external"] = "belief"
+    timed_out_rest_rounds: int = 1
+    abort_grace_s: float = 2.0
+    max_rounds: int | None = None
+    max_reading: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.max_reading is not None and not (
+                math.isfinite(self.max_reading) and self.max_reading > 0):
+            raise MissionError(f"max_reading must be > 0 (got {self.max_reading})")
+        if not (math.isfinite(self.time_scale) and self.time_scale > 0):
+            raise MissionError(f"time_scale must be > 0 (got {self.time_scale})")
+        if self.upload_attempts < 1 or self.command_attempts < 1:
+            raise MissionError("the attempt counts must be >= 1")
+        if self.deadline_factor < 1.0 or self.deadline_slack_s < 0 or self.protocol_slack_s < 0:
+            raise MissionError("deadline_factor must be >= 1 and the slacks >= 0")
+        if not (math.isfinite(self.abort_grace_s) and self.abort_grace_s >= 0):
+            raise MissionError(f"abort_grace_s must be >= 0 (got {self.abort_grace_s})")
+        if self.stop_rule not in ("belief", "external"):
+            raise MissionError(f"stop_rule must be belief or external (got {self.stop_rule!r})")
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class RoundRecord:
+    """What one round did, as the planner saw it."""
+
+    round: int
+    sensing_plan: Plan
+    cleaning_plan: Plan
+    readings: tuple[Reading, ...]
+    reports: tuple[CleanReport, ...]
+    sensing: tuple[FlightOutcome, ...]
+    cleaning: tuple[FlightOutcome, ...]
+    mu_before_reports: np.ndarray
+    mu_after: np.ndarray
+    mean_variance: float
+    sites_resolved_belief: int
+    remaining_belief: float
+
+
+@dataclass
+class MissionCounters:
+    """What went wrong (and was survived) over the whole mission."""
+
+    retries: int = 0
+    readings_received: int = 0
+    readings_lost: int = 0  # a site the UAV passed without its reading reaching us
+    readings_unobserved: int = 0  # sites of a dropped UAV it never reached
+    readings_dropped: int = 0  # readings refused (duplicates, unknown mission, ...)
+    readings_out_of_range: int = 0  # of those: NaN, infinite, negative or absurd values
+    reports_received: int = 0
+    reports_lost: int = 0
+    vehicles_lost: int = 0
+    vehicles_returned: int = 0
+    vehicles_timed_out: int = 0
+    vehicles_aborted: int = 0
+    upload_failures: int = 0
+    start_failures: int = 0
+    resumes: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class VehicleState:
+    """What the machine knows of one vehicle of the fleet."""
+
+    name: str
+    sysid: int
+    kind: Literal["uav", "ugv"]
+    alive: bool = True
+    armed: bool | None = None  # None: not heard yet
+    rest_until_round: int = 0
+    recalled: bool = False
+    homing: str = ""  # a SendHome not yet acknowledged (asked again after a resume)
+
+
+class Stage(enum.Enum):
+    DISCOVERING = "discovering"
+    TRUTH = "truth"  # waiting for the true hazards
+    FLYING = "flying"
+    VERDICT = "verdict"
+    PAUSED = "paused"  # between rounds, on an operator's pause
+    WORLD = "world"  # waiting for the world's round signal
+    ENDED = "ended"

@@ -1,0 +1,401 @@
+"""What the mission machine hears (events) and what it asks for (actions).
+
+Every event and action is a small frozen dataclass with a ``KIND`` name. They
+are the whole interface of :class:`planner.mission.machine.MissionRun`: the asyncio
+service, the headless engine and ``hazfleet replay`` speak only these, and the
+journal stores exactly these (:func:`to_record` / :func:`from_record`, JSON
+bodies whose floats round-trip exactly).
+
+Vehicles are named by their fleet role (``uav1``, ``ugv2``...); a flight is
+named by the integer id the machine gave it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from planner.errors import PlannerError
+
+__all__ = [
+    "EVENTS", "ACTIONS", "RecordError", "to_record", "from_record",
+    # events
+    "FleetFound", "VehicleLost", "VehicleBack", "UploadDone", "CommandDone", "Progress",
+    "Armed", "ReadingIn", "ReadingRefused", "VehicleSays", "WorldStepped", "TruthIs",
+    "VerdictIs", "Operator", "TimerFired", "VehicleReport", "Resumed",
+    # actions
+    "Upload", "Arm", "Start", "SendHome", "SignalRound", "NeedTruth", "NeedVerdict",
+    "Watch", "Publish", "ReadingAccepted", "RoundBegins", "RoundEnds", "MissionEnded",
+]
+
+
+class RecordError(PlannerError):
+    """A journal record that is not a known event or action, or whose body does not fit it."""
+
+
+# ============================================================================ events
+
+
+@dataclass(frozen=True)
+class FleetFound:
+    """Discovery ended: the fleet's roles as ``(name, sysid, kind)``, kind ``uav``/``ugv``."""
+
+    KIND: ClassVar[str] = "fleet_found"
+    vehicles: tuple[tuple[str, int, str], ...]
+
+
+@dataclass(frozen=True)
+class VehicleLost:
+    """The vehicle's heartbeats stopped."""
+
+    KIND: ClassVar[str] = "vehicle_lost"
+    vehicle: str
+    silent_for: float = 0.0
+
+
+@dataclass(frozen=True)
+class VehicleBack:
+    """A lost vehicle heartbeats again."""
+
+    KIND: ClassVar[str] = "vehicle_back"
+    vehicle: str
+
+
+@dataclass(frozen=True)
+class UploadDone:
+    """The result of an :class:`Upload`: the mission id and each site's stored seq on success."""
+
+    KIND: ClassVar[str] = "upload_done"
+    vehicle: str
+    flight: int
+    ok: bool
+    retries: int = 0
+    error: str = ""
+    mission_id: int = 0
+    site_seqs: tuple[tuple[int, int], ...] = ()  # (site, seq as stored on the vehicle)
+    items: int = 0  # items on the vehicle
+
+
+@dataclass(frozen=True)
+class CommandDone:
+    """The result of an :class:`Arm` (``arm``), :class:`Start` (``start``) or :class:`SendHome`."""
+
+    KIND: ClassVar[str] = "command_done"
+    vehicle: str
+    flight: int
+    command: str  # "arm" | "start" | "home"
+    ok: bool
+    retries: int = 0
+    error: str = ""
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Mission progress of a vehicle: ``reached`` item ``seq`` or the mission ``finished``."""
+
+    KIND: ClassVar[str] = "progress"
+    vehicle: str
+    kind: str  # "reached" | "finished"
+    seq: int
+
+
+@dataclass(frozen=True)
+class Armed:
+    """The vehicle's heartbeat says armed or disarmed (fed when it changes)."""
+
+    KIND: ClassVar[str] = "armed"
+    vehicle: str
+    armed: bool
+
+
+@dataclass(frozen=True)
+class ReadingIn:
+    """An attributed reading (``hazard``) or cleaning report (``cleaning``, value 1 = remains)."""
+
+    KIND: ClassVar[str] = "reading"
+    vehicle: str
+    kind: str  # "hazard" | "cleaning"
+    mission_id: int
+    site: int
+    value: float
+
+
+@dataclass(frozen=True)
+class ReadingRefused:
+    """A reading message the link refused (not attributable, duplicate, malformed)."""
+
+    KIND: ClassVar[str] = "reading_refused"
+    count: int = 1
+
+
+@dataclass(frozen=True)
+class VehicleSays:
+    """A vehicle's STATUSTEXT of severity WARNING or worse (``level`` warning/error)."""
+
+    KIND: ClassVar[str] = "vehicle_says"
+    vehicle: str
+    level: str
+    text: str
+
+
+@dataclass(frozen=True)
+class WorldStepped:
+    """The result of a :class:`SignalRound` (``present`` False: no world to step)."""
+
+    KIND: ClassVar[str] = "world_stepped"
+    round: int
+    ok: bool
+    present: bool = True
+    retries: int = 0
+
+
+@dataclass(frozen=True)
+class TruthIs:
+    """The true hazards, answering :class:`NeedTruth` (rehearsal and headless only)."""
+
+    KIND: ClassVar[str] = "truth"
+    round: int
+    phase: str
+    hazard: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class VerdictIs:
+    """The external stop rule's answer to :class:`NeedVerdict`: is the mission done?"""
+
+    KIND: ClassVar[str] = "verdict"
+    round: int
+    done: bool
+
+
+@dataclass(frozen=True)
+class Operator:
+    """An operator command: ``pause``, ``resume``, ``abort`` or ``recall`` (with a vehicle).
+
+    ``refused``: why the service refused it before the machine (an unknown action or
+    vehicle, a malformed request); the machine then only reports it."""
+
+    KIND: ClassVar[str] = "operator"
+    action: str
+    vehicle: str | None = None
+    who: str = ""
+    refused: str = ""
+
+
+@dataclass(frozen=True)
+class TimerFired:
+    """The machine's :meth:`~planner.mission.machine.MissionRun.next_timer` came due."""
+
+    KIND: ClassVar[str] = "timer"
+
+
+@dataclass(frozen=True)
+class VehicleReport:
+    """What one vehicle says of itself when a mission is resumed (see :class:`Resumed`)."""
+
+    vehicle: str
+    present: bool
+    armed: bool = False
+    mission_id: int | None = None  # of the mission it holds (None: none, or not read)
+    current_seq: int | None = None  # MISSION_CURRENT.seq
+    finished: bool = False  # MISSION_CURRENT says the mission is complete
+
+
+@dataclass(frozen=True)
+class Resumed:
+    """The planner was restarted on this journal; ``reports`` is every vehicle's state now."""
+
+    KIND: ClassVar[str] = "resumed"
+    reports: tuple[VehicleReport, ...]
+
+
+# ============================================================================ actions
+
+
+@dataclass(frozen=True)
+class Upload:
+    """Upload (and verify) ``vehicle``'s mission through ``sites`` (``loads`` for cleaning)."""
+
+    KIND: ClassVar[str] = "upload"
+    vehicle: str
+    flight: int
+    phase: str
+    round: int
+    sites: tuple[int, ...]
+    loads: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class Arm:
+    KIND: ClassVar[str] = "arm"
+    vehicle: str
+    flight: int
+
+
+@dataclass(frozen=True)
+class Start:
+    KIND: ClassVar[str] = "start"
+    vehicle: str
+    flight: int
+
+
+@dataclass(frozen=True)
+class SendHome:
+    """Return to launch: ``reason`` is ``timeout`` (a flight past its deadline), ``recall``
+    or ``abort`` (the operator's, for a vehicle that may be flying)."""
+
+    KIND: ClassVar[str] = "send_home"
+    vehicle: str
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class SignalRound:
+    """Tell the simulator's world that ``round`` begins (answered by :class:`WorldStepped`)."""
+
+    KIND: ClassVar[str] = "signal_round"
+    round: int
+
+
+@dataclass(frozen=True)
+class NeedTruth:
+    """A strategy that uses the true hazards needs them (answered by :class:`TruthIs`)."""
+
+    KIND: ClassVar[str] = "need_truth"
+    round: int
+    phase: str
+
+
+@dataclass(frozen=True)
+class NeedVerdict:
+    """The external stop rule must say whether the mission is done after ``round``."""
+
+    KIND: ClassVar[str] = "need_verdict"
+    round: int
+
+
+@dataclass(frozen=True)
+class Watch:
+    """Attribute readings of ``mission_id`` from ``vehicle`` again (after a resume)."""
+
+    KIND: ClassVar[str] = "watch"
+    vehicle: str
+    flight: int
+    mission_id: int
+    site_seqs: tuple[tuple[int, int], ...]
+
+
+@dataclass(frozen=True)
+class Publish:
+    """Put the mission's state on the bus. ``topic`` is one of ``round``, ``belief``,
+    ``route``, ``vehicle``, ``event``, ``link_alive``, ``link_lost``; ``fields`` are that
+    message's fields."""
+
+    KIND: ClassVar[str] = "publish"
+    topic: str
+    fields: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class ReadingAccepted:
+    """A reading or report became part of the mission (its value as the machine took it)."""
+
+    KIND: ClassVar[str] = "reading_accepted"
+    round: int
+    phase: str
+    vehicle: str
+    site: int
+    value: float
+
+
+@dataclass(frozen=True)
+class RoundBegins:
+    KIND: ClassVar[str] = "round_begins"
+    round: int
+
+
+@dataclass(frozen=True)
+class RoundEnds:
+    """Round ``round`` closed: readings and reports ingested (the record is the machine's)."""
+
+    KIND: ClassVar[str] = "round_ends"
+    round: int
+    readings: int
+    reports: int
+    resolved: int
+    remaining_belief: float
+
+
+@dataclass(frozen=True)
+class MissionEnded:
+    """The mission is over: ``finished`` (the stop rule held), at T, aborted or failed."""
+
+    KIND: ClassVar[str] = "mission_ended"
+    termination_round: int
+    finished: bool
+    reason: str
+    error: str = ""
+
+
+EVENTS: dict[str, type] = {c.KIND: c for c in (
+    FleetFound, VehicleLost, VehicleBack, UploadDone, CommandDone, Progress, Armed, ReadingIn,
+    ReadingRefused, VehicleSays, WorldStepped, TruthIs, VerdictIs, Operator, TimerFired, Resumed)}
+ACTIONS: dict[str, type] = {c.KIND: c for c in (
+    Upload, Arm, Start, SendHome, SignalRound, NeedTruth, NeedVerdict, Watch, Publish,
+    ReadingAccepted, RoundBegins, RoundEnds, MissionEnded)}
+
+
+# ============================================================================ records
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, tuple | list):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return value.item()
+    return value
+
+
+def to_record(obj: Any) -> tuple[str, dict[str, Any]]:
+    """``(kind, body)`` of an event or action; the body is plain JSON data."""
+    return obj.KIND, _plain(obj)
+
+
+def _tuples(value: Any) -> Any:
+    if isinstance(value, list):
+        return tuple(_tuples(v) for v in value)
+    return value
+
+
+def from_record(kind: str, body: dict[str, Any], *, table: dict[str, type] | None = None) -> Any:
+    """The event (or, with ``table=ACTIONS``, action) of a journal record.
+
+    Raises :class:`RecordError` for an unknown kind or a body that does not fit it.
+    """
+    table = EVENTS if table is None else table
+    cls = table.get(kind)
+    if cls is None:
+        raise RecordError(f"unknown record kind {kind!r}")
+    if not isinstance(body, dict):
+        raise RecordError(f"{kind}: body is not an object")
+    names = {f.name for f in dataclasses.fields(cls)}
+    if set(body) - names:
+        raise RecordError(f"{kind}: unexpected field(s) {', '.join(sorted(set(body) - names))}")
+    try:
+        args = {}
+        for name, value in body.items():
+            if cls is Resumed and name == "reports":
+                value = tuple(VehicleReport(**r) for r in value)
+            elif cls is Publish and name == "fields":
+                value = dict(value)
+            else:
+                value = _tuples(value)
+            args[name] = value
+        return cls(**args)
+    except (TypeError, ValueError) as error:
+        raise RecordError(f"{kind}: {error}") from None

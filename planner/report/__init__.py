@@ -1,0 +1,1 @@
+"""`hazfleet report`: the paper's figures and tables."""

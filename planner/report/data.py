@@ -1,0 +1,444 @@
+"""What ``hazfleet report`` draws from: an experiment's folder, or one run's.
+
+* :func:`load_experiment` reads an experiment's ``runs.csv`` and ``rounds.csv``
+  (``hazfleet experiment``) into :class:`Experiment`: every run with its keys
+  (scenario, strategy, seed, rho_max, baseline score scale) and per-round traces.
+* :class:`RunView` is one run as the single-run figures see it: the site layout
+  (km east/north of home, drawn through :class:`hazmodel.projection.AreaProjection`),
+  each round's sensing and cleaning routes, the hazard at each round's start
+  (true where the source knows it, else the planner's belief), the initial hazard
+  and the per-round traces. Three sources give one:
+
+  - an experiment's run: :func:`run_view_from_experiment` runs it again from the
+    scenario kept in ``DIR/runs/<key>.json`` (:func:`planner.experiment.headless.run_episode_detail`
+    is deterministic: the same seed gives the same run, which is checked against the
+    stored termination round);
+  - a mission journal (``hazfleet run`` / ``rehearse`` write ``journal.sqlite``):
+    :func:`run_view_from_journal` restores the machine from it (:func:`planner.mission.replay.restore`);
+    the layout and the beliefs are the planner's, the truth is not in a journal;
+  - a rehearsal's or mission's ``rounds.csv`` alone: :func:`run_view_from_rounds_csv`;
+    its routes are in the file, the layout comes from the scenario file and seed
+    (:func:`planner.service.config.site_positions`, the simulator's draw too), and a
+    journal beside the file is used when there is one.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hazmodel.scenario import Scenario
+from planner.errors import PlannerError
+
+__all__ = ["ReportError", "RunRow", "Experiment", "RunView", "RoundView", "load_experiment",
+           "parse_routes", "run_view_from_experiment", "run_view_from_journal",
+           "run_view_from_rounds_csv", "read_rounds_csv", "PAPER_TABLE6", "DEFAULT_RHO"]
+
+#: the paper's rho_max of Table 5 (and the scenarios' default)
+DEFAULT_RHO = 0.1
+
+#: the paper's Table 6: BUCB termination rounds by rho_max, (median, mean, std)
+PAPER_TABLE6: dict[str, dict[float, tuple[float, float, float]]] = {
+    "scenario1": {0.0: (7, 7.03, 0.85), 0.05: (7, 7.16, 0.90), 0.10: (7, 6.82, 1.03),
+                  0.125: (8, 7.66, 1.03), 0.15: (8, 7.73, 1.06)},
+    "scenario2": {0.0: (16, 16.16, 1.13), 0.05: (18, 18.17, 1.41), 0.10: (20, 20.02, 2.33),
+                  0.125: (24, 23.95, 3.14), 0.15: (28, 28.33, 5.20)},
+    "scenario3": {0.0: (11, 11.28, 0.82), 0.05: (12, 12.16, 1.13), 0.10: (12, 12.07, 0.99),
+                  0.125: (13, 13.47, 1.20), 0.15: (14, 14.35, 1.43)},
+}
+
+
+class ReportError(PlannerError):
+    """The folder or file holds nothing a report can be drawn from."""
+
+
+def _num(text: str | None, default: float = math.nan) -> float:
+    if text is None or text == "":
+        return default
+    try:
+        return float(text)
+    except ValueError:
+        return default
+
+
+def _bool(text: str | None) -> bool:
+    return str(text).strip().lower() in {"true", "1", "yes"}
+
+
+def parse_routes(text: str | None) -> dict[str, list[int]]:
+    """``"uav1:3-7-2|uav2:"`` (rounds.csv) to ``{"uav1": [3, 7, 2], "uav2": []}``."""
+    routes: dict[str, list[int]] = {}
+    if not text:
+        return routes
+    for part in str(text).split("|"):
+        if not part:
+            continue
+        vehicle, _, sites = part.partition(":")
+        routes[vehicle] = [int(s) for s in sites.split("-") if s.strip()]
+    return routes
+
+
+def removed_per_ugv(text: str | None) -> list[float]:
+    """``"12.5;25.0"`` to ``[12.5, 25.0]``."""
+    if not text:
+        return []
+    return [float(v) for v in str(text).split(";") if v.strip()]
+
+
+# ----------------------------------------------------------------- an experiment
+
+
+@dataclass
+class RunRow:
+    """One run of an experiment (a runs.csv row) and its rounds (rounds.csv rows)."""
+
+    scenario: str
+    strategy: str
+    seed: int
+    rho_max: float
+    scale: float
+    termination_round: int
+    cleared: bool
+    cumulative_hazard: float
+    cleaning_rate: float
+    final_mae: float
+    rounds: list[dict] = field(default_factory=list)
+
+    @property
+    def key(self) -> tuple[str, str, float, float]:
+        return (self.scenario, self.strategy, self.rho_max, self.scale)
+
+    def series(self, column: str) -> np.ndarray:
+        """One rounds.csv column as floats, round 1 first."""
+        return np.array([_num(r.get(column)) for r in self.rounds], dtype=float)
+
+
+@dataclass
+class Experiment:
+    """An experiment's runs, in the order runs.csv lists them."""
+
+    folder: Path
+    runs: list[RunRow]
+
+    @property
+    def scenarios(self) -> list[str]:
+        return list(dict.fromkeys(r.scenario for r in self.runs))
+
+    @property
+    def strategies(self) -> list[str]:
+        return list(dict.fromkeys(r.strategy for r in self.runs))
+
+    @property
+    def rhos(self) -> list[float]:
+        return sorted({r.rho_max for r in self.runs})
+
+    @property
+    def scales(self) -> list[float]:
+        return sorted({r.scale for r in self.runs})
+
+    @property
+    def main_rho(self) -> float:
+        """The rho_max of the main tables: the paper's 0.1 when run, else the most runs'."""
+        return _main(self.rhos, [r.rho_max for r in self.runs], DEFAULT_RHO)
+
+    @property
+    def main_scale(self) -> float:
+        """The baselines' scale of the main tables: the paper's 1 when run, else the most
+        runs'."""
+        return _main(self.scales, [r.scale for r in self.runs], 1.0)
+
+    def main_runs(self) -> list[RunRow]:
+        """The runs of the main tables and figures: at :attr:`main_rho`, with BUCB and the
+        Oracle (scale-free) at any scale and the baselines at :attr:`main_scale`."""
+        rho, scale = self.main_rho, self.main_scale
+        return [r for r in self.runs if math.isclose(r.rho_max, rho)
+                and (r.strategy in ("bucb", "oracle") or math.isclose(r.scale, scale))]
+
+    def cells(self, runs: Iterable[RunRow] | None = None) -> dict[tuple, list[RunRow]]:
+        """Runs grouped by (scenario, strategy, rho_max, scale), first-seen order."""
+        groups: dict[tuple, list[RunRow]] = {}
+        for r in self.runs if runs is None else runs:
+            groups.setdefault(r.key, []).append(r)
+        return groups
+
+    def find(self, scenario: str, strategy: str, seed: int) -> RunRow | None:
+        """The run (scenario, strategy, seed) of the main cell, else any such run."""
+        matches = [r for r in self.runs
+                   if (r.scenario, r.strategy, r.seed) == (scenario, strategy, seed)]
+        main = [r for r in matches if r in self.main_runs()]
+        return (main or matches or [None])[0]
+
+
+def _main(values: Sequence[float], all_values: Sequence[float], preferred: float) -> float:
+    for v in values:
+        if math.isclose(v, preferred):
+            return v
+    if not all_values:
+        return preferred
+    counts: dict[float, int] = {}
+    for v in all_values:
+        counts[v] = counts.get(v, 0) + 1
+    return max(counts, key=lambda v: (counts[v], -v))
+
+
+def read_rounds_csv(path: Path) -> list[dict]:
+    with Path(path).open(newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+def load_experiment(folder: str | Path) -> Experiment:
+    """The runs of ``folder/runs.csv`` with their rounds from ``folder/rounds.csv``."""
+    folder = Path(folder)
+    runs_path = folder / "runs.csv"
+    if not runs_path.is_file():
+        raise ReportError(f"{folder}: no runs.csv (not an experiment's output folder)")
+    with runs_path.open(newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    runs: list[RunRow] = []
+    index: dict[tuple, RunRow] = {}
+    for row in rows:
+        try:
+            run = RunRow(
+                scenario=row["scenario"], strategy=row["strategy"], seed=int(row["seed"]),
+                rho_max=float(row["rho_max"]), scale=_num(row.get("baseline_score_scale"), 1.0),
+                termination_round=int(row["termination_round"]), cleared=_bool(row["cleared"]),
+                cumulative_hazard=_num(row["cumulative_hazard"]),
+                cleaning_rate=_num(row["cleaning_rate"]), final_mae=_num(row["final_mae"]))
+        except (KeyError, ValueError) as error:
+            raise ReportError(f"{runs_path}: unreadable row ({error})") from None
+        runs.append(run)
+        index[(run.scenario, run.strategy, run.seed, run.rho_max, run.scale)] = run
+    rounds_path = folder / "rounds.csv"
+    if rounds_path.is_file():
+        for row in read_rounds_csv(rounds_path):
+            try:
+                key = (row["scenario"], row["strategy"], int(row["seed"]),
+                       float(row["rho_max"]), _num(row.get("baseline_score_scale"), 1.0))
+            except (KeyError, ValueError):
+                continue
+            run = index.get(key)
+            if run is not None:
+                run.rounds.append(row)
+    if not runs:
+        raise ReportError(f"{runs_path}: no runs")
+    return Experiment(folder, runs)
+
+
+# ----------------------------------------------------------------- one run
+
+
+@dataclass(frozen=True)
+class RoundView:
+    """One round on the map."""
+
+    round: int
+    sensing_routes: dict[str, list[int]]
+    cleaning_routes: dict[str, list[int]]
+    hazard: np.ndarray | None  # per site at the round's start (true or believed), or None
+
+
+@dataclass
+class RunView:
+    """One run as the single-run figures draw it."""
+
+    label: str  # "scenario2 bucb seed 0"
+    half_width_km: float
+    positions_km: np.ndarray | None  # (n, 2), or None when the layout is unknown
+    rounds: list[RoundView]
+    traces: list[dict]  # rounds.csv-like rows, round 1 first
+    initial_hazard: np.ndarray | None = None
+    initial_is_truth: bool = False  # the initial hazard: the truth (else the first belief)
+    hazard_is_truth: bool = False  # the rounds' hazards: the truth (else the planner's belief)
+    true_hazard_by_round: list[np.ndarray] | None = None  # at each round's start, if known
+    note: str = ""
+
+    @property
+    def n_rounds(self) -> int:
+        return len(self.rounds) or len(self.traces)
+
+    def visit_counts(self, phase: str) -> np.ndarray | None:
+        """Visits per site over the whole run by the phase's vehicles."""
+        if self.positions_km is None:
+            return None
+        counts = np.zeros(len(self.positions_km), dtype=int)
+        for rv in self.rounds:
+            routes = rv.sensing_routes if phase == "sensing" else rv.cleaning_routes
+            for sites in routes.values():
+                for s in sites:
+                    if 0 <= s < len(counts):
+                        counts[s] += 1
+        return counts
+
+
+def _rounds_from_traces(traces: Sequence[dict]) -> list[RoundView]:
+    return [RoundView(int(_num(t.get("round"), i + 1)), parse_routes(t.get("sensing_routes")),
+                      parse_routes(t.get("cleaning_routes")), None)
+            for i, t in enumerate(traces)]
+
+
+def stored_scenario(folder: Path, key: str) -> Scenario:
+    """The scenario an experiment's run was run with (``DIR/runs/<key>.json``)."""
+    path = Path(folder) / "runs" / f"{key}.json"
+    try:
+        body = json.loads(path.read_text(encoding="utf-8"))
+        return Scenario.model_validate(body["scenario"])
+    except FileNotFoundError:
+        raise ReportError(f"{path}: no stored run (the runs/ folder of the experiment is "
+                          "needed to draw one run's maps)") from None
+    except Exception as error:  # JSON, KeyError, pydantic: a stored run we cannot read
+        raise ReportError(f"{path}: unreadable stored run: {str(error).splitlines()[0]}") \
+            from None
+
+
+def _stored_key(folder: Path, run: RunRow) -> str:
+    """The key the run was stored under: rho_max as given or the scenario's default, with
+    or without a scale (only a score-scale sweep names it)."""
+    rho_names = [repr(float(run.rho_max)), "default"]
+    scales = [f"__scale-{float(run.scale)!r}", ""]
+    for rho in rho_names:
+        for scale in scales:
+            key = f"{run.scenario}__{run.strategy}__rho-{rho}{scale}__seed{run.seed}"
+            if (Path(folder) / "runs" / f"{key}.json").is_file():
+                return key
+    return f"{run.scenario}__{run.strategy}__rho-default__seed{run.seed}"
+
+
+def run_view_from_experiment(exp: Experiment, run: RunRow) -> RunView:
+    """One experiment run, run again headless from its stored scenario (deterministic)."""
+    from planner.experiment.headless import run_episode_detail
+
+    key = _stored_key(exp.folder, run)
+    scenario = stored_scenario(exp.folder, key)
+    rho = None if key.split("__rho-")[1].startswith("default") else run.rho_max
+    detail = run_episode_detail(scenario, run.strategy, run.seed, rho)
+    again = detail.result.metrics.termination_round
+    note = ""
+    if again != run.termination_round:
+        note = (f"run again, this run ended in round {again}, not {run.termination_round} as "
+                "stored: the code changed since the experiment")
+    rounds = []
+    for rec, span in zip(detail.records, detail.truths):
+        rounds.append(RoundView(
+            rec.round, {r.vehicle: list(r.sites) for r in rec.sensing_plan.routes},
+            {r.vehicle: list(r.sites) for r in rec.cleaning_plan.routes},
+            np.asarray(span.hazard_start, dtype=float)))
+    traces = [dict(row) for row in detail.result.round_rows()]
+    return RunView(
+        label=f"{run.scenario} {run.strategy} seed {run.seed}",
+        half_width_km=scenario.sites.half_width_km, positions_km=detail.positions_km,
+        rounds=rounds, traces=traces, initial_hazard=np.asarray(detail.initial_hazard),
+        initial_is_truth=True, hazard_is_truth=True,
+        true_hazard_by_round=[np.asarray(s.hazard_start, dtype=float) for s in detail.truths],
+        note=note)
+
+
+def run_view_from_journal(path: str | Path, traces: Sequence[dict] | None = None) -> RunView:
+    """One mission from its journal: the planner's layout, routes and beliefs (the belief
+    before each round colours its map; a journal holds no truth)."""
+    from planner.mission.replay import restore
+
+    machine, meta = restore(path)
+    scenario = machine.scenario
+    positions = np.asarray(meta["positions_km"], dtype=float)
+    config = meta.get("config", {})
+    n = len(positions)
+    prior = np.full(n, float(scenario.belief.prior_mean))
+    rounds = []
+    before = prior
+    for rec in machine.records:
+        rounds.append(RoundView(rec.round,
+                                {r.vehicle: list(r.sites) for r in rec.sensing_plan.routes},
+                                {r.vehicle: list(r.sites) for r in rec.cleaning_plan.routes},
+                                before))
+        before = np.asarray(rec.mu_after, dtype=float)
+    if traces is None:
+        from planner.metrics import belief_row
+
+        traces = [belief_row(rec) for rec in machine.records]
+    strategy = config.get("strategy", "?")
+    seed = config.get("seed", "?")
+    initial = simulated_initial_hazard(scenario, seed, positions) \
+        if meta.get("command") == "rehearse" else None
+    truth = initial is not None
+    if truth:
+        note = ("from the rehearsal's journal: the route maps show the planner's beliefs (a "
+                "journal holds no truth); the initial map is the simulator's seeded draw")
+    else:
+        initial = (np.asarray(machine.records[0].mu_after, dtype=float) if machine.records
+                   else None)
+        note = ("from the mission journal: hazards are the planner's beliefs (a journal holds "
+                "no truth); the initial map is the belief after round 1's readings")
+    return RunView(
+        label=f"{scenario.name} {strategy} seed {seed} ({meta.get('command', 'mission')})",
+        half_width_km=scenario.sites.half_width_km, positions_km=positions, rounds=rounds,
+        traces=list(traces), initial_hazard=initial, initial_is_truth=truth,
+        hazard_is_truth=False, note=note)
+
+
+def simulated_initial_hazard(scenario: Scenario, seed, positions_km: np.ndarray):
+    """The simulator's initial hazards of a seeded run, ``H_i(0) ~ U(0, initial_max)``: the
+    layout stream's draw after the positions (:mod:`hazmodel.layout`, as
+    ``sitl_sim.world.draw_layout`` draws them); None when the layout is not that seed's."""
+    from hazmodel.layout import draw_positions, layout_generator
+
+    try:
+        rng = layout_generator(int(seed))
+    except (TypeError, ValueError):
+        return None
+    n = len(positions_km)
+    drawn = draw_positions(rng, n, scenario.sites.half_width_km)
+    if not np.array_equal(drawn, np.asarray(positions_km, dtype=float)):
+        return None
+    return rng.uniform(0.0, scenario.hazard.initial_max, size=n)
+
+
+def run_view_from_rounds_csv(path: str | Path, scenario: Scenario | None = None,
+                             seed: int | None = None) -> RunView:
+    """One run from a rehearsal's or mission's rounds.csv (a journal beside it is used when
+    there is one; else the layout needs the scenario, and the seed from the file or
+    ``seed``)."""
+    path = Path(path)
+    traces = read_rounds_csv(path)
+    if not traces:
+        raise ReportError(f"{path}: no rounds")
+    journal = path.with_name("journal.sqlite")
+    if journal.is_file():
+        try:
+            view = run_view_from_journal(journal, traces)
+            view.note = (f"layout, routes and beliefs from {journal.name}, per-round metrics "
+                         f"from {path.name}; {view.note}")
+            return view
+        except PlannerError:
+            pass  # an unreadable journal: the file alone still draws the curves
+    first = traces[0]
+    name = first.get("scenario") or (scenario.name if scenario else path.parent.name)
+    strategy = first.get("strategy", "")
+    if seed is None and first.get("seed") not in (None, ""):
+        seed = int(first["seed"])
+    summary = path.with_name("summary.json")
+    if (seed is None or not strategy) and summary.is_file():
+        try:
+            body = json.loads(summary.read_text(encoding="utf-8"))
+            seed = int(body["seed"]) if seed is None and "seed" in body else seed
+            strategy = strategy or str(body.get("strategy", ""))
+        except (ValueError, KeyError, TypeError):
+            pass
+    positions = None
+    half_width = scenario.sites.half_width_km if scenario else 0.5
+    note = ""
+    if scenario is not None and seed is not None:
+        from planner.service.config import site_positions
+
+        positions = site_positions(scenario, seed)
+    else:
+        note = ("no journal beside rounds.csv and no --scenario: the layout is unknown, the "
+                "maps are not drawn")
+    return RunView(label=f"{name} {strategy} seed {seed if seed is not None else '?'}".strip(),
+                   half_width_km=half_width, positions_km=positions,
+                   rounds=_rounds_from_traces(traces), traces=traces, note=note)

@@ -1,0 +1,81 @@
+"""Fleets ten times larger (issue 12, item 3): the 200- and 500-site scenarios.
+
+Default suite: both files load with every site reachable, and one headless round of
+the 500-site scenario plans feasible routes for all 40 vehicles (the cleaning solve
+split per UGV). ``HAZFLEET_SLOW=1`` adds the 200-site scenario rehearsed end to end
+(SimFleet over UDP, the service, Zenoh) against the headless engine: the same rounds,
+the same routes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hazmodel.scenario import load_scenario
+from planner.experiment.headless import run_episode
+
+ROOT = Path(__file__).resolve().parents[3]
+SLOW = pytest.mark.skipif(not os.environ.get("HAZFLEET_SLOW"),
+                          reason="slow: set HAZFLEET_SLOW=1")
+
+
+@pytest.mark.parametrize("name, sites, vehicles", [("scenario200", 200, 8),
+                                                     ("scenario500", 500, 20)])
+def test_the_scale_scenarios_keep_scenario_2s_density_and_reach(name, sites, vehicles):
+    sc = load_scenario(ROOT / "missions" / f"{name}.toml")
+    assert sc.sites.count == sites and sc.fleet.uavs == sc.fleet.ugvs == vehicles
+    area = (2 * sc.sites.half_width_km) ** 2
+    assert sites / area == pytest.approx(50.0, rel=0.01)  # scenario 2: 50 sites per km^2
+    assert 2 * sc.sites.half_width_km * math.sqrt(2) <= sc.fleet.uav_max_distance_km
+
+
+@pytest.mark.timeout(120)
+def test_a_500_site_round_plans_feasible_routes_for_the_whole_fleet():
+    """One round of the 500-site scenario: 20 UAV routes within D_m, 20 UGV routes within
+    Q_m, no site on two UAVs, every UGV loaded (the area holds far more hazard than the
+    fleet's 2,000)."""
+    sc = load_scenario(ROOT / "missions" / "scenario500.toml").with_overrides(
+        run={"max_rounds": 1})
+    result = run_episode(sc, "bucb", 0)
+    trace = result.rounds[0]
+    assert trace.sensing_feasible and trace.cleaning_feasible
+    routes = [r.split(":", 1)[1] for r in trace.sensing_routes.split("|")]
+    assert len(routes) == 20
+    sensed = [s for r in routes for s in r.split("-") if s]
+    assert len(sensed) == len(set(sensed)) > 200
+    per_ugv = [float(x) for x in trace.removed_per_ugv.split(";")]
+    assert len(per_ugv) == 20 and all(0 < x <= 100 + 1e-9 for x in per_ugv)
+    assert np.isfinite(result.metrics.cumulative_hazard)
+
+
+@SLOW
+@pytest.mark.asyncio
+@pytest.mark.timeout(1500)
+async def test_the_200_site_scenario_rehearses_end_to_end():
+    """8 UAVs and 8 rovers over MAVLink and Zenoh: no reading or report lost, the
+    mission cleared within one round of the headless engine, round 1 planned as headless.
+
+    Not route for route every round, as scenario 1 is (test_rehearsal.py): where several
+    UGVs serve one site, the engine orders their visits by distance along the routes plus
+    the dwell at each earlier site (planner.core.cleaning_visit_order) while SITL rovers
+    also start seconds apart, so a near tie can go the other way and the hazard each
+    removes (then the beliefs) may differ. Measured with seed 0: all 20 rounds route for
+    route the same, both clear after round 20, but rounds 13 and 17 remove slightly
+    different amounts (764.18 in SITL, 762.55 headless in round 13); with an earlier load
+    assignment the removals differed in round 14 and the routes parted from round 15."""
+    from planner.service.rehearsal import RehearsalOptions, rehearse
+
+    sc = load_scenario(ROOT / "missions" / "scenario200.toml")
+    ref = run_episode(sc, "bucb", 0)
+    result = await rehearse(sc, RehearsalOptions(seed=0, speedup=1000.0))
+    assert result.summary["readings_lost"] == result.summary["reports_lost"] == 0
+    assert result.summary["cleared"] is True
+    assert abs(result.summary["termination_round"] - ref.metrics.termination_round) <= 1
+    first = result.rows[0]
+    assert (first["sensing_routes"], first["cleaning_routes"]) == (
+        ref.rounds[0].sensing_routes, ref.rounds[0].cleaning_routes)

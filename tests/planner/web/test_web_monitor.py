@@ -1,0 +1,403 @@
+"""`hazfleet monitor --web`: the live map in a real browser against a rehearsal, the server
+alone against a fake planner, and the command.
+
+The browser test drives Debian's headless Chromium (``/usr/bin/chromium`` and
+``/usr/bin/chromedriver``, which ``.ci/run`` installs) with Selenium, given both paths so
+nothing is downloaded. Every wait is on a condition with a generous deadline; nothing
+asserts how long anything took. ``HAZFLEET_LIVE_MAP_PNG=PATH`` also saves the
+screenshot there (how ``docs/img/live-map.png`` was made).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+from urllib.parse import urlparse
+
+import numpy as np
+import pytest
+
+from hazmodel.projection import AreaProjection
+from hazmodel.scenario import load_scenario
+from planner.bus.config import BusConfig
+from planner.bus.errors import BusMessageError
+from planner.bus.planner_side import PlannerBus
+from planner.bus.state import MissionState
+from planner.service.config import site_positions
+from planner.service.rehearsal import RehearsalOptions, rehearse
+from planner.web.server import WebMonitor
+from planner.web.view import CANVAS
+from tests.planner.bus.support import (
+    MISSION,
+    N_SITES,
+    FakeClock,
+    monitor_config,
+    planner_config,
+    publish_round,
+    wait_for,
+)
+from tests.processes import stop
+
+ROOT = Path(__file__).resolve().parents[3]
+SC1 = ROOT / "missions" / "scenario1.toml"
+CHROMIUM = "/usr/bin/chromium"
+CHROMEDRIVER = "/usr/bin/chromedriver"
+HOME = (47.3977, 8.5456, 488.0)
+
+
+def _chrome():
+    """A headless Chromium driven by Selenium, offline; skip if it is truly not there."""
+    missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not os.access(p, os.X_OK)]
+    if missing:
+        pytest.skip(f"no {' or '.join(missing)}: install Debian's chromium and chromium-driver "
+                    "(apt-get install -y chromium chromium-driver; .ci/run does)")
+    try:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+    except ImportError:
+        pytest.skip("selenium is not installed (pip install -e '.[test]')")
+    options = webdriver.ChromeOptions()
+    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu",
+                "--disable-background-networking", "--no-first-run",
+                "--disable-dev-shm-usage", "--window-size=1500,980"):
+        options.add_argument(arg)
+    options.binary_location = CHROMIUM
+    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
+
+
+@pytest.fixture
+def browser():
+    driver = _chrome()
+    try:
+        yield driver
+    finally:
+        driver.quit()
+
+
+_READ_PAGE = """
+const round = document.getElementById('round');
+const sites = [...document.querySelectorAll('[data-site]')].map(g => ({
+  id: g.getAttribute('data-site'), mu: g.getAttribute('data-mu'),
+  x: g.getAttribute('data-x'), y: g.getAttribute('data-y'),
+  cx: g.querySelector('circle.dot') && g.querySelector('circle.dot').getAttribute('cx'),
+  cy: g.querySelector('circle.dot') && g.querySelector('circle.dot').getAttribute('cy'),
+  resolved: g.getAttribute('data-resolved')}));
+const vehicles = [...document.querySelectorAll('[data-vehicle]')].map(
+  g => ({name: g.getAttribute('data-vehicle'), placed: g.getAttribute('data-placed')}));
+return {round: round ? round.textContent : null, sites: sites, vehicles: vehicles,
+        routes: document.querySelectorAll('[data-route]').length,
+        phase: document.getElementById('phase').textContent,
+        resources: performance.getEntriesByType('resource').map(e => e.name)};
+"""
+
+
+async def _read(driver) -> dict:
+    return await asyncio.to_thread(driver.execute_script, _READ_PAGE)
+
+
+async def _until(driver, predicate, what: str, timeout: float = 60.0) -> dict:
+    """Read the page until ``predicate(page)``; fail after ``timeout`` (a deadline, not a
+    measurement)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        page = await _read(driver)
+        if predicate(page):
+            return page
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}; the page: {page}")
+        await asyncio.sleep(0.05)
+
+
+def _local_only(resources: list[str], url: str) -> list[str]:
+    here = urlparse(url)
+    return [r for r in resources
+            if urlparse(r).hostname not in ("127.0.0.1", "localhost")
+            or urlparse(r).port != here.port]
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(240)
+async def test_the_live_map_follows_a_rehearsal_in_a_browser(browser, tmp_path):
+    """A rehearsal of scenario 1 (4 rounds); the web monitor joins on port 0 and Chromium
+    opens it: every site marker (data-site, data-mu), every vehicle marker
+    (data-vehicle) and #round appear; #round and some data-mu change as rounds go; each
+    site sits where AreaProjection.to_screen puts it; a page opened late shows the
+    current round at once; the page asked for nothing but this server."""
+    sc = load_scenario(SC1).with_overrides(run={"max_rounds": 4})
+    seed = 0
+    positions = site_positions(sc, seed)
+    started = asyncio.Event()
+    bus_cfgs: list[BusConfig] = []
+
+    def on_start(_service, _fleet, bus_cfg):
+        bus_cfgs.append(bus_cfg)
+        started.set()
+
+    rehearsal = asyncio.create_task(
+        rehearse(sc, RehearsalOptions(seed=seed, speedup=250.0), on_start=on_start))
+    monitor: WebMonitor | None = None
+    follow: asyncio.Task | None = None
+    try:
+        await asyncio.wait_for(started.wait(), 90)
+        client = BusConfig(sc.name, "client", connect=bus_cfgs[0].listen, connect_timeout_s=3.0)
+        monitor = WebMonitor(client, host="127.0.0.1", port=0)
+        url = await monitor.start()
+        assert urlparse(url).port not in (None, 0)
+        follow = asyncio.create_task(monitor.follow())
+        await asyncio.to_thread(browser.get, url)
+
+        want_sites = {str(i) for i in range(sc.sites.count)}
+        want_vehicles = {f"uav{k + 1}" for k in range(sc.fleet.uavs)} | \
+            {f"ugv{k + 1}" for k in range(sc.fleet.ugvs)}
+        first = await _until(
+            browser, lambda p: {s["id"] for s in p["sites"]} == want_sites
+            and all(s["mu"] for s in p["sites"])
+            and {v["name"] for v in p["vehicles"]} == want_vehicles
+            and (p["round"] or "").isdigit(),
+            "every site and vehicle marker and the round", timeout=90)
+
+        # the one projection: each marker where AreaProjection.to_screen puts the site
+        projection = AreaProjection(sc.sites.half_width_km)
+        expected = projection.to_screen(positions, CANVAS, CANVAS)
+        for s in first["sites"]:
+            i = int(s["id"])
+            for got in ((s["x"], s["y"]), (s["cx"], s["cy"])):
+                assert np.allclose([float(got[0]), float(got[1])], expected[i], atol=0.01), s
+
+        # the screenshot once the vehicles are out on a later round
+        shot = tmp_path / "live-map.png"
+        mid = await _until(browser, lambda p: p["round"].isdigit() and int(p["round"]) >= 3
+                           and p["routes"] > 0
+                           and any(v["placed"] == "true" for v in p["vehicles"]),
+                           "round 3 with routes drawn", timeout=120)
+        await asyncio.sleep(0.5)
+        await asyncio.to_thread(browser.save_screenshot, str(shot))
+        assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 20_000
+        if os.environ.get("HAZFLEET_LIVE_MAP_PNG"):
+            shutil.copyfile(shot, os.environ["HAZFLEET_LIVE_MAP_PNG"])
+
+        # #round and some data-mu change as rounds advance
+        mus = {s["id"]: s["mu"] for s in first["sites"]}
+        assert int(mid["round"]) > int(first["round"]) or \
+            any(s["mu"] != mus[s["id"]] for s in mid["sites"])
+        later = await _until(browser, lambda p: int(p["round"]) > int(first["round"]),
+                             "#round to change", timeout=120)
+        await _until(browser, lambda p: any(s["mu"] != mus[s["id"]] for s in p["sites"]),
+                     "some data-mu to change", timeout=120)
+
+        # a page opened late shows the current state at once (the server's reduced state)
+        await asyncio.to_thread(browser.get, url)
+        late = await _until(browser, lambda p: (p["round"] or "").isdigit()
+                            and len(p["sites"]) == sc.sites.count, "the late page's state")
+        assert int(late["round"]) >= int(later["round"])
+
+        await asyncio.wait_for(asyncio.shield(rehearsal), 180)
+        end = await _until(browser, lambda p: int(p["round"]) == monitor.state.round.round,
+                           "the last round")
+        assert _local_only(end["resources"], url) == []
+        assert any(r.endswith("/static/app.js") for r in end["resources"])
+    finally:
+        if follow is not None:
+            follow.cancel()
+            with contextlib_suppress():
+                await follow
+        if monitor is not None:
+            await monitor.close()
+        if not rehearsal.done():
+            rehearsal.cancel()
+        with contextlib_suppress():
+            await rehearsal
+
+
+def contextlib_suppress():
+    import contextlib
+
+    return contextlib.suppress(asyncio.CancelledError, Exception)
+
+
+# ----------------------------------------------------------------------------- server alone
+
+
+def _get(url: str) -> bytes:
+    with urllib.request.urlopen(url, timeout=10) as response:
+        return response.read()
+
+
+def _fake_mission(bus: PlannerBus, clock: FakeClock, rounds: range) -> None:
+    positions = [(((i % 10) - 4.5) / 10, ((i // 10) - 2) / 5) for i in range(N_SITES)]
+    bus.publish_area(1.0, positions, home=HOME)
+    for r in rounds:
+        publish_round(bus, clock, r)
+
+
+@pytest.mark.asyncio
+async def test_the_server_pushes_the_reduced_state_on_connect_and_after_changes():
+    """Against a PlannerBus: /state is the reduced view at once (a late page), /events
+    starts with it and sends a newer one after the next round; / and its assets are
+    served; an unknown asset is 404; close() ends the open stream."""
+    cfg = planner_config()
+    clock = FakeClock()
+    with PlannerBus(cfg, now=clock) as bus:
+        with pytest.raises(BusMessageError):
+            bus.publish_area(1.0, [(0.0, 0.0)], home=HOME, site_ids=[1, 2])
+        with pytest.raises(BusMessageError):
+            bus.publish_area(-1.0, [(0.0, 0.0)], home=HOME)
+        _fake_mission(bus, clock, range(1, 3))
+        assert bus.snapshot().area == bus.state.area and bus.state.area is not None
+        async with WebMonitor(monitor_config(cfg)) as monitor:
+            follow = asyncio.create_task(monitor.follow())
+            try:
+                await wait_for(lambda: monitor.state.round is not None
+                               and monitor.state.round.round == 2, 10, "round 2")
+                view = json.loads(await asyncio.to_thread(_get, monitor.url + "state"))
+                assert view["round"]["round"] == 2 and len(view["sites"]) == N_SITES
+                assert view["area"]["projection"] == AreaProjection(1.0).to_dict()
+                assert [h[0] for h in view["history"]] == [1, 2]
+                page = (await asyncio.to_thread(_get, monitor.url)).decode()
+                assert 'id="round"' in page and "/static/app.js" in page
+                assert "http" not in page.replace("http://www.w3.org", "")  # no CDN
+                for asset in ("app.js", "style.css"):
+                    assert await asyncio.to_thread(_get, monitor.url + "static/" + asset)
+                with pytest.raises(urllib.error.HTTPError):
+                    await asyncio.to_thread(_get, monitor.url + "static/nothing.js")
+
+                reader, writer = await asyncio.open_connection("127.0.0.1",
+                                                               urlparse(monitor.url).port)
+                writer.write(b"GET /events HTTP/1.1\r\nHost: x\r\n\r\n")
+                await writer.drain()
+                first = await _next_state(reader)
+                assert first["round"]["round"] == 2
+                publish_round(bus, clock, 3)
+                newer = first
+                while newer["round"]["round"] != 3 or newer["remaining"] != \
+                        bus.state.belief.remaining:
+                    newer = await asyncio.wait_for(_next_state(reader), 10)
+                assert newer["seq"] > first["seq"]
+            finally:
+                follow.cancel()
+                with contextlib_suppress():
+                    await follow
+        # the monitor closed: its stream ended
+        rest = await asyncio.wait_for(reader.read(), 10)
+        assert b"event: state" not in rest or rest.endswith(b"\n\n")
+        writer.close()
+
+
+async def _next_state(reader: asyncio.StreamReader) -> dict:
+    while True:
+        line = await reader.readline()
+        if not line:
+            raise AssertionError("the event stream ended")
+        if line.startswith(b"data: "):
+            return json.loads(line[6:])
+
+
+@pytest.mark.timeout(60)
+def test_hazfleet_monitor_web_on_port_0_prints_its_url_and_serves_the_mission():
+    """`hazfleet monitor --web --port 0` binds a free port, prints the URL, serves the
+    mission's sites and round; SIGINT stops it with status 0. Bad option pairs exit 2."""
+    cfg = planner_config()
+    clock = FakeClock()
+    with PlannerBus(cfg, now=clock) as bus:
+        _fake_mission(bus, clock, range(1, 2))
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "planner.cli", "monitor", "--web", "--port", "0",
+             "--mission", MISSION, "--zenoh-connect", cfg.listen[0]],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        try:
+            line = proc.stdout.readline()
+            assert "live map of mission scenario1 at http://127.0.0.1:" in line, \
+                (line, proc.stderr.read() if proc.poll() is not None else "")
+            url = line.split(" at ")[1].split()[0]
+            deadline = time.monotonic() + 30
+            view = {}
+            while time.monotonic() < deadline:
+                view = json.loads(_get(url + "state"))
+                if view["round"] is not None and len(view["sites"]) == N_SITES:
+                    break
+                time.sleep(0.05)
+            assert view["round"]["round"] == 1 and len(view["sites"]) == N_SITES
+        finally:
+            _out, err = stop(proc, signal.SIGINT, grace_s=20)
+        assert proc.returncode == 0, err
+    for args in (["--web", "--once"], ["--tiles", "http://t/{z}/{x}/{y}.png"],
+                 ["--web", "--tiles", "http://t/{z}/{x}.png"], ["--web", "--port", "70000"]):
+        done = subprocess.run([sys.executable, "-m", "planner.cli", "monitor",
+                               "--mission", MISSION, *args], capture_output=True, text=True,
+                              cwd=ROOT, timeout=30)
+        assert done.returncode == 2 and "Traceback" not in done.stderr, (args, done.stderr)
+
+
+def _png(rgb: tuple[int, int, int] = (200, 220, 200), size: int = 8) -> bytes:
+    """A small one-colour PNG (a stand-in tile)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    raw = b"".join(b"\x00" + bytes(rgb) * size for _ in range(size))
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", size, size, 8, 2, 0, 0, 0))
+            + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b""))
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
+async def test_tiles_from_the_teams_tile_server_draw_the_basemap(browser):
+    """--tiles: the page draws the web-mercator tiles of the area, fetched from the given
+    (here: a local) tile server and from nowhere else."""
+    from aiohttp import web
+
+    from tests.planner.bus.test_state import _mission
+
+    asked: list[str] = []
+
+    async def tile(request: web.Request) -> web.Response:
+        asked.append(request.path)
+        return web.Response(body=_png(), content_type="image/png")
+
+    app = web.Application()
+    app.router.add_get("/{z}/{x}/{y}.png", tile)
+    runner = web.AppRunner(app, handle_signals=False, access_log=None)
+    await runner.setup()
+    site = web.TCPSite(runner, "127.0.0.1", 0)
+    await site.start()
+    tiles_port = runner.addresses[0][1]
+    state = MissionState(MISSION)
+    for message in _mission()[0]:
+        state.apply(message)
+    template = f"http://127.0.0.1:{tiles_port}/{{z}}/{{x}}/{{y}}.png"
+    try:
+        async with WebMonitor(None, state=state, tiles=template) as monitor:
+            want = len(monitor.view()["area"]["tiles"])
+            assert want > 0
+            await asyncio.to_thread(browser.get, monitor.url)
+            page = await _until(browser, lambda p: len([r for r in p["resources"]
+                                                        if f":{tiles_port}/" in r]) >= want,
+                                "every tile fetched")
+            images = await asyncio.to_thread(
+                browser.execute_script,
+                "return document.querySelectorAll('#tiles image[data-tile]').length")
+            assert images == want and len(set(asked)) == want
+            here = urlparse(monitor.url).port
+            assert all(urlparse(r).hostname == "127.0.0.1"
+                       and urlparse(r).port in (here, tiles_port) for r in page["resources"])
+    finally:
+        await runner.cleanup()
+
+
+def test_a_state_without_area_gives_an_empty_map():
+    """Before the area is published (or from an older planner) the page has no sites."""
+    from planner.web.view import view_model
+
+    view = view_model(MissionState(MISSION))
+    assert view["area"] is None and view["sites"] == [] and view["round"] is None
