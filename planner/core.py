@@ -158,7 +158,9 @@ class RoundPlanner:
             self.belief.set_truth(truth)
         return truth
 
-    def _settings(self, round_index: int, phase: int) -> SolverSettings:
+    def solve_settings(self, round_index: int, phase: int) -> SolverSettings:
+        """The solver settings of round ``round_index``'s sensing (1) or cleaning (2)
+        solve: the scenario's, seeded by (run seed, round, phase)."""
         return solver_settings(self.scenario, phase, solver_seed(self.seed, round_index, phase))
 
     # -- step 1-3 ------------------------------------------------------------------------
@@ -193,7 +195,7 @@ class RoundPlanner:
             self.positions_km, values, vehicles, self.scenario.fleet.uav_max_distance_km,
             self.scenario.routing.cost_per_km,
         )
-        return solve_sensing(problem, self._settings(round_index, SENSING), round_index)
+        return solve_sensing(problem, self.solve_settings(round_index, SENSING), round_index)
 
     # -- step 4-6 ------------------------------------------------------------------------
     def ingest_readings(self, round_index: int, readings: Iterable[Reading]) -> np.ndarray:
@@ -230,7 +232,7 @@ class RoundPlanner:
             self.positions_km, mu, vehicles, sc.fleet.ugv_capacity, sc.cleaning.unit_removal,
             sc.routing.cost_per_km, copy_prize=sc.cleaning.copy_prize,
         )
-        return solve_cleaning(problem, self._settings(round_index, CLEANING), round_index)
+        return solve_cleaning(problem, self.solve_settings(round_index, CLEANING), round_index)
 
     def cleaning_visits(self, plan: Plan) -> list[CleaningVisit]:
         """The plan's visits in the order vehicles of equal speed reach them

@@ -539,7 +539,7 @@ class ModelPolicy:
             self._plan = Plan("cleaning", empty, 0.0, True, round_index)
             return self._plan
         from planner.core import CLEANING
-        settings = planner._settings(round_index, CLEANING)
+        settings = planner.solve_settings(round_index, CLEANING)
         if p.density_assignment:  # the loads' warm start by density first fit, no MIP
             settings = replace(settings, mip_max_columns=1)
 
