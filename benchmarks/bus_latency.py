@@ -28,7 +28,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from planner.bus.config import BusConfig, free_local_endpoint
+from planner.bus.config import BusConfig
+from planner.bus.endpoints import free_local_endpoint
 from planner.bus.monitor_side import MessageUpdate, MonitorBus, SnapshotDone
 from planner.bus.planner_side import PlannerBus
 

@@ -18,10 +18,12 @@ from typing import Any
 
 import zenoh
 
-from planner.bus.config import BusConfig, BusTls, Credentials, open_session
+from planner.bus.auth import Credentials
+from planner.bus.config import BusConfig, open_session
 from planner.bus.errors import BusClosedError, BusConfigError, BusError, BusRefusedError
 from planner.bus.keys import KeySpace, Role, Topic
 from planner.bus.messages import BusMessage, PayloadError, SnapshotMessage, parse_payload
+from planner.bus.tls import BusTls
 
 __all__ = ["CONTROL_ACTIONS", "BusUpdate", "LivelinessUpdate", "MessageUpdate", "MonitorBus",
            "MonitorStats", "RejectedUpdate", "SnapshotDone", "decode_sample",

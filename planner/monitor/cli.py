@@ -13,10 +13,11 @@ import asyncio
 import sys
 from dataclasses import replace
 
-from planner.bus.config import DEFAULT_ENDPOINT, add_zenoh_arguments, bus_config_from_args
+from planner.bus.endpoints import DEFAULT_ENDPOINT
 from planner.bus.errors import BusAuthError, BusConfigError, BusConnectError
 from planner.bus.keys import check_name
 from planner.bus.monitor_side import discover_missions
+from planner.bus.options import add_zenoh_arguments, bus_config_from_args
 
 
 def _mission(text: str) -> str:

@@ -24,10 +24,10 @@ import json
 import sys
 from dataclasses import replace
 
-from planner.bus.config import add_zenoh_arguments, bus_config_from_args
 from planner.bus.errors import BusAuthError, BusConfigError, BusError, BusRefusedError
 from planner.bus.keys import check_name
 from planner.bus.monitor_side import CONTROL_ACTIONS, send_control
+from planner.bus.options import add_zenoh_arguments, bus_config_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -34,8 +34,8 @@ from fleet_link.errors import SigningKeyError
 from fleet_link.signing import add_signing_argument, signing_config_from_args, signing_line
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
-from planner.bus.config import add_zenoh_arguments, bus_config_from_args
 from planner.bus.errors import BusConfigError, BusError
+from planner.bus.options import add_zenoh_arguments, bus_config_from_args
 from planner.errors import PlannerError
 from planner.metrics import belief_row
 from planner.mission.journal import JournalError

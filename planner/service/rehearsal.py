@@ -36,8 +36,11 @@ from fleet_link.link import LinkConfig, MavlinkLink, open_link
 from fleet_link.mission import Timeouts
 from fleet_link.signing import KINDS, SigningConfig
 from hazmodel.scenario import Scenario
-from planner.bus.config import LOCAL_VIEWER, BusAuth, BusConfig, BusTls, free_local_endpoint
+from planner.bus.auth import LOCAL_VIEWER, BusAuth
+from planner.bus.config import BusConfig
+from planner.bus.endpoints import free_local_endpoint
 from planner.bus.planner_side import PlannerBus
+from planner.bus.tls import BusTls
 from planner.metrics import TruthSpan, episode_metrics, round_trace
 from planner.mission.data import MissionConfig, RoundRecord
 from planner.mission.journal import Journal

@@ -26,7 +26,8 @@ from typing import Any
 
 from aiohttp import web
 
-from planner.bus.config import BusConfig, is_loopback_host
+from planner.bus.config import BusConfig
+from planner.bus.endpoints import is_loopback_host
 from planner.bus.errors import BusAuthError, BusConnectError
 from planner.bus.monitor_side import MonitorBus
 from planner.bus.state import MissionState

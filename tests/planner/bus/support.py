@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from planner.bus.config import BusConfig, free_local_endpoint
+from planner.bus.config import BusConfig
+from planner.bus.endpoints import free_local_endpoint
 from planner.bus.planner_side import PlannerBus
 from planner.monitor.terminal import MonitorState
 from tests.waiting import wait_until_async

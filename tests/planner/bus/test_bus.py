@@ -17,13 +17,8 @@ import pytest
 import zenoh
 from pydantic import ValidationError
 
-from planner.bus.config import (
-    DEFAULT_ENDPOINT,
-    BusConfig,
-    add_zenoh_arguments,
-    bus_config_from_args,
-    zenoh_config,
-)
+from planner.bus.config import BusConfig, zenoh_config
+from planner.bus.endpoints import DEFAULT_ENDPOINT
 from planner.bus.errors import BusClosedError, BusConfigError, BusConnectError, BusMessageError
 from planner.bus.keys import KeySpace
 from planner.bus.messages import (
@@ -42,6 +37,7 @@ from planner.bus.monitor_side import (
     decode_sample,
     discover_missions,
 )
+from planner.bus.options import add_zenoh_arguments, bus_config_from_args
 from planner.bus.planner_side import PlannerBus
 from planner.monitor.terminal import MonitorState
 from tests.planner.bus.support import (
@@ -476,7 +472,8 @@ def test_a_stalled_monitor_blocks_a_put_for_at_most_block_timeout(planner):
 
 _OPEN_AND_CLOSE = textwrap.dedent("""
     import asyncio, sys
-    from planner.bus.config import BusConfig, free_local_endpoint
+    from planner.bus.config import BusConfig
+    from planner.bus.endpoints import free_local_endpoint
     from planner.bus.monitor_side import MonitorBus
     from planner.bus.planner_side import PlannerBus
     async def main():

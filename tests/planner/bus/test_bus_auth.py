@@ -21,21 +21,9 @@ import pytest
 import zenoh
 
 import planner.bus.config as bus_module
-from planner.bus.config import (
-    LOCAL_VIEWER,
-    PASSWORD_ENV,
-    BusAuth,
-    BusConfig,
-    Credentials,
-    access_control,
-    add_zenoh_arguments,
-    bus_config_from_args,
-    credentials_from_args,
-    free_local_endpoint,
-    is_loopback_endpoint,
-    open_zenoh,
-    zenoh_config,
-)
+from planner.bus.auth import LOCAL_VIEWER, PASSWORD_ENV, BusAuth, Credentials, access_control
+from planner.bus.config import BusConfig, open_zenoh, zenoh_config
+from planner.bus.endpoints import free_local_endpoint, is_loopback_endpoint
 from planner.bus.errors import BusAuthError, BusConfigError, BusRefusedError
 from planner.bus.messages import EventMessage, RoundMessage
 from planner.bus.monitor_side import (
@@ -45,7 +33,9 @@ from planner.bus.monitor_side import (
     discover_missions,
     send_control,
 )
+from planner.bus.options import add_zenoh_arguments, bus_config_from_args, credentials_from_args
 from planner.bus.planner_side import PlannerBus
+from planner.bus.tls import BusTls
 from tests.planner.bus.support import wait_for
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -592,12 +582,12 @@ async def test_tls_endpoints_with_users_and_mutual_tls(auth, tmp_path):
     endpoint = f"tls/127.0.0.1:{port}"
     with pytest.raises(BusConfigError, match="needs TLS files"):
         BusConfig(MISSION, listen=(endpoint,), auth=auth)
-    server_only = bus_module.BusTls(cert=files["planner"], key=files["planner_key"])
-    check_ca = bus_module.BusTls(ca=files["ca"])
-    mutual = bus_module.BusTls(ca=files["ca"], cert=files["planner"], key=files["planner_key"])
-    client_cert = bus_module.BusTls(ca=files["ca"], cert=files["client"],
+    server_only = BusTls(cert=files["planner"], key=files["planner_key"])
+    check_ca = BusTls(ca=files["ca"])
+    mutual = BusTls(ca=files["ca"], cert=files["planner"], key=files["planner_key"])
+    client_cert = BusTls(ca=files["ca"], cert=files["client"],
                                     key=files["client_key"])
-    wrong_ca = bus_module.BusTls(ca=files["other_ca"], cert=files["client"],
+    wrong_ca = BusTls(ca=files["other_ca"], cert=files["client"],
                                  key=files["client_key"])
 
     def client(user: str, tls) -> BusConfig:

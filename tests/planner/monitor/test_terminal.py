@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from planner.bus.config import free_local_endpoint
+from planner.bus.endpoints import free_local_endpoint
 from planner.bus.keys import KeySpace
 from planner.bus.messages import SCHEMA_VERSION, EventMessage, RoundMessage, SnapshotMessage
 from planner.bus.monitor_side import LivelinessUpdate, MessageUpdate, RejectedUpdate, SnapshotDone

@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 
 from hazmodel.scenario import load_scenario
-from planner.bus.config import free_local_endpoint
+from planner.bus.endpoints import free_local_endpoint
 from planner.experiment.headless import run_episode
 from planner.mission.journal import JournalError, JournalReader
 from tests.processes import stop

@@ -110,7 +110,7 @@ def test_run_with_no_vehicles_fails_cleanly(tmp_path, capsys):
 
 
 def _free() -> str:
-    from planner.bus.config import free_local_endpoint
+    from planner.bus.endpoints import free_local_endpoint
 
     return free_local_endpoint()
 

@@ -41,7 +41,7 @@ from fleet_link.link import LinkConfig, MavlinkLink
 from fleet_link.readings import Reading, ReadingKind, encode_reading
 from fleet_link.signing import SigningConfig, passphrase_key
 from hazmodel.scenario import load_scenario
-from planner.bus.config import free_local_endpoint
+from planner.bus.endpoints import free_local_endpoint
 from planner.experiment.headless import run_episode
 from planner.mission.journal import JournalError, JournalReader
 from tests.processes import stop
