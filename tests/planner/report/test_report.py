@@ -25,8 +25,6 @@ from planner.report.build import (
     experiment_report,
     run_figures,
     run_report,
-    scale_table,
-    scale_verdict,
 )
 from planner.report.data import (
     load_experiment,
@@ -35,6 +33,7 @@ from planner.report.data import (
     run_view_from_journal,
     run_view_from_rounds_csv,
 )
+from planner.report.tables import scale_table, scale_verdict
 
 ROOT = Path(__file__).resolve().parents[3]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

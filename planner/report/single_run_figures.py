@@ -1,0 +1,188 @@
+"""One run's figures: each a function of a :class:`~planner.report.data.RunView` returning a Figure.
+
+The initial hazard map, sensing and cleaning activity maps, route snapshots of chosen
+rounds, the run's hazard trend and its per-round curves, each with a title, axis labels
+and a legend, on the canvas of planner/report/canvas.py. Maps place the sites through
+:class:`hazmodel.projection.AreaProjection` (the same projection as the live web map
+and the terminal monitor): the axes span its ``extent_km`` and sites are drawn at
+their km east/north of home, the depot at the origin.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from hazmodel.projection import AreaProjection
+from planner.report.canvas import new_figure, wrapped_suptitle
+from planner.report.data import RunView
+
+__all__ = ["fig_site_map", "fig_route_snapshots", "fig_run_hazard_trend", "fig_run_curves"]
+
+def _map_axes(ax, view: RunView, projection: AreaProjection) -> None:
+    x0, x1, y0, y1 = projection.extent_km
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    hw = view.half_width_km
+    ax.plot([-hw, hw, hw, -hw, -hw], [-hw, -hw, hw, hw, -hw], color="grey", linewidth=0.6,
+            linestyle=":")
+    ax.set_xlabel("east of home (km)")
+    ax.set_ylabel("north of home (km)")
+
+
+def _depot(ax):
+    return ax.scatter([0.0], [0.0], marker="*", s=260, color="gold", edgecolors="black",
+                      linewidths=0.8, zorder=6, label="depot (home)")
+
+
+def fig_site_map(view: RunView, values: np.ndarray, title: str, colour_label: str,
+                 cmap: str = "YlOrRd", annotate: bool = True, counts: bool = False) -> Figure:
+    """Sites at their place (the shared projection), coloured by ``values``."""
+    assert view.positions_km is not None
+    projection = AreaProjection(view.half_width_km)
+    fig = new_figure(7.6, 6.4)
+    ax = fig.subplots()
+    _map_axes(ax, view, projection)
+    pos = view.positions_km
+    vmax = max(1.0, float(np.max(values))) if counts else None
+    sc = ax.scatter(pos[:, 0], pos[:, 1], c=values, cmap=cmap, s=110, edgecolors="black",
+                    linewidths=0.6, zorder=4, label="site", vmin=0 if counts else None,
+                    vmax=vmax)
+    if annotate and len(pos) <= 60:
+        for i, (x, y) in enumerate(pos):
+            ax.annotate(str(i), (x, y), xytext=(5, 4), textcoords="offset points", fontsize=7,
+                        color="#333333")
+    _depot(ax)
+    bar = fig.colorbar(sc, ax=ax, label=colour_label, shrink=0.85)
+    if counts:
+        from matplotlib.ticker import MaxNLocator
+
+        bar.locator = MaxNLocator(integer=True)
+        bar.update_ticks()
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.11), ncol=2, fontsize=9,
+              frameon=False)
+    ax.set_title(f"{title}\n{view.label}", fontsize=11)
+    return fig
+
+
+def _route_line(ax, pos: np.ndarray, sites: Sequence[int], **style) -> None:
+    pts = [(0.0, 0.0)] + [tuple(pos[s]) for s in sites if 0 <= s < len(pos)] + [(0.0, 0.0)]
+    xs, ys = zip(*pts)
+    ax.plot(xs, ys, **style)
+
+
+_SENSE_SHADES = ["#d62728", "#ff9896", "#8c1c13", "#f4a582"]
+_CLEAN_SHADES = ["#1f3fb4", "#6baed6", "#08306b", "#4292c6"]
+
+
+def fig_route_snapshots(view: RunView, rounds: Sequence[int]) -> Figure:
+    """The routes of chosen rounds: sites coloured by the hazard at the round's start (the
+    truth where known, else the planner's belief), UAV sensing routes in red, UGV
+    cleaning routes in blue (dashed), the depot a star."""
+    assert view.positions_km is not None
+    projection = AreaProjection(view.half_width_km)
+    by_round = {rv.round: rv for rv in view.rounds}
+    chosen = [r for r in rounds if r in by_round] or [view.rounds[0].round]
+    cols = min(3, len(chosen))
+    rows = math.ceil(len(chosen) / cols)
+    fig = new_figure(5.0 * cols + 1.0, 4.6 * rows + 0.6)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    pos = view.positions_km
+    hazards = [by_round[r].hazard for r in chosen if by_round[r].hazard is not None]
+    vmax = max([float(np.max(h)) for h in hazards] + [1.0])
+    sc = None
+    what = "true hazard" if view.hazard_is_truth else "believed hazard (mu)"
+    legend: dict[str, object] = {}
+    for k, ax in enumerate(axes.flat):
+        if k >= len(chosen):
+            ax.set_visible(False)
+            continue
+        rv = by_round[chosen[k]]
+        _map_axes(ax, view, projection)
+        if rv.hazard is not None:
+            sc = ax.scatter(pos[:, 0], pos[:, 1], c=rv.hazard, cmap="YlOrRd", vmin=0,
+                            vmax=vmax, s=70, edgecolors="black", linewidths=0.5, zorder=4,
+                            label="site")
+        else:
+            ax.scatter(pos[:, 0], pos[:, 1], color="lightgrey", s=60, edgecolors="black",
+                       linewidths=0.5, zorder=4, label="site")
+        for j, (vehicle, sites) in enumerate(sorted(rv.sensing_routes.items())):
+            if sites:
+                _route_line(ax, pos, sites, color=_SENSE_SHADES[j % len(_SENSE_SHADES)],
+                            linewidth=1.8, zorder=3, label=f"{vehicle} sensing")
+        for j, (vehicle, sites) in enumerate(sorted(rv.cleaning_routes.items())):
+            if sites:
+                _route_line(ax, pos, sites, color=_CLEAN_SHADES[j % len(_CLEAN_SHADES)],
+                            linewidth=1.8, linestyle="--", zorder=3,
+                            label=f"{vehicle} cleaning")
+        _depot(ax)
+        ax.set_title(f"round {rv.round}", fontsize=11)
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(lab, h)
+    order = sorted(legend, key=lambda lab: (not lab.startswith("site"),
+                                            not lab.endswith("sensing"), lab))
+    fig.legend([legend[k] for k in order], order, loc="outside lower center", fontsize=9,
+               frameon=False, ncol=min(len(order), max(2, int(fig.get_figwidth() / 2.0))))
+    if sc is not None:
+        fig.colorbar(sc, ax=axes, label=f"{what} at the round's start", shrink=0.8)
+    wrapped_suptitle(fig, f"Routes of rounds {', '.join(map(str, chosen))}: UAV sensing (red), "
+                 f"UGV cleaning (blue, dashed); {view.label}")
+    return fig
+
+
+def fig_run_hazard_trend(view: RunView) -> Figure:
+    """True hazard over the run's rounds: median, maximum, 25-75% and 10-90% bands."""
+    assert view.true_hazard_by_round
+    m = np.array(view.true_hazard_by_round)  # rounds x sites
+    x = np.arange(1, len(m) + 1)
+    fig = new_figure(8.5, 5.0)
+    ax = fig.subplots()
+    ax.fill_between(x, np.percentile(m, 10, axis=1), np.percentile(m, 90, axis=1),
+                    color="#d62728", alpha=0.12, label="10th-90th percentile of sites")
+    ax.fill_between(x, np.percentile(m, 25, axis=1), np.percentile(m, 75, axis=1),
+                    color="#d62728", alpha=0.25, label="25th-75th percentile of sites")
+    ax.plot(x, np.median(m, axis=1), color="#d62728", linewidth=2, label="median")
+    ax.plot(x, np.max(m, axis=1), color="black", linewidth=1.5, linestyle="--", label="maximum")
+    ax.set_xlabel("round")
+    ax.set_ylabel("true hazard H_i at the round's start")
+    ax.set_xlim(1, max(2, len(m)))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=9)
+    ax.set_title(f"True hazard levels over rounds\n{view.label}", fontsize=11)
+    return fig
+
+
+_RUN_CURVES = [
+    ("remaining_hazard", "remaining true hazard (sum)", "remaining hazard"),
+    ("remaining_belief", "remaining believed hazard (sum of mu)", "remaining belief"),
+    ("mae", "MAE |mu - H|", "MAE"),
+    ("mean_variance", "posterior variance (mean)", "posterior variance"),
+    ("sensing_ratio", "sensing ratio", "sensing ratio"),
+]
+
+
+def fig_run_curves(view: RunView) -> Figure:
+    """One run's per-round curves (whatever its rounds.csv holds): remaining hazard (or
+    belief), MAE, posterior variance, sensing ratio."""
+    present = [c for c in _RUN_CURVES
+               if view.traces and all(t.get(c[0]) not in (None, "") for t in view.traces)]
+    present = present[:4] or [("round", "round", "round")]
+    fig = new_figure(11.0, 7.0)
+    axes = list(fig.subplots(2, 2, squeeze=False).flat)
+    x = [int(float(t.get("round", i + 1))) for i, t in enumerate(view.traces)]
+    for ax, (column, ylabel, name) in zip(axes, present):
+        y = [float(t[column]) for t in view.traces]
+        ax.plot(x, y, marker="o", markersize=3, linewidth=2, color="#1f77b4", label=name)
+        ax.set_xlabel("round")
+        ax.set_ylabel(ylabel)
+        ax.set_title(name, fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    for ax in axes[len(present):]:
+        ax.set_visible(False)
+    wrapped_suptitle(fig, f"Per-round curves of one run: {view.label}")
+    return fig
