@@ -27,8 +27,9 @@ from fleet_link.firmware import VehicleKind
 from fleet_link.signing import SigningConfig
 from sitl_sim.clock import ScaledClock, SimClock
 from sitl_sim.config import FLAVOR_NAMES, FlavorName, LinkFaults, VehicleConfig, VehicleFaults
+from sitl_sim.endpoint import EndpointCounters, EndpointSpec
 from sitl_sim.errors import SimConfigError
-from sitl_sim.runtime import EndpointCounters, EndpointSpec, SimRuntime
+from sitl_sim.runtime import SimRuntime
 from sitl_sim.truth import WORLD_SYSID, SimWorld, Truth, WorldComponent
 from sitl_sim.vehicle import SimVehicle
 

@@ -1,19 +1,23 @@
 """The thin asyncio adapter: UDP endpoints, MAVLink 2 coding, one clock-driven scheduler.
 
-:class:`SimRuntime` runs any number of pure *nodes* (objects with ``system_id``,
-``component_id``, ``receive(msg, now)``, ``handle_timer(now)``,
-``next_timer()``, ``drain()`` -- :class:`~sitl_sim.vehicle.SimVehicle` and
-:class:`~sitl_sim.truth.WorldComponent`) in one process, each on its own UDP
-socket:
+:class:`SimRuntime` runs any number of pure *nodes* (:class:`~sitl_sim.endpoint.SimNode`:
+objects with ``system_id``, ``component_id``, ``receive(msg, now)``,
+``handle_timer(now)``, ``next_timer()``, ``drain()`` --
+:class:`~sitl_sim.vehicle.SimVehicle` and :class:`~sitl_sim.truth.WorldComponent`) in
+one process, each on its own UDP socket:
 
 * **Sockets.** A node binds ``EndpointSpec.host:port`` (port 0: OS-chosen) and,
   like PX4 SITL, waits for a ground station: it sends to every peer heard from
   in the last ``peer_timeout_s`` link seconds, plus the optional fixed
   ``remote`` address (udpout style, used by benchmarks).
-* **Coding.** Outgoing messages are packed with pymavlink's MAVLink 2 encoder
-  under the node's sysid/compid; incoming bytes go to one robust parser per
-  peer address. Junk, bad CRCs and truncated packets are counted
-  (:class:`EndpointCounters`), never raised.
+* **Coding and signing.** Each node's :class:`~sitl_sim.endpoint.NodeEndpoint`:
+  MAVLink 2 under the node's sysid/compid, one robust parser per peer, junk
+  counted (:class:`~sitl_sim.endpoint.EndpointCounters`), never raised; with a
+  :class:`~fleet_link.signing.SigningConfig` (``SimRuntime(signing=...)`` for every
+  node, or ``add(..., signing=...)``) it signs what it sends and accepts only signed
+  packets. SETUP_SIGNING never reaches the node. A node learns a ground station's
+  address from any datagram (a radio is heard by everyone in range), but only
+  authentic packets reach it.
 * **Scheduling.** One timer on the :class:`~sitl_sim.clock.SimClock` for the
   whole fleet: a heap of the nodes' ``next_timer()`` values. Due nodes run in
   order of their due sim time (``handle_timer(due)``), and every incoming
@@ -22,21 +26,6 @@ socket:
 * **Faults.** Per-node :class:`~sitl_sim.config.LinkFaults`: seeded loss and
   latency/jitter (link seconds) in both directions, from a
   ``numpy.random.Generator`` per node keyed by (seed, sysid).
-
-* **Signing.** A node with a :class:`~fleet_link.signing.SigningConfig`
-  (``SimRuntime(signing=...)`` for every node, or ``add(..., signing=...)``)
-  signs everything it sends and accepts only packets signed with its key
-  (RADIO_STATUS and RADIO pass unsigned), like ArduPilot with a key set; each
-  node keeps its own stream timestamp table, as each real vehicle does, and
-  counts ``signed_ok``, ``unsigned_allowed``, ``unsigned_dropped``,
-  ``bad_signature`` and ``replayed`` in :class:`EndpointCounters`. A
-  SETUP_SIGNING (256) addressed to the node is honoured from a ground station
-  it trusts: signed with its current key, or anything while it has no key (so
-  MAVProxy's ``signing setup PASS`` provisions it, as it provisions a vehicle);
-  an all-zero key with timestamp 0 turns signing off. The runtime logs that a
-  key was provisioned and its fingerprint, never the key; SETUP_SIGNING never
-  reaches the node. A node learns a ground station's address from any datagram
-  (a radio is heard by everyone in range), but only authentic packets reach it.
 
 With a :class:`~sitl_sim.clock.VirtualClock` nothing happens until the test
 advances the clock (datagrams are still delivered as they arrive).
@@ -49,136 +38,33 @@ import heapq
 import itertools
 import logging
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
-from typing import Any, Literal, Protocol
+from typing import Any, Literal
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink2
 
-from fleet_link.signing import REJECT_REASON, SETUP_SIGNING_ID, SigningConfig, SigningSession
+from fleet_link.signing import REJECT_REASON, SETUP_SIGNING_ID, SigningConfig
 from sitl_sim.clock import SimClock, TimerHandle
 from sitl_sim.config import LinkFaults
+from sitl_sim.endpoint import EndpointCounters, EndpointSpec, NodeEndpoint, Peer, SimNode
 from sitl_sim.errors import SimConfigError, SimStateError
 
-__all__ = ["SimNode", "EndpointSpec", "EndpointCounters", "SimRuntime"]
+__all__ = ["SimRuntime"]
 
 log = logging.getLogger(__name__)
 
-Peer = tuple[str, int]
 _LINK_STREAM = 0x4C_49_4E_4B  # "LINK"
 
 
-class SimNode(Protocol):
-    """What the runtime drives (see the module docstring)."""
-
-    system_id: int
-    component_id: int
-
-    def receive(self, msg: Any, now: float) -> None: ...
-
-    def handle_timer(self, now: float) -> None: ...
-
-    def next_timer(self) -> float | None: ...
-
-    def drain(self) -> list[Any]: ...
-
-
-@dataclass(frozen=True)
-class EndpointSpec:
-    """Where a node's socket binds, and an optional fixed destination."""
-
-    host: str = "127.0.0.1"
-    port: int = 0
-    remote: Peer | None = None
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.port <= 65535:
-            raise SimConfigError(f"port must be 0..65535, got {self.port}")
-
-
-@dataclass
-class EndpointCounters:
-    """Traffic of one node's socket."""
-
-    datagrams_in: int = 0
-    messages_in: int = 0
-    parse_errors: int = 0
-    lost_in: int = 0  # dropped by the loss fault, towards the vehicle
-    datagrams_out: int = 0
-    lost_out: int = 0  # dropped by the loss fault, from the vehicle
-    send_errors: int = 0
-    socket_errors: int = 0
-    # signing (all zero without a key): see fleet_link.signing
-    signed_ok: int = 0
-    unsigned_allowed: int = 0
-    unsigned_dropped: int = 0
-    bad_signature: int = 0
-    replayed: int = 0
-    keys_provisioned: int = 0  # SETUP_SIGNING honoured
-    setup_signing_ignored: int = 0  # SETUP_SIGNING addressed to another system or component
-
-    @property
-    def signing_dropped(self) -> int:
-        """Every packet the signing checks refused."""
-        return self.unsigned_dropped + self.bad_signature + self.replayed
-
-
 class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, port: _Port) -> None:
+    def __init__(self, runtime: SimRuntime, port: NodeEndpoint) -> None:
+        self.runtime = runtime
         self.port = port
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
-        self.port.runtime._on_datagram(self.port, data, (addr[0], addr[1]))
+        self.runtime._on_datagram(self.port, data, (addr[0], addr[1]))
 
     def error_received(self, exc: Exception) -> None:  # e.g. ICMP port unreachable
         self.port.counters.socket_errors += 1
-
-
-class _Port:
-    """One node's socket, codec, peers and fault generator."""
-
-    def __init__(self, runtime: SimRuntime, node: SimNode, spec: EndpointSpec,
-                 faults: LinkFaults, rng: np.random.Generator) -> None:
-        self.runtime = runtime
-        self.node = node
-        self.spec = spec
-        self.faults = faults
-        self.rng = rng
-        self.counters = EndpointCounters()
-        self.encoder = mavlink2.MAVLink(None, srcSystem=node.system_id,
-                                        srcComponent=node.component_id)
-        self.parsers: dict[Peer, mavlink2.MAVLink] = {}
-        self.signing: SigningSession | None = None
-        self.peers: dict[Peer, float] = {}  # peer -> link time last heard
-        self.transport: asyncio.DatagramTransport | None = None
-        self.address: Peer | None = None
-        self.scheduled: float | None = None
-
-    def parser_for(self, peer: Peer) -> mavlink2.MAVLink:
-        parser = self.parsers.get(peer)
-        if parser is None:
-            if len(self.parsers) >= 64:
-                self.parsers.pop(next(iter(self.parsers)))
-            if self.signing is not None:
-                parser = self.signing.new_parser(peer)
-            else:
-                parser = mavlink2.MAVLink(None)
-                parser.robust_parsing = True
-            self.parsers[peer] = parser
-        return parser
-
-    def set_signing(self, config: SigningConfig | None) -> None:
-        """Sign with ``config``'s key from now on (None: signing off); the counters stay."""
-        if config is None:
-            self.signing = None
-            self.encoder.signing.secret_key = None
-            self.encoder.signing.sign_outgoing = False
-        elif self.signing is None:
-            self.signing = SigningSession(config, self.counters, max_peers=64, streams={})
-            self.signing.attach_encoder(self.encoder)
-        else:
-            self.signing.rekey(config)
-        self.parsers.clear()  # made with the old key
 
 
 class SimRuntime:
@@ -204,7 +90,7 @@ class SimRuntime:
                                           else (lambda: 0.0))
         self.seed = int(seed)
         self.peer_timeout_s = float(peer_timeout_s)
-        self._ports: dict[int, _Port] = {}
+        self._ports: dict[int, NodeEndpoint] = {}
         self._heap: list[tuple[float, int, int]] = []
         self._counter = itertools.count()
         self._armed: TimerHandle | None = None
@@ -227,7 +113,7 @@ class SimRuntime:
         if sysid in self._ports:
             raise SimConfigError(f"two nodes with sysid {sysid}")
         rng = np.random.default_rng([self.seed, sysid, _LINK_STREAM])
-        port = _Port(self, node, spec or EndpointSpec(), faults or LinkFaults(), rng)
+        port = NodeEndpoint(node, spec or EndpointSpec(), faults or LinkFaults(), rng)
         port.set_signing(self.signing if signing == "runtime" else signing)
         self._ports[sysid] = port
 
@@ -240,7 +126,8 @@ class SimRuntime:
         try:
             for port in self._ports.values():
                 transport, _ = await loop.create_datagram_endpoint(
-                    lambda port=port: _Protocol(port), local_addr=(port.spec.host, port.spec.port)
+                    lambda port=port: _Protocol(self, port),
+                    local_addr=(port.spec.host, port.spec.port),
                 )
                 port.transport = transport  # type: ignore[assignment]
                 sock = transport.get_extra_info("sockname")
@@ -314,7 +201,7 @@ class SimRuntime:
             self._reschedule(sid)
         self._arm()
 
-    def _port(self, sysid: int) -> _Port:
+    def _port(self, sysid: int) -> NodeEndpoint:
         try:
             return self._ports[sysid]
         except KeyError:
@@ -386,7 +273,7 @@ class SimRuntime:
     def _link_now(self) -> float:
         return self.clock.now() / self.clock.scale
 
-    def _on_datagram(self, port: _Port, data: bytes, peer: Peer) -> None:
+    def _on_datagram(self, port: NodeEndpoint, data: bytes, peer: Peer) -> None:
         if self._closed:
             return
         port.counters.datagrams_in += 1
@@ -400,7 +287,7 @@ class SimRuntime:
         else:
             self._deliver(port, data, peer)
 
-    def _deliver(self, port: _Port, data: bytes, peer: Peer) -> None:
+    def _deliver(self, port: NodeEndpoint, data: bytes, peer: Peer) -> None:
         if self._closed:
             return
         if not data:  # a zero-length datagram carries no packet: junk, counted
@@ -434,7 +321,7 @@ class SimRuntime:
                 continue
             port.counters.messages_in += 1
             if msg.get_msgId() == SETUP_SIGNING_ID:
-                self._setup_signing(port, msg, peer)
+                port.setup_signing(msg, peer, self._wall_clock)
                 continue
             try:
                 port.node.receive(msg, now)
@@ -444,39 +331,8 @@ class SimRuntime:
         self._reschedule(port.node.system_id)
         self._arm()
 
-    def _setup_signing(self, port: _Port, msg: Any, peer: Peer) -> None:
-        """SETUP_SIGNING: honoured when addressed to the node and from a trusted ground
-        station (signed with the node's key, or anything while it has none)."""
-        node = port.node
-        sysid = node.system_id
-        if msg.target_system != sysid or msg.target_component not in (0, node.component_id):
-            port.counters.setup_signing_ignored += 1
-            return
-        if port.signing is not None and not getattr(msg, "_signed", False):
-            # only reachable if SETUP_SIGNING was allowed unsigned: never trust it
-            port.counters.setup_signing_ignored += 1
-            log.warning("sysid %d: unsigned SETUP_SIGNING from %s:%d ignored", sysid, *peer)
-            return
-        key = bytes(msg.secret_key).ljust(32, b"\0")[:32]
-        if not any(key) and not msg.initial_timestamp:
-            port.set_signing(None)
-            port.counters.keys_provisioned += 1
-            log.info("sysid %d: signing turned off by SETUP_SIGNING from %s:%d", sysid, *peer)
-            return
-        source = f"SETUP_SIGNING from {peer[0]}:{peer[1]}"
-        if port.signing is not None:
-            config = port.signing.config.with_key(key, source)
-        else:
-            config = SigningConfig(key, self._wall_clock, source=source)
-        port.set_signing(config)
-        assert port.signing is not None
-        port.signing.advance_to(int(msg.initial_timestamp))
-        port.counters.keys_provisioned += 1
-        log.info("sysid %d: signing key provisioned by %s:%d (fingerprint %s)", sysid, *peer,
-                 config.fingerprint)
-
     # --------------------------------------------------------------- output
-    def _destinations(self, port: _Port) -> list[Peer]:
+    def _destinations(self, port: NodeEndpoint) -> list[Peer]:
         dests: list[Peer] = [] if port.spec.remote is None else [port.spec.remote]
         if port.peers:
             cutoff = self._link_now() - self.peer_timeout_s
@@ -487,7 +343,7 @@ class SimRuntime:
                     dests.append(peer)
         return dests
 
-    def _flush(self, port: _Port) -> None:
+    def _flush(self, port: NodeEndpoint) -> None:
         messages = port.node.drain()
         if not messages or port.transport is None:
             return
@@ -506,7 +362,7 @@ class SimRuntime:
             for dest in dests:
                 self._send(port, buf, dest)
 
-    def _send(self, port: _Port, buf: bytes, dest: Peer) -> None:
+    def _send(self, port: NodeEndpoint, buf: bytes, dest: Peer) -> None:
         faults = port.faults
         if faults.loss_from_vehicle and port.rng.random() < faults.loss_from_vehicle:
             port.counters.lost_out += 1
@@ -517,7 +373,7 @@ class SimRuntime:
         else:
             self._sendto(port, buf, dest)
 
-    def _sendto(self, port: _Port, buf: bytes, dest: Peer) -> None:
+    def _sendto(self, port: NodeEndpoint, buf: bytes, dest: Peer) -> None:
         if port.transport is None:
             return
         try:
@@ -528,7 +384,7 @@ class SimRuntime:
             log.debug("sysid %d: sendto %s failed: %s", port.node.system_id, dest, exc)
 
     # --------------------------------------------------------------- delays
-    def _delay(self, port: _Port) -> float:
+    def _delay(self, port: NodeEndpoint) -> float:
         """A link delay (link seconds) for one datagram."""
         f = port.faults
         if not (f.latency_s or f.jitter_s):
