@@ -333,7 +333,8 @@ def _code_spans(text: str) -> list[str]:
     fenced = re.findall(r"```[a-z]*\n(.*?)```", text, re.S)
     rest = re.sub(r"```[a-z]*\n.*?```", "", text, flags=re.S)
     indented = [line for line in rest.splitlines() if line.startswith("    ")]
-    return re.findall(r"`([^`\n]+)`", rest) + fenced + indented
+    inline = re.findall(r"`([^`\n]+(?:\n[^`\n]+)?)`", rest)  # may wrap onto a second line
+    return inline + fenced + indented
 
 
 def _exists(name: str) -> bool:
