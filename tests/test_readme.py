@@ -31,7 +31,7 @@ from pathlib import Path
 
 import pytest
 
-from planner.bus.config import free_local_endpoint
+from planner.bus.endpoints import free_local_endpoint
 from tests.processes import stop
 from tests.waiting import wait_until
 
