@@ -172,7 +172,8 @@ def test_importing_hazmodel_loads_no_other_project_package():
     """At run time: importing every hazmodel module in a fresh interpreter loads none of
     planner, sitl_sim or fleet_link."""
     result = _run(
-        "import hazmodel.errors, hazmodel.scenario, hazmodel.layout, hazmodel.world_params, sys; "
+        "import hazmodel.errors, hazmodel.scenario, hazmodel.layout, hazmodel.world_params, "
+        "hazmodel.dynamics, sys; "
         "bad = [m for m in sys.modules if m.split('.')[0] in ('planner', 'sitl_sim', 'fleet_link')]; "
         "assert not bad, bad"
     )
