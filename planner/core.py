@@ -32,7 +32,8 @@ from planner.routing import (
     solve_cleaning,
     solve_sensing,
 )
-from planner.strategies import ScoreContext, SensingStrategy, distance_adjusted_score
+from planner.strategies.base import PlannerView, ScoreContext, Strategy, read_only
+from planner.strategies.paper import distance_adjusted_score
 
 log = logging.getLogger(__name__)
 
@@ -120,13 +121,17 @@ def dwell_km(scenario: Scenario) -> float:
 
 
 class RoundPlanner:
-    """Beliefs plus the four round steps. One instance per mission (or experiment run)."""
+    """Beliefs plus the four round steps. One instance per mission (or experiment run).
+
+    Each step calls the strategy's hook (:class:`planner.strategies.base.Strategy`); the
+    strategy reads the planner only through the :class:`~planner.strategies.base.PlannerView`
+    it is bound to."""
 
     def __init__(
         self,
         positions_km: np.ndarray,
         scenario: Scenario,
-        strategy: SensingStrategy,
+        strategy: Strategy,
         seed: int,
         uavs: Sequence[str] | None = None,
         ugvs: Sequence[str] | None = None,
@@ -143,9 +148,15 @@ class RoundPlanner:
         self.belief = BeliefState(n, belief_params(scenario))
         self.sensing_counts = np.zeros(n, dtype=int)
         self.depot_km = np.sqrt((self.positions_km**2).sum(axis=1))  # d_i, depot at origin
-        bind = getattr(self.strategy, "bind", None)  # a policy with its own state (policy.py)
-        if bind is not None:
-            bind(self)
+        self.strategy.bind(self.view())
+
+    def view(self) -> PlannerView:
+        """What the strategy may read of this planner (live; arrays read-only)."""
+        return PlannerView(
+            scenario=self.scenario, positions_km=read_only(self.positions_km), seed=self.seed,
+            uavs=self.uavs, ugvs=self.ugvs, belief=self.belief,
+            sensing_counts=read_only(self.sensing_counts),
+            cleaning_visits=self.cleaning_visits, solve_settings=self.solve_settings)
 
     @property
     def n_sites(self) -> int:
@@ -208,9 +219,7 @@ class RoundPlanner:
         else:
             observed = self.belief.update(round_index, readings)
         self.sensing_counts[observed] += 1
-        observe = getattr(self.strategy, "observe_readings", None)
-        if observe is not None:
-            observe(self, round_index, readings)
+        self.strategy.observe_readings(round_index, readings)
         return observed
 
     # -- step 7-8 ------------------------------------------------------------------------
@@ -223,9 +232,9 @@ class RoundPlanner:
         vehicles = self.ugvs if vehicles is None else tuple(vehicles)
         if not vehicles:
             return Plan("cleaning", (), 0.0, True, round_index)
-        custom = getattr(self.strategy, "cleaning_plan", None)  # a policy's own prizes
+        custom = self.strategy.cleaning_plan(round_index, vehicles)  # a policy's own prizes
         if custom is not None:
-            return custom(self, round_index, vehicles)
+            return custom
         mu = np.where(self.belief.resolved, 0.0, self.belief.mu)
         sc = self.scenario
         problem = CleaningProblem(
@@ -245,7 +254,5 @@ class RoundPlanner:
     def ingest_reports(self, round_index: int, reports: Iterable[CleanReport]) -> None:
         """Steps 9-10: resolve clean sites, lower the others' means, boost residues."""
         reports = list(reports)
-        observe = getattr(self.strategy, "observe_reports", None)
-        if observe is not None:
-            observe(self, round_index, reports)
+        self.strategy.observe_reports(round_index, reports)
         self.belief.apply_cleaning(round_index, reports)

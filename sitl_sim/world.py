@@ -2,7 +2,9 @@
 
 The world owns the true hazard ``H_i`` of every site. The planner never sees it;
 it only sees noisy readings (:meth:`HazardWorld.sense`) and yes/no cleaning
-reports (:meth:`HazardWorld.clean`). Everything random is keyed by the seed:
+reports (:meth:`HazardWorld.clean`); each round moves it by the dynamics of
+:mod:`hazmodel.dynamics` (the model policy's particle belief uses the same functions).
+Everything random is keyed by the seed:
 
 * the layout, initial hazards and growth rates come from one stream keyed by
   ``(seed, "world")``; growth rates are drawn as ``U(0, 1) * rho_max`` so the
@@ -16,10 +18,10 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
+from hazmodel.dynamics import next_hazard, spatial_spread, spread_kernel
 from hazmodel.layout import draw_positions, layout_generator
 from hazmodel.world_params import WorldParams
 
@@ -28,10 +30,6 @@ __all__ = [
     "WorldParams",
     "Layout",
     "draw_layout",
-    "spread_kernel",
-    "logistic_growth",
-    "spatial_spread",
-    "next_hazard",
     "CleanOutcome",
     "HazardWorld",
 ]
@@ -61,40 +59,6 @@ def draw_layout(n_sites: int, params: WorldParams, seed: int) -> Layout:
     initial = rng.uniform(0.0, params.initial_max, size=n_sites)
     growth = rng.uniform(0.0, 1.0, size=n_sites) * params.growth_rate_max
     return Layout(positions, initial, growth)
-
-
-def spread_kernel(positions_km: np.ndarray, unit: Literal["m", "km"]) -> np.ndarray:
-    """``W_ij = 1 / (||p_i - p_j|| + 1)`` for i != j, 0 on the diagonal (spatial term)."""
-    scale = 1000.0 if unit == "m" else 1.0
-    diff = positions_km[:, None, :] - positions_km[None, :, :]
-    dist = np.sqrt((diff**2).sum(axis=-1)) * scale
-    kernel = 1.0 / (dist + 1.0)
-    np.fill_diagonal(kernel, 0.0)
-    return kernel
-
-
-def logistic_growth(hazard: np.ndarray, rho: np.ndarray, k: float) -> np.ndarray:
-    """``rho_i H_i (1 - H_i / K)`` (hazard dynamics, growth term)."""
-    return rho * hazard * (1.0 - hazard / k)
-
-
-def spatial_spread(hazard: np.ndarray, kernel: np.ndarray, phi: float) -> np.ndarray:
-    """``phi * sum_{j != i} H_j / (d_ij + 1)`` (hazard dynamics, spatial term)."""
-    return phi * (kernel @ hazard)
-
-
-def next_hazard(
-    hazard: np.ndarray, rho: np.ndarray, kernel: np.ndarray, params: WorldParams,
-    resolved: np.ndarray,
-) -> np.ndarray:
-    """One round of the dynamics, clipped to [0, K]; resolved sites stay at 0."""
-    k = params.carrying_capacity
-    new = hazard + logistic_growth(hazard, rho, k) + spatial_spread(
-        hazard, kernel, params.spread_coefficient
-    )
-    new = np.clip(new, 0.0, k)
-    new[resolved] = 0.0
-    return new
 
 
 @dataclass(frozen=True)
@@ -177,7 +141,10 @@ class HazardWorld:
         return bool(np.all(self._hazard < self.params.safe_level))
 
     def evolve(self) -> None:
-        """Advance the hazards by one round of the dynamics."""
-        self._hazard = next_hazard(
-            self._hazard, self.growth_rate, self._kernel, self.params, self.resolved
-        )
+        """Advance the hazards by one round of the dynamics (:mod:`hazmodel.dynamics`),
+        clipped to [0, K]; resolved sites stay at 0."""
+        p = self.params
+        inflow = spatial_spread(self._hazard, self._kernel, p.spread_coefficient)
+        hazard = next_hazard(self._hazard, self.growth_rate, inflow, p.carrying_capacity)
+        hazard[self.resolved] = 0.0
+        self._hazard = hazard

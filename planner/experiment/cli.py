@@ -8,6 +8,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
 
 from hazmodel.errors import ScenarioError
@@ -23,25 +24,34 @@ from planner.experiment.runner import (
     task_key,
     write_outputs,
 )
-from planner.strategies import STRATEGIES
+from planner.strategies.model import PolicyParams
+from planner.strategies.registry import STRATEGIES, describe_strategies
 
 log = logging.getLogger(__name__)
 
 DEFAULT_STRATEGIES = "bucb,point_estimate,random,round_robin,oracle"
 
 
-def _strategies(text: str) -> list[str]:
-    names = [s.strip() for s in text.split(",") if s.strip()]
-    if not names:
-        raise argparse.ArgumentTypeError("give at least one strategy")
-    for name in names:
-        if name not in STRATEGIES:
-            raise argparse.ArgumentTypeError(
-                f"unknown strategy {name!r} (known: {', '.join(STRATEGIES)})"
-            )
-    if len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"a strategy is named twice in {text!r}")
-    return names
+def strategy_names(known: Collection[str]) -> Callable[[str], list[str]]:
+    """An argparse type: a comma-separated list of names out of ``known``, each once."""
+
+    def parse(text: str) -> list[str]:
+        names = [s.strip() for s in text.split(",") if s.strip()]
+        if not names:
+            raise argparse.ArgumentTypeError("give at least one strategy")
+        for name in names:
+            if name not in known:
+                raise argparse.ArgumentTypeError(
+                    f"unknown strategy {name!r} (known: {', '.join(known)})"
+                )
+        if len(set(names)) != len(names):
+            raise argparse.ArgumentTypeError(f"a strategy is named twice in {text!r}")
+        return names
+
+    return parse
+
+
+_strategies = strategy_names(STRATEGIES)
 
 
 def _rhos(text: str) -> list[float]:
@@ -95,10 +105,25 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Run every (scenario, strategy, seed, rho_max) headless and write "
         "DIR/runs.csv, DIR/rounds.csv and DIR/summary.json.",
     )
+    add_arguments(p)
+    describe_strategies(p, "--strategies")
+    p.set_defaults(func=run)
+
+
+def add_arguments(p: argparse.ArgumentParser, policies: Mapping[str, PolicyParams] | None = None,
+                  default_strategies: str = DEFAULT_STRATEGIES) -> None:
+    """The experiment's arguments on ``p``. ``policies``: parameter sets of the model
+    policy that ``--strategies`` may name besides the registered strategies (an
+    ablation's, ``benchmarks/ablation.py``); :func:`run` runs them under their names."""
+    policies = dict(policies or {})
+    clash = sorted(set(policies) & set(STRATEGIES))
+    if clash:
+        raise PlannerError(f"parameter sets named like registered strategies: {clash}")
+    names = strategy_names([*STRATEGIES, *policies])
     p.add_argument("scenarios", nargs="+", type=Path, metavar="SCENARIO",
                    help="scenario TOML files (e.g. missions/scenario1.toml)")
-    p.add_argument("--strategies", type=_strategies, default=_strategies(DEFAULT_STRATEGIES),
-                   help=f"comma-separated (default {DEFAULT_STRATEGIES})")
+    p.add_argument("--strategies", type=names, default=names(default_strategies),
+                   help=f"comma-separated (default {default_strategies})")
     p.add_argument("--seeds", type=_positive_int, default=100, help="seeds per cell (100)")
     p.add_argument("--seed-start", type=_non_negative_int, default=0, help="first seed (0)")
     p.add_argument("--rho-max", type=_rhos, default=None,
@@ -125,7 +150,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "options): the runs it finished are kept, the others are run")
     p.add_argument("--report", action="store_true",
                    help="also draw the report (hazfleet report DIR) into DIR/report/")
-    p.set_defaults(func=run)
+    p.set_defaults(policies=policies)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -171,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     seeds = range(args.seed_start, args.seed_start + args.seeds)
-    tasks = make_tasks(scenarios, args.strategies, seeds, args.rho_max or [None], scales)
+    tasks = make_tasks(scenarios, args.strategies, seeds, args.rho_max or [None], scales,
+                       args.policies)
     started = time.perf_counter()
     store = RunStore(args.out)
     if args.resume is None:

@@ -50,6 +50,8 @@ from planner.mission.events import (
     WorldStepped,
 )
 from planner.mission.machine import MissionRun
+from planner.strategies.model import PolicyParams
+from planner.strategies.registry import make_strategy
 from sitl_sim.world import HazardWorld
 
 __all__ = ["run_episode", "run_episode_detail", "EpisodeDetail", "EpisodeResult", "InstantFleet"]
@@ -207,6 +209,7 @@ def run_episode_detail(
     seed: int,
     rho_max: float | None = None,
     on_round: Callable[[RoundTrace], None] | None = None,
+    policy: PolicyParams | None = None,
 ) -> EpisodeDetail:
     """:func:`run_episode`, keeping the layout, the records and the truths (the same run:
     the same seed gives the same result)."""
@@ -215,7 +218,8 @@ def run_episode_detail(
     initial = world.hazard
     machine = MissionRun(scenario, world.positions_km,
                          MissionConfig(strategy=strategy, seed=seed, world=True,
-                                       stop_rule="external"))
+                                       stop_rule="external"),
+                         strategy=make_strategy(strategy, policy))
     fleet = InstantFleet(machine, world, on_round)
     ended = fleet.run()
     traces = tuple(round_trace(rec, span) for rec, span in zip(machine.records, fleet.truths))
@@ -233,6 +237,9 @@ def run_episode(
     seed: int,
     rho_max: float | None = None,
     on_round: Callable[[RoundTrace], None] | None = None,
+    policy: PolicyParams | None = None,
 ) -> EpisodeResult:
-    """One run of Algorithm 2 against the simulated world (the mission machine, headless)."""
-    return run_episode_detail(scenario, strategy, seed, rho_max, on_round).result
+    """One run of Algorithm 2 against the simulated world (the mission machine, headless):
+    of the registered strategy ``strategy``, or with ``policy``, of the model policy with
+    those parameters under the name ``strategy`` (an ablation's parameter set)."""
+    return run_episode_detail(scenario, strategy, seed, rho_max, on_round, policy).result

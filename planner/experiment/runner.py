@@ -2,7 +2,9 @@
 
 Every (scenario, strategy, seed, rho_max[, baseline score scale]) is one task, run by
 :func:`planner.experiment.headless.run_episode` in a worker process (spawn start method;
-forked children of a process with a Zenoh session hang). Results are written
+forked children of a process with a Zenoh session hang). A task is plain data: a
+strategy's name, and for a parameter set of the model policy (an ablation's) the frozen
+parameters with it (:attr:`Task.policy`), so it pickles to a worker or a Dask cluster. Results are written
 in task order, so the files do not depend on which worker finished first. Every run
 is also kept on disk as it finishes (:class:`RunStore`), so an interrupted sweep
 resumes where it stopped.
@@ -18,7 +20,7 @@ import multiprocessing
 import os
 import signal
 import statistics
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -29,6 +31,7 @@ from planner.experiment.headless import EpisodeResult, run_episode
 from planner.metrics import EpisodeMetrics, RoundTrace
 from planner.report.paper import paper_termination
 from planner.routing import solver_threads
+from planner.strategies.model import PolicyParams
 
 log = logging.getLogger(__name__)
 
@@ -52,6 +55,9 @@ class Task:
     # the baselines' score scale of a scale sweep (the scenario already carries it); None:
     # the scenario's own, and the run's key does not name it
     score_scale: float | None = None
+    # the model policy's parameters, run under the name ``strategy`` (an ablation's
+    # parameter set, benchmarks/ablation.py); None: the registered strategy of that name
+    policy: PolicyParams | None = None
 
 
 #: strategies whose scores the baseline score scale does not touch (a scale sweep runs
@@ -63,11 +69,14 @@ def make_tasks(
     scenarios: Sequence[Scenario], strategies: Sequence[str], seeds: Sequence[int],
     rho_max: Sequence[float | None] = (None,),
     score_scales: Sequence[float | None] = (None,),
+    policies: Mapping[str, PolicyParams] | None = None,
 ) -> list[Task]:
     """Every run of a sweep, in the order the files list them: scenario, rho_max, score
     scale, strategy, seed. With ``score_scales`` (a scale sweep), each baseline runs at
     every scale, each scenario overridden with ``scoring.baseline_score_scale``; BUCB and
-    the Oracle (:data:`SCALE_FREE`) run once, at the scenario's own scale."""
+    the Oracle (:data:`SCALE_FREE`) run once, at the scenario's own scale. A strategy
+    named in ``policies`` is the model policy with those parameters (:attr:`Task.policy`)."""
+    policies = policies or {}
     tasks: list[Task] = []
     scaled = list(score_scales) != [None]
     for sc in scenarios:
@@ -77,13 +86,14 @@ def make_tasks(
             if scaled:
                 for strategy in strategies:
                     if strategy in SCALE_FREE:
-                        tasks.extend(Task(sc, strategy, seed, rho) for seed in seeds)
+                        tasks.extend(Task(sc, strategy, seed, rho, policy=policies.get(strategy))
+                                     for seed in seeds)
             for scale in score_scales:
                 for strategy in strategies:
                     if scaled and strategy in SCALE_FREE:
                         continue
-                    tasks.extend(Task(variants[scale], strategy, seed, rho, scale)
-                                 for seed in seeds)
+                    tasks.extend(Task(variants[scale], strategy, seed, rho, scale,
+                                      policies.get(strategy)) for seed in seeds)
     return tasks
 
 
@@ -123,9 +133,11 @@ class StoreError(PlannerError):
 
 class RunStore:
     """Every finished run on disk as it finishes: ``DIR/runs/<task key>.json``, written
-    atomically (a temporary file renamed), with the scenario it ran, so that an
-    interrupted sweep resumes with the runs it has (:meth:`load`) and a different sweep
-    is told apart. Floats go through JSON exactly, so resumed outputs are byte-identical.
+    atomically (a temporary file renamed), with the scenario it ran (and the policy
+    parameters of a parameter set, under ``policy``), so that an interrupted sweep resumes
+    with the runs it has (:meth:`load`), a different sweep is told apart, and the report
+    can run a stored run again. Floats go through JSON exactly, so resumed outputs are
+    byte-identical.
     """
 
     def __init__(self, out: Path) -> None:
@@ -139,6 +151,8 @@ class RunStore:
     def save(self, task: Task, result: EpisodeResult) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
         body = {"scenario": task.scenario.model_dump(mode="json"), "result": asdict(result)}
+        if task.policy is not None:
+            body["policy"] = asdict(task.policy)
         path = self.dir / f"{task_key(task)}.json"
         tmp = path.with_suffix(".json.tmp")
         tmp.write_text(json.dumps(body) + "\n", encoding="utf-8")
@@ -155,6 +169,9 @@ class RunStore:
             if body["scenario"] != task.scenario.model_dump(mode="json"):
                 raise StoreError(f"{path}: was run with another {task.scenario.name} "
                                  "(scenario file or options changed); use a new --out")
+            if body.get("policy") != (None if task.policy is None else asdict(task.policy)):
+                raise StoreError(f"{path}: was run with other parameters of "
+                                 f"{task.strategy}; use a new --out")
             r = body["result"]
             return _sweep_result(task, EpisodeResult(
                 scenario=r["scenario"], strategy=r["strategy"], seed=r["seed"],
@@ -169,7 +186,7 @@ class RunStore:
 
 def _run(task: Task) -> SweepResult:
     return _sweep_result(task, run_episode(task.scenario, task.strategy, task.seed,
-                                           task.rho_max))
+                                           task.rho_max, policy=task.policy))
 
 
 def _quiet_worker(threads: int | None = None) -> None:

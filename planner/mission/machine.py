@@ -81,7 +81,8 @@ from planner.mission.flights import (
     flight_deadline_s,
 )
 from planner.routing import Plan
-from planner.strategies import make_strategy
+from planner.strategies.base import Strategy
+from planner.strategies.registry import make_strategy
 
 S = FlightState
 
@@ -91,17 +92,23 @@ __all__ = ["MissionRun"]
 
 
 class MissionRun(OperatorAndResume):
-    """One mission (see the module docstring). ``positions_km``: the site layout (n, 2)."""
+    """One mission (see the module docstring). ``positions_km``: the site layout (n, 2).
+    ``strategy``: the strategy to plan with, named ``config.strategy`` (default: a new
+    :func:`~planner.strategies.registry.make_strategy` of that name)."""
 
     def __init__(self, scenario: Scenario, positions_km: np.ndarray,
-                 config: MissionConfig | None = None) -> None:
+                 config: MissionConfig | None = None, strategy: Strategy | None = None) -> None:
         self.scenario = scenario
         self.config = config or MissionConfig()
         self.positions_km = np.asarray(positions_km, dtype=float)
         if self.positions_km.shape != (scenario.sites.count, 2):
             raise MissionError(f"{scenario.name}: {scenario.sites.count} sites expected, the "
                                f"layout has shape {self.positions_km.shape}")
-        make_strategy(self.config.strategy)  # an unknown name fails now, not at round 1
+        # an unknown name fails now, not at round 1
+        self._strategy = make_strategy(self.config.strategy) if strategy is None else strategy
+        if self._strategy.name != self.config.strategy:
+            raise MissionError(f"the strategy is {self._strategy.name!r}, the mission's config "
+                               f"names {self.config.strategy!r}")
         low, high = reading_bounds(scenario)
         if self.config.max_reading is not None:
             high = self.config.max_reading
@@ -267,7 +274,7 @@ class MissionRun(OperatorAndResume):
         if not uavs or not ugvs:
             raise MissionError(f"a mission needs a UAV and a rover (got {uavs + ugvs})")
         self.planner = RoundPlanner(self.positions_km, self.scenario,
-                                    make_strategy(self.config.strategy), self.config.seed,
+                                    self._strategy, self.config.seed,
                                     uavs=uavs, ugvs=ugvs)
         for v in self.vehicles.values():
             self._publish("link_alive", vehicle=v.name)

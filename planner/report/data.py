@@ -10,7 +10,8 @@
   and the per-round traces. Three sources give one:
 
   - an experiment's run: :func:`run_view_from_experiment` runs it again from the
-    scenario kept in ``DIR/runs/<key>.json`` (:func:`planner.experiment.headless.run_episode_detail`
+    scenario (and a parameter set's policy parameters) kept in ``DIR/runs/<key>.json``
+    (:func:`planner.experiment.headless.run_episode_detail`
     is deterministic: the same seed gives the same run, which is checked against the
     stored termination round);
   - a mission journal (``hazfleet run`` / ``rehearse`` write ``journal.sqlite``):
@@ -35,6 +36,7 @@ import numpy as np
 
 from hazmodel.scenario import Scenario
 from planner.errors import PlannerError
+from planner.strategies.model import PolicyParams
 
 __all__ = ["ReportError", "RunRow", "Experiment", "RunView", "RoundView", "load_experiment",
            "parse_routes", "run_view_from_experiment", "run_view_from_journal",
@@ -282,12 +284,15 @@ def _rounds_from_traces(traces: Sequence[dict]) -> list[RoundView]:
             for i, t in enumerate(traces)]
 
 
-def stored_scenario(folder: Path, key: str) -> Scenario:
-    """The scenario an experiment's run was run with (``DIR/runs/<key>.json``)."""
+def stored_run(folder: Path, key: str) -> tuple[Scenario, PolicyParams | None]:
+    """The scenario an experiment's run was run with (``DIR/runs/<key>.json``), and the
+    model policy's parameters when it ran a parameter set (an ablation's; else None)."""
     path = Path(folder) / "runs" / f"{key}.json"
     try:
         body = json.loads(path.read_text(encoding="utf-8"))
-        return Scenario.model_validate(body["scenario"])
+        policy = body.get("policy")
+        return (Scenario.model_validate(body["scenario"]),
+                None if policy is None else PolicyParams(**policy))
     except FileNotFoundError:
         raise ReportError(f"{path}: no stored run (the runs/ folder of the experiment is "
                           "needed to draw one run's maps)") from None
@@ -314,9 +319,9 @@ def run_view_from_experiment(exp: Experiment, run: RunRow) -> RunView:
     from planner.experiment.headless import run_episode_detail
 
     key = _stored_key(exp.folder, run)
-    scenario = stored_scenario(exp.folder, key)
+    scenario, policy = stored_run(exp.folder, key)
     rho = None if key.split("__rho-")[1].startswith("default") else run.rho_max
-    detail = run_episode_detail(scenario, run.strategy, run.seed, rho)
+    detail = run_episode_detail(scenario, run.strategy, run.seed, rho, policy=policy)
     again = detail.result.metrics.termination_round
     note = ""
     if again != run.termination_round:

@@ -40,7 +40,7 @@ from planner.errors import PlannerError
 from planner.metrics import belief_row
 from planner.mission.journal import JournalError
 from planner.service.config import REHEARSAL_SPEEDUP as DEFAULT_SPEEDUP
-from planner.strategies import STRATEGIES
+from planner.strategies.registry import STRATEGIES, describe_strategies
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +62,9 @@ def _common(p: argparse.ArgumentParser, *, scenario_optional: bool = False) -> N
         p.add_argument("scenario", metavar="SCENARIO", help="scenario TOML file")
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="run seed: site layout, solver seeds (and the sim's world) (default 0)")
-    p.add_argument("--strategy", default="bucb", choices=sorted(STRATEGIES), metavar="NAME",
-                   help=f"sensing strategy ({', '.join(sorted(STRATEGIES))}; default bucb)")
+    p.add_argument("--strategy", default="bucb", choices=list(STRATEGIES), metavar="NAME",
+                   help="the strategy that plans the rounds (default bucb; the list below)")
+    describe_strategies(p, "--strategy NAME")
 
 
 def _journal_args(p: argparse.ArgumentParser, sync: str) -> None:

@@ -8,7 +8,7 @@ from planner.beliefs import CleanReport, Reading
 from planner.core import RoundPlanner, solver_seed
 from planner.errors import PlannerError
 from planner.routing import Plan, Route
-from planner.strategies import make_strategy
+from planner.strategies.registry import make_strategy
 
 SCENARIO = parse_scenario('name = "core"\n[sites]\ncount = 4\n')
 POSITIONS = np.array([[0.1, 0.0], [0.3, 0.0], [0.0, -0.2], [-0.4, 0.1]])

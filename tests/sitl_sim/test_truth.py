@@ -8,7 +8,7 @@ from hazmodel.world_params import world_params
 from planner.beliefs import CleanReport, Reading
 from planner.core import RoundPlanner
 from planner.experiment.headless import run_episode
-from planner.strategies import make_strategy
+from planner.strategies.registry import make_strategy
 from sitl_sim.truth import ROUND_COMMAND, RoundSignal, SimWorld, WorldComponent
 from sitl_sim.world import HazardWorld, draw_layout
 from tests.sitl_sim.bus import Bus, Ground, of_type

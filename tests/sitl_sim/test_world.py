@@ -1,4 +1,5 @@
-"""The ground-truth world: dynamics, clipping, resolution, cleaning, readings (METHOD.md)."""
+"""The ground-truth world: clipping, resolution, cleaning, readings (METHOD.md); its
+dynamics' equations are hazmodel's (tests/hazmodel/test_dynamics.py)."""
 
 import numpy as np
 import pytest
@@ -9,10 +10,6 @@ from sitl_sim.world import (
     WorldError,
     WorldParams,
     draw_layout,
-    logistic_growth,
-    next_hazard,
-    spatial_spread,
-    spread_kernel,
 )
 
 
@@ -25,33 +22,6 @@ def _world(hazard, positions=None, rho=None, **kw):
         rho = np.zeros(n)
     return HazardWorld(Layout(np.asarray(positions, float), hazard, np.asarray(rho, float)),
                        WorldParams(**kw), seed=7)
-
-
-def test_logistic_growth_by_hand():
-    """rho H (1 - H/K): 0.1 * 50 * (1 - 50/200) = 3.75."""
-    assert logistic_growth(np.array([50.0]), np.array([0.1]), 200.0) == pytest.approx([3.75])
-
-
-def test_spread_kernel_uses_metres_by_default():
-    """Two sites 0.1 km apart: 1/(100 m + 1) in metres, 1/(0.1 + 1) in km; zero diagonal."""
-    pos = np.array([[0.0, 0.0], [0.1, 0.0]])
-    m = spread_kernel(pos, "m")
-    km = spread_kernel(pos, "km")
-    assert m[0, 1] == pytest.approx(1 / 101.0) and m[0, 0] == 0.0
-    assert km[0, 1] == pytest.approx(1 / 1.1)
-
-
-def test_next_hazard_by_hand():
-    """H' = H + rho H (1 - H/K) + phi sum_j H_j/(d_ij + 1), with d in metres."""
-    pos = np.array([[0.0, 0.0], [0.1, 0.0]])
-    h = np.array([50.0, 20.0])
-    rho = np.array([0.1, 0.0])
-    k = spread_kernel(pos, "m")
-    p = WorldParams()
-    out = next_hazard(h, rho, k, p, np.zeros(2, bool))
-    assert out[0] == pytest.approx(50 + 3.75 + 0.01 * 20 / 101)
-    assert out[1] == pytest.approx(20 + 0.0 + 0.01 * 50 / 101)
-    assert spatial_spread(h, k, 0.01) == pytest.approx([0.01 * 20 / 101, 0.01 * 50 / 101])
 
 
 def test_dynamics_clip_to_carrying_capacity_and_resolved_sites_stay_zero():

@@ -10,7 +10,7 @@ from hazmodel.scenario import load_scenario
 from hazmodel.world_params import world_params
 from planner.core import RoundPlanner
 from planner.experiment.headless import run_episode
-from planner.strategies import make_strategy
+from planner.strategies.registry import make_strategy
 from sitl_sim.world import HazardWorld
 
 ROOT = Path(__file__).resolve().parents[3]

@@ -5,13 +5,9 @@ import pytest
 
 from planner.beliefs import BeliefParams, BeliefState, Reading
 from planner.errors import PlannerError
-from planner.strategies import (
-    STRATEGIES,
-    ScoreContext,
-    bucb_score,
-    distance_adjusted_score,
-    make_strategy,
-)
+from planner.strategies.base import ScoreContext
+from planner.strategies.paper import PAPER_STRATEGIES, bucb_score, distance_adjusted_score
+from planner.strategies.registry import STRATEGIES, make_strategy
 
 
 def _ctx(belief, counts=None, truth=None, scale=1.0, seed=0):
@@ -87,12 +83,10 @@ def test_oracle_scores_the_truth_and_needs_it():
 
 
 def test_strategy_registry_names_and_unknown_name():
-    """The paper's five names and the model policy's (planner/policy.py) used on the
-    command line; an unknown name lists the known ones."""
-    from planner.strategies.model import POLICIES
-
+    """The paper's five names and the model policy's two (planner/strategies/model.py) are
+    what the command line offers; an unknown name lists the known ones."""
     paper = {"bucb", "point_estimate", "random", "round_robin", "oracle"}
-    assert set(STRATEGIES) == paper | set(POLICIES)
-    assert {"best", "oracle_plus"} <= set(POLICIES)
+    assert {cls.name for cls in PAPER_STRATEGIES} == paper
+    assert set(STRATEGIES) == paper | {"best", "oracle_plus"}
     with pytest.raises(PlannerError, match="known: bucb"):
         make_strategy("greedy")
