@@ -5,16 +5,19 @@ Runs each strategy headless on scenarios 1-3 (seeds ``--seed-start`` ..
 strategy, the CPU time (``time.process_time``) of the planner's own steps --
 sensing scores and solve, reading ingest, cleaning plan, report ingest -- summed
 over the runs and divided by their rounds, and its ratio to BUCB's (issue 13's
-limit for ``best``: 3x). The simulated world's time is left out. Timings move with
-the machine's load and speed: compare only figures printed by one run.
+limit for ``best``: 3x). A name may be a registered strategy or a parameter set of
+the ablation (``benchmarks/ablation.py``, e.g. ``best_v3``). The simulated world's time
+is left out. Timings move with the machine's load and speed: compare only figures
+printed by one run.
 
-    python benchmarks/planner_time.py --strategies best,bucb,oracle_plus --seeds 5
+    python benchmarks/planner_time.py --strategies best,bucb,oracle_plus,best_v3 --seeds 5
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -31,7 +34,9 @@ def main() -> None:
     args = parser.parse_args()
     os.environ["HAZFLEET_SOLVER_THREADS"] = "1"  # CPU time of one thread, no pool
 
+    sys.path.insert(0, str(ROOT))  # for benchmarks.ablation
     import planner.core as core
+    from benchmarks.ablation import SETS
     from hazmodel.scenario import load_scenario
     from planner.experiment.headless import run_episode
 
@@ -56,7 +61,8 @@ def main() -> None:
         for strategy in strategies:
             spent["s"], rounds = 0.0, 0
             for seed in seeds:
-                rounds += run_episode(sc, strategy, seed).metrics.termination_round
+                rounds += run_episode(sc, strategy, seed,
+                                      policy=SETS.get(strategy)).metrics.termination_round
             per_round[strategy] = 1000.0 * spent["s"] / max(rounds, 1)
         base = per_round.get("bucb")
         cells = [f"{k} {v:.1f} ms/round" + (f" ({v / base:.2f}x bucb)" if base else "")
