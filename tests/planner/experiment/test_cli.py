@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from tests.processes import stop
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[3]
 SCENARIO1 = str(ROOT / "missions" / "scenario1.toml")
@@ -121,7 +122,6 @@ def test_an_interrupted_sweep_stops_and_keeps_the_runs_that_finished(tmp_path, s
     (CSVs and one stored file each); ``--resume`` then runs the rest."""
     import re
     import signal
-    import time
 
     out = tmp_path / "out"
     proc = subprocess.Popen(
@@ -129,7 +129,10 @@ def test_an_interrupted_sweep_stops_and_keeps_the_runs_that_finished(tmp_path, s
          "--strategies", "bucb", "--seeds", "40", "--workers", "2", "--out", str(out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        time.sleep(4.0)  # not a timing assertion: only so that some runs may have finished
+        # the signal lands once the sweep runs (its first run is stored), not while the
+        # interpreter still imports: a condition, waited for with a generous deadline
+        wait_until(lambda: any((out / "runs").glob("*.json")), 240, "the sweep's first run",
+                   alive=lambda: None if proc.poll() is None else f"exited {proc.returncode}")
     finally:
         _out, err = stop(proc, getattr(signal, f"SIG{sig}"), grace_s=60)
     assert proc.returncode == code, err[-2000:]
