@@ -20,7 +20,8 @@ import logging
 import statistics
 import time
 
-from fleet_link.client import ClientConfig, FleetClient
+from fleet_link.client import ClientConfig
+from fleet_link.fleet_client import FleetClient
 from fleet_link.link import open_link
 from fleet_link.mission import MissionItem, missions_equal
 from fleet_link.signing import SigningConfig, passphrase_key

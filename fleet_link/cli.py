@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from fleet_link.client import ClientConfig, VehicleClient
+from fleet_link.endpoint import LinkConfig, parse_connection_string
 from fleet_link.errors import (
     ConnectionStringError,
     FleetLinkError,
@@ -45,7 +46,7 @@ from fleet_link.errors import (
     VehicleNotFoundError,
 )
 from fleet_link.geo import GeoPoint
-from fleet_link.link import LinkConfig, open_link, parse_connection_string
+from fleet_link.link import open_link
 from fleet_link.mission import Timeouts, ack_name
 from fleet_link.mission_files import MissionFile, read_mission_file, write_mission_file
 from fleet_link.registry import check_sysid

@@ -1,21 +1,12 @@
-"""The asyncio adapter: drives the pure protocol machines over a :class:`MavlinkLink`.
-
-Like aioquic's ``asyncio/protocol.py`` over ``QuicConnection``: for one
-vehicle, :func:`run_machine` starts a machine, sends what it ``drain()``s,
-feeds it every message the link routes for that vehicle, and arms a
-``loop.call_later`` timer from ``next_timer()``; it returns the machine's
-``result`` when ``done``. The subscription and the timer are always removed,
-whether the machine finishes, the wait is cancelled or sending fails; on
-cancellation the machine's ``cancel(now)`` is called (which tells the vehicle,
-for a mission transfer) before the cancellation propagates.
+"""Ground-station operations on vehicles over a :class:`~fleet_link.link.MavlinkLink`.
 
 :class:`VehicleClient` offers the operations a ground station needs on one
 vehicle: mission upload / download / clear / upload-and-verify, arm, AUTO
 mode, mission start, return to launch, and telemetry (progress events,
-position, battery). :class:`FleetClient` fans operations out over many
-vehicles with a bound on concurrency.
-
-The machines' clock is the link's injected ``now`` (monotonic seconds).
+position, battery: :class:`fleet_link.telemetry.Telemetry`). Each operation runs
+one of fleet_link's pure protocol machines through
+:func:`fleet_link.driver.run_machine`, on the link's injected clock.
+(:class:`fleet_link.fleet_client.FleetClient` fans uploads out over many vehicles.)
 """
 
 from __future__ import annotations
@@ -23,7 +14,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -35,7 +26,8 @@ from fleet_link.commands import (
     set_auto_mode,
     start_mission_commands,
 )
-from fleet_link.errors import FleetLinkError, LinkError, RouteError, VehicleNotFoundError
+from fleet_link.driver import run_machine
+from fleet_link.errors import RouteError, VehicleNotFoundError
 from fleet_link.firmware import Flavor, PX4Flavor, VehicleKind, flavor_for_autopilot
 from fleet_link.link import MavlinkLink, Subscription
 from fleet_link.mission import (
@@ -51,24 +43,13 @@ from fleet_link.readings import ReadingCollector
 from fleet_link.registry import VehicleInfo, check_sysid
 from fleet_link.routes import RouteMission
 from fleet_link.status import StatusText, StatusTextAssembler
+from fleet_link.telemetry import Battery, Position, Telemetry
 
-__all__ = [
-    "ArmedState",
-    "ClientConfig",
-    "Position",
-    "Battery",
-    "VerifyResult",
-    "StartResult",
-    "VehicleClient",
-    "FleetClient",
-    "run_machine",
-    "attach_reading_collector",
-]
+__all__ = ["ClientConfig", "VerifyResult", "StartResult", "VehicleClient"]
 
 log = logging.getLogger(__name__)
 
 _DENIED = 14  # MAV_MISSION_DENIED: the vehicle is busy with another transfer
-_ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED in HEARTBEAT.base_mode
 
 
 @dataclass(frozen=True)
@@ -98,34 +79,6 @@ class ClientConfig:
 
 
 @dataclass(frozen=True)
-class ArmedState:
-    """One autopilot HEARTBEAT's armed flag; ``time`` is link time (one per heartbeat)."""
-
-    armed: bool
-    time: float
-
-
-@dataclass(frozen=True)
-class Position:
-    """From GLOBAL_POSITION_INT: degrees, metres (AMSL and relative), boot time ms."""
-
-    lat: float
-    lon: float
-    alt_m: float
-    relative_alt_m: float
-    time_boot_ms: int
-
-
-@dataclass(frozen=True)
-class Battery:
-    """From SYS_STATUS: volts, amps (None if unknown), remaining percent (None if unknown)."""
-
-    voltage_v: float | None
-    current_a: float | None
-    remaining_pct: int | None
-
-
-@dataclass(frozen=True)
 class VerifyResult:
     """Upload followed by a download-and-compare."""
 
@@ -148,71 +101,6 @@ class StartResult:
     steps: tuple[tuple[str, CommandResult], ...]
     error: str | None
     status_texts: tuple[StatusText, ...] = ()
-
-
-async def run_machine(link: MavlinkLink, sysid: int, machine: Any) -> Any:
-    """Drive ``machine`` to completion against vehicle ``sysid``; return ``machine.result``.
-
-    Raises :class:`~fleet_link.errors.LinkError` if sending fails (e.g. the
-    link closed). Always removes its subscription and timer.
-    """
-    loop = asyncio.get_running_loop()
-    fut: asyncio.Future = loop.create_future()
-    timer: asyncio.TimerHandle | None = None
-
-    def flush() -> None:
-        nonlocal timer
-        if fut.done():
-            return
-        try:
-            for msg in machine.drain():
-                link.send_to_vehicle(sysid, msg)
-        except FleetLinkError as exc:
-            fut.set_exception(exc)
-            return
-        if timer is not None:
-            timer.cancel()
-            timer = None
-        if machine.done:
-            fut.set_result(machine.result)
-            return
-        due = machine.next_timer()
-        if due is not None:
-            timer = loop.call_later(max(0.0, due - link.now()), on_timer)
-
-    def on_timer() -> None:
-        nonlocal timer
-        timer = None
-        machine.handle_timer(link.now())
-        flush()
-
-    def on_msg(msg: Any, _peer: Any) -> None:
-        if fut.done():
-            return
-        machine.receive(msg, link.now())
-        flush()
-
-    sub = link.subscribe(sysid, on_msg)
-    try:
-        machine.start(link.now())
-        flush()
-        return await fut
-    except asyncio.CancelledError:
-        cancel = getattr(machine, "cancel", None)
-        if cancel is not None and not machine.done:
-            cancel(link.now())
-            with contextlib.suppress(FleetLinkError):
-                for msg in machine.drain():
-                    link.send_to_vehicle(sysid, msg)
-        raise
-    finally:
-        sub.close()
-        if timer is not None:
-            timer.cancel()
-        if not fut.done():
-            fut.cancel()
-        elif not fut.cancelled():
-            fut.exception()  # mark retrieved
 
 
 class VehicleClient:
@@ -242,9 +130,7 @@ class VehicleClient:
         self._flavor = flavor
         self._kind = kind
         self._lock = asyncio.Lock()
-        self.progress = MissionProgress(sysid, compid)
-        self.position: Position | None = None
-        self.battery: Battery | None = None
+        self.telemetry = Telemetry(self.sysid, compid)
         self._listeners: dict[int, Callable[[Any], None]] = {}
         self._next_listener = 0
         self._telemetry: Subscription | None = link.subscribe(sysid, self._on_telemetry)
@@ -307,28 +193,23 @@ class VehicleClient:
                 log.exception("vehicle %d listener failed", self.sysid)
 
     def _on_telemetry(self, msg: Any, _peer: Any) -> None:
-        mtype = msg.get_type()
-        if mtype in ("MISSION_CURRENT", "MISSION_ITEM_REACHED"):
-            for event in self.progress.receive(msg, self.link.now()):
-                self._emit(event)
-        elif mtype == "HEARTBEAT" and msg.get_srcComponent() == self.compid:
-            self._emit(ArmedState(bool(int(msg.base_mode) & _ARMED_FLAG), self.link.now()))
-        elif mtype == "GLOBAL_POSITION_INT" and msg.get_srcComponent() == self.compid:
-            self.position = Position(
-                msg.lat / 1e7,
-                msg.lon / 1e7,
-                msg.alt / 1000.0,
-                msg.relative_alt / 1000.0,
-                int(msg.time_boot_ms),
-            )
-            self._emit(self.position)
-        elif mtype == "SYS_STATUS" and msg.get_srcComponent() == self.compid:
-            self.battery = Battery(
-                None if msg.voltage_battery == 65535 else msg.voltage_battery / 1000.0,
-                None if msg.current_battery == -1 else msg.current_battery / 100.0,
-                None if msg.battery_remaining == -1 else int(msg.battery_remaining),
-            )
-            self._emit(self.battery)
+        for event in self.telemetry.receive(msg, self.link.now()):
+            self._emit(event)
+
+    @property
+    def progress(self) -> MissionProgress:
+        """The vehicle's mission progress (:class:`~fleet_link.commands.MissionProgress`)."""
+        return self.telemetry.progress
+
+    @property
+    def position(self) -> Position | None:
+        """The last GLOBAL_POSITION_INT (None before one)."""
+        return self.telemetry.position
+
+    @property
+    def battery(self) -> Battery | None:
+        """The last SYS_STATUS battery state (None before one)."""
+        return self.telemetry.battery
 
     # --------------------------------------------------------------- mission
     def _gcs(self) -> dict[str, int]:
@@ -565,88 +446,3 @@ class VehicleClient:
             if not res.ok:
                 return False, tuple(steps), res.error
         return True, tuple(steps), None
-
-
-class FleetClient:
-    """Many vehicles behind one link, with bounded fan-out.
-
-    ``max_concurrency`` bounds how many vehicles are served at once (an
-    :class:`asyncio.Semaphore`); each vehicle still runs one transfer at a time.
-    """
-
-    def __init__(
-        self,
-        link: MavlinkLink,
-        *,
-        max_concurrency: int = 8,
-        config: ClientConfig | None = None,
-    ) -> None:
-        if max_concurrency < 1:
-            raise ValueError("max_concurrency must be >= 1")
-        self.link = link
-        self.config = config or ClientConfig()
-        self._sem = asyncio.Semaphore(max_concurrency)
-        self._vehicles: dict[int, VehicleClient] = {}
-
-    def vehicle(self, sysid: int, **kw: Any) -> VehicleClient:
-        """The (cached) client for ``sysid``."""
-        client = self._vehicles.get(sysid)
-        if client is None:
-            client = VehicleClient(self.link, sysid, config=self.config, **kw)
-            self._vehicles[sysid] = client
-        return client
-
-    async def _bounded(self, coro_fn: Callable[[], Any]) -> Any:
-        async with self._sem:
-            return await coro_fn()
-
-    async def upload_many(
-        self,
-        missions: Mapping[int, Sequence[MissionItem]],
-        *,
-        verify: bool = False,
-        home: tuple[float, float, float] | None = None,
-        connect_timeout: float | None = None,
-    ) -> dict[int, MissionResult | VerifyResult | FleetLinkError]:
-        """Upload ``{sysid: items}`` concurrently; each vehicle gets only its own mission.
-
-        Returns ``{sysid: result}``; a link problem for one vehicle (e.g. no
-        heartbeat) is returned as its exception rather than raised.
-        """
-
-        async def one(sysid: int, items: Sequence[MissionItem]) -> Any:
-            client = self.vehicle(sysid)
-            try:
-                await client.connect(connect_timeout)
-                if verify:
-                    return await client.upload_and_verify(items, home=home)
-                return await client.upload_mission(items, home=home)
-            except LinkError as exc:
-                return exc
-
-        sysids = list(missions)
-        results = await asyncio.gather(
-            *(self._bounded(lambda s=s: one(s, missions[s])) for s in sysids)
-        )
-        return dict(zip(sysids, results, strict=True))
-
-    def close(self) -> None:
-        """Close every vehicle client (telemetry subscriptions)."""
-        for client in self._vehicles.values():
-            client.close()
-        self._vehicles.clear()
-
-
-def attach_reading_collector(link: MavlinkLink, collector: ReadingCollector) -> Subscription:
-    """Feed every routable DEBUG_FLOAT_ARRAY on ``link`` to ``collector``.
-
-    The link only routes messages from the peer owning their sysid, and the
-    collector attributes by that sysid, so a reading can never be credited to
-    another vehicle. Close the returned subscription to stop.
-    """
-
-    def on_msg(msg: Any, _peer: Any) -> None:
-        if msg.get_type() == "DEBUG_FLOAT_ARRAY":
-            collector.accept_message(msg)
-
-    return link.subscribe(None, on_msg)

@@ -1,21 +1,16 @@
-"""MAVLink 2 over asyncio UDP, using pymavlink's codec.
+"""MAVLink 2 over asyncio UDP: :class:`MavlinkLink`, one socket to any number of vehicles.
 
-:class:`MavlinkLink` owns one UDP socket. Connection strings follow pymavlink:
-
-* ``udpin:HOST:PORT`` -- bind HOST:PORT and learn peers from what arrives
-  (port 0 lets the OS choose; :attr:`MavlinkLink.local_address` tells which);
-* ``udpout:HOST:PORT`` -- send to HOST:PORT from an OS-chosen local port.
-  A vehicle on a ``udpin`` socket sends nothing until it hears us, so our
-  ground-station HEARTBEAT goes out at 1 Hz from the moment the link opens.
+A link is opened for a connection string (:mod:`fleet_link.endpoint`): ``udpin``
+binds and learns peers from what arrives (:attr:`MavlinkLink.local_address` tells
+which port), ``udpout`` sends to a fixed address. A vehicle on a ``udpin`` socket
+sends nothing until it hears us, so our ground-station HEARTBEAT goes out at 1 Hz
+from the moment the link opens.
 
 Outgoing messages are encoded by a single ``MAVLink`` encoder with our
-srcSystem/srcComponent (255/190 by default); incoming bytes go to one parser
-per peer address (robust parsing), so an interleaving of two peers' streams
-can never splice their packets. UDP carries whole packets, so bytes left over
-at the end of a datagram (a truncated packet) are counted and dropped rather
-than allowed to swallow the start of the next datagram. Corrupt, truncated or random bytes never
-raise out of :meth:`MavlinkLink.feed_datagram`; they are counted in
-:attr:`LinkCounters.parse_errors`.
+srcSystem/srcComponent (255/190 by default); incoming datagrams are decoded by
+:class:`fleet_link.codec.PeerDecoder` (one parser per peer; junk never raises out of
+:meth:`MavlinkLink.feed_datagram`, it is counted in
+:attr:`~fleet_link.endpoint.LinkCounters.parse_errors`).
 
 Every decoded message passes through the :class:`~fleet_link.registry.VehicleRegistry`
 first: only messages from the peer owning their sysid reach the subscribers
@@ -34,10 +29,10 @@ its previous life), and every per-peer parser checks signatures against one
 timestamp table, so a captured packet replayed from another source port is
 still a replay. Unsigned, wrongly signed and replayed packets are dropped
 before the registry sees them, and counted per peer
-(:attr:`LinkCounters.signing_by_peer`) and in total (``signed_ok``,
-``unsigned_allowed``, ``unsigned_dropped``, ``bad_signature``, ``replayed``).
-RADIO_STATUS and RADIO pass unsigned. SETUP_SIGNING (which carries a key) is
-never written to the tlog, sent or received.
+(:attr:`~fleet_link.endpoint.LinkCounters.signing_by_peer`) and in total
+(``signed_ok``, ``unsigned_allowed``, ``unsigned_dropped``, ``bad_signature``,
+``replayed``). RADIO_STATUS and RADIO pass unsigned. SETUP_SIGNING (which carries a
+key) is never written to the tlog, sent or received.
 """
 
 from __future__ import annotations
@@ -46,154 +41,24 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fleet_link.errors import (
-    ConnectionStringError,
-    LinkClosedError,
-    ReplyTimeoutError,
-    VehicleNotFoundError,
-)
-from fleet_link.registry import (
-    RegistryEvent,
-    VehicleInfo,
-    VehicleRegistry,
-    check_compid,
-    check_sysid,
-)
-from fleet_link.signing import (
-    REJECT_REASON,
-    SETUP_SIGNING_ID,
-    SigningConfig,
-    SigningCounters,
-    SigningSession,
-    totals_dict,
-)
+from fleet_link.codec import PeerDecoder
+from fleet_link.endpoint import Endpoint, LinkConfig, LinkCounters, Peer, parse_connection_string
+from fleet_link.errors import LinkClosedError, ReplyTimeoutError, VehicleNotFoundError
+from fleet_link.registry import RegistryEvent, VehicleInfo, VehicleRegistry, check_sysid
+from fleet_link.signing import SETUP_SIGNING_ID, SigningConfig, SigningSession
 from fleet_link.tlog import TlogWriter
 
-__all__ = [
-    "Endpoint",
-    "LinkConfig",
-    "LinkCounters",
-    "MavlinkLink",
-    "Subscription",
-    "parse_connection_string",
-    "open_link",
-]
+__all__ = ["MavlinkLink", "Subscription", "open_link"]
 
 log = logging.getLogger(__name__)
 
-Peer = tuple[str, int]
 MessageCallback = Callable[[Any, Peer], None]
 EventCallback = Callable[[RegistryEvent], None]
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed connection string: ``mode`` is ``"udpin"`` or ``"udpout"``."""
-
-    mode: str
-    host: str
-    port: int
-
-    def __str__(self) -> str:
-        return f"{self.mode}:{self.host}:{self.port}"
-
-
-def parse_connection_string(url: str) -> Endpoint:
-    """Parse ``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` (``udp:`` means udpin, as in pymavlink).
-
-    ``udpin://HOST:PORT`` (MAVSDK style) is accepted too. Raises
-    :class:`~fleet_link.errors.ConnectionStringError` with the reason.
-    """
-    if not isinstance(url, str) or not url:
-        raise ConnectionStringError(f"empty connection string {url!r}")
-    text = url.strip().replace("://", ":", 1)
-    scheme, sep, rest = text.partition(":")
-    if not sep:
-        raise ConnectionStringError(
-            f"connection string {url!r} must look like udpin:HOST:PORT or udpout:HOST:PORT"
-        )
-    scheme = scheme.lower()
-    if scheme == "udp":
-        scheme = "udpin"
-    if scheme not in ("udpin", "udpout"):
-        raise ConnectionStringError(
-            f"connection string {url!r}: unsupported scheme {scheme!r} (use udpin or udpout)"
-        )
-    host, sep, port_text = rest.rpartition(":")
-    if not sep or not port_text:
-        raise ConnectionStringError(f"connection string {url!r} has no :PORT")
-    try:
-        port = int(port_text)
-    except ValueError:
-        raise ConnectionStringError(
-            f"connection string {url!r}: port {port_text!r} is not a number"
-        ) from None
-    if not 0 <= port <= 65535:
-        raise ConnectionStringError(f"connection string {url!r}: port {port} is outside 0..65535")
-    if scheme == "udpout" and port == 0:
-        raise ConnectionStringError(f"connection string {url!r}: udpout needs a real port")
-    if not host:
-        host = "0.0.0.0" if scheme == "udpin" else "127.0.0.1"
-    host = host.strip("[]")
-    return Endpoint(scheme, host, port)
-
-
-@dataclass(frozen=True)
-class LinkConfig:
-    """Link settings. Times in seconds."""
-
-    source_system: int = 255
-    source_component: int = 190
-    heartbeat_interval: float = 1.0
-    link_loss_timeout: float = 3.0
-    housekeeping_interval: float = 0.25
-    max_peers: int = 256  # parsers kept per peer address (LRU beyond this)
-
-    def __post_init__(self) -> None:
-        check_sysid(self.source_system)
-        check_compid(self.source_component)
-        if self.heartbeat_interval <= 0 or self.housekeeping_interval <= 0:
-            raise ValueError("intervals must be positive")
-        if self.max_peers < 1:
-            raise ValueError("max_peers must be >= 1")
-
-
-@dataclass
-class LinkCounters:
-    """What went through the link (mutable counters)."""
-
-    datagrams_received: int = 0
-    bytes_received: int = 0
-    messages_received: int = 0
-    parse_errors: int = 0  # bad CRC, junk bytes, truncated packets, parser exceptions
-    unknown_messages: int = 0  # valid packets whose message id is not in the common dialect
-    messages_sent: int = 0
-    send_errors: int = 0
-    callback_errors: int = 0
-    # signing (all zero without a key): see fleet_link.signing
-    signed_ok: int = 0
-    unsigned_allowed: int = 0  # RADIO_STATUS / RADIO let through unsigned
-    unsigned_dropped: int = 0
-    bad_signature: int = 0
-    replayed: int = 0
-    signing_by_peer: dict[Peer, SigningCounters] = field(default_factory=dict)
-
-    @property
-    def signing_dropped(self) -> int:
-        """Every packet the signing checks refused."""
-        return self.unsigned_dropped + self.bad_signature + self.replayed
-
-    def signing_dict(self) -> dict[str, Any]:
-        """The signing totals and, under ``by_peer``, each peer's (``"HOST:PORT"`` keys)."""
-        return {**totals_dict(self),
-                "by_peer": {f"{h}:{p}": c.as_dict() for (h, p), c in self.signing_by_peer.items()}}
 
 
 class Subscription:
@@ -260,13 +125,14 @@ class MavlinkLink:
         self._encoder = mavlink2.MAVLink(
             None, srcSystem=self.config.source_system, srcComponent=self.config.source_component
         )
-        self._parsers: OrderedDict[Peer, mavlink2.MAVLink] = OrderedDict()
         self.signing: SigningSession | None = None
         if signing is not None:
             self.signing = SigningSession(signing, self.counters, link_id=link_id,
                                           max_peers=self.config.max_peers)
             self.counters.signing_by_peer = self.signing.by_peer  # the same dict, kept live
             self.signing.attach_encoder(self._encoder)
+        self._decoder = PeerDecoder(self.counters, max_peers=self.config.max_peers,
+                                    signing=self.signing)
         self._subs: dict[int | None, dict[int, MessageCallback]] = {}
         self._event_listeners: dict[int, EventCallback] = {}
         self._next_id = 0
@@ -335,44 +201,7 @@ class MavlinkLink:
         (useful in tests).
         """
         routed: list[Any] = []
-        self.counters.datagrams_received += 1
-        self.counters.bytes_received += len(data)
-        if not data:  # a zero-length datagram carries no packet: junk, counted
-            self.counters.parse_errors += 1
-            return routed
-        parser = self._parser_for(peer)
-        try:
-            messages = parser.parse_buffer(bytes(data)) or []
-        except Exception as exc:  # pymavlink may raise on pathological input
-            self.counters.parse_errors += 1
-            log.debug("parser error from %s: %s", peer, exc)
-            self._parsers.pop(peer, None)
-            return routed
-        if parser.buf_len() > 0:
-            # UDP carries whole packets: bytes left over at the end of a datagram
-            # are a truncated packet. Drop them so they cannot swallow the start
-            # of the next datagram.
-            self.counters.parse_errors += 1
-            self._parsers.pop(peer, None)
-        for msg in messages:
-            try:
-                mtype = msg.get_type()
-            except Exception:  # pragma: no cover - defensive
-                self.counters.parse_errors += 1
-                continue
-            if mtype == "BAD_DATA":
-                if self.signing is not None and getattr(msg, "reason", "") == REJECT_REASON:
-                    continue  # refused by the signing checks: counted by kind there
-                self.counters.parse_errors += 1
-                continue
-            if mtype.startswith("UNKNOWN"):
-                # A valid packet of a message outside the common dialect (e.g.
-                # ArduPilot's ardupilotmega extras): not an error, not routed.
-                self.counters.unknown_messages += 1
-                continue
-            self.counters.messages_received += 1
-            if msg.get_msgId() == SETUP_SIGNING_ID:
-                continue  # a key in the clear: never logged, never routed
+        for msg in self._decoder.decode(data, peer):
             if self.tlog is not None:
                 with contextlib.suppress(Exception):
                     self.tlog.write(msg.get_msgbuf())
@@ -383,21 +212,6 @@ class MavlinkLink:
                 routed.append(msg)
                 self._dispatch(msg, peer)
         return routed
-
-    def _parser_for(self, peer: Peer) -> mavlink2.MAVLink:
-        parser = self._parsers.get(peer)
-        if parser is None:
-            if self.signing is not None:
-                parser = self.signing.new_parser(peer)
-            else:
-                parser = mavlink2.MAVLink(None)
-                parser.robust_parsing = True
-            self._parsers[peer] = parser
-            while len(self._parsers) > self.config.max_peers:
-                self._parsers.popitem(last=False)
-        else:
-            self._parsers.move_to_end(peer)
-        return parser
 
     def _dispatch(self, msg: Any, peer: Peer) -> None:
         sysid = msg.get_srcSystem()

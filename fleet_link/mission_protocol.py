@@ -44,8 +44,8 @@ Vehicle side (one per vehicle; PX4 or ArduPilot behaviour from a Flavor)::
 State tables: every machine (these, and :class:`fleet_link.commands.CommandTransaction`)
 derives from :class:`fleet_link.mission.machine.GroundMachine` /
 :class:`~fleet_link.mission.machine.ProtocolMachine`: its stages are an enum, its
-legal moves a ``TRANSITIONS`` dict (``UPLOAD_TRANSITIONS``, ``DOWNLOAD_TRANSITIONS``,
-``CLEAR_TRANSITIONS`` in :mod:`fleet_link.mission.ground`, ``VEHICLE_TRANSITIONS`` in
+legal moves a ``TRANSITIONS`` dict (``UPLOAD_TRANSITIONS`` in :mod:`fleet_link.mission.upload`,
+``DOWNLOAD_TRANSITIONS``, ``CLEAR_TRANSITIONS`` in :mod:`fleet_link.mission.ground`, ``VEHICLE_TRANSITIONS`` in
 :mod:`fleet_link.mission.vehicle`, ``COMMAND_TRANSITIONS`` in :mod:`fleet_link.commands`),
 and every stage change goes through one ``_move`` that raises
 :class:`~fleet_link.errors.ProtocolStateError` on an illegal move -- which

@@ -431,7 +431,8 @@ SPOOFER = ("127.0.0.2", 14550)
 def fuzz_link(budget: Budget, seed: int = 0) -> FuzzReport:
     """Junk into ``MavlinkLink.feed_datagram`` from the vehicle's own address, a spoofer
     and many random addresses (more than the link keeps parsers for)."""
-    from fleet_link.client import VehicleClient, attach_reading_collector
+    from fleet_link.client import VehicleClient
+    from fleet_link.driver import attach_reading_collector
     from fleet_link.link import MavlinkLink
     from fleet_link.readings import ReadingCollector
 

@@ -18,7 +18,8 @@ In the style of h11's ``_state.py`` and aioquic's connection:
   :class:`fleet_link.mission.vehicle.VehicleMissionServer`).
 
 :class:`GroundMachine` is the one base of the ground-side transactions: the
-mission upload, download and clear (:mod:`fleet_link.mission.ground`) and
+mission upload, download and clear (:mod:`fleet_link.mission.upload`,
+:mod:`fleet_link.mission.ground`) and
 COMMAND_LONG (:class:`fleet_link.commands.CommandTransaction`). It holds what
 they share: ``start`` once, peer filtering (the target's sysid/compid, the
 ground station's own ids when given), the outbox, the timer dispatch, the

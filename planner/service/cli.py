@@ -271,7 +271,7 @@ def _print_round(kind: str, info: dict[str, Any]) -> None:
 
 
 def run_command(args: argparse.Namespace) -> int:
-    from fleet_link.link import parse_connection_string
+    from fleet_link.endpoint import parse_connection_string
     from planner.mission.data import MissionConfig
     from planner.mission.replay import restore
     from planner.service.config import ServiceConfig

@@ -32,7 +32,8 @@ from typing import Any, Literal
 import numpy as np
 
 from fleet_link.client import ClientConfig
-from fleet_link.link import LinkConfig, MavlinkLink, open_link
+from fleet_link.endpoint import LinkConfig
+from fleet_link.link import MavlinkLink, open_link
 from fleet_link.mission import Timeouts
 from fleet_link.signing import KINDS, SigningConfig
 from hazmodel.scenario import Scenario

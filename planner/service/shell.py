@@ -32,8 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from fleet_link.client import ArmedState, VehicleClient, run_machine
+from fleet_link.client import VehicleClient
 from fleet_link.commands import CommandTransaction, MissionEvent
+from fleet_link.driver import run_machine
 from fleet_link.errors import FleetLinkError
 from fleet_link.firmware import VehicleKind
 from fleet_link.geo import GeoPoint, sites_from_local_km
@@ -45,6 +46,7 @@ from fleet_link.registry import VehicleLost as LinkVehicleLost
 from fleet_link.registry import VehicleReturned as LinkVehicleReturned
 from fleet_link.routes import RouteConfig, route_to_mission
 from fleet_link.status import StatusTextAssembler
+from fleet_link.telemetry import ArmedState
 from hazmodel.scenario import Scenario
 from planner.bus.errors import BusError
 from planner.bus.monitor_side import CONTROL_ACTIONS

@@ -2,8 +2,9 @@
 
 from pymavlink.dialects.v20 import common as m2
 
-from fleet_link.client import ArmedState, VehicleClient
+from fleet_link.client import VehicleClient
 from fleet_link.link import MavlinkLink
+from fleet_link.telemetry import ArmedState
 
 PEER = ("127.0.0.1", 6000)
 ARMED = m2.MAV_MODE_FLAG_SAFETY_ARMED | m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED

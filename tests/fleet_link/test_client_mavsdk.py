@@ -12,23 +12,18 @@ import pytest
 import pytest_asyncio
 from pymavlink.dialects.v20 import common as m2
 
-from fleet_link.client import (
-    Battery,
-    ClientConfig,
-    FleetClient,
-    Position,
-    VehicleClient,
-    attach_reading_collector,
-    run_machine,
-)
+from fleet_link.client import ClientConfig, VehicleClient
 from fleet_link.commands import MissionEvent
+from fleet_link.driver import attach_reading_collector, run_machine
 from fleet_link.errors import RouteError, VehicleNotFoundError
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor, VehicleKind
+from fleet_link.fleet_client import FleetClient
 from fleet_link.geo import GeoPoint, sites_from_local_km
 from fleet_link.link import open_link
 from fleet_link.mission import MissionItem, MissionUpload, Timeouts, missions_equal
 from fleet_link.readings import Reading, ReadingCollector, ReadingKind, encode_reading
 from fleet_link.routes import route_to_mission
+from fleet_link.telemetry import Battery, Position
 
 pytestmark = pytest.mark.asyncio
 

@@ -7,8 +7,9 @@ import socket
 import pytest
 from pymavlink.dialects.v20 import common as m2
 
+from fleet_link.endpoint import Endpoint, LinkConfig, parse_connection_string
 from fleet_link.errors import ConnectionStringError, ReplyTimeoutError, VehicleNotFoundError
-from fleet_link.link import Endpoint, LinkConfig, MavlinkLink, parse_connection_string
+from fleet_link.link import MavlinkLink
 from fleet_link.registry import SysidClash, VehicleAppeared, VehicleLost
 
 A = ("127.0.0.1", 6000)

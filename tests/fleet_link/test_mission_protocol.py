@@ -468,11 +468,10 @@ def test_ground_tables_are_data_and_every_move_is_checked():
     from fleet_link.mission.ground import (
         CLEAR_TRANSITIONS,
         DOWNLOAD_TRANSITIONS,
-        UPLOAD_TRANSITIONS,
         ClearStage,
         DownloadStage,
-        UploadStage,
     )
+    from fleet_link.mission.upload import UPLOAD_TRANSITIONS, UploadStage
 
     for cls, stages, table in (
         (MissionUpload, UploadStage, UPLOAD_TRANSITIONS),
@@ -498,7 +497,7 @@ def test_ground_tables_are_data_and_every_move_is_checked():
 
 def test_an_illegal_move_inside_a_handler_becomes_a_failed_result(monkeypatch):
     """receive/handle_timer never raise: an illegal move (a bug) ends the transfer failed."""
-    from fleet_link.mission.ground import UploadStage
+    from fleet_link.mission.upload import UploadStage
 
     up = MissionUpload(7, 1, wps(2))
     up.start(0.0)

@@ -11,6 +11,7 @@ import struct
 import pytest
 from pymavlink.dialects.v20 import common as m2
 
+from fleet_link.endpoint import LinkConfig
 from fleet_link.errors import (
     EmptySigningKeyError,
     FleetLinkError,
@@ -18,7 +19,7 @@ from fleet_link.errors import (
     SigningKeyError,
     SigningKeyFileError,
 )
-from fleet_link.link import LinkConfig, MavlinkLink
+from fleet_link.link import MavlinkLink
 from fleet_link.signing import (
     ENV_VAR,
     SIGNING_EPOCH,

@@ -16,12 +16,14 @@ import socket
 import pytest
 from pymavlink.dialects.v20 import common as m2
 
-from fleet_link.client import ArmedState, VehicleClient, attach_reading_collector
+from fleet_link.client import VehicleClient
+from fleet_link.driver import attach_reading_collector
 from fleet_link.firmware import PX4Flavor
 from fleet_link.link import MavlinkLink, open_link
 from fleet_link.mission import MissionItem, missions_equal
 from fleet_link.readings import Reading, ReadingCollector, ReadingKind, encode_reading
 from fleet_link.registry import MAX_CLASH_MEMORY, ComponentKind, SysidClash, VehicleRegistry
+from fleet_link.telemetry import ArmedState
 
 VEHICLE = ("127.0.0.1", 6000)
 SPOOFER = ("127.0.0.1", 6666)

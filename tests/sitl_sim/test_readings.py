@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as m2
 
-from fleet_link.client import ClientConfig, VehicleClient, attach_reading_collector, run_machine
+from fleet_link.client import ClientConfig, VehicleClient
 from fleet_link.commands import CommandTransaction
+from fleet_link.driver import attach_reading_collector, run_machine
 from fleet_link.firmware import VehicleKind
 from fleet_link.geo import GeoPoint, Site
 from fleet_link.link import open_link

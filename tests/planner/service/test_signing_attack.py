@@ -37,7 +37,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as m2
 
-from fleet_link.link import LinkConfig, MavlinkLink
+from fleet_link.endpoint import LinkConfig
+from fleet_link.link import MavlinkLink
 from fleet_link.readings import Reading, ReadingKind, encode_reading
 from fleet_link.signing import SigningConfig, passphrase_key
 from hazmodel.scenario import load_scenario
