@@ -12,6 +12,8 @@ Layers (bottom up); import each name from the module that defines it:
 * :mod:`fleet_link.driver` -- drives the machines over a link;
   :mod:`fleet_link.client` -- one vehicle's operations;
   :mod:`fleet_link.fleet_client` -- uploads fanned out over many vehicles.
+* :mod:`fleet_link.fleet` -- the facade a mission uses: typed events from the links,
+  typed commands to the vehicles (the one place an application meets MAVLink).
 * :mod:`fleet_link.geo`, :mod:`fleet_link.routes` -- sites and routes to mission items.
 * :mod:`fleet_link.mission_files` -- QGroundControl .plan and QGC WPL 110 files.
 * :mod:`fleet_link.readings` -- hazard readings / cleaning reports in DEBUG_FLOAT_ARRAY;

@@ -1,0 +1,105 @@
+"""What a mission asks of its fleet, as typed commands and results
+(:meth:`fleet_link.fleet.facade.Fleet.execute`).
+
+A command never raises a fleet_link error: a failure is a result with ``ok`` False and
+a one-line ``error``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["UploadRoute", "ArmVehicle", "StartMission", "ReturnHome", "StepWorld",
+           "ReadHolding", "FleetCommand", "UploadResult", "CommandOutcome", "WorldStep",
+           "Holding"]
+
+@dataclass(frozen=True)
+class UploadRoute:
+    """Upload the mission of ``sites`` (in visiting order) to member ``sysid``, verified."""
+
+    sysid: int
+    sites: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class ArmVehicle:
+    """Arm member ``sysid``."""
+
+    sysid: int
+
+
+@dataclass(frozen=True)
+class StartMission:
+    """Start the uploaded mission (the firmware's steps; the vehicle is armed already)."""
+
+    sysid: int
+
+
+@dataclass(frozen=True)
+class ReturnHome:
+    """Send member ``sysid`` home (return to launch)."""
+
+    sysid: int
+
+
+@dataclass(frozen=True)
+class StepWorld:
+    """The simulator world's round signal, up to ``attempts`` command transactions."""
+
+    round: int
+    attempts: int
+
+
+@dataclass(frozen=True)
+class ReadHolding:
+    """What member ``sysid`` holds now; ``flight`` (mission id, sites) is the mission it
+    should hold, if any (its id is reported when the vehicle holds exactly that)."""
+
+    sysid: int
+    flight: tuple[int, tuple[int, ...]] | None = None
+
+
+FleetCommand = UploadRoute | ArmVehicle | StartMission | ReturnHome | StepWorld | ReadHolding
+
+
+@dataclass(frozen=True)
+class UploadResult:
+    """``site_seqs``: (site, seq as stored on the vehicle); ``items``: on the vehicle."""
+
+    ok: bool
+    retries: int = 0
+    error: str = ""
+    mission_id: int = 0
+    site_seqs: tuple[tuple[int, int], ...] = ()
+    items: int = 0
+
+
+@dataclass(frozen=True)
+class CommandOutcome:
+    """The answer to :class:`ArmVehicle`, :class:`StartMission` or :class:`ReturnHome`."""
+
+    ok: bool
+    retries: int = 0
+    error: str = ""
+
+
+@dataclass(frozen=True)
+class WorldStep:
+    """``present``: a world component heartbeats; ``ok``: it acknowledged the round."""
+
+    present: bool
+    ok: bool = False
+    retries: int = 0
+
+
+@dataclass(frozen=True)
+class Holding:
+    """A member now: heard (``present``), armed, the id of the mission it holds (None:
+    none, or not read), its MISSION_CURRENT seq (None: not heard) and whether that
+    says the mission is finished."""
+
+    present: bool
+    armed: bool = False
+    mission_id: int | None = None
+    current_seq: int | None = None
+    finished: bool = False
