@@ -147,6 +147,67 @@ def test_only_the_wiring_modules_of_planner_import_sitl_sim():
     assert _report(offences) == []
 
 
+#: the planner service at run time: the shell and its parts (the wiring that opens links,
+#: planner/service/wiring.py, is not among them)
+SERVICE_SHELL = ("planner/service/shell.py", "planner/service/actions.py",
+                 "planner/service/discovery.py")
+#: the one part of fleet_link the shell may name: the fleet facade (package and modules)
+FLEET_FACADE = "fleet_link.fleet"
+
+
+def _module_of(rel: str) -> tuple[str, bool]:
+    parts = Path(rel).with_suffix("").parts
+    is_package = parts[-1] == "__init__"
+    return ".".join(parts[:-1] if is_package else parts), is_package
+
+
+def test_the_service_shell_speaks_to_the_fleet_only_through_the_facade():
+    """The service shell (same thoroughness: function bodies, string imports, module-name
+    strings) names no pymavlink and no fleet_link module but the fleet facade
+    (fleet_link/fleet/); and the facade is what it does name."""
+    offences, named = [], set()
+    for rel in SERVICE_SHELL:
+        module, is_package = _module_of(rel)
+        for line, name, how in named_modules((ROOT / rel).read_text(encoding="utf-8"), module,
+                                             is_package):
+            if _under(name, ("fleet_link",)):
+                named.add(rel)
+            if _under(name, ("pymavlink",)) or (
+                    _under(name, ("fleet_link",)) and not _under(name, (FLEET_FACADE,))):
+                offences.append(f"{rel}:{line}: {name} ({how})")
+    assert offences == []
+    assert "planner/service/shell.py" in named  # the scan saw the facade's import
+
+
+def _mavlink_names() -> frozenset[str]:
+    from pymavlink.dialects.v20 import common as m2
+
+    names = {cls.msgname for cls in m2.mavlink_map.values()}
+    for enum, entries in m2.enums.items():
+        names.add(enum)
+        names.update(e.name for e in entries.values())
+    return frozenset(n for n in names if "_" in n or n.isupper())
+
+
+def test_the_service_shell_holds_no_mavlink_message_name_or_constant():
+    """No identifier or string of the service shell is a MAVLink message name
+    (STATUSTEXT, MISSION_CURRENT, DEBUG_FLOAT_ARRAY...) or a MAV_* enum or value name:
+    those live behind the fleet facade."""
+    known = _mavlink_names()
+    assert {"STATUSTEXT", "MISSION_CURRENT", "MAV_AUTOPILOT_INVALID"} <= known
+    offences = []
+    for rel in SERVICE_SHELL:
+        for node in ast.walk(ast.parse((ROOT / rel).read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Name | ast.Attribute):
+                words = [node.id if isinstance(node, ast.Name) else node.attr]
+            elif isinstance(node, ast.Constant) and isinstance(node.value, str):
+                words = re.findall(r"[A-Za-z_][A-Za-z0-9_]*", node.value)
+            else:
+                continue
+            offences += [f"{rel}:{node.lineno}: {w}" for w in words if w in known]
+    assert offences == []
+
+
 def test_hazmodel_is_a_leaf():
     """hazmodel (scenario model, site layout, world parameters) names none of planner,
     sitl_sim or fleet_link, in any of the ways above."""

@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import csv
-import io
 import json
 import logging
 import signal
@@ -165,15 +163,6 @@ def _run_stoppable(main: Callable[[asyncio.Event], Awaitable[Any]]) -> tuple[Any
     return result, (got[0] if got else None)
 
 
-def _write_csv(path: Path, rows: list[dict[str, Any]]) -> None:
-    buf = io.StringIO()
-    if rows:
-        writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
-    path.write_text(buf.getvalue(), encoding="utf-8")
-
-
 # ----------------------------------------------------------------------------- rehearse
 
 
@@ -190,7 +179,8 @@ def rehearse_command(args: argparse.Namespace) -> int:
         signing = signing_config_from_args(args, wall_clock=time.time)
     except (ScenarioError, BusConfigError, SigningKeyError) as error:
         return _fail(str(error), EXIT_USAGE)
-    from planner.service.rehearsal import RehearsalOptions, rehearse, write_outputs
+    from planner.service.rehearsal import RehearsalOptions, rehearse
+    from planner.service.wiring import write_mission_files
 
     out = Path(args.out)
     journal = Path(args.journal) if args.journal else out / "journal.sqlite"
@@ -229,7 +219,7 @@ def rehearse_command(args: argparse.Namespace) -> int:
             scenario, opts, on_start=_announce if monitor == "none" else None, stop=stop))
     except (BusError, PlannerError, OSError) as error:
         return _fail(str(error), EXIT_FAILED)
-    summary_path, rounds_path = write_outputs(result, out)
+    summary_path, rounds_path = write_mission_files(out, result.summary, result.rows)
     s = result.summary
     if signum is not None:
         print(f"interrupted in {s.get('stopped_in', '?')}: {s['rounds']} round(s) closed; "
@@ -325,8 +315,9 @@ def run_command(args: argparse.Namespace) -> int:
                               signing))
     except (BusError, PlannerError, OSError) as error:
         return _fail(str(error), EXIT_FAILED)
+    from planner.service.wiring import link_signing_summary, write_mission_files
+
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     summary = {"scenario": scenario.name, "strategy": cfg.mission.strategy,
                "seed": cfg.mission.seed,
                "termination_round": outcome.termination_round, "finished": outcome.finished,
@@ -336,8 +327,7 @@ def run_command(args: argparse.Namespace) -> int:
         summary["signing"] = link_signing_summary(links)
     if outcome.ended is None:
         summary.update(interrupted=True, stopped_in=outcome.stopped_in)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    _write_csv(out / "rounds.csv", [belief_row(rec) for rec in outcome.rounds])
+    write_mission_files(out, summary, [belief_row(rec) for rec in outcome.rounds])
     if signum is not None:
         print(f"interrupted in {outcome.stopped_in}: {len(outcome.rounds)} round(s) closed; "
               f"wrote {out} (journal {journal_path}; continue with --resume)", flush=True)
@@ -355,66 +345,30 @@ def run_command(args: argparse.Namespace) -> int:
 async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
                journal_path: Path, machine: Any, stop: asyncio.Event,
                signing: Any = None) -> tuple[Any, float, list[Any]]:
-    from fleet_link.link import open_link
-    from planner.bus.planner_side import PlannerBus
-    from planner.mission.journal import Journal
     from planner.mission.replay import mission_meta
     from planner.service.config import site_positions
-    from planner.service.shell import PlannerService, run_until_stopped
+    from planner.service.wiring import JournalSpec, open_mission, run_until_stopped
 
     wall0 = time.monotonic()
-    argv = " ".join(sys.argv[1:])
     if machine is not None:
-        positions = machine.positions_km
-        journal = Journal.append_to(journal_path, argv=argv, started_at=time.time(),
-                                    sync=args.journal_sync)
+        positions, meta = machine.positions_km, None  # appended to the resumed journal
     else:
         positions = site_positions(scenario, cfg.mission.seed)
-        journal = Journal.create(
-            journal_path, mission_meta(scenario, positions, cfg.mission_config(), command="run",
-                                       world_sysid=cfg.world_sysid),
-            argv=argv, started_at=time.time(), sync=args.journal_sync)
-    links = []
-    try:
-        for url in args.connect:
-            links.append(await open_link(url, signing=signing))
-        with PlannerBus(bus_cfg) as bus:
-            print(f"bus: {bus_cfg.describe()}", flush=True)
-            service = PlannerService(scenario, positions, links, cfg, bus=bus, journal=journal,
-                                     machine=machine)
-            journal = None  # the service closes it
-            try:
-                roles = await service.discover()
-                print("fleet: " + ", ".join(f"{r.name}=sysid {r.sysid}" for r in roles),
-                      flush=True)
-                if service.resuming:
-                    m = service.machine
-                    print(f"resuming {journal_path} in round {m.round} ({m.stage.value})",
-                          flush=True)
-                service.add_listener(_print_round)
-                outcome = await run_until_stopped(service, stop)
-                await asyncio.sleep(0.3)  # let subscribers get the last messages
-            finally:
-                await service.aclose()
-    finally:
-        if journal is not None:
-            journal.close()
-        for link in links:
-            await link.close()
-    return outcome, time.monotonic() - wall0, links
-
-
-def link_signing_summary(links: Any) -> dict[str, Any]:
-    """The links' signing counters for summary.json: totals, and each peer's by
-    ``HOST:PORT`` (the peers of every link; a key's use, never the key)."""
-    from fleet_link.signing import KINDS
-
-    body: dict[str, Any] = {k: sum(getattr(link.counters, k) for link in links) for k in KINDS}
-    by_peer: dict[str, Any] = {}
-    for link in links:
-        by_peer.update(link.counters.signing_dict()["by_peer"])
-    body["by_peer"] = by_peer
-    return body
+        meta = mission_meta(scenario, positions, cfg.mission_config(), command="run",
+                            world_sysid=cfg.world_sysid)
+    journal = JournalSpec(journal_path, meta, args.journal_sync, " ".join(sys.argv[1:]))
+    async with open_mission(scenario, positions, args.connect, cfg, bus_cfg, journal=journal,
+                            machine=machine, signing=signing) as service:
+        print(f"bus: {bus_cfg.describe()}", flush=True)
+        roles = await service.discover()
+        print("fleet: " + ", ".join(f"{r.name}=sysid {r.sysid}" for r in roles), flush=True)
+        if service.resuming:
+            m = service.machine
+            print(f"resuming {journal_path} in round {m.round} ({m.stage.value})", flush=True)
+        service.add_listener(_print_round)
+        outcome = await run_until_stopped(service, stop)
+        await asyncio.sleep(0.3)  # let subscribers get the last messages
+    return outcome, time.monotonic() - wall0, service.links
 
 
 # ----------------------------------------------------------------------------- replay

@@ -1,5 +1,6 @@
 """The planner service's plain parts: its configuration, the fleet's roles, the seeded site
-layout, what a mission leaves behind, and the service's error (:mod:`planner.service.shell`)."""
+layout, what a mission leaves behind, and the service's error (:mod:`planner.service.shell`;
+the world's round signal is :data:`fleet_link.fleet.facade.ROUND_COMMAND`)."""
 
 from __future__ import annotations
 
@@ -18,11 +19,9 @@ from planner.errors import PlannerError
 from planner.mission.data import MissionConfig, RoundRecord
 from planner.mission.events import MissionEnded
 
-__all__ = ["ROUND_COMMAND", "WORLD_SYSID", "REHEARSAL_SPEEDUP", "ServiceError", "Role",
+__all__ = ["WORLD_SYSID", "REHEARSAL_SPEEDUP", "ServiceError", "Role",
            "ServiceConfig", "MissionOutcome", "site_positions", "assign_roles"]
 
-#: COMMAND_LONG of the simulator's round signal (MAV_CMD_USER_1, param1 = new round).
-ROUND_COMMAND = 31010
 #: default system id of the simulator's world component
 WORLD_SYSID = 250
 #: ``hazfleet rehearse``'s default speedup (sim seconds per real second)

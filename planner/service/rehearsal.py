@@ -2,12 +2,13 @@
 
 Like :mod:`planner.experiment.headless`, this module may import ``sitl_sim`` (tests/test_package_graph.py
 lists the two). It starts a seeded
-:class:`sitl_sim.fleet.SimFleet` on loopback UDP, opens one fleet_link link per
-simulated node (each vehicle and the world component), a
-:class:`~planner.bus.PlannerBus` (a free local endpoint unless told where to
-listen), optionally the terminal monitor as a task, and runs a
-:class:`~planner.service.shell.PlannerService` until the simulator's truth says every
-hazard is below h_safe (read in-process after each round's cleaning) or T.
+:class:`sitl_sim.fleet.SimFleet` on loopback UDP and, with
+:func:`planner.service.wiring.open_mission` (as ``hazfleet run`` does), one fleet_link
+link per simulated node (each vehicle and the world component), the bus (a free
+local endpoint unless told where to listen) and the
+:class:`~planner.service.shell.PlannerService`; optionally the terminal monitor as a
+task; and runs the service until the simulator's truth says every hazard is below
+h_safe (read in-process after each round's cleaning) or T.
 
 The service drives the same :class:`~planner.mission.machine.MissionRun` the headless
 engine drives; the metrics come from the one module both use
@@ -18,9 +19,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import csv
-import io
-import json
 import logging
 import sys
 import time
@@ -32,16 +30,13 @@ from typing import Any, Literal
 import numpy as np
 
 from fleet_link.client import ClientConfig
-from fleet_link.endpoint import LinkConfig
-from fleet_link.link import MavlinkLink, open_link
+from fleet_link.link import MavlinkLink
 from fleet_link.mission import Timeouts
 from fleet_link.signing import KINDS, SigningConfig
 from hazmodel.scenario import Scenario
 from planner.bus.config import LOCAL_VIEWER, BusAuth, BusConfig, BusTls, free_local_endpoint
-from planner.bus.planner_side import PlannerBus
 from planner.metrics import TruthSpan, episode_metrics, round_trace
 from planner.mission.data import MissionConfig, RoundRecord
-from planner.mission.journal import Journal
 from planner.mission.replay import mission_meta
 from planner.service.config import (
     REHEARSAL_SPEEDUP,
@@ -51,7 +46,14 @@ from planner.service.config import (
     ServiceError,
     site_positions,
 )
-from planner.service.shell import PlannerService, run_until_stopped
+from planner.service.shell import PlannerService
+from planner.service.wiring import (
+    JournalSpec,
+    link_signing_summary,
+    open_mission,
+    run_until_stopped,
+    write_mission_files,
+)
 from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
 from sitl_sim.truth import Truth
 
@@ -174,69 +176,51 @@ async def rehearse(
                               ugv_battery_endurance_s=BATTERY_ENDURANCE_S,
                               signing=opts.signing)
     bus_cfg = _bus_config(scenario, opts)
-    links: list[MavlinkLink] = []
     monitor_task: asyncio.Task | None = None
     spans: list[TruthSpan] = []
+    journal = None
+    if opts.journal is not None:
+        meta = mission_meta(scenario, positions, cfg.mission_config(stop_rule="external"),
+                            command="rehearse", speedup=opts.speedup, loss=opts.loss)
+        journal = JournalSpec(Path(opts.journal), meta, opts.journal_sync,
+                              " ".join(sys.argv[1:]))
     async with SimFleet(scenario, fleet_opts) as fleet:
         if not np.array_equal(fleet.world.world.positions_km, positions):
             raise ServiceError("the simulator's layout differs from the planner's")
-        journal = None
-        try:
-            for info in fleet.endpoints():
-                links.append(await open_link(info.connect, LinkConfig(),
-                                             signing=opts.signing))
-            if opts.journal is not None:
-                mission_cfg = cfg.mission_config(stop_rule="external")
-                journal = Journal.create(
-                    opts.journal, mission_meta(scenario, positions, mission_cfg,
-                                               command="rehearse", speedup=opts.speedup,
-                                               loss=opts.loss),
-                    argv=" ".join(sys.argv[1:]), started_at=time.time(),
-                    sync=opts.journal_sync)
-            with PlannerBus(bus_cfg) as bus:
-                service = PlannerService(
-                    scenario, positions, links, cfg, bus=bus, journal=journal,
-                    truth=lambda: fleet.truth().hazard,
-                    verdict=lambda: fleet.truth().all_safe)
-                journal = None  # the service closes it
-                sysids: dict[str, int] = {}
-                try:
-                    roles = await service.discover()
-                    sysids = {r.name: r.sysid for r in roles}
-                    start_truth: list[Truth] = []
+        async with open_mission(scenario, positions, [info.connect for info in fleet.endpoints()],
+                                cfg, bus_cfg, journal=journal, signing=opts.signing,
+                                truth=lambda: fleet.truth().hazard,
+                                verdict=lambda: fleet.truth().all_safe) as service:
+            try:
+                roles = await service.discover()
+                sysids = {r.name: r.sysid for r in roles}
+                start_truth: list[Truth] = []
 
-                    def on_event(kind: str, info: dict[str, Any]) -> None:
-                        if kind == "round_started":
-                            start_truth.append(fleet.truth())
-                        elif kind == "verdict":  # every report is in: the round's end
-                            spans.append(truth_span(start_truth[-1], fleet.truth(), sysids,
-                                                    service.records[-1]))
+                def on_event(kind: str, info: dict[str, Any]) -> None:
+                    if kind == "round_started":
+                        start_truth.append(fleet.truth())
+                    elif kind == "verdict":  # every report is in: the round's end
+                        spans.append(truth_span(start_truth[-1], fleet.truth(), sysids,
+                                                service.records[-1]))
 
-                    service.add_listener(on_event)
-                    if opts.monitor == "tui":
-                        monitor_task = asyncio.get_running_loop().create_task(
-                            _monitor(bus_cfg))
-                    if on_start is not None:
-                        on_start(service, fleet, bus_cfg)
-                    outcome = await run_until_stopped(service, stop)
-                    # a put is queued, not delivered, when it returns: give subscribers
-                    # the mission's last messages before the session (and its token) go
-                    await asyncio.sleep(BUS_LINGER_S)
-                finally:
-                    if monitor_task is not None:
-                        await asyncio.sleep(0.3)  # let the dashboard show the end
-                        monitor_task.cancel()
-                        with contextlib.suppress(asyncio.CancelledError, Exception):
-                            await monitor_task
-                    await service.aclose()
-        finally:
-            if journal is not None:
-                journal.close()
-            for link in links:
-                await link.close()
+                service.add_listener(on_event)
+                if opts.monitor == "tui":
+                    monitor_task = asyncio.get_running_loop().create_task(_monitor(bus_cfg))
+                if on_start is not None:
+                    on_start(service, fleet, bus_cfg)
+                outcome = await run_until_stopped(service, stop)
+                # a put is queued, not delivered, when it returns: give subscribers
+                # the mission's last messages before the session (and its token) go
+                await asyncio.sleep(BUS_LINGER_S)
+            finally:
+                if monitor_task is not None:
+                    await asyncio.sleep(0.3)  # let the dashboard show the end
+                    monitor_task.cancel()
+                    with contextlib.suppress(asyncio.CancelledError, Exception):
+                        await monitor_task
     summary = summarise(scenario, opts, outcome, spans)
     if opts.signing is not None:
-        summary["signing"] = signing_summary(links, fleet)
+        summary["signing"] = signing_summary(service.links, fleet)
     rows = rounds_rows(scenario, opts, outcome, spans)
     wall = time.monotonic() - wall0
     summary["wall_seconds"] = round(wall, 3)
@@ -245,13 +229,10 @@ async def rehearse(
 
 
 def signing_summary(links: Sequence[MavlinkLink], fleet: SimFleet) -> dict[str, Any]:
-    """The planner links' signing counters (totals, and ``by_peer``) and, under
-    ``"sim"``, each simulated node's (``"SYSID"`` keys)."""
-    body: dict[str, Any] = {k: sum(getattr(link.counters, k) for link in links) for k in KINDS}
-    by_peer: dict[str, Any] = {}
-    for link in links:
-        by_peer.update(link.counters.signing_dict()["by_peer"])
-    body["by_peer"] = by_peer
+    """The planner links' signing counters (totals, and ``by_peer``:
+    :func:`~planner.service.wiring.link_signing_summary`) and, under ``"sim"``, each
+    simulated node's (``"SYSID"`` keys)."""
+    body = link_signing_summary(links)
     body["sim"] = {str(info.sysid): {k: getattr(fleet.counters(info.sysid), k) for k in KINDS}
                    for info in fleet.endpoints()}
     return body
@@ -307,15 +288,4 @@ def rounds_rows(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutc
 
 def write_outputs(result: RehearsalResult, out_dir: str | Path) -> tuple[Path, Path]:
     """Write ``summary.json`` and ``rounds.csv`` into ``out_dir`` (created)."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    summary_path = out / "summary.json"
-    summary_path.write_text(json.dumps(result.summary, indent=2) + "\n", encoding="utf-8")
-    rounds_path = out / "rounds.csv"
-    buf = io.StringIO()
-    if result.rows:
-        writer = csv.DictWriter(buf, fieldnames=list(result.rows[0]))
-        writer.writeheader()
-        writer.writerows(result.rows)
-    rounds_path.write_text(buf.getvalue(), encoding="utf-8")
-    return summary_path, rounds_path
+    return write_mission_files(out_dir, result.summary, result.rows)

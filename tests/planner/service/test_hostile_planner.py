@@ -60,7 +60,8 @@ async def test_a_vehicles_sysid_spoofed_on_another_link_never_reaches_the_missio
 
     async def attack(service) -> None:
         uav1 = service.slots["uav1"]
-        targets = [link for link in service.links if link is not uav1.link]
+        targets = [link for link in service.links
+                   if link is not service.fleet.link_of(uav1.role.sysid)]
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.bind(("127.0.0.1", 0))
         try:
