@@ -54,13 +54,13 @@ from planner.bus.messages import BeliefMessage
 from planner.bus.monitor_side import MessageUpdate, MonitorBus
 from planner.mission.events import (
     CommandDone,
-    Publish,
     ReadingAccepted,
     RoundBegins,
     SignalRound,
     Upload,
     WorldStepped,
 )
+from planner.mission.publish import PublishBelief
 from planner.service.rehearsal import RehearsalOptions, rehearse
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -98,7 +98,7 @@ def analyse(rnd: Round, prev_steps: list[Step]) -> dict[str, float | None]:
     solve = {p: _first(steps, lambda a, p=p: isinstance(a, Upload) and a.phase == p)
              for p in ("sensing", "cleaning")}
     beliefs = [s for s in steps
-               if any(isinstance(a, Publish) and a.topic == "belief" for a in s.actions)]
+               if any(isinstance(a, PublishBelief) for a in s.actions)]
     close_s = beliefs[0] if beliefs else None
     close_c = beliefs[1] if len(beliefs) > 1 else None
     out["solve_s"] = solve["sensing"].seconds if solve["sensing"] else None

@@ -32,13 +32,17 @@ from planner.metrics import (
 from planner.mission.data import MissionConfig
 from planner.mission.events import (
     Arm,
+    Command,
     CommandDone,
     FleetFound,
     MissionEnded,
     NeedTruth,
     NeedVerdict,
+    Phase,
     Progress,
+    ProgressKind,
     ReadingIn,
+    ReadingKind,
     RoundBegins,
     SignalRound,
     Start,
@@ -130,9 +134,9 @@ class InstantFleet:
                                                          for k, s in enumerate(action.sites)),
                                          items=len(action.sites) + 1))
             elif isinstance(action, Arm):
-                events.append(CommandDone(action.vehicle, action.flight, "arm", True))
+                events.append(CommandDone(action.vehicle, action.flight, Command.ARM, True))
             elif isinstance(action, Start):
-                events.append(CommandDone(action.vehicle, action.flight, "start", True))
+                events.append(CommandDone(action.vehicle, action.flight, Command.START, True))
                 starts.append(self._uploads[action.flight])
             elif isinstance(action, RoundBegins):
                 self._start_hazard = self.world.hazard
@@ -153,12 +157,12 @@ class InstantFleet:
 
     def _fly(self, flights: list[Upload]) -> list:
         events: list = []
-        if flights[0].phase == "sensing":
+        if flights[0].phase is Phase.SENSING:
             for up in flights:
                 for site in up.sites:
-                    events.append(ReadingIn(up.vehicle, "hazard", up.flight, site,
+                    events.append(ReadingIn(up.vehicle, ReadingKind.HAZARD, up.flight, site,
                                             self.world.sense(site, up.round, 0)))
-                events.append(Progress(up.vehicle, "finished", len(up.sites) + 1))
+                events.append(Progress(up.vehicle, ProgressKind.FINISHED, len(up.sites) + 1))
             return events
         tank = {up.vehicle: self.capacity for up in flights}
         self._removed_by = dict.fromkeys(tank, 0.0)
@@ -170,10 +174,10 @@ class InstantFleet:
             outcome = self.world.clean(site, tank[vehicle], visit.planned)
             tank[vehicle] -= outcome.removed
             self._removed_by[vehicle] += outcome.removed
-            events.append(ReadingIn(vehicle, "cleaning", by_vehicle[vehicle].flight, site,
-                                    1.0 if outcome.hazard_remains else 0.0))
+            events.append(ReadingIn(vehicle, ReadingKind.CLEANING, by_vehicle[vehicle].flight,
+                                    site, 1.0 if outcome.hazard_remains else 0.0))
         for up in flights:
-            events.append(Progress(up.vehicle, "finished", len(up.sites) + 1))
+            events.append(Progress(up.vehicle, ProgressKind.FINISHED, len(up.sites) + 1))
         return events
 
     def _close_round(self) -> bool:

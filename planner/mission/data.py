@@ -1,23 +1,24 @@
 """The mission machine's plain data: its configuration, what a round leaves behind, its
-counters, what it knows of a vehicle, and the stage it is in (:mod:`planner.mission.machine`)."""
+counters, what it knows of a vehicle and which readings it takes (:mod:`planner.mission.machine`; its stages are in
+:mod:`planner.mission.stages`)."""
 
 from __future__ import annotations
 
-import enum
 import math
+import numbers
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 import numpy as np
 
+from hazmodel.scenario import Scenario, reading_bounds
 from planner.beliefs import CleanReport, Reading
 from planner.errors import MissionError
+from planner.mission.events import HomeReason, ReadingKind
 from planner.mission.flights import FlightOutcome
 from planner.routing import Plan
 
-__all__ = ["Phase", "MissionConfig", "RoundRecord", "MissionCounters", "VehicleState", "Stage"]
-
-Phase = Literal["sensing", "cleaning"]
+__all__ = ["MissionConfig", "RoundRecord", "MissionCounters", "VehicleState", "plausible_reading"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,12 @@ class MissionConfig:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def reading_range(self, scenario: Scenario) -> tuple[float, float]:
+        """The hazard readings the mission accepts (a reading outside is refused):
+        :func:`hazmodel.scenario.reading_bounds`, topped by ``max_reading`` if it is set."""
+        low, high = reading_bounds(scenario)
+        return low, high if self.max_reading is None else self.max_reading
 
 
 @dataclass(frozen=True)
@@ -125,14 +132,16 @@ class VehicleState:
     armed: bool | None = None  # None: not heard yet
     rest_until_round: int = 0
     recalled: bool = False
-    homing: str = ""  # a SendHome not yet acknowledged (asked again after a resume)
+    homing: HomeReason | None = None  # a SendHome not yet acknowledged (asked again on a resume)
 
 
-class Stage(enum.Enum):
-    DISCOVERING = "discovering"
-    TRUTH = "truth"  # waiting for the true hazards
-    FLYING = "flying"
-    VERDICT = "verdict"
-    PAUSED = "paused"  # between rounds, on an operator's pause
-    WORLD = "world"  # waiting for the world's round signal
-    ENDED = "ended"
+def plausible_reading(kind: ReadingKind, value: Any, reading_range: tuple[float, float]) -> bool:
+    """A hazard reading is a finite number in ``reading_range``; a cleaning report is 1.0
+    (hazard remains) or 0.0 (safe). Anything else never reaches a belief."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return False
+    value = float(value)
+    if kind is ReadingKind.HAZARD:
+        low, high = reading_range
+        return math.isfinite(value) and low <= value <= high
+    return value in (0.0, 1.0)

@@ -1,10 +1,16 @@
 """What the mission machine hears (events) and what it asks for (actions).
 
 Every event and action is a small frozen dataclass with a ``KIND`` name. They
-are the whole interface of :class:`planner.mission.machine.MissionRun`: the asyncio
-service, the headless engine and ``hazfleet replay`` speak only these, and the
-journal stores exactly these (:func:`to_record` / :func:`from_record`, JSON
-bodies whose floats round-trip exactly).
+are the whole interface of :class:`planner.mission.machine.MissionRun` (with the typed bus
+messages of :mod:`planner.mission.publish`): the asyncio service, the headless engine and
+``hazfleet replay`` speak only these, and the journal stores exactly these
+(:func:`planner.mission.records.to_record` / :func:`~planner.mission.records.from_record`,
+JSON bodies whose floats round-trip exactly).
+
+The words of a field with a fixed vocabulary are str-valued enums (:class:`Phase`,
+:class:`ProgressKind`, :class:`Command`, :class:`ReadingKind`, :class:`HomeReason`): a field
+given the plain word is turned into its member (an unknown word is a ValueError), and the
+journal keeps the plain word.
 
 Vehicles are named by their fleet role (``uav1``, ``ugv2``...); a flight is
 named by the integer id the machine gave it.
@@ -12,26 +18,68 @@ named by the integer id the machine gave it.
 
 from __future__ import annotations
 
-import dataclasses
+import enum
 from dataclasses import dataclass
-from typing import Any, ClassVar
-
-from planner.errors import PlannerError
+from typing import ClassVar
 
 __all__ = [
-    "EVENTS", "ACTIONS", "RecordError", "to_record", "from_record",
+    # the vocabularies
+    "Phase", "ProgressKind", "Command", "ReadingKind", "HomeReason",
     # events
     "FleetFound", "VehicleLost", "VehicleBack", "UploadDone", "CommandDone", "Progress",
     "Armed", "ReadingIn", "ReadingRefused", "VehicleSays", "WorldStepped", "TruthIs",
     "VerdictIs", "Operator", "TimerFired", "VehicleReport", "Resumed",
     # actions
     "Upload", "Arm", "Start", "SendHome", "SignalRound", "NeedTruth", "NeedVerdict",
-    "Watch", "Publish", "ReadingAccepted", "RoundBegins", "RoundEnds", "MissionEnded",
+    "Watch", "ReadingAccepted", "RoundBegins", "RoundEnds", "MissionEnded",
 ]
 
 
-class RecordError(PlannerError):
-    """A journal record that is not a known event or action, or whose body does not fit it."""
+# ============================================================================ vocabularies
+
+
+class Phase(enum.StrEnum):
+    """The two phases of a round."""
+
+    SENSING = "sensing"
+    CLEANING = "cleaning"
+
+
+class ProgressKind(enum.StrEnum):
+    REACHED = "reached"  # the vehicle reached a mission item
+    FINISHED = "finished"  # its mission is complete
+
+
+class Command(enum.StrEnum):
+    """The vehicle commands whose results come back as :class:`CommandDone`."""
+
+    ARM = "arm"
+    START = "start"
+    HOME = "home"  # return to launch (:class:`SendHome`)
+
+
+class ReadingKind(enum.StrEnum):
+    HAZARD = "hazard"  # a UAV's hazard reading
+    CLEANING = "cleaning"  # a rover's cleaning report (1 = hazard remains, 0 = safe)
+
+    @property
+    def phase(self) -> Phase:
+        """The phase whose flights send this kind."""
+        return Phase.SENSING if self is ReadingKind.HAZARD else Phase.CLEANING
+
+
+class HomeReason(enum.StrEnum):
+    """Why a vehicle is sent home (:class:`SendHome`)."""
+
+    TIMEOUT = "timeout"  # its flight ran past its deadline
+    RECALL = "recall"  # the operator recalled it
+    ABORT = "abort"  # the operator aborted the mission
+
+
+def _as_members(obj: object, **vocabularies: type[enum.Enum]) -> None:
+    """Turn the named fields of a frozen dataclass into members of their enums."""
+    for name, vocabulary in vocabularies.items():
+        object.__setattr__(obj, name, vocabulary(getattr(obj, name)))
 
 
 # ============================================================================ events
@@ -84,20 +132,26 @@ class CommandDone:
     KIND: ClassVar[str] = "command_done"
     vehicle: str
     flight: int
-    command: str  # "arm" | "start" | "home"
+    command: Command
     ok: bool
     retries: int = 0
     error: str = ""
 
+    def __post_init__(self) -> None:
+        _as_members(self, command=Command)
+
 
 @dataclass(frozen=True)
 class Progress:
-    """Mission progress of a vehicle: ``reached`` item ``seq`` or the mission ``finished``."""
+    """Mission progress of a vehicle: it ``reached`` item ``seq``, or its mission ``finished``."""
 
     KIND: ClassVar[str] = "progress"
     vehicle: str
-    kind: str  # "reached" | "finished"
+    kind: ProgressKind
     seq: int
+
+    def __post_init__(self) -> None:
+        _as_members(self, kind=ProgressKind)
 
 
 @dataclass(frozen=True)
@@ -115,10 +169,13 @@ class ReadingIn:
 
     KIND: ClassVar[str] = "reading"
     vehicle: str
-    kind: str  # "hazard" | "cleaning"
+    kind: ReadingKind
     mission_id: int
     site: int
     value: float
+
+    def __post_init__(self) -> None:
+        _as_members(self, kind=ReadingKind)
 
 
 @dataclass(frozen=True)
@@ -156,8 +213,11 @@ class TruthIs:
 
     KIND: ClassVar[str] = "truth"
     round: int
-    phase: str
+    phase: Phase
     hazard: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        _as_members(self, phase=Phase)
 
 
 @dataclass(frozen=True)
@@ -220,10 +280,13 @@ class Upload:
     KIND: ClassVar[str] = "upload"
     vehicle: str
     flight: int
-    phase: str
+    phase: Phase
     round: int
     sites: tuple[int, ...]
     loads: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        _as_members(self, phase=Phase)
 
 
 @dataclass(frozen=True)
@@ -247,7 +310,10 @@ class SendHome:
 
     KIND: ClassVar[str] = "send_home"
     vehicle: str
-    reason: str = ""
+    reason: HomeReason
+
+    def __post_init__(self) -> None:
+        _as_members(self, reason=HomeReason)
 
 
 @dataclass(frozen=True)
@@ -264,7 +330,10 @@ class NeedTruth:
 
     KIND: ClassVar[str] = "need_truth"
     round: int
-    phase: str
+    phase: Phase
+
+    def __post_init__(self) -> None:
+        _as_members(self, phase=Phase)
 
 
 @dataclass(frozen=True)
@@ -287,26 +356,18 @@ class Watch:
 
 
 @dataclass(frozen=True)
-class Publish:
-    """Put the mission's state on the bus. ``topic`` is one of ``round``, ``belief``,
-    ``route``, ``vehicle``, ``event``, ``link_alive``, ``link_lost``; ``fields`` are that
-    message's fields."""
-
-    KIND: ClassVar[str] = "publish"
-    topic: str
-    fields: dict[str, Any]
-
-
-@dataclass(frozen=True)
 class ReadingAccepted:
     """A reading or report became part of the mission (its value as the machine took it)."""
 
     KIND: ClassVar[str] = "reading_accepted"
     round: int
-    phase: str
+    phase: Phase
     vehicle: str
     site: int
     value: float
+
+    def __post_init__(self) -> None:
+        _as_members(self, phase=Phase)
 
 
 @dataclass(frozen=True)
@@ -336,66 +397,3 @@ class MissionEnded:
     finished: bool
     reason: str
     error: str = ""
-
-
-EVENTS: dict[str, type] = {c.KIND: c for c in (
-    FleetFound, VehicleLost, VehicleBack, UploadDone, CommandDone, Progress, Armed, ReadingIn,
-    ReadingRefused, VehicleSays, WorldStepped, TruthIs, VerdictIs, Operator, TimerFired, Resumed)}
-ACTIONS: dict[str, type] = {c.KIND: c for c in (
-    Upload, Arm, Start, SendHome, SignalRound, NeedTruth, NeedVerdict, Watch, Publish,
-    ReadingAccepted, RoundBegins, RoundEnds, MissionEnded)}
-
-
-# ============================================================================ records
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, tuple | list):
-        return [_plain(v) for v in value]
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if hasattr(value, "item") and callable(value.item):  # numpy scalars
-        return value.item()
-    return value
-
-
-def to_record(obj: Any) -> tuple[str, dict[str, Any]]:
-    """``(kind, body)`` of an event or action; the body is plain JSON data."""
-    return obj.KIND, _plain(obj)
-
-
-def _tuples(value: Any) -> Any:
-    if isinstance(value, list):
-        return tuple(_tuples(v) for v in value)
-    return value
-
-
-def from_record(kind: str, body: dict[str, Any], *, table: dict[str, type] | None = None) -> Any:
-    """The event (or, with ``table=ACTIONS``, action) of a journal record.
-
-    Raises :class:`RecordError` for an unknown kind or a body that does not fit it.
-    """
-    table = EVENTS if table is None else table
-    cls = table.get(kind)
-    if cls is None:
-        raise RecordError(f"unknown record kind {kind!r}")
-    if not isinstance(body, dict):
-        raise RecordError(f"{kind}: body is not an object")
-    names = {f.name for f in dataclasses.fields(cls)}
-    if set(body) - names:
-        raise RecordError(f"{kind}: unexpected field(s) {', '.join(sorted(set(body) - names))}")
-    try:
-        args = {}
-        for name, value in body.items():
-            if cls is Resumed and name == "reports":
-                value = tuple(VehicleReport(**r) for r in value)
-            elif cls is Publish and name == "fields":
-                value = dict(value)
-            else:
-                value = _tuples(value)
-            args[name] = value
-        return cls(**args)
-    except (TypeError, ValueError) as error:
-        raise RecordError(f"{kind}: {error}") from None

@@ -1,9 +1,11 @@
 """One vehicle's mission in one phase of one round: its states, its transition table, its end.
 
 A flight is born ``uploading`` when the mission machine plans a route for a
-vehicle, and moves only through :data:`TRANSITIONS` (any other move is a bug and
-raises :class:`~planner.errors.FlightError`, a MissionError). Its deadline and its grace
-period after a disarm are the machine's named timers.
+vehicle, and moves only through :data:`TRANSITIONS` (``(state, trigger) -> state``, checked
+when this module is imported by :func:`planner.mission.stages.check_table`; any other move
+is a bug and raises :class:`~planner.errors.FlightError`, a MissionError). Its deadline and
+its grace period after a disarm are named timers (:mod:`planner.mission.phase`). How it
+ended is its :class:`FlightStatus`.
 """
 
 from __future__ import annotations
@@ -15,10 +17,11 @@ from typing import Literal
 
 from hazmodel.scenario import Scenario
 from planner.errors import FlightError
+from planner.mission.events import Phase
+from planner.mission.stages import check_table
 
-__all__ = ["FlightState", "OPEN", "TRANSITIONS", "Flight", "FlightOutcome", "flight_deadline_s"]
-
-Phase = Literal["sensing", "cleaning"]
+__all__ = ["FlightState", "FlightTrigger", "FlightStatus", "OPEN", "TRANSITIONS", "Flight",
+           "FlightOutcome", "flight_deadline_s"]
 
 
 def flight_deadline_s(scenario: Scenario, kind: Literal["uav", "ugv"], distance_km: float,
@@ -38,7 +41,7 @@ def flight_deadline_s(scenario: Scenario, kind: Literal["uav", "ugv"], distance_
 # ----------------------------------------------------------------------------- flights
 
 
-class FlightState(enum.Enum):
+class FlightState(enum.StrEnum):
     UPLOADING = "uploading"
     UPLOADED = "uploaded"  # waiting for the phase's other uploads
     ARMING = "arming"
@@ -53,31 +56,65 @@ class FlightState(enum.Enum):
     START_FAILED = "start_failed"
 
 
-S = FlightState
+class FlightTrigger(enum.StrEnum):
+    """What moves a flight (:data:`TRANSITIONS`)."""
+
+    UPLOADED = "uploaded"
+    UPLOAD_FAILED = "upload_failed"
+    ARM = "arm"
+    ARMED = "armed"
+    ARM_FAILED = "arm_failed"
+    START = "start"
+    STARTED = "started"
+    START_FAILED = "start_failed"
+    FINISHED = "finished"
+    DEADLINE = "deadline"
+    DISARMED = "disarmed"
+    LOST = "lost"
+    RECALLED = "recalled"
+    REUPLOAD = "reupload"  # resumed: the vehicle no longer holds the mission
+    REARM = "rearm"  # resumed: it disarmed, unflown, while the planner was down
+
+
+class FlightStatus(enum.StrEnum):
+    """How a flight ended (:attr:`FlightOutcome.status`): its terminal state, or skipped."""
+
+    FINISHED = "finished"
+    LOST = "lost"
+    TIMEOUT = "timeout"
+    ABORTED = "aborted"
+    UPLOAD_FAILED = "upload_failed"
+    START_FAILED = "start_failed"
+    SKIPPED = "skipped"  # the plan gave the vehicle no site: no flight
+
+
+S, T = FlightState, FlightTrigger
 OPEN = (S.UPLOADING, S.UPLOADED, S.ARMING, S.ARMED, S.STARTING, S.RUNNING)
 
 #: (state, trigger) -> next state; any other pair is a bug (FlightError)
-TRANSITIONS: dict[tuple[FlightState, str], FlightState] = {
-    (S.UPLOADING, "uploaded"): S.UPLOADED,
-    (S.UPLOADING, "upload_failed"): S.UPLOAD_FAILED,
-    (S.UPLOADED, "arm"): S.ARMING,
+TRANSITIONS: dict[tuple[FlightState, FlightTrigger], FlightState] = {
+    (S.UPLOADING, T.UPLOADED): S.UPLOADED,
+    (S.UPLOADING, T.UPLOAD_FAILED): S.UPLOAD_FAILED,
+    (S.UPLOADED, T.ARM): S.ARMING,
     # resumed: the vehicle no longer holds the mission, and it has not started: again
-    (S.UPLOADED, "reupload"): S.UPLOADING,
-    (S.ARMING, "reupload"): S.UPLOADING,
-    (S.ARMED, "reupload"): S.UPLOADING,
-    (S.ARMING, "armed"): S.ARMED,
-    (S.ARMING, "arm_failed"): S.START_FAILED,
-    (S.ARMED, "start"): S.STARTING,
-    (S.ARMED, "rearm"): S.ARMING,  # resumed: it disarmed while the planner was down
-    (S.STARTING, "rearm"): S.ARMING,
-    (S.STARTING, "started"): S.RUNNING,
-    (S.STARTING, "start_failed"): S.START_FAILED,
-    (S.RUNNING, "finished"): S.FINISHED,
-    (S.RUNNING, "deadline"): S.TIMEOUT,
-    (S.RUNNING, "disarmed"): S.ABORTED,
-    **{(s, "lost"): S.LOST for s in OPEN},
-    **{(s, "recalled"): S.ABORTED for s in OPEN},
+    (S.UPLOADED, T.REUPLOAD): S.UPLOADING,
+    (S.ARMING, T.REUPLOAD): S.UPLOADING,
+    (S.ARMED, T.REUPLOAD): S.UPLOADING,
+    (S.ARMING, T.ARMED): S.ARMED,
+    (S.ARMING, T.ARM_FAILED): S.START_FAILED,
+    (S.ARMED, T.START): S.STARTING,
+    (S.ARMED, T.REARM): S.ARMING,  # resumed: it disarmed while the planner was down
+    (S.STARTING, T.REARM): S.ARMING,
+    (S.STARTING, T.STARTED): S.RUNNING,
+    (S.STARTING, T.START_FAILED): S.START_FAILED,
+    (S.RUNNING, T.FINISHED): S.FINISHED,
+    (S.RUNNING, T.DEADLINE): S.TIMEOUT,
+    (S.RUNNING, T.DISARMED): S.ABORTED,
+    **{(s, T.LOST): S.LOST for s in OPEN},
+    **{(s, T.RECALLED): S.ABORTED for s in OPEN},
 }
+check_table("FlightState", TRANSITIONS, FlightState, FlightTrigger, S.UPLOADING,
+            set(FlightState) - set(OPEN), always=(T.LOST, T.RECALLED))
 
 
 @dataclass
@@ -106,21 +143,23 @@ class Flight:
     started_at: float | None = None
     ended_at: float | None = None
 
-    def move(self, trigger: str) -> FlightState:
+    def move(self, trigger: FlightTrigger) -> FlightState:
+        """The one way a flight's state changes (:data:`TRANSITIONS`)."""
         nxt = TRANSITIONS.get((self.state, trigger))
         if nxt is None:
             raise FlightError(f"flight {self.id} ({self.vehicle}): no transition from "
-                               f"{self.state.value} on {trigger}")
+                              f"{self.state.value} on {trigger}")
         self.state = nxt
         return nxt
 
-    def missing(self, status: str) -> tuple[list[int], list[int]]:
+    def missing(self, status: FlightStatus) -> tuple[list[int], list[int]]:
         """The sites without a reading, as (lost, unobserved): a finished flight passed them
         all; a flight that ended early passed those up to its last reached item."""
         missing = [s for s in self.sites if s not in self.values]
-        if status == "finished":
+        if status is FlightStatus.FINISHED:
             return missing, []
-        if status in ("lost", "timeout", "aborted") and self.mission_id:
+        if status in (FlightStatus.LOST, FlightStatus.TIMEOUT, FlightStatus.ABORTED) \
+                and self.mission_id:
             far = 1 << 30
             return ([s for s in missing if self.seq_of.get(s, far) <= self.max_reached_seq],
                     [s for s in missing if self.seq_of.get(s, far) > self.max_reached_seq])
@@ -132,7 +171,7 @@ class FlightOutcome:
     """How one vehicle's flight of one round ended."""
 
     vehicle: str
-    status: str  # a terminal FlightState value, or "skipped"
+    status: FlightStatus
     sites: tuple[int, ...]
     received: tuple[int, ...]  # sites with a reading / report, in arrival order
     values: Mapping[int, float]

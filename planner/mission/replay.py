@@ -20,9 +20,9 @@ import numpy as np
 from hazmodel.scenario import Scenario
 from planner.errors import MissionError
 from planner.mission.data import MissionConfig
-from planner.mission.events import Publish, RecordError, from_record, to_record
 from planner.mission.journal import Journal, JournalError, JournalReader, dumps
 from planner.mission.machine import MissionRun
+from planner.mission.records import RecordError, from_record, to_record
 
 __all__ = ["JournaledMission", "mission_meta", "machine_from_meta", "restore", "replay",
            "ReplayResult", "Divergence", "rounds_summary"]
@@ -48,14 +48,12 @@ def machine_from_meta(meta: dict[str, Any]) -> MissionRun:
 
 
 def _action_rows(round_before: int, actions: list[Any]) -> list[tuple[str, int, Any]]:
-    """Journal rows of ``actions``: each with its own round (else the round the event
-    arrived in)."""
+    """Journal rows of ``actions``: each with its own round, a publish's included (else the
+    round the event arrived in)."""
     rows = []
     for action in actions:
         kind, body = to_record(action)
         r = getattr(action, "round", None)
-        if r is None and isinstance(action, Publish):
-            r = action.fields.get("round")
         rows.append((kind, int(r) if isinstance(r, int) else round_before, body))
     return rows
 

@@ -61,7 +61,6 @@ from planner.mission.events import (
     NeedVerdict,
     Operator,
     Progress,
-    Publish,
     ReadingAccepted,
     ReadingIn,
     ReadingRefused,
@@ -85,6 +84,7 @@ from planner.mission.events import (
 )
 from planner.mission.journal import Journal
 from planner.mission.machine import MissionRun
+from planner.mission.publish import EventKind, Publication, PublishEvent
 from planner.mission.replay import JournaledMission
 from planner.service.config import (
     ROUND_COMMAND,
@@ -94,6 +94,7 @@ from planner.service.config import (
     ServiceError,
     assign_roles,
 )
+from planner.service.publisher import MissionPublisher, VehicleTelemetry
 
 log = logging.getLogger(__name__)
 
@@ -156,6 +157,7 @@ class PlannerService:
         self.mission = JournaledMission(self.machine, journal)
         self.links = list(links)
         self.bus = bus
+        self.publisher = MissionPublisher(bus, self._telemetry)
         self._truth = truth
         self._verdict = verdict
         self.now = now
@@ -393,8 +395,10 @@ class PlannerService:
             from planner.routing.ils import warm_up
 
             await asyncio.get_running_loop().run_in_executor(self._executor, warm_up)
-        self._publish_area()
-        state_loop = self._spawn(self._state_loop(), "state publisher")
+        self.publisher.publish_area(self.scenario.sites.half_width_km, self.positions_km,
+                                    (self.home.lat, self.home.lon, self.home.alt))
+        state_loop = self._spawn(self.publisher.state_loop(self.config.state_period_s),
+                                 "state publisher")
         fleet = FleetFound(tuple((r.name, r.sysid, r.kind) for r in self.roles))
         await self._step(fleet)
         if self.resuming:
@@ -472,8 +476,11 @@ class PlannerService:
     # -------------------------------------------------------------- actions
 
     def _carry_out(self, action: Any, step_s: float) -> None:
-        if isinstance(action, Publish):
-            self._publish(action, step_s)
+        if isinstance(action, Publication):
+            self.publisher.publish(action, step_s)
+            if isinstance(action, PublishEvent) and action.kind in (
+                    EventKind.VEHICLE_LOST, EventKind.VEHICLE_RETURNED):
+                self._notify(action.kind.value, round=action.round, vehicle=action.vehicle)
         elif isinstance(action, Upload):
             self._spawn(self._upload(action), f"upload {action.vehicle}")
         elif isinstance(action, Arm):
@@ -632,68 +639,16 @@ class PlannerService:
 
     # -------------------------------------------------------------- the bus
 
-    def _pub(self, method: str, *args: Any, **kw: Any) -> None:
-        if self.bus is None:
-            return
-        try:
-            getattr(self.bus, method)(*args, **kw)
-        except BusError as error:
-            log.warning("bus %s failed: %s", method, error)
-
-    def _publish(self, action: Publish, step_s: float) -> None:
-        f = dict(action.fields)
-        topic = action.topic
-        if topic == "event":
-            level = f.get("level", "info")
-            log.log(logging.WARNING if level in ("warning", "error") else logging.INFO,
-                    "round %s: %s%s", f.get("round"),
-                    f"{f['vehicle']}: " if f.get("vehicle") else "", f["message"])
-            self._pub("publish_event", f["kind"], f["message"], level=level,
-                      vehicle=f.get("vehicle"), round_index=f.get("round"))
-            if f["kind"] in ("vehicle_lost", "vehicle_returned"):
-                self._notify(f["kind"], round=f.get("round"), vehicle=f.get("vehicle"))
-        elif topic == "round":
-            for phase in ("sensing", "cleaning"):
-                if phase in f:
-                    f[phase] = {**f[phase], "solve_seconds": step_s}
-            self._pub("publish_round", f.pop("round"), f.pop("phase"), **f)
-        elif topic == "belief":
-            self._pub("publish_belief", f["round"], f["mu"], f["sigma"], f["resolved"])
-        elif topic == "route":
-            self._pub("publish_route", f["vehicle"], f["round"], f["phase"], f["sites"],
-                      f["distance_km"], loads=f.get("loads"))
-        elif topic == "vehicle":
-            slot = self.slots.get(f["vehicle"])
-            if slot is not None:
-                slot.status, slot.task, slot.round = f["status"], f["task"], f["round"]
-                slot.reached, slot.total = f["reached"], f["total"]
-                self._publish_vehicle(slot)
-        elif topic in ("link_alive", "link_lost"):
-            self._pub(topic, f["vehicle"])
-
-    def _publish_area(self) -> None:
-        """The operating area on the bus (once, before round 1): the maps place the sites
-        with it (hazmodel.projection)."""
-        self._pub("publish_area", self.scenario.sites.half_width_km, self.positions_km,
-                  home=(self.home.lat, self.home.lon, self.home.alt))
-
-    def _publish_vehicle(self, slot: _Slot) -> None:
-        pos = slot.client.position
-        bat = slot.client.battery
-        battery = None
-        if bat is not None and bat.remaining_pct is not None:
-            battery = float(min(100, max(0, bat.remaining_pct)))
-        self._pub("publish_vehicle", slot.name, sysid=slot.role.sysid, kind=slot.role.kind,
-                  status=slot.status, flavor=slot.client.flavor.name, task=slot.task,
-                  round_index=slot.round, reached=min(slot.reached, slot.total),
-                  total=slot.total, lat=None if pos is None else pos.lat,
-                  lon=None if pos is None else pos.lon, battery=battery)
-
-    async def _state_loop(self) -> None:
-        while True:
-            await asyncio.sleep(self.config.state_period_s)
-            for slot in self.slots.values():
-                self._publish_vehicle(slot)
+    def _telemetry(self) -> dict[str, VehicleTelemetry]:
+        """Every vehicle of the mission as its link sees it now (for its state on the bus)."""
+        out = {}
+        for slot in self.slots.values():
+            pos, bat = slot.client.position, slot.client.battery
+            out[slot.name] = VehicleTelemetry(
+                slot.role.sysid, slot.role.kind, slot.client.flavor.name,
+                None if pos is None else pos.lat, None if pos is None else pos.lon,
+                None if bat is None else bat.remaining_pct)
+        return out
 
     # -------------------------------------------------------------- operator
 

@@ -387,8 +387,8 @@ async def test_operator_pauses_between_rounds_and_resumes_viewers_change_nothing
     monitor sees it on the events topic; the journal records every command that
     reached the planner, accepted or refused, and nothing from the viewer."""
     from hazmodel.scenario import load_scenario
-    from planner.mission.data import Stage
     from planner.mission.journal import JournalReader
+    from planner.mission.stages import Stage
     from planner.service.rehearsal import RehearsalOptions, rehearse
 
     pw = {u: _private(tmp_path / f"{u}.pw", PASSWORDS[u] + "\n") for u in PASSWORDS}

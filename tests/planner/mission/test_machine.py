@@ -17,16 +17,14 @@ from hazmodel.scenario import load_scenario
 from hazmodel.world_params import world_params
 from planner.errors import MissionError
 from planner.experiment.headless import InstantFleet, run_episode
-from planner.mission.data import MissionConfig, Stage
+from planner.mission.data import MissionConfig
 from planner.mission.events import (
-    EVENTS,
     Armed,
     CommandDone,
     FleetFound,
     MissionEnded,
     Operator,
     Progress,
-    Publish,
     ReadingIn,
     Resumed,
     SendHome,
@@ -38,13 +36,14 @@ from planner.mission.events import (
     VehicleBack,
     VehicleLost,
     VehicleReport,
-    from_record,
-    to_record,
 )
 from planner.mission.flights import OPEN, TRANSITIONS, FlightState
 from planner.mission.journal import Journal
 from planner.mission.machine import MissionRun
+from planner.mission.publish import PublishBelief
+from planner.mission.records import ACTIONS, EVENTS, from_record, to_record
 from planner.mission.replay import JournaledMission, mission_meta, restore
+from planner.mission.stages import Stage
 from sitl_sim.world import HazardWorld
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -304,9 +303,11 @@ def test_events_and_actions_round_trip_through_records():
     for s in samples:
         kind, body = to_record(s)
         assert from_record(kind, body) == s
-    publish = Publish("belief", {"round": 1, "mu": [1.5]})
+    publish = PublishBelief(1, (1.5,), (0.5,), (False,))
     kind, body = to_record(publish)
-    assert body == {"topic": "belief", "fields": {"round": 1, "mu": [1.5]}}
+    assert body == {"topic": "belief",
+                    "fields": {"round": 1, "mu": [1.5], "sigma": [0.5], "resolved": [False]}}
+    assert from_record(kind, body, table=ACTIONS) == publish
 
 
 # ----------------------------------------------------------------------------- resume
@@ -371,9 +372,9 @@ def test_a_resumed_running_flight_counts_what_it_sent_while_the_planner_was_down
     uav2_left = [e for e in pending if getattr(e, "vehicle", None) == "uav2"]
     flights = m.flight_states()
     assert flights["uav1"] == "running"
-    mission_id = m._flights["uav1"].mission_id
+    mission_id = m.flights.current["uav1"].mission_id
     acts = m.handle(Resumed((VehicleReport("uav1", True, False, mission_id, 99, True),
-                             VehicleReport("uav2", True, True, m._flights["uav2"].mission_id,
+                             VehicleReport("uav2", True, True, m.flights.current["uav2"].mission_id,
                                            1, False),
                              VehicleReport("ugv1", True), VehicleReport("ugv2", True))), 5.0)
     assert m.flight_states()["uav1"] == "finished"
@@ -381,7 +382,7 @@ def test_a_resumed_running_flight_counts_what_it_sent_while_the_planner_was_down
     for ev in uav2_left:  # uav2 was still flying: its readings keep coming
         fleet.respond(m.handle(ev, 6.0))
     assert m.phase == "cleaning"
-    planned = len(m._plans["sensing"].route_of("uav1").sites)
+    planned = len(m.book.plans["sensing"].route_of("uav1").sites)
     assert m.counters.readings_lost == planned - 1
 
 
@@ -442,9 +443,9 @@ def test_a_flight_caught_starting_is_reconciled_without_flying_anything_twice(
     m = fleet.machine
     _drive_until(fleet, lambda m: m.flight_states().get("uav1") == "starting",
                  drop=lambda ev: isinstance(ev, CommandDone) and ev.command == "start")
-    f = m._flights["uav1"]
+    f = m.flights.current["uav1"]
     mission = f.mission_id if held == "ours" else f.mission_id + 1
-    other = m._flights["uav2"]  # uav2 flies on, and says so
+    other = m.flights.current["uav2"]  # uav2 flies on, and says so
     reports = (VehicleReport("uav1", True, armed, mission, seq, finished),
                VehicleReport("uav2", True, True, other.mission_id, 1, False),
                VehicleReport("ugv1", True), VehicleReport("ugv2", True))
@@ -464,7 +465,7 @@ def test_a_flight_caught_uploading_is_uploaded_again(uav2_holds, uploads):
     m = fleet.machine
     _drive_until(fleet, lambda m: m.flight_states() == {"uav1": "uploading", "uav2": "uploaded"},
                  drop=lambda ev: isinstance(ev, UploadDone) and ev.vehicle == "uav1")
-    held = m._flights["uav2"].mission_id if uav2_holds else None
+    held = m.flights.current["uav2"].mission_id if uav2_holds else None
     reports = (VehicleReport("uav1", True), VehicleReport("uav2", True, False, held, 0, False),
                VehicleReport("ugv1", True), VehicleReport("ugv2", True))
     acts = m.handle(Resumed(reports), 10.0)
@@ -497,7 +498,7 @@ def test_a_vehicle_absent_on_resume_is_lost_once_and_nothing_is_asked_twice():
     m = fleet.machine
     _drive_until(fleet, lambda m: m.flight_states().get("uav1") == "finished" and all(
         f.state is FlightState.RUNNING and len(f.values) == len(f.sites)
-        for v, f in m._flights.items() if v == "uav2"),
+        for v, f in m.flights.current.items() if v == "uav2"),
         drop=lambda ev: isinstance(ev, Progress) and ev.kind == "finished"
         and ev.vehicle == "uav2")
     reports = (VehicleReport("uav1", True), VehicleReport("uav2", False),
@@ -506,5 +507,5 @@ def test_a_vehicle_absent_on_resume_is_lost_once_and_nothing_is_asked_twice():
     assert m.phase == "cleaning" and m.counters.vehicles_lost == 1
     uploads = [a.vehicle for a in acts if isinstance(a, Upload)]
     assert uploads and sorted(uploads) == sorted(set(uploads))
-    out = {o.vehicle: o.status for o in m._sensing}
+    out = {o.vehicle: o.status for o in m.book.sensing}
     assert out == {"uav1": "finished", "uav2": "lost"}

@@ -26,7 +26,7 @@ from hypothesis import strategies as st
 from hazmodel.scenario import load_scenario
 from hazmodel.world_params import world_params
 from planner.experiment.headless import InstantFleet
-from planner.mission.data import MissionConfig, Stage
+from planner.mission.data import MissionConfig
 from planner.mission.events import (
     Armed,
     CommandDone,
@@ -42,6 +42,7 @@ from planner.mission.events import (
     VehicleSays,
 )
 from planner.mission.machine import MissionRun
+from planner.mission.stages import Stage
 from sitl_sim.world import HazardWorld
 
 ROOT = Path(__file__).resolve().parents[3]

@@ -16,7 +16,8 @@ import pytest
 from hazmodel.scenario import READING_NOISE_MARGIN, reading_bounds
 from planner.errors import MissionError
 from planner.mission.data import MissionConfig
-from planner.mission.events import Publish, ReadingIn
+from planner.mission.events import ReadingIn
+from planner.mission.publish import PublishEvent
 from tests.planner.mission.test_machine import SC1, TINY, Scripted
 
 LOW, HIGH = reading_bounds(TINY)
@@ -75,9 +76,9 @@ def test_a_bogus_hazard_reading_is_refused_counted_and_leaves_the_belief_as_if_l
     assert c.readings_dropped == lost.machine.counters.readings_dropped + 1
     assert c.readings_lost == lost.machine.counters.readings_lost
     assert "readings_out_of_range" in c.as_dict()
-    refused = [a for a in bad.actions if isinstance(a, Publish) and a.topic == "event"
-               and a.fields["kind"] == "reading_refused"]
-    assert len(refused) == 1 and refused[0].fields["level"] == "warning"
+    refused = [a for a in bad.actions if isinstance(a, PublishEvent)
+               and a.kind == "reading_refused"]
+    assert len(refused) == 1 and refused[0].level == "warning"
     assert all(np.all(np.isfinite(r.mu_after)) for r in bad.machine.records)
 
 

@@ -127,11 +127,11 @@ def _accepted_before(journal: Path) -> list[tuple[int, str, int, float]]:
     out += [(rec.round, "cleaning", r.site, float(r.hazard_remains)) for rec in machine.records
             for r in rec.reports]
     if machine.round not in [rec.round for rec in machine.records]:
-        for flight in machine._flights.values():  # the phase it was killed in
+        for flight in machine.flights.current.values():  # the phase it was killed in
             out += [(flight.round, flight.phase, site, value)
                     for site, value in flight.values.items()]
         if machine.phase == "cleaning":  # its sensing is in the round's readings already
-            out += [(machine.round, "sensing", r.site, r.value) for r in machine._readings]
+            out += [(machine.round, "sensing", r.site, r.value) for r in machine.book.readings]
     return out
 
 
