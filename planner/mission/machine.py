@@ -10,9 +10,9 @@ resume and ``hazfleet replay`` work. Solves (PyVRP) run inside :meth:`handle`; t
 shell calls it in an executor.
 
 Here is the round loop of Algorithm 2 over :class:`planner.core.RoundPlanner`: sense (upload
-every UAV route, then arm all, then start all, then wait), update, clean (the same for the
-rovers, so that rovers sharing a site arrive in the order the ground truth assumes), update,
-the stop rule, the world's round signal; the stage changes only through
+every UAV route, then arm all, then start all, then wait), update, clean (the same: all rovers
+armed before any starts, so those sharing a site arrive in the order the ground truth
+assumes), update, the stop rule, the world's round signal; the stage changes only through
 :data:`planner.mission.stages.STAGE_TRANSITIONS` (:meth:`MissionRun._move`). Its parts have
 their own state: the phase's flights (:class:`planner.mission.phase.PhaseFlights`), the
 rounds' plans and records (:class:`planner.mission.rounds.RoundBook`) and the operator's
