@@ -35,9 +35,10 @@ from planner.bus.errors import BusError
 from planner.bus.monitor_side import CONTROL_ACTIONS
 from planner.bus.planner_side import PlannerBus
 from planner.mission import events as ev
-from planner.mission.events import Publish
 from planner.mission.machine import MissionRun
+from planner.mission.publish import EventKind, Publication, PublishEvent
 from planner.service.config import Role, ServiceConfig, ServiceError
+from planner.service.publisher import MissionPublisher, VehicleTelemetry
 
 __all__ = ["ActionRunner"]
 
@@ -50,15 +51,10 @@ _COMMANDS = {ev.Arm: (ArmVehicle, "arm", "arm"), ev.Start: (StartMission, "start
 
 @dataclass
 class _Slot:
-    """A role of the mission bound to its fleet member, and what the bus shows of it."""
+    """A role of the mission bound to its fleet member."""
 
     role: Role
     client: Member  # the fleet's member: position, battery, flavour
-    status: str = "idle"
-    task: str = ""
-    round: int | None = None
-    reached: int = 0
-    total: int = 0
 
     @property
     def name(self) -> str:
@@ -90,6 +86,7 @@ class ActionRunner:
         self._truth = truth
         self._verdict = verdict
         self.slots: dict[str, _Slot] = {}
+        self.publisher = MissionPublisher(bus, self._telemetry)
         self._listeners: list[Callable[[str, dict[str, Any]], None]] = []
 
     # -------------------------------------------------------------- listeners (tests, tools)
@@ -149,15 +146,21 @@ class ActionRunner:
     def begin(self) -> asyncio.Task:
         """Before round 1: the operating area on the bus, then the vehicles' states every
         ``state_period_s`` (the returned task)."""
-        self._publish_area()
-        return self._spawn(self._state_loop(), "state publisher")
+        home = self.home
+        self.publisher.publish_area(self.scenario.sites.half_width_km, self.positions_km,
+                                    (home.lat, home.lon, home.alt))
+        return self._spawn(self.publisher.state_loop(self.config.state_period_s),
+                           "state publisher")
 
     # -------------------------------------------------------------- actions
 
     def carry_out(self, action: Any, step_s: float) -> None:
         """Carry out one action of a step that took ``step_s`` seconds."""
-        if isinstance(action, Publish):
-            self._publish(action, step_s)
+        if isinstance(action, Publication):
+            self.publisher.publish(action, step_s)
+            if isinstance(action, PublishEvent) and action.kind in (
+                    EventKind.VEHICLE_LOST, EventKind.VEHICLE_RETURNED):
+                self._notify(action.kind.value, round=action.round, vehicle=action.vehicle)
         elif isinstance(action, ev.Upload):
             self._ask(UploadRoute(self._sysid(action.vehicle), action.sites),
                       lambda r, a=action: ev.UploadDone(a.vehicle, a.flight, r.ok, r.retries,
@@ -231,65 +234,13 @@ class ActionRunner:
 
     # -------------------------------------------------------------- the bus
 
-    def _pub(self, method: str, *args: Any, **kw: Any) -> None:
-        if self.bus is None:
-            return
-        try:
-            getattr(self.bus, method)(*args, **kw)
-        except BusError as error:
-            log.warning("bus %s failed: %s", method, error)
-
-    def _publish(self, action: Publish, step_s: float) -> None:
-        f = dict(action.fields)
-        topic = action.topic
-        if topic == "event":
-            level = f.get("level", "info")
-            log.log(logging.WARNING if level in ("warning", "error") else logging.INFO,
-                    "round %s: %s%s", f.get("round"),
-                    f"{f['vehicle']}: " if f.get("vehicle") else "", f["message"])
-            self._pub("publish_event", f["kind"], f["message"], level=level,
-                      vehicle=f.get("vehicle"), round_index=f.get("round"))
-            if f["kind"] in ("vehicle_lost", "vehicle_returned"):
-                self._notify(f["kind"], round=f.get("round"), vehicle=f.get("vehicle"))
-        elif topic == "round":
-            for phase in ("sensing", "cleaning"):
-                if phase in f:
-                    f[phase] = {**f[phase], "solve_seconds": step_s}
-            self._pub("publish_round", f.pop("round"), f.pop("phase"), **f)
-        elif topic == "belief":
-            self._pub("publish_belief", f["round"], f["mu"], f["sigma"], f["resolved"])
-        elif topic == "route":
-            self._pub("publish_route", f["vehicle"], f["round"], f["phase"], f["sites"],
-                      f["distance_km"], loads=f.get("loads"))
-        elif topic == "vehicle":
-            slot = self.slots.get(f["vehicle"])
-            if slot is not None:
-                slot.status, slot.task, slot.round = f["status"], f["task"], f["round"]
-                slot.reached, slot.total = f["reached"], f["total"]
-                self._publish_vehicle(slot)
-        elif topic in ("link_alive", "link_lost"):
-            self._pub(topic, f["vehicle"])
-
-    def _publish_area(self) -> None:
-        """The operating area on the bus (once, before round 1): the maps place the sites
-        with it (hazmodel.projection)."""
-        self._pub("publish_area", self.scenario.sites.half_width_km, self.positions_km,
-                  home=(self.home.lat, self.home.lon, self.home.alt))
-
-    def _publish_vehicle(self, slot: _Slot) -> None:
-        pos = slot.client.position
-        bat = slot.client.battery
-        battery = None
-        if bat is not None and bat.remaining_pct is not None:
-            battery = float(min(100, max(0, bat.remaining_pct)))
-        self._pub("publish_vehicle", slot.name, sysid=slot.role.sysid, kind=slot.role.kind,
-                  status=slot.status, flavor=slot.client.flavor.name, task=slot.task,
-                  round_index=slot.round, reached=min(slot.reached, slot.total),
-                  total=slot.total, lat=None if pos is None else pos.lat,
-                  lon=None if pos is None else pos.lon, battery=battery)
-
-    async def _state_loop(self) -> None:
-        while True:
-            await asyncio.sleep(self.config.state_period_s)
-            for slot in self.slots.values():
-                self._publish_vehicle(slot)
+    def _telemetry(self) -> dict[str, VehicleTelemetry]:
+        """Every vehicle of the mission as its link sees it now (for its state on the bus)."""
+        out = {}
+        for slot in self.slots.values():
+            pos, bat = slot.client.position, slot.client.battery
+            out[slot.name] = VehicleTelemetry(
+                slot.role.sysid, slot.role.kind, slot.client.flavor.name,
+                None if pos is None else pos.lat, None if pos is None else pos.lon,
+                None if bat is None else bat.remaining_pct)
+        return out
