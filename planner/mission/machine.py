@@ -95,8 +95,7 @@ class MissionRun:
         if self.positions_km.shape != (scenario.sites.count, 2):
             raise MissionError(f"{scenario.name}: {scenario.sites.count} sites expected, the "
                                f"layout has shape {self.positions_km.shape}")
-        # an unknown name fails now, not at round 1
-        self._strategy = make_strategy(self.config.strategy) if strategy is None else strategy
+        self._strategy = strategy or make_strategy(self.config.strategy)  # unknown: fails now
         if self._strategy.name != self.config.strategy:
             raise MissionError(f"the strategy is {self._strategy.name!r}, the mission's config "
                                f"names {self.config.strategy!r}")
@@ -278,9 +277,8 @@ class MissionRun:
         self._solve_and_fly(None)
 
     def _on_truth(self, ev: TruthIs) -> None:
-        if self._stage is not Stage.TRUTH or ev.round != self.round or ev.phase != self.phase:
-            return  # a stale answer
-        self._solve_and_fly(np.asarray(ev.hazard, dtype=float))
+        if self._stage is Stage.TRUTH and ev.round == self.round and ev.phase == self.phase:
+            self._solve_and_fly(np.asarray(ev.hazard, dtype=float))  # else a stale answer
 
     def _solve_and_fly(self, truth: np.ndarray | None) -> None:
         assert self.planner is not None
@@ -366,13 +364,10 @@ class MissionRun:
                     vehicle=v.name)
 
     def _on_says(self, ev: VehicleSays) -> None:
-        if ev.vehicle not in self.vehicles:
+        key = (self.round, ev.vehicle, ev.text)  # each text once a round
+        if ev.vehicle not in self.vehicles or key in self._said:
             return
-        self._said = {k for k in self._said if k[0] == self.round}
-        key = (self.round, ev.vehicle, ev.text)
-        if key in self._said:
-            return
-        self._said.add(key)
+        self._said = {k for k in self._said if k[0] == self.round} | {key}
         self._event(E.VEHICLE_SAYS, ev.text, level="error" if ev.level == "error" else "warning",
                     vehicle=ev.vehicle)
 
@@ -454,9 +449,8 @@ class MissionRun:
         self._after_verdict(bool(b.resolved.all()))
 
     def _on_verdict(self, ev: VerdictIs) -> None:
-        if self._stage is not Stage.VERDICT or ev.round != self.round:
-            return
-        self._after_verdict(ev.done)
+        if self._stage is Stage.VERDICT and ev.round == self.round:  # else a stale answer
+            self._after_verdict(ev.done)
 
     def _after_verdict(self, done: bool) -> None:
         if done:
