@@ -62,7 +62,7 @@ from planner.mission.journal import Journal, JournalReader
 from planner.mission.machine import MissionRun
 from planner.mission.replay import JournaledMission, mission_meta, replay
 from planner.service.rehearsal import RehearsalOptions, rehearse
-from sitl_sim.world import HazardWorld  # noqa: E402
+from sitl_sim.world import HazardWorld
 
 ROOT = Path(__file__).resolve().parents[1]
 SYNCS = ("normal", "full")

@@ -23,7 +23,7 @@ import time
 from fleet_link.client import ClientConfig
 from fleet_link.fleet_client import FleetClient
 from fleet_link.link import open_link
-from fleet_link.mission import MissionItem, missions_equal
+from fleet_link.mission.items import MissionItem, missions_equal
 from fleet_link.signing import SigningConfig, passphrase_key
 from hazmodel.scenario import parse_scenario
 from sitl_sim.fleet import FleetOptions, SimFleet

@@ -47,7 +47,7 @@ from fleet_link.errors import (
 )
 from fleet_link.geo import GeoPoint
 from fleet_link.link import open_link
-from fleet_link.mission import Timeouts, ack_name
+from fleet_link.mission.items import Timeouts, ack_name
 from fleet_link.mission_files import MissionFile, read_mission_file, write_mission_file
 from fleet_link.registry import check_sysid
 from fleet_link.routes import MissionLimits, validate_items

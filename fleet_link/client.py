@@ -30,15 +30,9 @@ from fleet_link.driver import run_machine
 from fleet_link.errors import RouteError, VehicleNotFoundError
 from fleet_link.firmware import Flavor, PX4Flavor, VehicleKind, flavor_for_autopilot
 from fleet_link.link import MavlinkLink, Subscription
-from fleet_link.mission import (
-    MissionClear,
-    MissionDownload,
-    MissionItem,
-    MissionResult,
-    MissionUpload,
-    Timeouts,
-    missions_equal,
-)
+from fleet_link.mission.ground import MissionClear, MissionDownload
+from fleet_link.mission.items import MissionItem, MissionResult, Timeouts, missions_equal
+from fleet_link.mission.upload import MissionUpload
 from fleet_link.readings import ReadingCollector
 from fleet_link.registry import VehicleInfo, check_sysid
 from fleet_link.routes import RouteMission

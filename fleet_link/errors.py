@@ -3,7 +3,7 @@
 Every exception fleet_link raises on purpose derives from :class:`FleetLinkError`,
 so a caller can catch the whole package with one ``except``.
 
-The protocol state machines (:mod:`fleet_link.mission_protocol`,
+The protocol state machines (:mod:`fleet_link.mission`,
 :mod:`fleet_link.commands`) never raise out of ``receive`` or ``handle_timer``:
 a refusal or a timeout is a *result* (``result.ok is False``), not an exception.
 They raise only for programming errors by their caller (bad arguments, calling

@@ -13,7 +13,7 @@ from typing import Any
 from fleet_link.client import ClientConfig, VehicleClient, VerifyResult
 from fleet_link.errors import FleetLinkError, LinkError
 from fleet_link.link import MavlinkLink
-from fleet_link.mission import MissionItem, MissionResult
+from fleet_link.mission.items import MissionItem, MissionResult
 
 __all__ = ["FleetClient"]
 

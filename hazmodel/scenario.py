@@ -45,7 +45,7 @@ from hazmodel.errors import ScenarioError
 __all__ = [
     "MAX_SCENARIO_BYTES", "READING_NOISE_MARGIN", "BeliefConfig", "CleaningConfig",
     "FleetConfig", "HazardConfig", "HomeConfig", "NonNegativeFloat", "PositiveFloat",
-    "RoutingConfig", "RunConfig", "Scenario", "ScenarioError", "ScoringConfig", "SitesConfig",
+    "RoutingConfig", "RunConfig", "Scenario", "ScoringConfig", "SitesConfig",
     "load_scenario", "parse_scenario", "reading_bounds",
 ]
 

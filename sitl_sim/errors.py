@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from sitl_sim.world import WorldError
 
-__all__ = ["SimError", "SimConfigError", "ClockError", "SimStateError", "WorldError"]
+__all__ = ["SimError", "SimConfigError", "ClockError", "SimStateError"]
 
 
 class SimError(WorldError):

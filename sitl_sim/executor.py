@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fleet_link.mission import MissionItem
+from fleet_link.mission.items import MissionItem
 from fleet_link.readings import Reading, ReadingKind, encode_reading, mission_id_for_items
 from sitl_sim.kinematics import Behaviour, Move, Wait
 from sitl_sim.modes import SimMode

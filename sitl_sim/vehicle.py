@@ -43,7 +43,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fleet_link.mission import VehicleMissionServer
+from fleet_link.mission.vehicle import VehicleMissionServer
 from sitl_sim.autopilot import Autopilot
 from sitl_sim.config import VehicleConfig
 from sitl_sim.executor import MissionExecutor

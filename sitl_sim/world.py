@@ -27,7 +27,6 @@ from hazmodel.world_params import WorldParams
 
 __all__ = [
     "WorldError",
-    "WorldParams",
     "Layout",
     "draw_layout",
     "CleanOutcome",

@@ -260,11 +260,12 @@ def test_no_reexport_shims(name):
     assert issubclass(hazmodel.errors.ScenarioError, hazmodel.errors.ModelError)
 
 
-def test_planner_modules_define_what_they_export():
-    """No module of planner lists in ``__all__`` a name it only imports (a re-export): the
-    name's one home is the module that defines it."""
+@pytest.mark.parametrize("package", ["planner", "fleet_link", "sitl_sim", "hazmodel"])
+def test_modules_define_what_they_export(package):
+    """No module lists in ``__all__`` a name it only imports (a re-export): the name's one
+    home is the module that defines it."""
     offences = []
-    for path in _files("planner"):
+    for path in _files(package):
         tree = ast.parse(path.read_text(encoding="utf-8"))
         defined, imported, exported = set(), set(), []
         for node in tree.body:

@@ -31,7 +31,7 @@ import numpy as np
 
 from fleet_link.client import ClientConfig
 from fleet_link.link import MavlinkLink
-from fleet_link.mission import Timeouts
+from fleet_link.mission.items import Timeouts
 from fleet_link.signing import KINDS, SigningConfig
 from hazmodel.scenario import Scenario
 from planner.bus.auth import LOCAL_VIEWER, BusAuth

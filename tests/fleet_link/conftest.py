@@ -23,7 +23,7 @@ import pytest_asyncio
 from pymavlink.dialects.v20 import common as m2
 
 from fleet_link.firmware import Flavor
-from fleet_link.mission import VehicleMissionServer
+from fleet_link.mission.vehicle import VehicleMissionServer
 
 
 class MavsdkVehicle:

@@ -220,7 +220,8 @@ class MissionRig:
         home: tuple[float, float, float] | None = (47.397742, 8.545594, 488.0),
         timeouts: Any = None,
     ) -> None:
-        from fleet_link.mission_protocol import Timeouts, VehicleMissionServer
+        from fleet_link.mission.items import Timeouts
+        from fleet_link.mission.vehicle import VehicleMissionServer
 
         self.net = VirtualNet(seed=seed)
         self.sysid, self.compid = sysid, compid
@@ -237,7 +238,7 @@ class MissionRig:
 
     def upload(self, items: Any, **kw: Any) -> tuple[Any, float]:
         """Upload ``items`` as given (already shaped for the firmware)."""
-        from fleet_link.mission_protocol import MissionUpload
+        from fleet_link.mission.upload import MissionUpload
 
         return self._run(
             MissionUpload(self.sysid, self.compid, items, timeouts=self.timeouts, **kw)
@@ -245,12 +246,12 @@ class MissionRig:
 
     def download(self, **kw: Any) -> tuple[Any, float]:
         """Download the vehicle's mission."""
-        from fleet_link.mission_protocol import MissionDownload
+        from fleet_link.mission.ground import MissionDownload
 
         return self._run(MissionDownload(self.sysid, self.compid, timeouts=self.timeouts, **kw))
 
     def clear(self, **kw: Any) -> tuple[Any, float]:
         """Clear the vehicle's mission."""
-        from fleet_link.mission_protocol import MissionClear
+        from fleet_link.mission.ground import MissionClear
 
         return self._run(MissionClear(self.sysid, self.compid, timeouts=self.timeouts, **kw))

@@ -16,7 +16,7 @@ from pymavlink import mavutil
 
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor
 from fleet_link.geo import GeoPoint
-from fleet_link.mission import MissionItem, missions_equal
+from fleet_link.mission.items import MissionItem, missions_equal
 from fleet_link.mission_files import MissionFile, read_plan, write_plan, write_waypoints
 from planner.cli import main as hazfleet_main
 

@@ -20,7 +20,8 @@ from fleet_link.firmware import ArduPilotFlavor, PX4Flavor, VehicleKind
 from fleet_link.fleet_client import FleetClient
 from fleet_link.geo import GeoPoint, sites_from_local_km
 from fleet_link.link import open_link
-from fleet_link.mission import MissionItem, MissionUpload, Timeouts, missions_equal
+from fleet_link.mission.items import MissionItem, Timeouts, missions_equal
+from fleet_link.mission.upload import MissionUpload
 from fleet_link.readings import Reading, ReadingCollector, ReadingKind, encode_reading
 from fleet_link.routes import route_to_mission
 from fleet_link.telemetry import Battery, Position

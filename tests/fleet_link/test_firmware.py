@@ -7,7 +7,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fleet_link.errors import FleetLinkError, UnknownFirmwareError
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor, VehicleKind, flavor_for_autopilot
-from fleet_link.mission_protocol import MissionItem, missions_equal
+from fleet_link.mission.items import MissionItem, missions_equal
 
 M = mavlink2
 HOME = (47.397742, 8.545594, 488.0)

@@ -46,7 +46,7 @@ from fleet_link.fleet.events import (
 from fleet_link.fleet.facade import Fleet
 from fleet_link.geo import GeoPoint, Site
 from fleet_link.link import MavlinkLink, open_link
-from fleet_link.mission import Timeouts
+from fleet_link.mission.items import Timeouts
 from fleet_link.routes import RouteConfig, route_to_mission
 from sitl_sim.config import LinkFaults
 from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates

@@ -48,15 +48,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from fleet_link.commands import CommandTransaction
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor
-from fleet_link.mission_protocol import (
-    MissionClear,
-    MissionDownload,
-    MissionItem,
-    MissionUpload,
-    Timeouts,
-    VehicleMissionServer,
-    missions_equal,
-)
+from fleet_link.mission.ground import MissionClear, MissionDownload
+from fleet_link.mission.items import MissionItem, Timeouts, missions_equal
+from fleet_link.mission.upload import MissionUpload
+from fleet_link.mission.vehicle import VehicleMissionServer
 
 M = mavlink2
 VEH = (7, 1)  # the vehicle's ids

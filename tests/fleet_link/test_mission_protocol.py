@@ -1,4 +1,4 @@
-"""Unit tests of fleet_link.mission_protocol: items, and the ground machines fed by hand."""
+"""Unit tests of fleet_link.mission: items, and the ground machines fed by hand."""
 
 from __future__ import annotations
 
@@ -8,15 +8,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fleet_link.errors import FleetLinkError, InvalidMissionError, ProtocolStateError
-from fleet_link.mission_protocol import (
-    MissionClear,
-    MissionDownload,
-    MissionItem,
-    MissionUpload,
-    Timeouts,
-    missions_equal,
-    normalize_frame,
-)
+from fleet_link.mission.ground import MissionClear, MissionDownload
+from fleet_link.mission.items import MissionItem, Timeouts, missions_equal, normalize_frame
+from fleet_link.mission.upload import MissionUpload
 from tests.fleet_link.lossy import roundtrip
 
 M = mavlink2

@@ -12,7 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor
-from fleet_link.mission_protocol import MissionItem, Timeouts, missions_equal
+from fleet_link.mission.items import MissionItem, Timeouts, missions_equal
 from tests.fleet_link.lossy import Link, MissionRig
 
 M = mavlink2

@@ -9,12 +9,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor
-from fleet_link.mission_protocol import (
-    MissionItem,
-    MissionUpload,
-    VehicleMissionServer,
-    missions_equal,
-)
+from fleet_link.mission.items import MissionItem, missions_equal
+from fleet_link.mission.upload import MissionUpload
+from fleet_link.mission.vehicle import VehicleMissionServer
 from tests.fleet_link.lossy import GCS, Idle, Link, MissionRig, VirtualNet, roundtrip, start_and_run
 
 M = mavlink2

@@ -20,7 +20,7 @@ from fleet_link.client import VehicleClient
 from fleet_link.driver import attach_reading_collector
 from fleet_link.firmware import PX4Flavor
 from fleet_link.link import MavlinkLink, open_link
-from fleet_link.mission import MissionItem, missions_equal
+from fleet_link.mission.items import MissionItem, missions_equal
 from fleet_link.readings import Reading, ReadingCollector, ReadingKind, encode_reading
 from fleet_link.registry import MAX_CLASH_MEMORY, ComponentKind, SysidClash, VehicleRegistry
 from fleet_link.telemetry import ArmedState

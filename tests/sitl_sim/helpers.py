@@ -10,11 +10,12 @@ from pymavlink.dialects.v20 import common as m2
 
 from fleet_link.firmware import VehicleKind
 from fleet_link.geo import GeoPoint
-from fleet_link.mission import MissionItem
+from fleet_link.mission.items import MissionItem
 from hazmodel.scenario import parse_scenario
+from hazmodel.world_params import WorldParams
 from sitl_sim.config import VehicleConfig
 from sitl_sim.truth import SimWorld
-from sitl_sim.world import HazardWorld, Layout, WorldParams
+from sitl_sim.world import HazardWorld, Layout
 
 HOME = (47.397742, 8.545594, 488.0)
 HOME_GEO = GeoPoint(*HOME)

@@ -16,7 +16,7 @@ import pytest
 
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor
 from fleet_link.geo import GeoPoint
-from fleet_link.mission import MissionItem, missions_equal
+from fleet_link.mission.items import MissionItem, missions_equal
 from fleet_link.mission_files import MissionFile, read_mission_file, write_plan
 from planner.cli import main as hazfleet_main
 from sitl_sim.fleet import FleetOptions, SimFleet

@@ -6,7 +6,8 @@ import pytest
 
 from sitl_sim.clock import ScaledClock, VirtualClock
 from sitl_sim.config import LinkFaults, VehicleFaults
-from sitl_sim.errors import ClockError, SimConfigError, SimError, WorldError
+from sitl_sim.errors import ClockError, SimConfigError, SimError
+from sitl_sim.world import WorldError
 from tests.sitl_sim.helpers import copter
 
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 
 from fleet_link.firmware import ArduPilotFlavor
-from fleet_link.mission import missions_equal
+from fleet_link.mission.items import missions_equal
 from fleet_link.mission_files import read_mission_file
 from planner.cli import main as hazfleet_main
 from sitl_sim.fleet import FleetOptions, SimFleet

@@ -16,7 +16,7 @@ import pytest
 import pytest_asyncio
 
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor
-from fleet_link.mission import MissionItem, missions_equal
+from fleet_link.mission.items import MissionItem, missions_equal
 from sitl_sim.fleet import FleetOptions, SimFleet
 from tests.sitl_sim.helpers import HOME, rover_mission, scenario, uav_mission
 

@@ -10,7 +10,7 @@ from pymavlink.dialects.v20 import common as m2
 
 from fleet_link.client import ClientConfig, VehicleClient
 from fleet_link.link import open_link
-from fleet_link.mission import Timeouts
+from fleet_link.mission.items import Timeouts
 from sitl_sim.clock import VirtualClock
 from sitl_sim.config import LinkFaults
 from sitl_sim.errors import SimStateError

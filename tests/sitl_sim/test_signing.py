@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import common as m2
 from fleet_link.client import ClientConfig, VehicleClient
 from fleet_link.endpoint import LinkConfig
 from fleet_link.link import MavlinkLink, open_link
-from fleet_link.mission import Timeouts
+from fleet_link.mission.items import Timeouts
 from fleet_link.signing import SigningConfig, passphrase_key, wall_timestamp
 from sitl_sim.fleet import FleetOptions, SimFleet
 from tests.processes import stop

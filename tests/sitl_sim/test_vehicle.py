@@ -7,7 +7,8 @@ from pymavlink.dialects.v20 import common as m2
 
 from fleet_link.commands import MissionProgress
 from fleet_link.firmware import ArduPilotFlavor, PX4Flavor
-from fleet_link.mission import MissionUpload, missions_equal
+from fleet_link.mission.items import missions_equal
+from fleet_link.mission.upload import MissionUpload
 from fleet_link.readings import ReadingKind, decode_reading, is_reading_message
 from sitl_sim.config import VehicleFaults
 from sitl_sim.vehicle import SimVehicle
@@ -92,7 +93,7 @@ def test_dwell_and_loiter_time_are_exact():
     NAV_LOITER_TIME param1 s before MISSION_ITEM_REACHED."""
     items = uav_mission([(0, 100)], alt=30.0, hold=7.0, rtl=False)
     lat, lon = at(0, 200)
-    from fleet_link.mission import MissionItem
+    from fleet_link.mission.items import MissionItem
 
     items.append(MissionItem.waypoint(2, lat, lon, 30.0, hold=4.0, command=19))
     bus, v, g = rig(copter(), items=items)

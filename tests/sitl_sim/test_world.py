@@ -4,13 +4,8 @@ dynamics' equations are hazmodel's (tests/hazmodel/test_dynamics.py)."""
 import numpy as np
 import pytest
 
-from sitl_sim.world import (
-    HazardWorld,
-    Layout,
-    WorldError,
-    WorldParams,
-    draw_layout,
-)
+from hazmodel.world_params import WorldParams
+from sitl_sim.world import HazardWorld, Layout, WorldError, draw_layout
 
 
 def _world(hazard, positions=None, rho=None, **kw):
