@@ -97,7 +97,9 @@ def _shorten(argv: list[str], tmp: Path, endpoint: str) -> list[str]:
     args = [endpoint if a == DEFAULT_ENDPOINT else a for a in args]
     command = args[0]
     if command == "rehearse":
-        args = _with(args, "--monitor", "none")
+        # the README's rehearsals use the default endpoint (where a plain monitor looks);
+        # the test gives them one the OS picked
+        args = _with(_with(args, "--monitor", "none"), "--zenoh-listen", endpoint)
     elif command == "monitor":
         args = _with(args, "--zenoh-connect", endpoint)
         if "--web" in args:
@@ -200,11 +202,12 @@ def test_tour_rehearse_then_replay_its_journal(tmp_path):
 
 @pytest.mark.timeout(240)
 def test_tour_watch_a_rehearsal_on_the_live_map(tmp_path):
-    """Step 2: a rehearsal on a known endpoint and ``hazfleet monitor --web`` joining it:
+    """Step 2: a rehearsal and ``hazfleet monitor --web`` joining it on one endpoint:
     the map's ``/state`` shows the mission's sites and its round. Both are stopped once it
     does (the rehearsal by SIGTERM: exit 143; the monitor by Ctrl-C: exit 0)."""
     rehearse, monitor = _block("watch")
-    assert _value(rehearse, "--zenoh-listen") == DEFAULT_ENDPOINT  # where monitor looks
+    # neither names an endpoint: the rehearsal listens where the monitor looks by default
+    assert "--zenoh-listen" not in rehearse and "--zenoh-connect" not in monitor
     endpoint = free_local_endpoint()
     with _background(_shorten(rehearse, tmp_path, endpoint), tmp_path) as planner:
         planner.wait_for(r"^bus: ")

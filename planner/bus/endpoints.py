@@ -4,8 +4,10 @@
 monitor connects unless told otherwise (:class:`planner.bus.config.BusConfig`);
 :func:`check_endpoint` checks a locator (``PROTO/HOST:PORT``), :func:`endpoint_host`
 splits one, :func:`is_loopback_endpoint` says whether only this machine reaches it (a
-planner without users may listen nowhere else), and :func:`free_local_endpoint` gives
-a loopback endpoint on a port free right now (rehearsals, tests).
+planner without users may listen nowhere else), :func:`free_local_endpoint` gives
+a loopback endpoint on a port free right now (tests, the rehearsal's Python API), and
+:func:`default_or_free_endpoint` the default one unless it is taken (``hazfleet
+rehearse``: a plain ``hazfleet monitor`` finds it).
 """
 
 from __future__ import annotations
@@ -67,3 +69,16 @@ def free_local_endpoint() -> str:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def default_or_free_endpoint(port: int = DEFAULT_PORT) -> str:
+    """``tcp/127.0.0.1:port`` (the default endpoint) if nothing listens there now, else
+    :func:`free_local_endpoint`. A planner that takes the port between this check and its
+    own bind fails to listen with its one-line error."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Zenoh binds
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return free_local_endpoint()
+    return f"tcp/127.0.0.1:{port}"

@@ -38,7 +38,9 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, listen: bool = True)
         group.add_argument("--zenoh-listen", action="append", type=_endpoint_arg, default=None,
                            metavar="ENDPOINT",
                            help=f"listen on a Zenoh endpoint (repeatable; default "
-                           f"{DEFAULT_ENDPOINT}; use tcp/0.0.0.0:{DEFAULT_PORT} to span machines)")
+                           f"{DEFAULT_ENDPOINT}, where a monitor looks; a rehearsal takes a free "
+                           f"port when that one is taken; use tcp/0.0.0.0:{DEFAULT_PORT} to "
+                           "span machines)")
     group.add_argument("--zenoh-multicast", action="store_true",
                        help="enable multicast scouting (off by default: loopback only)")
     if listen:

@@ -32,6 +32,7 @@ from fleet_link.errors import SigningKeyError
 from fleet_link.signing import add_signing_argument, signing_config_from_args, signing_line
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
+from planner.bus.endpoints import DEFAULT_ENDPOINT, default_or_free_endpoint
 from planner.bus.errors import BusConfigError, BusError
 from planner.bus.options import add_zenoh_arguments, bus_config_from_args
 from planner.errors import PlannerError
@@ -206,8 +207,9 @@ def rehearse_command(args: argparse.Namespace) -> int:
     opts = RehearsalOptions(
         seed=args.seed, strategy=args.strategy, speedup=args.speedup, loss=args.loss,
         monitor=monitor,
-        zenoh_listen=tuple(bus_cfg.listen) if bus_cfg and bus_cfg.listen and (
-            args.zenoh_listen or args.zenoh_connect) else None,  # else a free loopback port
+        # where `run` listens and `monitor` looks, unless given or taken (then a free port)
+        zenoh_listen=tuple(bus_cfg.listen) if bus_cfg and args.zenoh_listen
+        else (default_or_free_endpoint(),),
         zenoh_connect=tuple(bus_cfg.connect) if bus_cfg and bus_cfg.connect else None,
         zenoh_auth=bus_cfg.auth if bus_cfg else None, zenoh_tls=bus_cfg.tls if bus_cfg else None,
         zenoh_insecure=bool(bus_cfg and bus_cfg.insecure),
@@ -215,6 +217,10 @@ def rehearse_command(args: argparse.Namespace) -> int:
     if monitor == "none":
         print(f"rehearsing {scenario.name} (seed {args.seed}, {args.strategy}, "
               f"speedup {args.speedup:g}x, loss {args.loss:g}); journal {journal}", flush=True)
+    elif opts.zenoh_listen[0] != DEFAULT_ENDPOINT:  # the dashboard hides the bus line
+        print(f"bus: {opts.zenoh_listen[0]} ({DEFAULT_ENDPOINT} is taken or not asked for): "
+              f"{_watch_hint(opts.zenoh_listen[0], opts.zenoh_auth)}", file=sys.stderr,
+              flush=True)
     try:
         result, signum = _run_stoppable(lambda stop: rehearse(
             scenario, opts, on_start=_announce if monitor == "none" else None, stop=stop))
@@ -244,10 +250,16 @@ class _Totals:
         self.__dict__.update({k: v for k, v in body.items() if isinstance(v, int)})
 
 
+def _watch_hint(endpoint: str, auth: Any) -> str:
+    """The monitor command that finds a planner listening on ``endpoint``."""
+    where = "" if endpoint == DEFAULT_ENDPOINT else f" --zenoh-connect {endpoint}"
+    who = " --zenoh-user NAME" if auth is not None else ""
+    return f"watch with: hazfleet monitor{where}{who}"
+
+
 def _announce(service: Any, _fleet: Any, bus_cfg: Any) -> None:
-    who = " --zenoh-user NAME" if bus_cfg.auth is not None else ""
-    print(f"bus: {', '.join(bus_cfg.listen)} (watch with: hazfleet monitor --zenoh-connect "
-          f"{bus_cfg.listen[0]}{who})", flush=True)
+    print(f"bus: {', '.join(bus_cfg.listen)} ({_watch_hint(bus_cfg.listen[0], bus_cfg.auth)})",
+          flush=True)
     service.add_listener(_print_round)
 
 

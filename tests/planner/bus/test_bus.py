@@ -18,7 +18,12 @@ import zenoh
 from pydantic import ValidationError
 
 from planner.bus.config import BusConfig, zenoh_config
-from planner.bus.endpoints import DEFAULT_ENDPOINT
+from planner.bus.endpoints import (
+    DEFAULT_ENDPOINT,
+    default_or_free_endpoint,
+    endpoint_host,
+    free_local_endpoint,
+)
 from planner.bus.errors import BusClosedError, BusConfigError, BusConnectError, BusMessageError
 from planner.bus.keys import KeySpace
 from planner.bus.messages import (
@@ -92,6 +97,22 @@ def test_config_defaults_are_loopback_without_scouting():
     assert json.loads(z.get_json("connect/timeout_ms")) == 3000
     assert json.loads(z.get_json("listen/endpoints")) == []
     assert json.loads(zenoh_config(peer).get_json("listen/endpoints")) == [DEFAULT_ENDPOINT]
+
+
+def test_a_rehearsal_listens_where_monitors_look_unless_that_port_is_taken():
+    """default_or_free_endpoint: the given port while nothing listens there, a free one
+    (never the taken port) while something does. The port is one the OS picked, held by
+    this test, so the check never touches 7447."""
+    _proto, _host, port = endpoint_host(free_local_endpoint())
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as held:
+        held.bind(("127.0.0.1", port))
+        held.listen()
+        taken = default_or_free_endpoint(port)
+        assert taken.startswith("tcp/127.0.0.1:") and taken != f"tcp/127.0.0.1:{port}"
+    assert default_or_free_endpoint(port) == f"tcp/127.0.0.1:{port}"
+    assert DEFAULT_ENDPOINT == "tcp/127.0.0.1:7447"
 
 
 @pytest.mark.parametrize("kwargs, needle", [

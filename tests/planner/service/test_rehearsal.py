@@ -23,6 +23,7 @@ import pytest
 
 from hazmodel.scenario import load_scenario
 from planner.bus.config import BusConfig
+from planner.bus.endpoints import free_local_endpoint
 from planner.bus.messages import EventMessage
 from planner.bus.monitor_side import MessageUpdate, MonitorBus
 from planner.experiment.headless import run_episode
@@ -246,7 +247,8 @@ def test_hazfleet_rehearse_subprocess_writes_the_files_and_exits(tmp_path):
     t0 = time.monotonic()
     proc = subprocess.run(
         [sys.executable, "-m", "planner.cli", "rehearse", str(SC1), "--monitor", "none",
-         "--out", str(out), "--speedup", "1000", "--seed", "3"],
+         "--out", str(out), "--speedup", "1000", "--seed", "3",
+         "--zenoh-listen", free_local_endpoint()],
         cwd=ROOT, capture_output=True, text=True, timeout=100)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads((out / "summary.json").read_text())
@@ -287,7 +289,8 @@ def test_an_interrupted_rehearsal_keeps_what_it_did(tmp_path, sig, code):
     out = tmp_path / "out"
     proc = subprocess.Popen(
         [sys.executable, "-m", "planner.cli", "rehearse", str(SC1), "--monitor", "none",
-         "--out", str(out), "--speedup", "200", "--seed", "3"],
+         "--out", str(out), "--speedup", "200", "--seed", "3",
+         "--zenoh-listen", free_local_endpoint()],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         lines = []
