@@ -15,6 +15,12 @@ Example (``missions/scenario1.toml``)::
     uavs = 2
     ugvs = 2
 
+The ``[routing]`` section nests one table per solver (``[routing.sensing]`` with only the
+chosen solver's keys, ``[routing.cleaning]``): :mod:`hazmodel.routing`. A file that still
+spells a flat routing key of before issue 23 (``sensing_iterations``) is refused in one
+line naming its new place; a stored scenario with them (a journal, an experiment's runs)
+is migrated.
+
 Limits (each a one-line :class:`ScenarioError`, never a hang or a traceback):
 
 * a scenario file is at most :data:`MAX_SCENARIO_BYTES` (1 MiB; the shipped ones
@@ -41,12 +47,13 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from hazmodel.errors import ScenarioError
+from hazmodel.routing import FLAT_KEYS, SENSING_SOLVERS, RoutingConfig, merge_sensing, new_spelling
 
 __all__ = [
     "MAX_SCENARIO_BYTES", "READING_NOISE_MARGIN", "BeliefConfig", "CleaningConfig",
     "FleetConfig", "HazardConfig", "HomeConfig", "NonNegativeFloat", "PositiveFloat",
-    "RoutingConfig", "RunConfig", "Scenario", "ScenarioError", "ScoringConfig", "SitesConfig",
-    "load_scenario", "parse_scenario", "reading_bounds",
+    "RunConfig", "Scenario", "ScenarioError", "ScoringConfig", "SitesConfig",
+    "load_scenario", "parse_scenario", "reading_bounds", "scenario_from_stored",
 ]
 
 #: the largest scenario file read (bytes); the shipped scenarios are a few hundred bytes
@@ -141,48 +148,6 @@ class CleaningConfig(_Section):
     copy_prize: Literal["site", "remaining"] = "site"  # prize of copy k: mu*R_k or mu_k*R_k
 
 
-class RoutingConfig(_Section):
-    """Both VRPPs and the solver settings (iteration-based stops, so runs repeat exactly)."""
-
-    cost_per_km: PositiveFloat = 1.0  # c
-    # the sensing search: "ils", the team-orienteering search of planner/orienteering.py
-    # (measured by benchmarks/routing.py against 30-s PyVRP runs, README "Routing speed":
-    # 800 iterations have a third less gap than PyVRP's 400 at a third of its CPU), or
-    # "pyvrp", PyVRP's search (the keys down to sensing_drop_add are its own)
-    sensing_solver: Literal["ils", "pyvrp"] = "ils"
-    sensing_iterations: Annotated[int, Field(ge=1)] = 800
-    # more starts run on more threads when the machine has them (the same routes on any)
-    sensing_starts: Annotated[int, Field(ge=1, le=64)] = 1
-    # "ils": iterations without a new best before a fresh start from random sites
-    # (0 = never)
-    sensing_restart_after: Annotated[int, Field(ge=0)] = 25
-    sensing_neighbours: Annotated[int, Field(ge=1)] = 15
-    sensing_max_perturbations: Annotated[int, Field(ge=1)] = 40
-    sensing_history_length: Annotated[int, Field(ge=1)] = 20
-    sensing_penalty_updates: Annotated[int, Field(ge=1)] = 50  # PyVRP's default is 500
-    # a search whose best plan still senses nothing after this many iterations stops:
-    # nothing pays (a stalled baseline's tiny scores); 0 = never stop early
-    sensing_empty_patience: Annotated[int, Field(ge=0)] = 20
-    # the sensing search's first distance penalty as a multiple of the largest prize per
-    # unit of the range (0 = PyVRP's fixed midpoint, 50,000, whatever the prizes; README,
-    # "Routing speed")
-    sensing_penalty_scale: Annotated[float, Field(ge=0)] = 60.0
-    # one or two UAVs and at most this many sites worth sensing: the optimum by enumeration
-    # (a few ms up to 13 sites, where the search can stay in a poor arrangement); 0 = never
-    sensing_exact_max_sites: Annotated[int, Field(ge=0, le=16)] = 13
-    # after the search, drop-add moves (one site out of a route, one in at its cheapest
-    # place) until none pays: what PyVRP's in-place replacements miss at a route's range
-    sensing_drop_add: bool = True
-    cleaning_iterations: Annotated[int, Field(ge=1)] = 50
-    cleaning_neighbours: Annotated[int, Field(ge=1)] = 10
-    history_length: Annotated[int, Field(ge=1)] = 100  # the cleaning search's
-    # fleets of this many UGVs or more: loads assigned first, then one PyVRP route per UGV
-    # (one instance for the whole fleet needs a distance matrix per UGV over every copy)
-    cleaning_split_from_ugvs: Annotated[int, Field(ge=1)] = 4
-    # load assignments with more (copy, UGV) pairs than this: tank by tank, not the MIP
-    cleaning_mip_max_columns: Annotated[int, Field(ge=1)] = 1000
-
-
 class RunConfig(_Section):
     max_rounds: Annotated[int, Field(ge=1, le=10_000)] = 50  # T
 
@@ -203,47 +168,110 @@ class Scenario(_Section):
     run: RunConfig = RunConfig()
 
     def with_overrides(self, **sections: dict[str, Any]) -> Scenario:
-        """A copy with some fields of some sections replaced, validated again.
+        """A copy with some keys of some sections replaced, validated again.
 
-        ``scenario.with_overrides(hazard={"growth_rate_max": 0.05})``.
+        ``scenario.with_overrides(hazard={"growth_rate_max": 0.05})``; a table within a
+        section is merged key by key: ``routing={"sensing": {"iterations": 400}}``. A
+        ``solver`` given for ``routing.sensing`` switches solver (the keys the new one
+        lacks are dropped, the keys given with it must be its own:
+        :func:`hazmodel.routing.merge_sensing`). A flat routing key of the layout before
+        issue 23 is refused with its new spelling.
         """
         data = self.model_dump()
         for section, values in sections.items():
             if section not in data or not isinstance(data[section], dict):
                 raise ScenarioError(f"{self.name}: no section {section!r} to override")
-            data[section].update(values)
+            if not isinstance(values, dict):
+                raise ScenarioError(f"{self.name}: {section}: give keys to override, not "
+                                    f"{values!r}")
+            if section == "routing":
+                _refuse_flat_keys(values, self.name, dotted=True)
+            data[section] = _merged(data[section], values, section)
         return _validate(data, source=self.name)
 
 
+def _merged(current: dict[str, Any], given: dict[str, Any], path: str) -> dict[str, Any]:
+    """``current`` with ``given``'s keys, tables merged key by key (``path``: where)."""
+    if path == "routing.sensing":
+        return merge_sensing(current, given)
+    out = dict(current)
+    for key, value in given.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merged(out[key], value, f"{path}.{key}")
+        else:
+            out[key] = value
+    return out
+
+
+def _refuse_flat_keys(routing: Any, source: str, dotted: bool) -> None:
+    """A one-line error for the first flat routing key of before issue 23 (each named
+    with its new spelling; stored scenarios are migrated, files and overrides are not)."""
+    if not isinstance(routing, dict):
+        return
+    flat = [key for key in routing if key in FLAT_KEYS]
+    if flat:
+        more = len(flat) - 1
+        suffix = f" (and {more} more flat key{'s' if more > 1 else ''})" if more else ""
+        raise ScenarioError(f"{source}: routing.{flat[0]}: now "
+                            f"{new_spelling(flat[0], dotted)}{suffix}")
+
+
+_OVERRIDE_FORM = ("want SECTION.KEY=VALUE or SECTION.TABLE.KEY=VALUE "
+                  "(e.g. routing.sensing.iterations=400)")
+
+
 def parse_overrides(items: list[str] | tuple[str, ...]) -> dict[str, dict[str, Any]]:
-    """``["routing.sensing_iterations=400", ...]`` as :meth:`Scenario.with_overrides`
-    takes them: ``{"routing": {"sensing_iterations": 400}}``. A value is read as TOML
-    (``400``, ``60.0``, ``true``, ``"text"``), a bare word as a string
-    (``scoring.point_estimate_top=zero_reading``); the sections and keys are checked when
-    the overrides are applied."""
+    """``["routing.sensing.iterations=400", "run.max_rounds=7"]`` as
+    :meth:`Scenario.with_overrides` takes them:
+    ``{"routing": {"sensing": {"iterations": 400}}, "run": {"max_rounds": 7}}``. A value
+    is read as TOML (``400``, ``60.0``, ``true``, ``"text"``), a bare word as a string
+    (``scoring.point_estimate_top=zero_reading``, ``routing.sensing.solver=pyvrp``); the
+    sections and keys are checked when the overrides are applied."""
     out: dict[str, dict[str, Any]] = {}
     for item in items:
         name, sep, text = item.partition("=")
-        section, dot, key = name.strip().partition(".")
-        if not sep or not dot or not section or not key or "." in key:
-            raise ScenarioError(f"override {item!r}: want SECTION.KEY=VALUE "
-                                "(e.g. routing.sensing_iterations=400)")
+        path = name.strip().split(".")
+        if not sep or not 2 <= len(path) <= 3 or not all(p.strip() for p in path):
+            raise ScenarioError(f"override {item!r}: {_OVERRIDE_FORM}")
+        path = [p.strip() for p in path]
         try:
             value = tomllib.loads(f"v = {text.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             value = text.strip()
-        out.setdefault(section, {})[key] = value
+        table: dict[str, Any] = out.setdefault(path[0], {})
+        for part in path[1:-1]:
+            inner = table.setdefault(part, {})
+            if not isinstance(inner, dict):
+                raise ScenarioError(f"override {item!r}: {'.'.join(path[:-1])} is also "
+                                    "given a value")
+            table = inner
+        if isinstance(table.get(path[-1]), dict):
+            raise ScenarioError(f"override {item!r}: {name.strip()} also has keys given")
+        table[path[-1]] = value
     return out
 
 
 def _format_error(error: ValidationError, source: str) -> str:
     first = error.errors()[0]
-    field = ".".join(str(part) for part in first["loc"]) or "(top level)"
+    loc = list(first["loc"])
     kind = first["type"]
-    if kind == "extra_forbidden":
+    solver = None
+    if loc[:2] == ["routing", "sensing"] and len(loc) > 2 and loc[2] in SENSING_SOLVERS:
+        solver = loc.pop(2)  # the tag of the union, not a key of the file
+    field = ".".join(str(part) for part in loc) or "(top level)"
+    if kind == "extra_forbidden" and solver is not None:
+        keys = ", ".join(SENSING_SOLVERS[solver].model_fields)
+        problem = f'not a key of solver "{solver}" (its keys: {keys})'
+    elif kind == "extra_forbidden":
         problem = "unknown key"
     elif kind == "missing":
         problem = "required key is missing"
+    elif kind == "union_tag_not_found":
+        problem = f"want a table of the solver's keys (got {first.get('input')!r})"
+    elif kind == "union_tag_invalid":
+        field += ".solver"
+        problem = (f"unknown solver {first['ctx']['tag']!r} (the solvers: "
+                   f"{', '.join(SENSING_SOLVERS)})")
     else:
         problem = f"{first['msg']} (got {first.get('input')!r})"
     more = len(error.errors()) - 1
@@ -296,6 +324,16 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(f"{source}: not valid TOML: {error}") from None
+    _refuse_flat_keys(data.get("routing"), source, dotted=False)
+    return _validate(data, source)
+
+
+def scenario_from_stored(data: Any, source: str) -> Scenario:
+    """A scenario as a journal or an experiment run stored it (``Scenario.model_dump()``),
+    validated as a file is, with the flat routing keys of before issue 23 migrated
+    (:func:`hazmodel.routing.migrate_flat_keys`). Every failure is one ScenarioError line."""
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{source}: a stored scenario is a table (got {type(data).__name__})")
     return _validate(data, source)
 
 

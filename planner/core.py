@@ -24,14 +24,10 @@ import numpy as np
 from hazmodel.scenario import Scenario
 from planner.beliefs import BeliefParams, BeliefState, CleanReport, Reading
 from planner.errors import PlannerError
-from planner.routing import (
-    CleaningProblem,
-    Plan,
-    SensingProblem,
-    SolverSettings,
-    solve_cleaning,
-    solve_sensing,
-)
+from planner.routing.cleaning import solve_cleaning
+from planner.routing.problems import CleaningProblem, Plan, SensingProblem
+from planner.routing.sensing import solve_sensing
+from planner.routing.starts import Seeded
 from planner.strategies import ScoreContext, SensingStrategy, distance_adjusted_score
 
 log = logging.getLogger(__name__)
@@ -62,26 +58,6 @@ def solver_seed(seed: int, round_index: int, phase: int) -> int:
     """The PyVRP seed of one solve: a fixed function of (run seed, round, phase)."""
     ss = np.random.SeedSequence([seed, round_index, phase])
     return int(ss.generate_state(1, np.uint32)[0] & 0x7FFFFFFF)
-
-
-def solver_settings(scenario: Scenario, phase: int, seed: int = 0) -> SolverSettings:
-    """The scenario's solver settings for the sensing (1) or cleaning (2) phase."""
-    r = scenario.routing
-    if phase == SENSING:
-        return SolverSettings(iterations=r.sensing_iterations, seed=seed,
-                              num_neighbours=r.sensing_neighbours,
-                              max_perturbations=r.sensing_max_perturbations,
-                              history_length=r.sensing_history_length,
-                              starts=r.sensing_starts, penalty_updates=r.sensing_penalty_updates,
-                              empty_patience=r.sensing_empty_patience or None,
-                              penalty_scale=r.sensing_penalty_scale or None,
-                              exact_max_sites=r.sensing_exact_max_sites or None,
-                              drop_add=r.sensing_drop_add, solver=r.sensing_solver,
-                              restart_after=r.sensing_restart_after)
-    return SolverSettings(iterations=r.cleaning_iterations, seed=seed,
-                          num_neighbours=r.cleaning_neighbours, history_length=r.history_length,
-                          split_cleaning_from=r.cleaning_split_from_ugvs,
-                          mip_max_columns=r.cleaning_mip_max_columns)
 
 
 @dataclass(frozen=True)
@@ -158,10 +134,13 @@ class RoundPlanner:
             self.belief.set_truth(truth)
         return truth
 
-    def solve_settings(self, round_index: int, phase: int) -> SolverSettings:
-        """The solver settings of round ``round_index``'s sensing (1) or cleaning (2)
-        solve: the scenario's, seeded by (run seed, round, phase)."""
-        return solver_settings(self.scenario, phase, solver_seed(self.seed, round_index, phase))
+    def solve_settings(self, round_index: int, phase: int) -> Seeded:
+        """The settings of round ``round_index``'s sensing (1) or cleaning (2) solve: the
+        scenario's ``[routing.sensing]`` or ``[routing.cleaning]`` model, seeded by (run
+        seed, round, phase)."""
+        routing = self.scenario.routing
+        settings = routing.sensing if phase == SENSING else routing.cleaning
+        return Seeded(settings, solver_seed(self.seed, round_index, phase))
 
     # -- step 1-3 ------------------------------------------------------------------------
     def sensing_scores(self, round_index: int, truth: np.ndarray | None = None) -> np.ndarray:

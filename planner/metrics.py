@@ -17,7 +17,7 @@ import numpy as np
 
 from planner.beliefs import CleanReport
 from planner.mission.data import RoundRecord
-from planner.routing import Plan
+from planner.routing.problems import Plan
 
 __all__ = ["RoundTrace", "EpisodeMetrics", "TruthSpan", "final_mae", "final_mae_belief",
            "routes_text", "round_trace", "episode_metrics", "belief_row"]

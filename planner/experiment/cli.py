@@ -108,10 +108,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "several values (1,10,200) sweep the scale: each baseline runs at each, "
                    "BUCB and the Oracle once (the report draws termination against scale)")
     p.add_argument("--set", action="append", default=[], dest="overrides",
-                   metavar="SECTION.KEY=VALUE",
+                   metavar="SECTION[.TABLE].KEY=VALUE",
                    help="change a key of every scenario (repeatable), e.g. "
-                   "routing.sensing_iterations=400; runs are stored with the scenario "
-                   "they ran, so --resume needs the same --set")
+                   "routing.sensing.iterations=400; routing.sensing.solver=pyvrp switches "
+                   "the sensing solver (the keys it lacks are dropped, the keys given with "
+                   "it must be its own); runs are stored with the scenario they ran, so "
+                   "--resume needs the same --set")
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
                    help="worker processes (default: one per core)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",

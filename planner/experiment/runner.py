@@ -23,12 +23,12 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 
-from hazmodel.scenario import Scenario
+from hazmodel.scenario import Scenario, ScenarioError, scenario_from_stored
 from planner.errors import PlannerError
 from planner.experiment.headless import EpisodeResult, run_episode
 from planner.metrics import EpisodeMetrics, RoundTrace
 from planner.report.paper import paper_termination
-from planner.routing import solver_threads
+from planner.routing.starts import solver_threads
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +152,7 @@ class RunStore:
             return None
         try:
             body = json.loads(path.read_text(encoding="utf-8"))
-            if body["scenario"] != task.scenario.model_dump(mode="json"):
+            if _stored_scenario(body["scenario"], path) != task.scenario:
                 raise StoreError(f"{path}: was run with another {task.scenario.name} "
                                  "(scenario file or options changed); use a new --out")
             r = body["result"]
@@ -165,6 +165,16 @@ class RunStore:
         except (ValueError, KeyError, TypeError) as error:
             raise StoreError(f"{path}: unreadable stored run ({error}); delete it to run it "
                              "again") from None
+
+
+def _stored_scenario(data: object, path: Path) -> Scenario:
+    """The scenario a run was stored with, validated (not compared as stored: a run stored
+    with the flat routing keys of before issue 23 is the same scenario nested)."""
+    try:
+        return scenario_from_stored(data, "its scenario")
+    except ScenarioError as error:
+        raise StoreError(f"{path}: was run with a scenario this version cannot read "
+                         f"({error}); use a new --out") from None
 
 
 def _run(task: Task) -> SweepResult:

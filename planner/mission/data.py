@@ -13,7 +13,7 @@ import numpy as np
 from planner.beliefs import CleanReport, Reading
 from planner.errors import MissionError
 from planner.mission.flights import FlightOutcome
-from planner.routing import Plan
+from planner.routing.problems import Plan
 
 __all__ = ["Phase", "MissionConfig", "RoundRecord", "MissionCounters", "VehicleState", "Stage"]
 

@@ -80,7 +80,7 @@ from planner.mission.flights import (
     FlightState,
     flight_deadline_s,
 )
-from planner.routing import Plan
+from planner.routing.problems import Plan
 from planner.strategies import make_strategy
 
 S = FlightState

@@ -1,11 +1,13 @@
 """The sensing VRPP as a team orienteering problem, by an iterated local search compiled
-with numba (the sensing default; ``routing.sensing_solver = "ils"``).
+with numba (the sensing default: ``[routing.sensing] solver = "ils"``, run by
+``planner/routing/sensing_ils.py``).
 
 The problem (METHOD.md, VRPP, sensing): ``K`` routes from the depot and back, each at
 most ``L`` long, at most one visit per site; maximise the prizes of the sites visited
 less the distance flown. Everything is in PyVRP's integer units (the instance
-:func:`planner.routing.sensing_instance` builds): ``dist`` is ``(n + 1) x (n + 1)`` with
-node 0 the depot and node ``i + 1`` client ``i``; ``prizes`` are the clients'.
+:func:`planner.routing.sensing_instance.sensing_instance` builds): ``dist`` is
+``(n + 1) x (n + 1)`` with node 0 the depot and node ``i + 1`` client ``i``; ``prizes``
+are the clients'.
 
 The search (:func:`solve_orienteering`):
 

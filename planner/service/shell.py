@@ -387,7 +387,7 @@ class PlannerService:
         """Run the mission to its end; :meth:`discover` first (done here if not yet)."""
         if not self.slots:
             await self.discover()
-        if self.scenario.routing.sensing_solver == "ils":
+        if self.scenario.routing.sensing.solver == "ils":
             # compiled (or loaded from numba's cache) before the first round, in the
             # machine's thread, not in round 1's plan while the vehicles wait
             from planner.routing.ils import warm_up

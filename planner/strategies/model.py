@@ -75,7 +75,8 @@ from typing import TYPE_CHECKING, ClassVar, Literal
 import numpy as np
 
 from planner.beliefs import CleanReport, Reading
-from planner.routing import CleaningCopy, CleaningProblem, Plan, Route, solve_cleaning
+from planner.routing.cleaning import solve_cleaning
+from planner.routing.problems import CleaningCopy, CleaningProblem, Plan, Route
 
 if TYPE_CHECKING:
     from planner.core import RoundPlanner
@@ -541,7 +542,7 @@ class ModelPolicy:
         from planner.core import CLEANING
         settings = planner.solve_settings(round_index, CLEANING)
         if p.density_assignment:  # the loads' warm start by density first fit, no MIP
-            settings = replace(settings, mip_max_columns=1)
+            settings = settings.updated(mip_max_columns=1)
 
         # who reaches a shared site first takes up to Q_unit there: only when a UGV removes
         # what is there (removal "available"), not what it was planned to

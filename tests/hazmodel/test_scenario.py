@@ -78,29 +78,34 @@ def test_overrides_are_validated_again():
 
 
 def test_command_line_overrides_are_read_as_toml_and_checked_when_applied():
-    """``SECTION.KEY=VALUE`` (``--set``): the value is read as TOML (integers, floats,
-    booleans, quoted strings), a bare word as a string; a malformed item is refused at
-    once, an unknown section or key, or a value out of range, when applied, naming it."""
+    """``SECTION.KEY=VALUE`` or ``SECTION.TABLE.KEY=VALUE`` (``--set``): the value is read
+    as TOML (integers, floats, booleans, quoted strings), a bare word as a string; a
+    malformed item is refused at once, an unknown section or key, or a value out of range,
+    when applied, naming it."""
     from hazmodel.scenario import parse_overrides
 
-    items = ["routing.sensing_iterations=400", "routing.sensing_penalty_scale = 60.5",
+    items = ["routing.sensing.iterations=400", "routing.cost_per_km = 60.5",
              "scoring.point_estimate_top=zero_reading", 'name.x="q"', "run.max_rounds=7"]
     got = parse_overrides(items)
-    assert got == {"routing": {"sensing_iterations": 400, "sensing_penalty_scale": 60.5},
+    assert got == {"routing": {"sensing": {"iterations": 400}, "cost_per_km": 60.5},
                    "scoring": {"point_estimate_top": "zero_reading"}, "name": {"x": "q"},
                    "run": {"max_rounds": 7}}
-    assert type(got["routing"]["sensing_iterations"]) is int
+    assert type(got["routing"]["sensing"]["iterations"]) is int
     s = parse_scenario('name = "x"').with_overrides(
         **parse_overrides(items[:3] + items[4:]))
-    assert (s.routing.sensing_iterations, s.routing.sensing_penalty_scale,
+    assert (s.routing.sensing.iterations, s.routing.cost_per_km,
             s.scoring.point_estimate_top, s.run.max_rounds) == (400, 60.5, "zero_reading", 7)
-    for bad in ("routing.sensing_iterations", "routing=3", ".x=1", "routing.=1", "a.b.c=1"):
+    for bad in ("routing.sensing.iterations", "routing=3", ".x=1", "routing.=1",
+                "a.b.c.d=1", "routing..x=1"):
         with pytest.raises(ScenarioError, match="want SECTION.KEY=VALUE"):
             parse_overrides([bad])
     base = parse_scenario('name = "x"')
     for item, needle in (("routing.nope=1", "routing.nope: unknown key"),
                          ("nosuch.key=1", "no section 'nosuch'"),
-                         ("routing.sensing_iterations=0", "routing.sensing_iterations"),
-                         ("routing.sensing_penalty_scale=-1", "sensing_penalty_scale")):
+                         ("a.b.c=1", "no section 'a'"),
+                         ("routing.sensing.iterations=0", "routing.sensing.iterations"),
+                         ("routing.sensing.restart_after=-1", "restart_after"),
+                         ("routing.sensing_iterations=400",
+                          "routing.sensing_iterations: now routing.sensing.iterations")):
         with pytest.raises(ScenarioError, match=needle):
             base.with_overrides(**parse_overrides([item]))

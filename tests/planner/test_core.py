@@ -7,7 +7,7 @@ from hazmodel.scenario import parse_scenario
 from planner.beliefs import CleanReport, Reading
 from planner.core import RoundPlanner, solver_seed
 from planner.errors import PlannerError
-from planner.routing import Plan, Route
+from planner.routing.problems import Plan, Route
 from planner.strategies import make_strategy
 
 SCENARIO = parse_scenario('name = "core"\n[sites]\ncount = 4\n')

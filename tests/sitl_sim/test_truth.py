@@ -19,9 +19,10 @@ SMALL = """
 count = 8
 [run]
 max_rounds = 6
-[routing]
-sensing_iterations = 50
-cleaning_iterations = 10
+[routing.sensing]
+iterations = 50
+[routing.cleaning]
+iterations = 10
 """
 
 

@@ -29,6 +29,27 @@ def _assert_one_line_error(proc, *needles):
     assert all(n in lines[-1] for n in needles), lines[-1]
 
 
+def test_set_switches_the_sensing_solver_and_refuses_keys_it_lacks_in_one_line(tmp_path):
+    """``--set routing.sensing.solver=pyvrp`` switches solver (checked before any run:
+    a key given with it that it lacks, an unknown solver, a flat key of the layout before
+    issue 23, each exit 2 with one line naming it)."""
+    args = ["experiment", SCENARIO1, "--strategies", "bucb", "--seeds", "1", "--workers", "1"]
+    cases = [
+        (["routing.sensing.solver=pyvrp", "routing.sensing.restart_after=5"],
+         ("routing.sensing.restart_after", 'not a key of solver "pyvrp"')),
+        (["routing.sensing.neighbours=5"], ("routing.sensing.neighbours",
+                                            'not a key of solver "ils"')),
+        (["routing.sensing.solver=greedy"], ("routing.sensing.solver", "unknown solver")),
+        (["routing.sensing_iterations=40"], ("routing.sensing_iterations",
+                                             "now routing.sensing.iterations")),
+    ]
+    for i, (sets, needles) in enumerate(cases):
+        out = tmp_path / f"o{i}"
+        bad = hazfleet(*args, *(x for s in sets for x in ("--set", s)), "--out", str(out))
+        _assert_one_line_error(bad, *needles)
+        assert len(bad.stderr.strip().splitlines()) == 1 and not out.exists()
+
+
 def test_missing_scenario_file_exits_2_with_one_line(tmp_path):
     """A scenario path that does not exist: exit 2, the path named, no traceback."""
     proc = hazfleet("experiment", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "o"))
@@ -217,7 +238,7 @@ def test_set_changes_a_key_of_every_scenario_and_a_resume_must_repeat_it(tmp_pat
     scenario they ran, so a resume with another ``--set`` is refused in one line; a bad
     override is refused with exit 2 naming the key, before any run."""
     scenario3 = str(ROOT / "missions" / "scenario3.toml")
-    sets = ["--set", "run.max_rounds=2", "--set", "routing.sensing_iterations=40"]
+    sets = ["--set", "run.max_rounds=2", "--set", "routing.sensing.iterations=40"]
     args = ["experiment", SCENARIO1, scenario3, "--strategies", "bucb", "--seeds", "1",
             "--workers", "1"]
     done = hazfleet(*args, *sets, "--out", str(tmp_path / "a"))
@@ -229,7 +250,7 @@ def test_set_changes_a_key_of_every_scenario_and_a_resume_must_repeat_it(tmp_pat
     for path in (tmp_path / "a" / "runs").glob("*.json"):
         stored = json.loads(path.read_text())["scenario"]
         assert stored["run"]["max_rounds"] == 2
-        assert stored["routing"]["sensing_iterations"] == 40
+        assert stored["routing"]["sensing"]["iterations"] == 40
     other = hazfleet(*args, "--set", "run.max_rounds=2", "--resume", str(tmp_path / "a"))
     assert other.returncode == 2
     lines = other.stderr.strip().splitlines()

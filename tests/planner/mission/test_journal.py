@@ -21,7 +21,8 @@ from sitl_sim.world import HazardWorld
 ROOT = Path(__file__).resolve().parents[3]
 TINY = load_scenario(ROOT / "missions" / "scenario1.toml").with_overrides(
     sites={"count": 8}, fleet={"uavs": 1, "ugvs": 1},
-    routing={"sensing_iterations": 60, "cleaning_iterations": 20}, run={"max_rounds": 5})
+    routing={"sensing": {"iterations": 60}, "cleaning": {"iterations": 20}},
+    run={"max_rounds": 5})
 
 
 def _journal(path: Path, seed: int = 2) -> tuple[Path, MissionRun]:

@@ -51,7 +51,8 @@ ROOT = Path(__file__).resolve().parents[3]
 SC1 = load_scenario(ROOT / "missions" / "scenario1.toml")
 #: a small, quick mission: 8 sites, one UAV, one rover, short solves
 TINY = SC1.with_overrides(sites={"count": 8}, fleet={"uavs": 1, "ugvs": 1},
-                          routing={"sensing_iterations": 60, "cleaning_iterations": 20},
+                          routing={"sensing": {"iterations": 60},
+                                   "cleaning": {"iterations": 20}},
                           run={"max_rounds": 4})
 
 

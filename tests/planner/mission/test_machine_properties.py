@@ -47,7 +47,8 @@ from sitl_sim.world import HazardWorld
 ROOT = Path(__file__).resolve().parents[3]
 TINY = load_scenario(ROOT / "missions" / "scenario1.toml").with_overrides(
     sites={"count": 6}, fleet={"uavs": 2, "ugvs": 2},
-    routing={"sensing_iterations": 30, "cleaning_iterations": 10}, run={"max_rounds": 3})
+    routing={"sensing": {"iterations": 30}, "cleaning": {"iterations": 10}},
+    run={"max_rounds": 3})
 VEHICLES = ("uav1", "uav2", "ugv1", "ugv2")
 RADIO = (ReadingIn, Progress, Armed, VehicleSays)  # what a lossy link carries
 OPS = ("drop", "dup", "swap", "delay", "lost", "back", "disarm", "arm", "timer", "pause",

@@ -44,7 +44,7 @@ def _small(name: str, sites: int = 12, rounds: int = 5):
     """A shipped scenario cut down so that a run takes a fraction of a second."""
     return load_scenario(ROOT / "missions" / f"{name}.toml").with_overrides(
         sites={"count": sites}, run={"max_rounds": rounds},
-        routing={"sensing_iterations": 150, "cleaning_iterations": 20})
+        routing={"sensing": {"iterations": 150}, "cleaning": {"iterations": 20}})
 
 
 SCENARIOS = (_small("scenario1"), _small("scenario3", sites=14))
@@ -244,7 +244,7 @@ def test_cli_report_and_experiment_report(tmp_path, capsys):
     report`` on a folder with nothing to draw, or a bad --run, is one error line, exit 2."""
     sc = tmp_path / "tiny.toml"
     sc.write_text('name = "tiny"\n[sites]\ncount = 8\n[run]\nmax_rounds = 3\n'
-                  '[routing]\nsensing_iterations = 100\ncleaning_iterations = 10\n')
+                  '[routing.sensing]\niterations = 100\n[routing.cleaning]\niterations = 10\n')
     out = tmp_path / "sweep"
     code = main(["experiment", str(sc), "--strategies", "bucb,round_robin", "--seeds", "1",
                  "--workers", "1", "--baseline-score-scale", "1,5", "--out", str(out),

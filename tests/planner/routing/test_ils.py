@@ -1,23 +1,30 @@
-"""The sensing VRPP's team-orienteering search (planner.routing.ils) and its use by
-solve_sensing: plans within the range, the optimum where it can be enumerated, the same
-routes for the same seed, bad input refused."""
+"""The sensing VRPP's team-orienteering search (planner/routing/ils.py) and its use by
+solve_sensing (planner/routing/sensing_ils.py): plans within the range, the optimum where
+it can be enumerated, the same routes for the same seed, bad input refused."""
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
+from hazmodel.routing import ILSSettings
 from planner.errors import RoutingError
-from planner.routing import (
-    SensingProblem,
-    SolverSettings,
-    _plan_profit,
-    exact_sensing_solution,
-    sensing_arrays,
-    sensing_instance,
-    solve_sensing,
-)
 from planner.routing.ils import solve_orienteering
+from planner.routing.problems import SensingProblem
+from planner.routing.sensing import solve_sensing
+from planner.routing.sensing_exact import exact_sensing_solution
+from planner.routing.sensing_ils import plan_profit
+from planner.routing.sensing_instance import sensing_arrays, sensing_instance
+from planner.routing.starts import Seeded
 
-ILS = SolverSettings(iterations=800, seed=3, solver="ils")
+
+def ils(iterations: int, seed: int, **keys) -> Seeded[ILSSettings]:
+    """The search alone: no exact solve of small instances, no early stop, unless
+    ``keys`` set them."""
+    base = dict(iterations=iterations, exact_max_sites=0, empty_patience=0)
+    return Seeded(ILSSettings(**{**base, **keys}), seed)
+
+
+ILS = ils(800, 3)
 
 
 def _instance(n: int, seed: int, vehicles: int = 2, range_km: float = 1.5):
@@ -25,7 +32,7 @@ def _instance(n: int, seed: int, vehicles: int = 2, range_km: float = 1.5):
     rng = np.random.default_rng(seed)
     problem = SensingProblem(rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(0.05, 1.0, n),
                              tuple(f"uav{k}" for k in range(vehicles)), range_km)
-    inst = sensing_instance(problem, ILS)
+    inst = sensing_instance(problem)
     return (problem, inst, *sensing_arrays(inst.data))
 
 
@@ -37,7 +44,7 @@ def _check_plan(routes, dist, prizes, vehicles, max_dist):
     for r in routes:
         seq = [0, *(c + 1 for c in r), 0]
         assert sum(int(dist[a, b]) for a, b in zip(seq, seq[1:])) <= max_dist
-    return _plan_profit(dist, prizes, routes)
+    return plan_profit(dist, prizes, routes)
 
 
 @pytest.mark.parametrize("seed", range(6))
@@ -50,7 +57,7 @@ def test_the_search_finds_the_optimum_of_small_instances(seed):
         exact = exact_sensing_solution(inst.data, dist, vehicles, max_dist)
         best = [[v.idx for v in r if v.is_client()] for r in exact.routes()]
         assert (_check_plan(routes, dist, prizes, vehicles, max_dist)
-                == _plan_profit(dist, prizes, best))
+                == plan_profit(dist, prizes, best))
 
 
 @pytest.mark.parametrize("vehicles", [1, 2, 3])
@@ -69,9 +76,9 @@ def test_more_iterations_and_fresh_starts_never_lose_value_here():
     is a feasible plan worth no more."""
     for seed in range(3):
         _, _, dist, prizes, max_dist = _instance(40, 100 + seed)
-        start = _plan_profit(dist, prizes, solve_orienteering(dist, prizes, 2, max_dist, 0))
-        short = _plan_profit(dist, prizes, solve_orienteering(dist, prizes, 2, max_dist, 100))
-        long = _plan_profit(dist, prizes, solve_orienteering(dist, prizes, 2, max_dist, 800))
+        start = plan_profit(dist, prizes, solve_orienteering(dist, prizes, 2, max_dist, 0))
+        short = plan_profit(dist, prizes, solve_orienteering(dist, prizes, 2, max_dist, 100))
+        long = plan_profit(dist, prizes, solve_orienteering(dist, prizes, 2, max_dist, 800))
         assert start <= short <= long
 
 
@@ -86,15 +93,15 @@ def test_a_far_rich_cluster_is_found_by_a_fresh_start():
     pos = np.array(near + far)
     values = np.array([0.5] * 6 + [1.0] * 4)
     problem = SensingProblem(pos, values, ("uav",), 1.4)
-    inst = sensing_instance(problem, ILS)
+    inst = sensing_instance(problem)
     dist, prizes, max_dist = sensing_arrays(inst.data)
     exact = exact_sensing_solution(inst.data, dist, 1, max_dist)
-    optimum = _plan_profit(dist, prizes, [[v.idx for v in r if v.is_client()]
+    optimum = plan_profit(dist, prizes, [[v.idx for v in r if v.is_client()]
                                           for r in exact.routes()])
     start = solve_orienteering(dist, prizes, 1, max_dist, 0)
-    assert set(start[0]) <= set(range(6)) and _plan_profit(dist, prizes, start) < optimum
+    assert set(start[0]) <= set(range(6)) and plan_profit(dist, prizes, start) < optimum
     found = solve_orienteering(dist, prizes, 1, max_dist, 300, 0, restart_after=20)
-    assert _plan_profit(dist, prizes, found) == optimum
+    assert plan_profit(dist, prizes, found) == optimum
     assert set(range(6, 10)) <= set(found[0])
 
 
@@ -125,12 +132,14 @@ def test_bad_input_is_refused_with_a_precise_error():
             solve_orienteering(*args)
     with pytest.raises(RoutingError, match="empty_patience must be >= 1"):
         solve_orienteering(dist, prizes, 2, max_dist, 10, empty_patience=0)
-    with pytest.raises(RoutingError, match="give iterations, not runtime_s"):
-        SolverSettings(iterations=None, runtime_s=1.0, solver="ils")
-    with pytest.raises(RoutingError, match="solver must be"):
-        SolverSettings(solver="greedy")
-    with pytest.raises(RoutingError, match="restart_after must be >= 0"):
-        SolverSettings(solver="ils", restart_after=-1)
+    with pytest.raises(ValidationError, match="runtime_s"):
+        ILSSettings(runtime_s=1.0)
+    with pytest.raises(ValidationError, match="iterations"):
+        ILSSettings(iterations=None)
+    with pytest.raises(ValidationError, match="solver"):
+        ILSSettings(solver="greedy")
+    with pytest.raises(ValidationError, match="restart_after"):
+        ILSSettings(restart_after=-1)
 
 
 def test_solve_sensing_with_the_search_gives_a_checked_plan(monkeypatch):
@@ -142,12 +151,12 @@ def test_solve_sensing_with_the_search_gives_a_checked_plan(monkeypatch):
     assert plan.feasible and all(r.distance_km <= 1.5 + 1e-9 for r in plan.routes)
     km = sum(r.distance_km for r in plan.routes)
     assert plan.objective == pytest.approx(problem.values[list(plan.visited)].sum() - km)
-    three = SolverSettings(iterations=300, seed=3, solver="ils", starts=3)
+    three = ils(300, 3, starts=3)
     monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "1")
     one_thread = solve_sensing(problem, three)
     monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "2")
     assert solve_sensing(problem, three) == one_thread
-    first = solve_sensing(problem, SolverSettings(iterations=300, seed=3, solver="ils"))
+    first = solve_sensing(problem, ils(300, 3))
     assert one_thread.objective >= first.objective - 1e-9
 
 
@@ -157,12 +166,11 @@ def test_the_scenarios_default_to_the_search_and_the_large_ones_keep_pyvrp():
     from pathlib import Path
 
     from hazmodel.scenario import load_scenario
-    from planner.core import SENSING, solver_settings
 
     root = Path(__file__).resolve().parents[3]
     for name in ("scenario1", "scenario2", "scenario3"):
-        s = solver_settings(load_scenario(root / "missions" / f"{name}.toml"), SENSING)
+        s = load_scenario(root / "missions" / f"{name}.toml").routing.sensing
         assert (s.solver, s.iterations, s.restart_after) == ("ils", 800, 25)
     for name in ("scenario200", "scenario500"):
-        s = solver_settings(load_scenario(root / "missions" / f"{name}.toml"), SENSING)
+        s = load_scenario(root / "missions" / f"{name}.toml").routing.sensing
         assert s.solver == "pyvrp"

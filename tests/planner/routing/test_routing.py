@@ -2,17 +2,35 @@
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
+from hazmodel.routing import CleaningSettings, PyVRPSettings
 from planner.errors import RoutingError
-from planner.routing import (
-    CleaningProblem,
-    SensingProblem,
-    SolverSettings,
-    solve_cleaning,
-    solve_sensing,
-)
+from planner.routing.cleaning import solve_cleaning
+from planner.routing.problems import CleaningProblem, SensingProblem
+from planner.routing.sensing import solve_sensing
+from planner.routing.starts import Seeded
 
-FAST = SolverSettings(iterations=300, seed=1)
+
+def plain(iterations: int = 1000, seed: int = 0, **keys) -> Seeded[PyVRPSettings]:
+    """PyVRP's sensing search with PyVRP's own parameters (10 neighbours, a history of
+    100, perturbations up to 25, penalties updated every 500) and none of the scenarios'
+    additions (no early stop, PyVRP's first penalty, no exact solve, no drop-add), unless
+    ``keys`` set them."""
+    base = dict(iterations=iterations, neighbours=10, history_length=100,
+                max_perturbations=25, penalty_updates=500, empty_patience=0,
+                penalty_scale=0.0, exact_max_sites=0, drop_add=False)
+    return Seeded(PyVRPSettings(**{**base, **keys}), seed)
+
+
+def cleaning(iterations: int = 1000, seed: int = 0, **keys) -> Seeded[CleaningSettings]:
+    """The cleaning search; one PyVRP instance for the whole fleet unless ``keys`` set
+    ``split_from_ugvs``."""
+    return Seeded(CleaningSettings(**{"iterations": iterations, "split_from_ugvs": 64,
+                                      **keys}), seed)
+
+
+FAST = plain(300, 1)
 
 
 def _route_km(pos, sites):
@@ -88,7 +106,7 @@ def test_cleaning_plans_respect_capacity_and_never_double_a_copy(seed):
     mu = rng.uniform(0, 100, n)
     mu[rng.choice(n, 8, replace=False)] = 0.0
     problem = CleaningProblem(pos, mu, ("g1", "g2", "g3"), 100.0, 25.0)
-    plan = solve_cleaning(problem, SolverSettings(iterations=150, seed=seed))
+    plan = solve_cleaning(problem, cleaning(150, seed))
     assert plan.feasible
     planned = np.zeros(n)
     for route in plan.routes:
@@ -106,7 +124,7 @@ def test_cleaning_sends_several_ugvs_to_a_big_site_and_not_along_one_route():
     """One huge site and two small ones: both UGVs serve the big one, routes differ."""
     pos = np.array([[0.1, 0.0], [-0.3, 0.2], [0.3, -0.3]])
     mu = np.array([180.0, 20.0, 20.0])
-    plan = solve_cleaning(CleaningProblem(pos, mu, ("g1", "g2"), 45.0, 25.0), FAST)
+    plan = solve_cleaning(CleaningProblem(pos, mu, ("g1", "g2"), 45.0, 25.0), cleaning(300, 1))
     assert all(0 in r.sites for r in plan.routes)
     assert plan.routes[0].sites != plan.routes[1].sites
     assert plan.feasible
@@ -133,15 +151,17 @@ def test_sensing_problem_validates_at_once(kwargs, message):
 
 
 def test_cleaning_problem_and_settings_validate_at_once():
-    """Zero capacity, negative mu and contradictory solver stops are rejected."""
+    """Zero capacity, negative mu and stops other than a number of iterations are rejected
+    (a solve stops after its iterations only: a time limit would not repeat under load)."""
     with pytest.raises(RoutingError, match="capacity must be > 0"):
         CleaningProblem(np.zeros((1, 2)), [1.0], ("a",), 0.0, 25.0)
     with pytest.raises(RoutingError, match=r"mu\[0\] is negative"):
         CleaningProblem(np.zeros((1, 2)), [-1.0], ("a",), 10.0, 25.0)
-    with pytest.raises(RoutingError, match="exactly one"):
-        SolverSettings(iterations=10, runtime_s=1.0)
-    with pytest.raises(RoutingError, match="iterations must be >= 1"):
-        SolverSettings(iterations=0)
+    for model in (PyVRPSettings, CleaningSettings):
+        with pytest.raises(ValidationError, match="runtime_s"):
+            model(iterations=10, runtime_s=1.0)
+        with pytest.raises(ValidationError, match="iterations"):
+            model(iterations=0)
 
 
 def test_a_cleaning_solve_writes_nothing_to_stdout_in_a_fresh_process():
@@ -151,11 +171,14 @@ def test_a_cleaning_solve_writes_nothing_to_stdout_in_a_fresh_process():
 
     code = (
         "import numpy as np\n"
-        "from planner.routing import CleaningProblem, SolverSettings, solve_cleaning\n"
+        "from hazmodel.routing import CleaningSettings\n"
+        "from planner.routing.cleaning import solve_cleaning\n"
+        "from planner.routing.problems import CleaningProblem\n"
+        "from planner.routing.starts import Seeded\n"
         "rng = np.random.default_rng(3)\n"
         "pos = rng.uniform(-0.5, 0.5, (30, 2)); mu = rng.uniform(10, 100, 30)\n"
         "plan = solve_cleaning(CleaningProblem(pos, mu, ('g1', 'g2'), 100.0, 25.0),\n"
-        "                      SolverSettings(iterations=20, seed=0))\n"
+        "                      Seeded(CleaningSettings(iterations=20), 0))\n"
         "import sys; sys.stderr.write(f'feasible={plan.feasible}\\n')\n"
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
@@ -178,35 +201,44 @@ def test_the_lean_search_loop_returns_what_pyvrp_solve_returns(seed):
     for sensing (random start) and cleaning (the MIP warm start), whatever the penalties do
     (a 300-iteration budget crosses a penalty update at 500 registrations only with 600)."""
     import pyvrp
+    from pyvrp.stop import MaxIterations
 
-    from planner.routing import cleaning_instance, iterated_local_search, sensing_instance
+    from planner.routing.cleaning import cleaning_instance
+    from planner.routing.pyvrp_search import iterated_local_search, search_params
+    from planner.routing.sensing_instance import sensing_instance
 
-    settings = SolverSettings(iterations=600, seed=seed, num_neighbours=15, history_length=20)
-    inst = sensing_instance(_sensing_instance_args(seed), settings)
-    ref = pyvrp.solve(inst.data, settings.stop(), seed=seed, collect_stats=False,
-                      params=inst.params).best
-    assert iterated_local_search(inst.data, settings.stop(), seed, inst.params) == ref
+    params = search_params(neighbours=15, history_length=20, max_perturbations=25)
+    inst = sensing_instance(_sensing_instance_args(seed))
+    ref = pyvrp.solve(inst.data, MaxIterations(600), seed=seed, collect_stats=False,
+                      params=params).best
+    assert iterated_local_search(inst.data, MaxIterations(600), seed, params) == ref
     rng = np.random.default_rng(seed)
     clean = CleaningProblem(rng.uniform(-0.5, 0.5, (30, 2)), rng.uniform(5, 90, 30),
                             ("g1", "g2"), 100.0, 25.0)
-    inst = cleaning_instance(clean, settings)
-    ref = pyvrp.solve(inst.data, settings.stop(), seed=seed, collect_stats=False,
+    inst = cleaning_instance(clean, CleaningSettings(iterations=600, neighbours=15,
+                                                     history_length=20))
+    ref = pyvrp.solve(inst.data, MaxIterations(600), seed=seed, collect_stats=False,
                       params=inst.params, initial_solution=inst.initial).best
-    assert iterated_local_search(inst.data, settings.stop(), seed, inst.params,
+    assert iterated_local_search(inst.data, MaxIterations(600), seed, inst.params,
                                  inst.initial) == ref
 
 
 def test_site_distances_are_computed_once_per_layout_and_match_a_fresh_matrix():
     """The per-layout matrix gives the integers a round's own points would give."""
-    from planner.routing import _distance_matrix, _int_distances, _sub_distances, site_distances
+    from planner.routing.pyvrp_data import (
+        distance_matrix,
+        int_distances,
+        site_distances,
+        sub_distances,
+    )
 
     p = _sensing_instance_args(7)
     full = site_distances(p.positions_km, p.depot_km)
     assert site_distances(p.positions_km.copy(), p.depot_km) is full  # kept, not rebuilt
     assert not full.flags.writeable
     sites = np.array([3, 1, 1, 20])
-    fresh = _int_distances(_distance_matrix(np.vstack([[0.0, 0.0], p.positions_km[sites]])))
-    assert np.array_equal(_sub_distances(p, sites), fresh)
+    fresh = int_distances(distance_matrix(np.vstack([[0.0, 0.0], p.positions_km[sites]])))
+    assert np.array_equal(sub_distances(p, sites), fresh)
 
 
 def _big_cleaning(seed: int, n: int = 120, ugvs: int = 6):
@@ -224,7 +256,7 @@ def test_split_cleaning_keeps_every_constraint_and_packs_the_tanks(seed):
     owned copies on their owner only, planned loads within mu, nearly every tank full (the
     instance holds far more hazard than the fleet's 600), and the same plan twice."""
     problem = _big_cleaning(seed)
-    settings = SolverSettings(iterations=50, seed=3, split_cleaning_from=4)
+    settings = cleaning(50, 3, split_from_ugvs=4)
     plan = solve_cleaning(problem, settings)
     assert plan.feasible and [r.vehicle for r in plan.routes] == list(problem.vehicles)
     planned = np.zeros(len(problem.mu))
@@ -246,9 +278,8 @@ def test_split_cleaning_is_as_good_as_one_instance_for_the_whole_fleet():
     one-instance solve's (the assignment holds the value; each route is short)."""
     for seed in range(3):
         problem = _big_cleaning(seed, n=60, ugvs=4)
-        whole = solve_cleaning(problem, SolverSettings(iterations=150, seed=seed))
-        split = solve_cleaning(problem, SolverSettings(iterations=50, seed=seed,
-                                                       split_cleaning_from=4))
+        whole = solve_cleaning(problem, cleaning(150, seed))
+        split = solve_cleaning(problem, cleaning(50, seed, split_from_ugvs=4))
         assert whole.feasible and split.feasible
         assert split.objective >= 0.995 * whole.objective
 
@@ -257,44 +288,50 @@ def test_the_lean_search_loop_matches_pyvrp_across_frequent_penalty_updates():
     """With the sensing default's penalty update every 50 registrations, 300 iterations
     cross six updates: the lean loop still returns pyvrp.solve's best."""
     import pyvrp
+    from pyvrp.stop import MaxIterations
 
-    from planner.routing import iterated_local_search, sensing_instance
+    from planner.routing.pyvrp_search import iterated_local_search
+    from planner.routing.sensing_instance import sensing_instance
+    from planner.routing.sensing_pyvrp import sensing_params
 
     for seed in range(2):
-        settings = SolverSettings(iterations=300, seed=seed, num_neighbours=15,
-                                  history_length=20, penalty_updates=50, max_perturbations=40)
-        inst = sensing_instance(_sensing_instance_args(seed), settings)
-        ref = pyvrp.solve(inst.data, settings.stop(), seed=seed, collect_stats=False,
-                          params=inst.params).best
-        assert iterated_local_search(inst.data, settings.stop(), seed, inst.params) == ref
+        params = sensing_params(PyVRPSettings(iterations=300, neighbours=15, history_length=20,
+                                              penalty_updates=50, max_perturbations=40))
+        inst = sensing_instance(_sensing_instance_args(seed))
+        ref = pyvrp.solve(inst.data, MaxIterations(300), seed=seed, collect_stats=False,
+                          params=params).best
+        assert iterated_local_search(inst.data, MaxIterations(300), seed, params) == ref
 
 
 def test_several_starts_keep_the_best_and_give_the_same_routes_on_any_number_of_threads(
         monkeypatch):
     """``starts`` independent searches: the first uses ``seed`` itself, so the best of
     several is never worse than one; the plan is the same on one thread or four."""
-    from planner.routing import solve_sensing
+    from planner.routing.starts import start_seed
 
     problem = _sensing_instance_args(3, n=45)
-    one = solve_sensing(problem, SolverSettings(iterations=80, seed=5))
+    one = solve_sensing(problem, plain(80, 5))
     plans = {}
     for threads in ("1", "4"):
         monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", threads)
-        plans[threads] = solve_sensing(problem, SolverSettings(iterations=80, seed=5, starts=3))
+        plans[threads] = solve_sensing(problem, plain(80, 5, starts=3))
     assert plans["1"] == plans["4"]
     assert plans["1"].feasible and plans["1"].objective >= one.objective
-    seeds = [SolverSettings(seed=5, starts=3).start_seed(j) for j in range(3)]
+    seeds = [start_seed(5, j) for j in range(3)]
     assert seeds[0] == 5 and len(set(seeds)) == 3
 
 
 def test_starts_and_solver_threads_are_checked(monkeypatch):
     """Zero starts or a non-integer HAZFLEET_SOLVER_THREADS: a precise RoutingError."""
-    from planner.routing import solver_threads
+    from hazmodel.routing import ILSSettings
+    from planner.routing.starts import solver_threads
 
-    with pytest.raises(RoutingError, match="starts must be >= 1"):
-        SolverSettings(starts=0)
-    with pytest.raises(RoutingError, match="penalty_updates must be >= 1"):
-        SolverSettings(penalty_updates=0)
+    for model in (PyVRPSettings, ILSSettings):
+        for bad in (0, 65):
+            with pytest.raises(ValidationError, match="starts"):
+                model(starts=bad)
+    with pytest.raises(ValidationError, match="penalty_updates"):
+        PyVRPSettings(penalty_updates=0)
     monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "two")
     with pytest.raises(RoutingError, match="HAZFLEET_SOLVER_THREADS"):
         solver_threads()
@@ -313,7 +350,8 @@ def test_the_load_mip_starts_from_the_tank_by_tank_assignment_and_never_ends_bel
     MIP's plan is worth at least as much, and every tank holds its loads."""
     import math
 
-    from planner.routing import LOAD_SCALE, assign_loads_mip, assign_loads_tanks
+    from planner.routing.loads import assign_loads_mip, assign_loads_tanks
+    from planner.routing.pyvrp_data import LOAD_SCALE
 
     rng = np.random.default_rng(seed)
     pos = rng.uniform(-1, 1, (30, 2))
@@ -340,17 +378,18 @@ def test_the_load_mip_is_skipped_only_where_its_start_is_provably_within_its_gap
     shortcut's assignment is exactly HiGHS's."""
     import math
 
-    import planner.routing as routing
-    from planner.routing import LOAD_SCALE, assign_loads_mip, assign_loads_tanks, pooled_load_bound
+    import planner.routing.loads as loads
+    from planner.routing.loads import assign_loads_mip, assign_loads_tanks, pooled_load_bound
+    from planner.routing.pyvrp_data import LOAD_SCALE
 
     runs = []
-    new_highs = routing._new_highs
+    new_highs = loads._new_highs
 
     def counted():
         runs.append(1)
         return new_highs()
 
-    monkeypatch.setattr(routing, "_new_highs", counted)
+    monkeypatch.setattr(loads, "_new_highs", counted)
 
     def inputs(mu):
         problem = CleaningProblem(rng.uniform(-1, 1, (len(mu), 2)), mu, ("g1", "g2"),
@@ -369,10 +408,10 @@ def test_the_load_mip_is_skipped_only_where_its_start_is_provably_within_its_gap
         runs.clear()
         owner = assign_loads_mip(copies, weights, capacity, 2)
         assert (len(runs) == 0) is skipped
-        monkeypatch.setattr(routing, "_within_gap", lambda *a: False)
+        monkeypatch.setattr(loads, "_within_gap", lambda *a: False)
         assert (assign_loads_mip(copies, weights, capacity, 2) == owner).all()
         monkeypatch.undo()
-        monkeypatch.setattr(routing, "_new_highs", counted)
+        monkeypatch.setattr(loads, "_new_highs", counted)
         if skipped:
             assert (owner == assign_loads_tanks(copies, 100.0, 2)).all()
         for v in range(2):
@@ -385,11 +424,15 @@ def test_the_load_mip_is_skipped_only_where_its_start_is_provably_within_its_gap
         assert pooled_load_bound(copies, weights, capacity, 2) >= value - 1e-6
 
 
-def test_a_search_where_nothing_pays_gives_up_after_its_patience_and_changes_nothing_else():
+def test_a_search_where_nothing_pays_gives_up_after_its_patience_and_changes_nothing_else(
+        monkeypatch):
     """``empty_patience``: a sensing search whose best plan still visits no site after that
     many iterations stops (a stalled baseline's round: scores far below any trip's cost);
-    where sites pay, the plan is the one the full search gives."""
-    from planner.routing import iterated_local_search, sensing_instance
+    where sites pay, the plan is the one the full search gives; 0 turns it off."""
+    import planner.routing.sensing_pyvrp as sensing_pyvrp
+    from planner.routing.pyvrp_search import iterated_local_search
+    from planner.routing.sensing_instance import sensing_instance
+    from planner.routing.sensing_pyvrp import sensing_params
 
     class CountingStop:
         def __init__(self, n):
@@ -402,20 +445,30 @@ def test_a_search_where_nothing_pays_gives_up_after_its_patience_and_changes_not
     rng = np.random.default_rng(0)
     pos = rng.uniform(-0.5, 0.5, (30, 2))
     poor = SensingProblem(pos, rng.uniform(0.001, 0.01, 30), ("a", "b"), 1.5)
-    settings = SolverSettings(iterations=300, seed=2)
-    inst = sensing_instance(poor, settings)
+    params = sensing_params(plain(300, 2).settings)
+    inst = sensing_instance(poor)
     for patience, calls in ((None, 301), (10, 11)):
         stop = CountingStop(300)
-        best = iterated_local_search(inst.data, stop, 2, inst.params, None, patience)
+        best = iterated_local_search(inst.data, stop, 2, params, None, patience)
         assert best.num_clients() == 0 and stop.calls == calls
     for seed in range(3):
         rich = _sensing_instance_args(seed)
-        full = solve_sensing(rich, SolverSettings(iterations=200, seed=seed, starts=2))
-        patient = solve_sensing(rich, SolverSettings(iterations=200, seed=seed, starts=2,
-                                                     empty_patience=10))
+        full = solve_sensing(rich, plain(200, seed, starts=2))
+        patient = solve_sensing(rich, plain(200, seed, starts=2, empty_patience=10))
         assert patient == full and any(r.sites for r in full.routes)
-    with pytest.raises(RoutingError, match="empty_patience must be >= 1"):
-        SolverSettings(empty_patience=0)
+    stops = []  # the solver's own patience: 0 = never, else that many iterations
+    real = sensing_pyvrp.iterated_local_search
+
+    def spy(*args):
+        stops.append(args[5])
+        return real(*args)
+
+    monkeypatch.setattr(sensing_pyvrp, "iterated_local_search", spy)
+    assert solve_sensing(poor, plain(30, 2)) == solve_sensing(poor, plain(30, 2,
+                                                                         empty_patience=10))
+    assert stops == [None, 10]
+    with pytest.raises(ValidationError, match="empty_patience"):
+        PyVRPSettings(empty_patience=-1)
 
 
 def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(monkeypatch):
@@ -425,68 +478,67 @@ def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(
     from it, the midpoint passed explicitly is the default exactly, and the plans stay
     feasible and reproducible. The scenario key sets it (default 60, as the scenarios 1-3
     run; 0: PyVRP's midpoint, as the 200- and 500-site scenarios keep)."""
-    import planner.routing as routing
+    from pyvrp.PenaltyManager import PenaltyParams
+    from pyvrp.stop import MaxIterations
+
+    import planner.routing.pyvrp_search as pyvrp_search
     from hazmodel.scenario import load_scenario
-    from planner.core import SENSING, solver_settings
-    from planner.routing import initial_penalties, iterated_local_search, sensing_instance
+    from planner.routing.pyvrp_search import iterated_local_search
+    from planner.routing.sensing_instance import sensing_instance
+    from planner.routing.sensing_pyvrp import initial_penalties, sensing_params
 
     problem = _sensing_instance_args(4)
-    settings = SolverSettings(iterations=200, seed=4, penalty_scale=60.0, penalty_updates=50)
-    inst = sensing_instance(problem, settings)
+    settings = plain(200, 4, penalty_scale=60.0, penalty_updates=50)
+    inst = sensing_instance(problem)
+    params = sensing_params(settings.settings)
+    penalties = initial_penalties(inst.data, 60.0, inst.max_distance, params.penalty)
     top = max(c.prize for c in inst.data.clients())
     max_dist = inst.data.vehicle_type(0).max_distance
-    loads, duration, _ = routing.PenaltyParams().midpoint_penalties(inst.data)
-    assert inst.penalties == (loads, duration, pytest.approx(60.0 * top / max_dist))
-    assert 0 < inst.penalties[2] < 50_000  # BUCB-sized prizes: below PyVRP's fixed start
-    assert sensing_instance(problem, SolverSettings(iterations=200)).penalties is None
+    assert inst.max_distance == max_dist
+    loads, duration, _ = PenaltyParams().midpoint_penalties(inst.data)
+    assert penalties == (loads, duration, pytest.approx(60.0 * top / max_dist))
+    assert 0 < penalties[2] < 50_000  # BUCB-sized prizes: below PyVRP's fixed start
     scaled = SensingProblem(problem.positions_km, problem.values * 1000, ("a", "b"), 1.5)
-    big = sensing_instance(scaled, settings).penalties[2]
-    assert big == pytest.approx(1000 * inst.penalties[2], rel=1e-3)
+    big = initial_penalties(sensing_instance(scaled).data, 60.0, max_dist, params.penalty)[2]
+    assert big == pytest.approx(1000 * penalties[2], rel=1e-3)
     assert initial_penalties(inst.data, 1.0, max_dist)[2] == pytest.approx(top / max_dist)
 
     starts = []
 
-    class Recording(routing.PenaltyManager):
+    class Recording(pyvrp_search.PenaltyManager):
         def __init__(self, initial, params):
             starts.append(initial)
             super().__init__(initial, params)
 
-    monkeypatch.setattr(routing, "PenaltyManager", Recording)
-    tied = iterated_local_search(inst.data, settings.stop(), 4, inst.params, None, None,
-                                 inst.penalties)
-    fixed = iterated_local_search(inst.data, settings.stop(), 4, inst.params)
-    midpoint = inst.params.penalty.midpoint_penalties(inst.data)
-    explicit = iterated_local_search(inst.data, settings.stop(), 4, inst.params, None, None,
+    monkeypatch.setattr(pyvrp_search, "PenaltyManager", Recording)
+    tied = iterated_local_search(inst.data, MaxIterations(200), 4, params, None, None,
+                                 penalties)
+    fixed = iterated_local_search(inst.data, MaxIterations(200), 4, params)
+    midpoint = params.penalty.midpoint_penalties(inst.data)
+    explicit = iterated_local_search(inst.data, MaxIterations(200), 4, params, None, None,
                                      midpoint)
-    assert starts == [inst.penalties, midpoint, midpoint]
+    assert starts == [penalties, midpoint, midpoint]
     assert explicit == fixed and tied.is_feasible()
+    starts.clear()  # the solver starts from the tied penalty, or PyVRP's with scale 0
+    solve_sensing(problem, settings)
+    solve_sensing(problem, plain(200, 4, penalty_scale=0.0, penalty_updates=50))
+    assert starts == [penalties, midpoint]
     monkeypatch.undo()
 
     plan = solve_sensing(problem, settings)
     assert plan == solve_sensing(problem, settings) and plan.feasible
     assert all(r.distance_km <= 1.5 + 1e-9 for r in plan.routes)
-    for bad in (0.0, -1.0):
-        with pytest.raises(RoutingError, match="penalty_scale must be > 0"):
-            SolverSettings(penalty_scale=bad)
+    with pytest.raises(ValidationError, match="penalty_scale"):
+        PyVRPSettings(penalty_scale=-1.0)
 
     from pathlib import Path
 
-    from pydantic import ValidationError
-
-    from hazmodel.scenario import RoutingConfig
-
     root = Path(__file__).resolve().parents[3]
-    scenario = load_scenario(root / "missions" / "scenario2.toml")
-    default = solver_settings(scenario, SENSING)  # PyVRP's, if chosen: from scale 60
+    default = PyVRPSettings()  # PyVRP's, if chosen: from scale 60
     assert (default.penalty_scale, default.starts, default.iterations) == (60.0, 1, 800)
-    pyvrp_start = scenario.model_copy(
-        update={"routing": RoutingConfig(sensing_penalty_scale=0)})
-    assert solver_settings(pyvrp_start, SENSING).penalty_scale is None
     for name in ("scenario200", "scenario500"):  # measured from PyVRP's start: kept there
         large = load_scenario(root / "missions" / f"{name}.toml")
-        assert solver_settings(large, SENSING).penalty_scale is None
-    with pytest.raises(ValidationError, match="sensing_penalty_scale"):
-        RoutingConfig(sensing_penalty_scale=-1)
+        assert large.routing.sensing.penalty_scale == 0.0
 
 
 def _brute_force_sensing(problem: SensingProblem) -> float:
@@ -519,54 +571,57 @@ def test_small_sensing_instances_are_solved_to_the_optimum(seed):
     values = rng.uniform(0.05, 1.0, 6)
     for vehicles in (("a",), ("a", "b")):
         problem = SensingProblem(pos, values, vehicles, 1.5)
-        exact = solve_sensing(problem, SolverSettings(iterations=10, exact_max_sites=13))
+        exact = solve_sensing(problem, plain(10, exact_max_sites=13))
         assert exact.feasible and all(r.distance_km <= 1.5 + 1e-9 for r in exact.routes)
         assert exact.objective == pytest.approx(_brute_force_sensing(problem), abs=2e-3)
-        searched = solve_sensing(problem, SolverSettings(iterations=300, seed=seed))
+        searched = solve_sensing(problem, plain(300, seed))
         assert exact.objective >= searched.objective - 1e-3
-        assert exact == solve_sensing(problem, SolverSettings(iterations=10, exact_max_sites=13))
+        assert exact == solve_sensing(problem, plain(10, exact_max_sites=13))
         visited = exact.visited
         assert len(visited) == len(set(visited))
 
 
 def test_the_exact_sensing_solve_is_used_only_where_it_applies(monkeypatch):
-    """Above ``exact_max_sites`` sites, with three UAVs, or unset, the search runs; a bad
-    limit is refused; the scenarios' default is 13 (0 = never)."""
-    import planner.routing as routing
+    """Above ``exact_max_sites`` sites, with three UAVs, or unset (0), the search runs,
+    for either solver; a bad limit is refused; the scenarios' default is 13 (0 = never)."""
+    import planner.routing.sensing_exact as sensing_exact
+    from hazmodel.routing import ILSSettings
 
     calls = []
-    real = routing.exact_sensing_solution
+    real = sensing_exact.exact_sensing_solution
 
     def spy(*args):
         calls.append(args[0].num_clients)
         return real(*args)
 
-    monkeypatch.setattr(routing, "exact_sensing_solution", spy)
+    monkeypatch.setattr(sensing_exact, "exact_sensing_solution", spy)
     rng = np.random.default_rng(0)
     pos, values = rng.uniform(-0.5, 0.5, (9, 2)), rng.uniform(0.05, 1.0, 9)
-    settings = SolverSettings(iterations=20, exact_max_sites=9)
+    settings = plain(20, exact_max_sites=9)
     solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5), settings)
     assert calls == [9]
     solve_sensing(SensingProblem(pos, values, ("a", "b", "c"), 1.5), settings)
-    solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5),
-                  SolverSettings(iterations=20, exact_max_sites=8))
-    solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5), SolverSettings(iterations=20))
+    solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5), plain(20, exact_max_sites=8))
+    solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5), plain(20))
     assert calls == [9]
-    for bad in (0, 17):
-        with pytest.raises(RoutingError, match="exact_max_sites must be within 1..16"):
-            SolverSettings(exact_max_sites=bad)
+    solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5),
+                  Seeded(ILSSettings(iterations=20, exact_max_sites=9)))
+    solve_sensing(SensingProblem(pos, values, ("a", "b"), 1.5),
+                  Seeded(ILSSettings(iterations=20, exact_max_sites=0)))
+    assert calls == [9, 9]
+    for model in (PyVRPSettings, ILSSettings):
+        for bad in (-1, 17):
+            with pytest.raises(ValidationError, match="exact_max_sites"):
+                model(exact_max_sites=bad)
     with pytest.raises(RoutingError, match="one or two vehicles"):
         real(None, np.zeros((2, 2), dtype=np.int64), 3, 10)
 
     from pathlib import Path
 
-    from hazmodel.scenario import RoutingConfig, load_scenario
-    from planner.core import SENSING, solver_settings
+    from hazmodel.scenario import load_scenario
 
     scenario = load_scenario(Path(__file__).resolve().parents[3] / "missions" / "scenario2.toml")
-    assert solver_settings(scenario, SENSING).exact_max_sites == 13
-    never = scenario.model_copy(update={"routing": RoutingConfig(sensing_exact_max_sites=0)})
-    assert solver_settings(never, SENSING).exact_max_sites is None
+    assert scenario.routing.sensing.exact_max_sites == 13
 
 
 def test_drop_add_trades_a_site_for_a_better_one_elsewhere_on_a_route_at_its_range():
@@ -575,7 +630,7 @@ def test_drop_add_trades_a_site_for_a_better_one_elsewhere_on_a_route_at_its_ran
     25 against the 20 it saves), but B out and C in before A gains 40 - 17 - 5 = 18, more
     than C alone on the empty route (40 - 30); then nothing pays, and a plan with no
     paying move comes back as None."""
-    from planner.routing import drop_add
+    from planner.routing.drop_add import drop_add
 
     #                 depot  A   B   C
     dist = np.array([[0, 10, 20, 15],
@@ -588,33 +643,34 @@ def test_drop_add_trades_a_site_for_a_better_one_elsewhere_on_a_route_at_its_ran
     assert drop_add(dist, np.zeros(3, dtype=np.int64), [[], []], max_distance=40) is None
 
 
-def test_the_sensing_default_finishes_each_search_with_drop_add(monkeypatch):
-    """The scenarios' default runs ``drop_add`` after the search (the 200- and 500-site
-    scenarios keep their measured settings without it); the plan is never worse than the
-    search's alone, and with it off the plan is the search's."""
+def test_pyvrps_sensing_default_finishes_each_search_with_drop_add(monkeypatch):
+    """PyVRP's search, chosen with its defaults, runs ``drop_add`` after the search (the
+    200- and 500-site scenarios keep their measured settings without it); the plan is
+    never worse than the search's alone, and with it off the plan is the search's."""
     from pathlib import Path
 
-    import planner.routing as routing
+    import planner.routing.sensing_pyvrp as sensing_pyvrp
     from hazmodel.scenario import load_scenario
-    from planner.core import SENSING, solver_settings
 
     root = Path(__file__).resolve().parents[3]
-    assert solver_settings(load_scenario(root / "missions" / "scenario2.toml"), SENSING).drop_add
+    scenario2 = load_scenario(root / "missions" / "scenario2.toml")
+    pyvrp = scenario2.with_overrides(routing={"sensing": {"solver": "pyvrp"}})
+    assert pyvrp.routing.sensing.drop_add
     for name in ("scenario200", "scenario500"):
         large = load_scenario(root / "missions" / f"{name}.toml")
-        assert not solver_settings(large, SENSING).drop_add
+        assert not large.routing.sensing.drop_add
     calls = []
-    real = routing.drop_add
+    real = sensing_pyvrp.drop_add
 
     def spy(*args):
         calls.append(len(args[2]))
         return real(*args)
 
-    monkeypatch.setattr(routing, "drop_add", spy)
+    monkeypatch.setattr(sensing_pyvrp, "drop_add", spy)
     for seed in range(3):
         problem = _sensing_instance_args(seed, n=45)
-        plain = solve_sensing(problem, SolverSettings(iterations=60, seed=seed))
-        finished = solve_sensing(problem, SolverSettings(iterations=60, seed=seed, drop_add=True))
-        assert finished.feasible and finished.objective >= plain.objective - 1e-9
+        alone = solve_sensing(problem, plain(60, seed))
+        finished = solve_sensing(problem, plain(60, seed, drop_add=True))
+        assert finished.feasible and finished.objective >= alone.objective - 1e-9
         assert all(r.distance_km <= 1.5 + 1e-9 for r in finished.routes)
     assert calls == [2, 2, 2]  # once per search, with a route per UAV

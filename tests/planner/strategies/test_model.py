@@ -13,7 +13,7 @@ from planner.beliefs import CleanReport, Reading
 from planner.core import RoundPlanner
 from planner.experiment.cli import _strategies
 from planner.experiment.headless import run_episode
-from planner.routing import CleaningCopy
+from planner.routing.problems import CleaningCopy
 from planner.strategies import STRATEGIES, make_strategy
 from planner.strategies.model import (
     POLICIES,
@@ -162,7 +162,7 @@ def test_visit_outcome_follows_the_arrival_order_and_the_tanks():
 def test_orient_routes_tries_every_way_round_of_the_routes_that_share_a_site():
     """Routes a and b share site 1, c shares nothing: only a and b are flipped, all four
     ways are scored, the best is kept, and a tie keeps the plan as solved."""
-    from planner.routing import Plan, Route
+    from planner.routing.problems import Plan, Route
 
     plan = Plan("cleaning", (Route("a", (0, 1), 2.0, (5.0, 25.0)),
                              Route("b", (1, 2), 2.0, (10.0, 5.0)),
@@ -277,7 +277,8 @@ def test_a_journaled_best_mission_replays_identically(tmp_path, capsys):
 
     sc = load_scenario(MISSIONS / "scenario1.toml").with_overrides(
         sites={"count": 8}, fleet={"uavs": 1, "ugvs": 1},
-        routing={"sensing_iterations": 60, "cleaning_iterations": 20}, run={"max_rounds": 5})
+        routing={"sensing": {"iterations": 60}, "cleaning": {"iterations": 20}},
+        run={"max_rounds": 5})
     world = HazardWorld.draw(sc.sites.count, world_params(sc), 2)
     cfg = MissionConfig(strategy="best", seed=2, world=True, stop_rule="external")
     path = tmp_path / "j.sqlite"
