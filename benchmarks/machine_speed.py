@@ -54,7 +54,7 @@ def reference_seconds(repeats: int = 3) -> float:
     # pinned to the sensing search of the sessions before the team-orienteering default
     # (PyVRP, 400 iterations), so that the reference stays the same work across versions
     scenario = load_scenario(ROOT / "missions" / "scenario2.toml").with_overrides(
-        routing={"sensing_solver": "pyvrp", "sensing_iterations": 400})
+        routing={"sensing": {"solver": "pyvrp", "iterations": 400}})
     times = []
     with one_solver_thread():
         for _ in range(repeats):

@@ -27,9 +27,9 @@ Usage::
 
     python benchmarks/routing.py [--instances 30] [--seeds 10] [--seed-start 0] [--reference-seconds 30]
         [--sizes 20,50] [--phases sensing,cleaning] [--jobs 2]
-        [--set routing.sensing_penalty_scale=60 --set routing.sensing_iterations=400 ...]
+        [--set routing.sensing.solver=pyvrp --set routing.sensing.iterations=400 ...]
 
-``--set SECTION.KEY=VALUE`` (repeatable, as ``hazfleet experiment --set``) changes a key
+``--set SECTION[.TABLE].KEY=VALUE`` (repeatable, as ``hazfleet experiment --set``) changes a key
 of the scenarios before the runs: the instances are then those the planner meets with
 that setting, solved with it (new instances: new references, unless cached).
 """
@@ -60,17 +60,13 @@ import pyvrp  # noqa: E402
 from pyvrp.stop import MaxRuntime  # noqa: E402
 
 import planner.core as core  # noqa: E402
+from hazmodel.routing import CleaningSettings  # noqa: E402
 from hazmodel.scenario import ScenarioError, load_scenario, parse_overrides  # noqa: E402
 from planner.experiment.headless import run_episode  # noqa: E402
-from planner.routing import (  # noqa: E402
-    CleaningProblem,
-    SensingProblem,
-    SolverSettings,
-    cleaning_instance,
-    sensing_instance,
-    solve_cleaning,
-    solve_sensing,
-)
+from planner.routing.cleaning import cleaning_instance, solve_cleaning  # noqa: E402
+from planner.routing.problems import CleaningProblem, SensingProblem  # noqa: E402
+from planner.routing.sensing import solve_sensing  # noqa: E402
+from planner.routing.sensing_instance import sensing_instance  # noqa: E402
 
 MISSIONS = ROOT / "missions"
 ROUND_STEPS = ("sensing_plan", "ingest_readings", "cleaning_plan", "ingest_reports")
@@ -78,7 +74,9 @@ ROUND_STEPS = ("sensing_plan", "ingest_readings", "cleaning_plan", "ingest_repor
 
 @dataclass
 class Captured:
-    """One solve as the planner made it: the problem and the rest of its call."""
+    """One solve as the planner made it: the problem and the rest of its call (the
+    settings with the solve's seed, :class:`~planner.routing.starts.Seeded`, and the
+    round)."""
 
     problem: Any
     args: tuple
@@ -281,9 +279,9 @@ def reference(problem, seconds: float, seed: int) -> tuple[float, bool, int]:
 
     Returns the objective, feasibility and the iterations PyVRP made."""
     if isinstance(problem, SensingProblem):
-        instance = sensing_instance(problem, SolverSettings())
+        instance = sensing_instance(problem)
     else:
-        instance = cleaning_instance(problem, SolverSettings(), warm_start=False)
+        instance = cleaning_instance(problem, CleaningSettings(), warm_start=False)
     if instance is None:
         return 0.0, True, 0
     result = pyvrp.solve(instance.data, MaxRuntime(seconds), seed=seed, collect_stats=False)
@@ -338,7 +336,7 @@ def time_ours(label: str, items: list[Captured], exact=None, exact_sites: int = 
         objectives.append(plan.objective)
         if exact is not None and exact_sites:
             small = shrink(item.problem, exact_sites, random.Random(i))
-            settings = item.args[0] if item.args else item.kwargs["settings"]
+            settings = item.args[0] if item.args else item.kwargs["solve"]
             solve = solve_sensing if isinstance(small, SensingProblem) else solve_cleaning
             exact_gaps.append(gap(solve(small, settings).objective, exact(small)))
     return {"times": times, "objectives": objectives, "exact_gaps": exact_gaps}
@@ -358,7 +356,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=ROOT / "out" / "bench-cache")
     ap.add_argument("--dump", type=Path, help="pickle the sampled instances here")
     ap.add_argument("--set", action="append", default=[], dest="overrides",
-                    metavar="SECTION.KEY=VALUE",
+                    metavar="SECTION[.TABLE].KEY=VALUE",
                     help="change a key of the scenarios (repeatable)")
     args = ap.parse_args(argv)
     try:

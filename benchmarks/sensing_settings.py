@@ -21,7 +21,7 @@ Usage::
     python benchmarks/routing.py --sizes 50 --phases sensing --dump out/sens0-9.pkl
     python benchmarks/sensing_settings.py out/sens0-9.pkl --rounds 2 \\
         --setting default= \\
-        --setting "previous=routing.sensing_starts=2;routing.sensing_iterations=300;routing.sensing_penalty_scale=0"
+        --setting "previous=routing.sensing.solver=pyvrp;routing.sensing.starts=2;routing.sensing.iterations=300;routing.sensing.penalty_scale=0"
 """
 
 from __future__ import annotations
@@ -46,8 +46,8 @@ import machine_speed  # noqa: E402
 import routing as bench  # noqa: E402
 
 from hazmodel.scenario import ScenarioError, load_scenario, parse_overrides  # noqa: E402
-from planner.core import SENSING, solver_settings  # noqa: E402
-from planner.routing import solve_sensing  # noqa: E402
+from planner.routing.sensing import solve_sensing  # noqa: E402
+from planner.routing.starts import Seeded  # noqa: E402
 
 OFFSETS = (0, 7919, 104729, 1299709, 15485863)
 
@@ -70,12 +70,12 @@ def _load(paths: list[Path], cache: Path, seconds: float) -> tuple[list, int]:
 
 
 def _gaps(name: str, scenario, items: list, offsets: int) -> None:
-    base = solver_settings(scenario, SENSING)
+    base = Seeded(scenario.routing.sensing)
     per_offset, times, worst = [], [], 0.0
     for off in OFFSETS[:offsets]:
         gaps = []
         for captured, ref in items:
-            seed = (captured.args[0] if captured.args else captured.kwargs["settings"]).seed
+            seed = (captured.args[0] if captured.args else captured.kwargs["solve"]).seed
             settings = dataclasses.replace(base, seed=seed + off)
             t0 = time.process_time()
             plan = solve_sensing(captured.problem, settings, 0)
