@@ -14,7 +14,7 @@ from hazmodel.scenario import load_scenario
 from planner.experiment.runner import RunStore, StoreError, make_tasks, run_tasks, task_key
 from planner.mission.machine import MissionConfig
 from planner.mission.replay import machine_from_meta, mission_meta
-from planner.report.data import stored_scenario
+from planner.report.data import stored_run
 from tests.hazmodel.test_routing import FLAT_DEFAULTS
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -58,7 +58,7 @@ def test_stored_runs_with_flat_routing_keys_resume_and_draw(tmp_path):
     path.write_text(json.dumps({**body, "scenario": old}))
     assert store.load(task) == result
     assert run_tasks([task], workers=1, store=store, on_done=pytest.fail) == [result]
-    assert stored_scenario(tmp_path, task_key(task)) == TINY
+    assert stored_run(tmp_path, task_key(task)) == (TINY, None)
     other = {**old, "routing": {**old["routing"], "sensing_iterations": 400}}
     path.write_text(json.dumps({**body, "scenario": other}))
     with pytest.raises(StoreError, match="was run with another scenario1"):
