@@ -16,7 +16,7 @@ from planner.beliefs import CleanReport, Reading
 from planner.errors import MissionError
 from planner.mission.events import HomeReason, ReadingKind
 from planner.mission.flights import FlightOutcome
-from planner.routing import Plan
+from planner.routing.problems import Plan
 
 __all__ = ["MissionConfig", "RoundRecord", "MissionCounters", "VehicleState", "plausible_reading"]
 

@@ -50,7 +50,7 @@ from planner.mission.flights import (
 )
 from planner.mission.outbox import Outbox
 from planner.mission.publish import EventKind
-from planner.routing import Plan
+from planner.routing.problems import Plan
 
 __all__ = ["FlightTimer", "PhaseFlights"]
 

@@ -19,7 +19,7 @@ from planner.core import CleaningVisit
 from planner.mission.data import RoundRecord
 from planner.mission.events import Phase
 from planner.mission.flights import FlightOutcome
-from planner.routing import Plan
+from planner.routing.problems import Plan
 
 __all__ = ["RoundBook", "remaining_belief"]
 

@@ -30,7 +30,8 @@ from planner.beliefs import BeliefState, CleanReport, Reading
 
 if TYPE_CHECKING:
     from planner.core import CleaningVisit
-    from planner.routing import Plan, SolverSettings
+    from planner.routing.problems import Plan
+    from planner.routing.starts import Seeded
 
 __all__ = ["ScoreContext", "PlannerView", "Strategy", "StrategyBase", "read_only"]
 
@@ -77,7 +78,7 @@ class PlannerView:
     cleaning_visits: Callable[[Plan], list[CleaningVisit]]
     #: the solver settings of a round's sensing (1) or cleaning (2) solve
     #: (:meth:`planner.core.RoundPlanner.solve_settings`)
-    solve_settings: Callable[[int, int], SolverSettings]
+    solve_settings: Callable[[int, int], Seeded]
 
     @property
     def n_sites(self) -> int:

@@ -77,7 +77,8 @@ import numpy as np
 
 from hazmodel.dynamics import spread_kernel
 from planner.beliefs import CleanReport, Reading
-from planner.routing import Plan, Route, solve_cleaning
+from planner.routing.cleaning import solve_cleaning
+from planner.routing.problems import Plan, Route
 from planner.strategies.base import PlannerView, ScoreContext, StrategyBase
 from planner.strategies.particles import ParticleBelief
 from planner.strategies.prizes import (
@@ -288,7 +289,7 @@ class ModelPolicy(StrategyBase):
         from planner.core import CLEANING
         settings = planner.solve_settings(round_index, CLEANING)
         if p.density_assignment:  # the loads' warm start by density first fit, no MIP
-            settings = replace(settings, mip_max_columns=1)
+            settings = settings.updated(mip_max_columns=1)
 
         # who reaches a shared site first takes up to Q_unit there: only when a UGV removes
         # what is there (removal "available"), not what it was planned to

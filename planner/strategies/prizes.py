@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from planner.routing import CleaningCopy, CleaningProblem, Plan
+from planner.routing.problems import CleaningCopy, CleaningProblem, Plan
 from planner.strategies.particles import visit_removal
 
 __all__ = ["marginal_growth", "unit_prize", "critical_sites", "endgame_amounts",

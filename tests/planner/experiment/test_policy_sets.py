@@ -24,9 +24,9 @@ from planner.strategies.registry import STRATEGIES, make_strategy
 ROOT = Path(__file__).resolve().parents[3]
 SMALL = load_scenario(ROOT / "missions" / "scenario1.toml").with_overrides(
     sites={"count": 8}, run={"max_rounds": 4},
-    routing={"sensing_iterations": 60, "cleaning_iterations": 20})
+    routing={"sensing": {"iterations": 60}, "cleaning": {"iterations": 20}})
 SMALL_SET = ["--set", "sites.count=8", "--set", "run.max_rounds=4",
-             "--set", "routing.sensing_iterations=60", "--set", "routing.cleaning_iterations=20"]
+             "--set", "routing.sensing.iterations=60", "--set", "routing.cleaning.iterations=20"]
 
 
 def test_the_ablation_names_parameter_sets_none_of_them_a_strategy():

@@ -10,7 +10,7 @@ import planner.core
 from hazmodel.scenario import parse_scenario
 from planner.beliefs import CleanReport, Reading
 from planner.core import RoundPlanner
-from planner.routing import Plan, Route
+from planner.routing.problems import Plan, Route
 from planner.strategies.base import PlannerView, Strategy, StrategyBase
 from planner.strategies.registry import STRATEGIES, make_strategy
 

@@ -83,7 +83,8 @@ def test_a_journaled_best_mission_replays_identically(tmp_path, capsys):
 
     sc = load_scenario(MISSIONS / "scenario1.toml").with_overrides(
         sites={"count": 8}, fleet={"uavs": 1, "ugvs": 1},
-        routing={"sensing_iterations": 60, "cleaning_iterations": 20}, run={"max_rounds": 5})
+        routing={"sensing": {"iterations": 60}, "cleaning": {"iterations": 20}},
+        run={"max_rounds": 5})
     world = HazardWorld.draw(sc.sites.count, world_params(sc), 2)
     cfg = MissionConfig(strategy="best", seed=2, world=True, stop_rule="external")
     path = tmp_path / "j.sqlite"

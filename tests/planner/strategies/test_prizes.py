@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from planner.routing import CleaningCopy
+from planner.routing.problems import CleaningCopy
 from planner.strategies.prizes import (
     GivenCopiesProblem,
     arrival_owners,
@@ -108,7 +108,7 @@ def test_visit_outcome_follows_the_arrival_order_and_the_tanks():
 def test_orient_routes_tries_every_way_round_of_the_routes_that_share_a_site():
     """Routes a and b share site 1, c shares nothing: only a and b are flipped, all four
     ways are scored, the best is kept, and a tie keeps the plan as solved."""
-    from planner.routing import Plan, Route
+    from planner.routing.problems import Plan, Route
 
     plan = Plan("cleaning", (Route("a", (0, 1), 2.0, (5.0, 25.0)),
                              Route("b", (1, 2), 2.0, (10.0, 5.0)),
