@@ -60,8 +60,9 @@ import pyvrp  # noqa: E402
 from pyvrp.stop import MaxRuntime  # noqa: E402
 
 import planner.core as core  # noqa: E402
+from hazmodel.errors import ScenarioError  # noqa: E402
 from hazmodel.routing import CleaningSettings  # noqa: E402
-from hazmodel.scenario import ScenarioError, load_scenario, parse_overrides  # noqa: E402
+from hazmodel.scenario import load_scenario, parse_overrides  # noqa: E402
 from planner.experiment.headless import run_episode  # noqa: E402
 from planner.routing.cleaning import cleaning_instance, solve_cleaning  # noqa: E402
 from planner.routing.problems import CleaningProblem, SensingProblem  # noqa: E402

@@ -45,7 +45,8 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 import machine_speed  # noqa: E402
 import routing as bench  # noqa: E402
 
-from hazmodel.scenario import ScenarioError, load_scenario, parse_overrides  # noqa: E402
+from hazmodel.errors import ScenarioError  # noqa: E402
+from hazmodel.scenario import load_scenario, parse_overrides  # noqa: E402
 from planner.routing.sensing import solve_sensing  # noqa: E402
 from planner.routing.starts import Seeded  # noqa: E402
 

@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
+from hazmodel.errors import ScenarioError
 from hazmodel.routing import (
     FLAT_KEYS,
     SENSING_SOLVERS,
@@ -15,7 +16,7 @@ from hazmodel.routing import (
     RoutingConfig,
     migrate_flat_keys,
 )
-from hazmodel.scenario import Scenario, ScenarioError, load_scenario, parse_scenario
+from hazmodel.scenario import Scenario, load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
 
