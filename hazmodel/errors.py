@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["ModelError", "ScenarioError"]
+__all__ = ["AreaFileError", "ModelError", "ScenarioError", "SitesFileError"]
 
 
 class ModelError(Exception):
@@ -15,3 +15,14 @@ class ScenarioError(ModelError):
     ``str(error)`` is one line naming the file, the field and the problem, fit to
     print to a person as it is. ``planner.errors.ScenarioError`` is this class.
     """
+
+
+class SitesFileError(ScenarioError):
+    """A scenario's sites file (``[sites] file``) is unreadable or holds a bad point: one
+    line naming the file, the row or feature, and the problem."""
+
+
+class AreaFileError(ScenarioError):
+    """A scenario's operating area (``[area] plan``, a QGroundControl ``.plan``) is
+    unreadable, malformed, or does not fit the sites: one line naming the file and the
+    problem."""

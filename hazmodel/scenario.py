@@ -46,11 +46,14 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from hazmodel.area import AreaSpec
 from hazmodel.errors import ScenarioError
+from hazmodel.ground_files import check_ground, load_ground_files
 from hazmodel.routing import FLAT_KEYS, SENSING_SOLVERS, RoutingConfig, merge_sensing, new_spelling
+from hazmodel.sites_file import SitePoint
 
 __all__ = [
-    "MAX_SCENARIO_BYTES", "READING_NOISE_MARGIN", "BeliefConfig", "CleaningConfig",
+    "MAX_SCENARIO_BYTES", "READING_NOISE_MARGIN", "AreaConfig", "BeliefConfig", "CleaningConfig",
     "FleetConfig", "HazardConfig", "HomeConfig", "NonNegativeFloat", "PositiveFloat",
     "RunConfig", "Scenario", "ScoringConfig", "SitesConfig",
     "load_scenario", "parse_scenario", "reading_bounds", "scenario_from_stored",
@@ -72,10 +75,25 @@ class _Section(BaseModel):
 
 
 class SitesConfig(_Section):
-    """Where the sites are. Random layouts are drawn per seed (paper: uniform in the square)."""
+    """Where the sites are. Random layouts are drawn per seed (paper: uniform in the square),
+    unless ``file`` names the team's own (:mod:`hazmodel.sites_file`): ``points`` are then
+    its points as loaded (written by the loader, never by hand), ``count`` their number."""
 
     count: Annotated[int, Field(ge=1, le=1000)] = 20
     half_width_km: PositiveFloat = 0.5  # map [-0.5, 0.5]^2 km, depot at the origin
+    file: str | None = None  # relative to the scenario file
+    points: tuple[SitePoint, ...] = ()
+
+
+class AreaConfig(_Section):
+    """The operating area, the no-go zones and the rally points (:mod:`hazmodel.area`):
+    ``plan`` names a QGroundControl ``.plan`` (relative to the scenario file), ``fence`` is
+    what it holds as loaded (written by the loader); routes keep ``margin_m`` from every
+    zone and from the area's edge (:mod:`hazmodel.ground`)."""
+
+    plan: str | None = None
+    margin_m: Annotated[float, Field(gt=0, le=1000)] = 10.0
+    fence: AreaSpec | None = None
 
 
 class HomeConfig(_Section):
@@ -166,6 +184,19 @@ class Scenario(_Section):
     cleaning: CleaningConfig = CleaningConfig()
     routing: RoutingConfig = RoutingConfig()
     run: RunConfig = RunConfig()
+    area: AreaConfig = AreaConfig()
+
+    @property
+    def has_ground(self) -> bool:
+        """Whether the scenario has an operating area (routes then go around its zones)."""
+        return self.area.fence is not None
+
+    def site_names(self) -> tuple[str, ...]:
+        """Each site's label as the team's file gives it (``""`` where it gives none;
+        every one ``""`` for a drawn layout)."""
+        if self.sites.points:
+            return tuple(p.name for p in self.sites.points)
+        return ("",) * self.sites.count
 
     def with_overrides(self, **sections: dict[str, Any]) -> Scenario:
         """A copy with some keys of some sections replaced, validated again.
@@ -296,7 +327,13 @@ def _validate(data: dict[str, Any], source: str) -> Scenario:
         scenario = Scenario.model_validate(data)
     except ValidationError as error:
         raise ScenarioError(_format_error(error, source)) from None
-    _check_reach(scenario, source)
+    if scenario.sites.points:
+        check_ground(scenario, source)
+    else:
+        if scenario.area.fence is not None:
+            raise ScenarioError(f"{source}: area: needs the team's sites (sites.file): sites "
+                                "drawn at random would fall into the no-go zones")
+        _check_reach(scenario, source)
     return scenario
 
 
@@ -315,8 +352,10 @@ def reading_bounds(scenario: Scenario) -> tuple[float, float]:
     return low, scenario.hazard.carrying_capacity + margin
 
 
-def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
-    """Parse and validate scenario TOML text (at most :data:`MAX_SCENARIO_BYTES` of UTF-8)."""
+def parse_scenario(text: str, source: str = "<scenario>", base: Path | None = None) -> Scenario:
+    """Parse and validate scenario TOML text (at most :data:`MAX_SCENARIO_BYTES` of UTF-8);
+    ``[sites] file`` and ``[area] plan`` are read relative to ``base`` (default: the
+    current folder) by :func:`hazmodel.ground_files.load_ground_files`."""
     if len(text) > MAX_SCENARIO_BYTES or len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
         raise ScenarioError(f"{source}: scenario text is larger than {MAX_SCENARIO_BYTES} "
                             "bytes; a scenario file is a few hundred bytes")
@@ -325,6 +364,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(f"{source}: not valid TOML: {error}") from None
     _refuse_flat_keys(data.get("routing"), source, dotted=False)
+    load_ground_files(data, Path(".") if base is None else base, source)
     return _validate(data, source)
 
 
@@ -357,4 +397,4 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: is a directory, not a scenario file") from None
     except (OSError, UnicodeDecodeError) as error:
         raise ScenarioError(f"{path}: cannot read scenario file: {error}") from None
-    return parse_scenario(text, source=str(path))
+    return parse_scenario(text, source=str(path), base=path.parent)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from hazmodel.ground_files import site_points_km
 from hazmodel.scenario import Scenario
 
 __all__ = ["WorldParams", "world_params"]
@@ -30,6 +31,8 @@ class WorldParams:
     unit_removal: float = 25.0  # Q_unit
     removal: Literal["available", "planned"] = "available"
     half_width_km: float = 0.5
+    # the team's own sites (km east and north of home); None: drawn from the seed
+    site_positions_km: tuple[tuple[float, float], ...] | None = None
 
 
 def world_params(scenario: Scenario, rho_max: float | None = None) -> WorldParams:
@@ -42,4 +45,6 @@ def world_params(scenario: Scenario, rho_max: float | None = None) -> WorldParam
         safe_level=h.safe_level, noise_std=h.noise_std, clip_readings=h.clip_readings,
         unit_removal=scenario.cleaning.unit_removal, removal=h.removal,
         half_width_km=scenario.sites.half_width_km,
+        site_positions_km=tuple((float(e), float(n)) for e, n in site_points_km(scenario))
+        if scenario.sites.points else None,
     )

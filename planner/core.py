@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hazmodel.ground_files import scenario_network
 from hazmodel.scenario import Scenario
 from planner.beliefs import BeliefParams, BeliefState, CleanReport, Reading
 from planner.errors import PlannerError
@@ -28,6 +29,7 @@ from planner.routing.cleaning import solve_cleaning
 from planner.routing.problems import CleaningProblem, Plan, SensingProblem
 from planner.routing.sensing import solve_sensing
 from planner.routing.starts import Seeded
+from planner.routing.travel import Travel, mission_travel
 from planner.strategies.base import PlannerView, ScoreContext, Strategy, read_only
 from planner.strategies.paper import distance_adjusted_score
 
@@ -73,19 +75,24 @@ class CleaningVisit:
 
 def cleaning_visit_order(
     positions_km: np.ndarray, routes: Sequence[tuple[str, Sequence[int], Sequence[float]]],
-    dwell_km: float = 0.0,
+    dwell_km: float = 0.0, travel: Travel | None = None,
 ) -> list[CleaningVisit]:
     """Every visit of ``routes`` (vehicle, sites, loads) in the order vehicles of equal
-    speed reach them: by distance along the route from the depot plus ``dwell_km`` for
-    each visit before (the way a rover would have covered while it dwelt at a site:
-    ``cleaning_dwell_s * ugv_speed_mps``), ties by route order. That is the order in
-    which the ground truth sees the visits when several UGVs serve one site."""
+    speed reach them: by distance along the route from the depot (around the no-go zones
+    with a ``travel``) plus ``dwell_km`` for each visit before (the way a rover would
+    have covered while it dwelt at a site: ``cleaning_dwell_s * ugv_speed_mps``), ties by
+    route order. That is the order in which the ground truth sees the visits when several
+    UGVs serve one site."""
     visits = []
     for v_index, (vehicle, sites, loads) in enumerate(routes):
         here, km = np.zeros(2), 0.0
+        legs = travel.legs_km(sites) if travel is not None else None
         for k, (site, load) in enumerate(zip(sites, loads)):
-            km += float(np.linalg.norm(positions_km[site] - here))
-            here = positions_km[site]
+            if legs is None:
+                km += float(np.linalg.norm(positions_km[site] - here))
+                here = positions_km[site]
+            else:
+                km += float(legs[k])
             visits.append((km + k * dwell_km, v_index, CleaningVisit(vehicle, site, load, km)))
     visits.sort(key=lambda item: (item[0], item[1]))
     return [v for _, _, v in visits]
@@ -123,7 +130,13 @@ class RoundPlanner:
         n = len(self.positions_km)
         self.belief = BeliefState(n, belief_params(scenario))
         self.sensing_counts = np.zeros(n, dtype=int)
-        self.depot_km = np.sqrt((self.positions_km**2).sum(axis=1))  # d_i, depot at origin
+        # the mission's paths around the no-go zones (None: straight lines), built once
+        self.travel: Travel | None = mission_travel(scenario_network(scenario,
+                                                                     self.positions_km))
+        if self.travel is None:
+            self.depot_km = np.sqrt((self.positions_km**2).sum(axis=1))  # d_i, depot at origin
+        else:  # the way there around the zones
+            self.depot_km = np.array(self.travel.depot_km())
         self.strategy.bind(self.view())
 
     def view(self) -> PlannerView:
@@ -132,7 +145,8 @@ class RoundPlanner:
             scenario=self.scenario, positions_km=read_only(self.positions_km), seed=self.seed,
             uavs=self.uavs, ugvs=self.ugvs, belief=self.belief,
             sensing_counts=read_only(self.sensing_counts),
-            cleaning_visits=self.cleaning_visits, solve_settings=self.solve_settings)
+            cleaning_visits=self.cleaning_visits, solve_settings=self.solve_settings,
+            travel=lambda: self.travel)
 
     @property
     def n_sites(self) -> int:
@@ -183,7 +197,7 @@ class RoundPlanner:
             return Plan("sensing", (), 0.0, True, round_index)
         problem = SensingProblem(
             self.positions_km, values, vehicles, self.scenario.fleet.uav_max_distance_km,
-            self.scenario.routing.cost_per_km,
+            self.scenario.routing.cost_per_km, travel=self.travel,
         )
         return solve_sensing(problem, self.solve_settings(round_index, SENSING), round_index)
 
@@ -218,7 +232,7 @@ class RoundPlanner:
         sc = self.scenario
         problem = CleaningProblem(
             self.positions_km, mu, vehicles, sc.fleet.ugv_capacity, sc.cleaning.unit_removal,
-            sc.routing.cost_per_km, copy_prize=sc.cleaning.copy_prize,
+            sc.routing.cost_per_km, copy_prize=sc.cleaning.copy_prize, travel=self.travel,
         )
         return solve_cleaning(problem, self.solve_settings(round_index, CLEANING), round_index)
 
@@ -227,7 +241,17 @@ class RoundPlanner:
         (:func:`cleaning_visit_order`)."""
         return cleaning_visit_order(self.positions_km,
                                     [(r.vehicle, r.sites, r.loads) for r in plan.routes],
-                                    dwell_km(self.scenario))
+                                    dwell_km(self.scenario), self.travel)
+
+    def ban_leg(self, a: int | None, b: int | None) -> bool:
+        """Plan no route through the leg between sites ``a`` and ``b`` (None: the depot)
+        from now on (a fence breach on it); False when there is nothing to ban (no area,
+        or already banned)."""
+        if self.travel is None:
+            return False
+        before = self.travel
+        self.travel = before.without(0 if a is None else a + 1, 0 if b is None else b + 1)
+        return self.travel is not before
 
     # -- step 9-10 -----------------------------------------------------------------------
     def ingest_reports(self, round_index: int, reports: Iterable[CleanReport]) -> None:

@@ -52,9 +52,13 @@ class Layout:
 
 
 def draw_layout(n_sites: int, params: WorldParams, seed: int) -> Layout:
-    """Sites uniform in the square, ``H_i ~ U(0, initial_max)``, ``rho_i ~ U(0, rho_max)``."""
+    """Sites uniform in the square (or the team's own, ``params.site_positions_km``: the
+    square's draw is made and set aside, so the hazards are the seed's as ever),
+    ``H_i ~ U(0, initial_max)``, ``rho_i ~ U(0, rho_max)``."""
     rng = layout_generator(seed)
     positions = draw_positions(rng, n_sites, params.half_width_km)
+    if params.site_positions_km is not None:
+        positions = np.asarray(params.site_positions_km, dtype=float).reshape(n_sites, 2)
     initial = rng.uniform(0.0, params.initial_max, size=n_sites)
     growth = rng.uniform(0.0, 1.0, size=n_sites) * params.growth_rate_max
     return Layout(positions, initial, growth)

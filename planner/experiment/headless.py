@@ -170,8 +170,9 @@ class InstantFleet:
         self._removed_by = dict.fromkeys(tank, 0.0)
         by_vehicle = {up.vehicle: up for up in flights}
         routes = [(up.vehicle, up.sites, up.loads) for up in flights]
+        travel = self.machine.planner.travel if self.machine.planner is not None else None
         for visit in cleaning_visit_order(self.machine.positions_km, routes,
-                                          dwell_km(self.machine.scenario)):
+                                          dwell_km(self.machine.scenario), travel):
             vehicle, site = visit.vehicle, visit.site
             outcome = self.world.clean(site, tank[vehicle], visit.planned)
             tank[vehicle] -= outcome.removed

@@ -390,7 +390,7 @@ def simulated_initial_hazard(scenario: Scenario, seed, positions_km: np.ndarray)
     """The simulator's initial hazards of a seeded run, ``H_i(0) ~ U(0, initial_max)``: the
     layout stream's draw after the positions (:mod:`hazmodel.layout`, as
     ``sitl_sim.world.draw_layout`` draws them); None when the layout is not that seed's."""
-    from hazmodel.layout import draw_positions, layout_generator
+    from hazmodel.layout import draw_positions, layout_generator, scenario_positions
 
     try:
         rng = layout_generator(int(seed))
@@ -398,6 +398,8 @@ def simulated_initial_hazard(scenario: Scenario, seed, positions_km: np.ndarray)
         return None
     n = len(positions_km)
     drawn = draw_positions(rng, n, scenario.sites.half_width_km)
+    if scenario.sites.points:  # the team's sites: the square's draw is set aside
+        drawn = scenario_positions(scenario, int(seed))
     if not np.array_equal(drawn, np.asarray(positions_km, dtype=float)):
         return None
     return rng.uniform(0.0, scenario.hazard.initial_max, size=n)

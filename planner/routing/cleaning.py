@@ -29,8 +29,9 @@ from planner.routing.pyvrp_data import (
     capacity_units,
     demand_units,
     prize_units,
-    route_km,
+    route_length,
     sub_distances,
+    sub_km,
 )
 from planner.routing.pyvrp_search import iterated_local_search, search_params
 from planner.routing.starts import Seeded
@@ -63,8 +64,12 @@ class CleaningInstance:
     initial: PyVRPSolution | None = None
 
 
-def _insertion_routes(owner: np.ndarray, n_veh: int, points: np.ndarray) -> list[list[int]]:
-    """Each UGV's copies (``owner``) in a route by cheapest insertion (points[0]: depot)."""
+def _insertion_routes(owner: np.ndarray, n_veh: int, points: np.ndarray,
+                      km: np.ndarray | None = None) -> list[list[int]]:
+    """Each UGV's copies (``owner``) in a route by cheapest insertion (points[0]: depot;
+    ``km``: the distances between those points around no-go zones, None: straight)."""
+    if km is not None:
+        return _insertion_routes_km(owner, n_veh, km)
     routes: list[list[int]] = []
     for v in range(n_veh):
         seq: list[int] = []
@@ -78,9 +83,23 @@ def _insertion_routes(owner: np.ndarray, n_veh: int, points: np.ndarray) -> list
     return routes
 
 
+def _insertion_routes_km(owner: np.ndarray, n_veh: int, km: np.ndarray) -> list[list[int]]:
+    """:func:`_insertion_routes` on a distance matrix (node 0 the depot, copy c at c + 1)."""
+    routes: list[list[int]] = []
+    for v in range(n_veh):
+        seq: list[int] = []
+        for c in (int(c) for c in np.flatnonzero(owner == v)):
+            stops = [0, *(i + 1 for i in seq), 0]
+            extra = [km[a, c + 1] + km[c + 1, b] - km[a, b] for a, b in zip(stops[:-1],
+                                                                             stops[1:])]
+            seq.insert(int(np.argmin(extra)), c)
+        routes.append(seq)
+    return routes
+
+
 def _warm_start_cleaning(
     copies: tuple[CleaningCopy, ...], weights: list[int], capacity: int, n_veh: int,
-    points: np.ndarray, max_columns: int = 1000,
+    points: np.ndarray, max_columns: int = 1000, km: np.ndarray | None = None,
 ) -> list[list[int]]:
     """A warm start for PyVRP: the loads per UGV, each route by cheapest insertion.
 
@@ -90,7 +109,7 @@ def _warm_start_cleaning(
     knapsack start brings it within 0.02%). PyVRP then improves the routes.
     """
     owner = assign_loads(copies, weights, capacity, n_veh, max_columns)
-    return _insertion_routes(owner, n_veh, points)
+    return _insertion_routes(owner, n_veh, points, km)
 
 
 
@@ -118,7 +137,7 @@ def _solve_cleaning_split(
     owner = assign_all_if_they_fit(copies, np.asarray(demands, dtype=np.int64), cap, n_veh)
     if owner is None:  # the MIP is for small fleets: with many identical tanks it stalls
         owner = assign_loads_tanks(copies, problem.capacity, n_veh)
-    starts = _insertion_routes(owner, n_veh, all_pts)
+    starts = _insertion_routes(owner, n_veh, all_pts, sub_km(problem, sites))
     sequences, feasible = [], True
     for v, start in enumerate(starts):
         seq = start
@@ -159,7 +178,7 @@ def _cleaning_plan(problem: CleaningProblem, sequences, depot, solver_feasible: 
         feasible = feasible and ok and sum(loads) <= problem.capacity + 1e-9
         collected += sum(copies[c].value for c in seq)
         out.append(Route(problem.vehicles[v], tuple(seq_sites),
-                         route_km(problem.positions_km, seq_sites, depot), loads))
+                         route_length(problem, seq_sites), loads))
     km = sum(r.distance_km for r in out)
     return Plan("cleaning", tuple(out), collected - problem.cost_per_km * km, feasible,
                 round_index)
@@ -206,7 +225,7 @@ def cleaning_instance(
     initial = None
     if warm_start:
         warm = _warm_start_cleaning(copies, demands, cap, n_veh, all_pts,
-                                    settings.mip_max_columns)
+                                    settings.mip_max_columns, sub_km(problem, sites))
         initial = PyVRPSolution(
             data, [PyVRPRoute(data, seq, v) for v, seq in enumerate(warm) if seq]
         )

@@ -14,17 +14,24 @@ every route starts and ends at the depot (the origin).
 Problems are frozen dataclasses validated on construction (a precise
 :class:`~planner.errors.RoutingError`). A :class:`Plan` holds one :class:`Route` per
 vehicle, the objective and whether the solution is feasible.
+
+``d_ij`` is the straight line between the points, or, when a problem carries a
+``travel`` (:class:`planner.routing.travel.Travel`: a scenario with an operating area),
+the shortest path around the no-go zones that the mission's matrix holds.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
 from planner.errors import RoutingError
+
+if TYPE_CHECKING:
+    from planner.routing.travel import Travel
 
 
 @dataclass(frozen=True)
@@ -82,6 +89,11 @@ def _as_values(name: str, values, n: int) -> np.ndarray:
     return arr
 
 
+def _check_travel(travel: Travel | None, n: int) -> None:
+    if travel is not None and travel.n_sites != n:
+        raise RoutingError(f"the travel matrix is of {travel.n_sites} sites, the problem has {n}")
+
+
 def _check_vehicles(vehicles: tuple[str, ...]) -> None:
     if not vehicles:
         raise RoutingError("at least one vehicle is needed")
@@ -99,10 +111,12 @@ class SensingProblem:
     max_distance_km: float  # D_m
     cost_per_km: float = 1.0  # c
     depot_km: tuple[float, float] = (0.0, 0.0)
+    travel: Travel | None = None  # the mission's paths around no-go zones (None: straight)
 
     def __post_init__(self):
         pos = _as_points("positions_km", self.positions_km)
         object.__setattr__(self, "positions_km", pos)
+        _check_travel(self.travel, len(pos))
         object.__setattr__(self, "values", _as_values("values", self.values, len(pos)))
         object.__setattr__(self, "vehicles", tuple(self.vehicles))
         _check_vehicles(self.vehicles)
@@ -124,11 +138,13 @@ class CleaningProblem:
     cost_per_km: float = 1.0
     copy_prize: Literal["site", "remaining"] = "site"
     depot_km: tuple[float, float] = (0.0, 0.0)
+    travel: Travel | None = None  # the mission's paths around no-go zones (None: straight)
     copies: tuple[CleaningCopy, ...] = field(init=False, repr=False)
 
     def __post_init__(self):
         pos = _as_points("positions_km", self.positions_km)
         object.__setattr__(self, "positions_km", pos)
+        _check_travel(self.travel, len(pos))
         object.__setattr__(self, "mu", _as_values("mu", self.mu, len(pos)))
         object.__setattr__(self, "vehicles", tuple(self.vehicles))
         _check_vehicles(self.vehicles)

@@ -57,9 +57,29 @@ def site_distances(positions_km: np.ndarray, depot_km) -> np.ndarray:
 
 
 def sub_distances(problem, sites: np.ndarray) -> np.ndarray:
-    """The integer distance matrix of the depot and ``sites`` (repeats allowed)."""
+    """The integer distance matrix of the depot and ``sites`` (repeats allowed): rows of
+    the problem's travel matrix (paths around no-go zones) when it has one."""
     idx = np.concatenate([[0], np.asarray(sites, dtype=np.int64) + 1])
+    if problem.travel is not None:
+        return problem.travel.units[np.ix_(idx, idx)]
     return site_distances(problem.positions_km, problem.depot_km)[np.ix_(idx, idx)]
+
+
+def sub_km(problem, sites: np.ndarray) -> np.ndarray | None:
+    """The km matrix of the depot and ``sites`` on the problem's travel (None without one:
+    straight lines, computed where they are needed, as before)."""
+    if problem.travel is None:
+        return None
+    idx = np.concatenate([[0], np.asarray(sites, dtype=np.int64) + 1])
+    return problem.travel.km[np.ix_(idx, idx)]
+
+
+def route_length(problem, sequence: list[int]) -> float:
+    """The length (km) of a route of ``problem`` through the sites ``sequence``: on its
+    travel matrix, or the straight legs (:func:`route_km`)."""
+    if problem.travel is not None:
+        return problem.travel.route_km(sequence)
+    return route_km(problem.positions_km, sequence, np.asarray(problem.depot_km, dtype=float))
 
 
 def prize_units(value: float, cost_per_km: float) -> int:

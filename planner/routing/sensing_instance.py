@@ -24,7 +24,7 @@ from planner.routing.pyvrp_data import (
     DIST_SCALE,
     client_prizes,
     prize_units,
-    route_km,
+    route_length,
     sub_distances,
 )
 
@@ -53,11 +53,10 @@ class SensingInstance:
     def decode(self, sol: PyVRPSolution) -> Plan:
         """The plan of ``sol``: feasible if PyVRP says so and every route is within range."""
         problem = self.problem
-        depot = np.asarray(problem.depot_km, dtype=float)
         routes = [[int(self.offered[a.idx]) for a in r if a.is_client()] for r in sol.routes()]
         routes += [[] for _ in range(len(problem.vehicles) - len(routes))]
         out = tuple(
-            Route(v, tuple(seq), route_km(problem.positions_km, seq, depot))
+            Route(v, tuple(seq), route_length(problem, seq))
             for v, seq in zip(problem.vehicles, routes)
         )
         collected = sum(float(problem.values[s]) for r in out for s in r.sites)
@@ -75,7 +74,11 @@ def sensing_instance(problem: SensingProblem, round_index: int = 0) -> SensingIn
     depot = np.asarray(problem.depot_km, dtype=float)
     pts = problem.positions_km[offered]
     # drop sites no vehicle can reach and return from within the range
-    reach = 2 * np.sqrt(((pts - depot) ** 2).sum(axis=1)) <= problem.max_distance_km
+    if problem.travel is None:
+        reach = 2 * np.sqrt(((pts - depot) ** 2).sum(axis=1)) <= problem.max_distance_km
+    else:  # out and back around the no-go zones
+        km = problem.travel.km
+        reach = km[0, offered + 1] + km[offered + 1, 0] <= problem.max_distance_km
     offered, pts = offered[reach], pts[reach]
     if not offered.size:
         return None

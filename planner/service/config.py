@@ -13,7 +13,7 @@ import numpy as np
 
 from fleet_link.client import ClientConfig
 from fleet_link.registry import ComponentKind, VehicleInfo
-from hazmodel.layout import draw_positions, layout_generator
+from hazmodel.layout import scenario_positions
 from hazmodel.scenario import Scenario
 from planner.errors import PlannerError
 from planner.mission.data import MissionConfig, RoundRecord
@@ -33,10 +33,9 @@ class ServiceError(PlannerError):
 
 
 def site_positions(scenario: Scenario, seed: int) -> np.ndarray:
-    """The scenario's seeded site layout (km east/north of the depot), shape (n, 2): the
-    simulator's draw too (:mod:`hazmodel.layout`)."""
-    return draw_positions(layout_generator(seed), scenario.sites.count,
-                          scenario.sites.half_width_km)
+    """The scenario's site layout (km east/north of the depot), shape (n, 2): the team's
+    own sites, or the seed's draw, as the simulator places them (:mod:`hazmodel.layout`)."""
+    return scenario_positions(scenario, seed)
 
 
 @dataclass(frozen=True)

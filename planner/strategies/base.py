@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from planner.core import CleaningVisit
     from planner.routing.problems import Plan
     from planner.routing.starts import Seeded
+    from planner.routing.travel import Travel
 
 __all__ = ["ScoreContext", "PlannerView", "Strategy", "StrategyBase", "read_only"]
 
@@ -79,6 +80,9 @@ class PlannerView:
     #: the solver settings of a round's sensing (1) or cleaning (2) solve
     #: (:meth:`planner.core.RoundPlanner.solve_settings`)
     solve_settings: Callable[[int, int], Seeded]
+    #: the mission's travel around no-go zones now (None: straight legs; a breach's leg
+    #: banned makes a new one: :meth:`planner.core.RoundPlanner.ban_leg`)
+    travel: Callable[[], Travel | None] = lambda: None
 
     @property
     def n_sites(self) -> int:

@@ -299,7 +299,8 @@ class ModelPolicy(StrategyBase):
         def solve(given: tuple) -> Plan:
             problem = GivenCopiesProblem(
                 planner.positions_km, amounts, tuple(vehicles), capacity,
-                sc.cleaning.unit_removal, sc.routing.cost_per_km, given=given)
+                sc.cleaning.unit_removal, sc.routing.cost_per_km, travel=planner.travel(),
+                given=given)
             plan = solve_cleaning(problem, settings, round_index)
             if not orient:
                 return plan
