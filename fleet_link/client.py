@@ -317,13 +317,15 @@ class VehicleClient:
             return await run_machine(self.link, self.sysid, machine)
 
     async def upload_and_verify(
-        self, items: Sequence[MissionItem], *, home: tuple[float, float, float] | None = None
+        self, items: Sequence[MissionItem], *, home: tuple[float, float, float] | None = None,
+        mission_type: int = 0,
     ) -> VerifyResult:
-        """Upload, then download and compare with the items (in user terms)."""
-        up = await self.upload_mission(items, home=home)
+        """Upload, then download and compare with the items (in user terms); a fence or
+        rally mission with ``mission_type`` 1 or 2."""
+        up = await self.upload_mission(items, home=home, mission_type=mission_type)
         if not up.ok:
             return VerifyResult(False, up, None, up.error)
-        down = await self.download_mission()
+        down = await self.download_mission(mission_type=mission_type)
         if not down.ok or down.items is None:
             return VerifyResult(False, up, down, f"verify download failed: {down.error}")
         user = tuple(items)

@@ -14,7 +14,15 @@ turns it into the mission a vehicle of a given kind flies:
   ``NAV_RETURN_TO_LAUNCH``.
 
 Navigation items use MAV_FRAME_GLOBAL_RELATIVE_ALT_INT (6); DO items and RTL
-use MAV_FRAME_MISSION (2), which PX4 requires and ArduPilot accepts. The
+use MAV_FRAME_MISSION (2), which PX4 requires and ArduPilot accepts.
+
+A route on the team's ground (an operating area with no-go zones) also carries the
+**detour corners** of each leg (``via``): before each site's waypoint, the corners of the
+way there, and before the final RTL the corners of the way home, each a ``NAV_WAYPOINT``
+with no hold at the leg's altitude, so what the vehicle flies goes around the zones and
+not only what the planner assumed. ``home_waypoint`` ends the mission with a waypoint at
+home before the RTL: with rally points uploaded, both firmwares' RTL goes to the nearest
+rally point or home, and from home that is home. The
 firmware flavour (``prepare_upload``) then applies the remaining differences
 (ArduPilot's home item 0); the seq -> site map returned refers to the items
 *as uploaded*, i.e. the seq the vehicle reports in MISSION_ITEM_REACHED and in
@@ -146,12 +154,17 @@ def route_to_mission(
     config: RouteConfig | None = None,
     flavor: _Flavor | None = None,
     mission_id: int | None = None,
+    via: Sequence[Sequence[GeoPoint]] = (),
+    home_waypoint: bool = False,
 ) -> RouteMission:
-    """Build and validate the mission for ``route`` (site ids) flown by a ``kind`` vehicle.
+    """Build and validate the mission for ``route`` (site ids) flown by a ``kind`` vehicle;
+    ``via``: the detour corners of each leg (``len(route) + 1`` sequences, the last the
+    way home; empty: straight legs), ``home_waypoint``: a waypoint at home before the RTL.
 
-    Raises :class:`~fleet_link.errors.RouteError` for an unknown site or an
-    unsupported vehicle kind and :class:`~fleet_link.errors.MissionValidationError`
-    subclasses when an item is out of bounds.
+    Raises :class:`~fleet_link.errors.RouteError` for an unknown site, an unsupported
+    vehicle kind or a ``via`` of the wrong length, and
+    :class:`~fleet_link.errors.MissionValidationError` subclasses when an item is out of
+    bounds.
     """
     cfg = config or RouteConfig()
     if not isinstance(kind, VehicleKind):
@@ -160,11 +173,20 @@ def route_to_mission(
     for sid in route:
         if sid not in sites:
             raise RouteError(f"route visits unknown site {sid}")
+    if via and len(via) != len(route) + 1:
+        raise RouteError(f"via gives {len(via)} legs' corners for a route of {len(route)} "
+                         f"sites (want {len(route) + 1}, the last the way home)")
+    legs = [tuple(leg) for leg in via] if via else [()] * (len(route) + 1)
     items: list[MissionItem] = []
     site_at: dict[int, int] = {}  # index in items -> site id
 
     def add(item: MissionItem) -> None:
         items.append(item.replace(seq=len(items)))
+
+    def corners(leg: Sequence[GeoPoint], alt: float) -> None:
+        for corner in leg:
+            add(MissionItem.waypoint(0, corner.lat, corner.lon, alt).replace(
+                param2=cfg.acceptance_radius_m))
 
     if kind is VehicleKind.COPTER:
         add(
@@ -172,7 +194,8 @@ def route_to_mission(
                 0, home.lat, home.lon, cfg.survey_alt_m, command=MAV_CMD_NAV_TAKEOFF
             )
         )
-        for sid in route:
+        for sid, leg in zip(route, legs):
+            corners(leg, cfg.survey_alt_m)
             pos = _position(sites[sid])
             site_at[len(items)] = sid
             add(
@@ -181,7 +204,8 @@ def route_to_mission(
                 ).replace(param2=cfg.acceptance_radius_m)
             )
     else:
-        for sid in route:
+        for sid, leg in zip(route, legs):
+            corners(leg, 0.0)
             pos = _position(sites[sid])
             site_at[len(items)] = sid
             add(
@@ -198,6 +222,10 @@ def route_to_mission(
                     param2=float(cfg.cleaning_pwm),
                 )
             )
+    alt = cfg.survey_alt_m if kind is VehicleKind.COPTER else 0.0
+    corners(legs[-1], alt)
+    if home_waypoint:
+        corners((home,), alt)
     add(MissionItem(seq=0, frame=MAV_FRAME_MISSION, command=MAV_CMD_NAV_RETURN_TO_LAUNCH))
     user_items = tuple(items)
     validate_items(user_items, cfg.limits)

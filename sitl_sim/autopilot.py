@@ -5,7 +5,9 @@ MAV_CMD in :attr:`Autopilot.COMMANDS`) and SET_MODE messages, holds the armed
 flag and the :class:`~sitl_sim.modes.SimMode`, and starts the behaviour of a
 mode (hold, takeoff, RTL, land) on the vehicle's
 :class:`~sitl_sim.kinematics.Kinematics`; the mission itself is the
-:class:`~sitl_sim.executor.MissionExecutor`'s. Where the firmwares differ
+:class:`~sitl_sim.executor.MissionExecutor`'s. With a geofence held it takes the
+firmware's fence action on a breach (:meth:`Autopilot.fence_breach`), and RTL goes to
+the nearest rally point or home. Where the firmwares differ
 (refusal results, the SET_MODE ack, takeoff altitude and modes) it asks the
 vehicle's :class:`~sitl_sim.flavors.SimFlavor`.
 """
@@ -41,6 +43,8 @@ class Autopilot:
         self.armed = False
         self.mode = SimMode.MANUAL
         self.auto_armed = False  # MISSION_START received (ArduCopter needs it on the ground)
+        self.fence_breached = False  # outside the fence since the last breach (not re-armed)
+        self.breaches = 0
 
     # ----------------------------------------------------------------- modes
     def set_mode_quiet(self, mode: SimMode) -> None:
@@ -98,6 +102,57 @@ class Autopilot:
             self.set_mode_quiet(SimMode.RTL)
             motion.set_proc(self.b_rtl())
 
+    # ----------------------------------------------------------------- fence
+    def fence_watch(self, here: tuple[float, float, float]) -> bool:
+        """Whether a segment starting ``here`` is to be checked against the fence: armed,
+        a fence held, and not already breached (a breach ends once the vehicle is back
+        inside at the start of a segment)."""
+        v = self.v
+        if not self.armed or not v.fence.active:
+            return False
+        if self.fence_breached:
+            if v.fence.outside(here[0], here[1]):
+                return False
+            self._fence_clear()
+        return True
+
+    def _fence_clear(self) -> None:
+        if self.fence_breached:
+            self.fence_breached = False
+            self.v.record("fence_clear")
+            if self.flavor.sends_fence_status:
+                self.v.emit(self._fence_status(0))
+
+    def _fence_status(self, status: int) -> Any:
+        return _M.MAVLink_fence_status_message(status, self.breaches, _M.FENCE_BREACH_BOUNDARY,
+                                               int(self.v.motion.t * 1000) & 0xFFFFFFFF)
+
+    def fence_breach(self) -> None:
+        """The vehicle left its fence: report it and take the firmware's fence action."""
+        v = self.v
+        motion = v.motion
+        action = self.flavor.fence_response(self.config.fence_action)
+        self.fence_breached = True
+        self.breaches += 1
+        v.record("fence_breach", (round(motion.pos[0], 3), round(motion.pos[1], 3), action))
+        if action == "none":
+            return
+        v.statustext(_M.MAV_SEVERITY_CRITICAL, self.flavor.breach_texts[action])
+        if self.flavor.sends_fence_status:
+            v.emit(self._fence_status(1))
+        if action == "report":
+            return
+        v.executor.leave_mission()
+        if action == "return" and (motion.in_air or not self.is_copter):
+            self.set_mode_quiet(SimMode.RTL)
+            motion.set_proc(self.b_rtl())
+        elif action == "land" and self.is_copter and motion.in_air:
+            self.set_mode_quiet(SimMode.LAND)
+            motion.set_proc(self.b_land())
+        else:
+            self.set_mode_quiet(SimMode.HOLD)
+            motion.set_proc(self.b_hold())
+
     # ------------------------------------------------------------ behaviours
     def b_hold(self) -> Behaviour:
         yield Wait(None)
@@ -112,12 +167,19 @@ class Autopilot:
         yield Wait(None)
 
     def fly_home(self) -> Behaviour:
-        """Go home at the current altitude, then land (copter) and disarm."""
+        """Go home (or to the nearest rally point, when one is nearer) at the current
+        altitude, then land (copter) and disarm."""
         motion = self.v.motion
         lat, lon, _ = self.config.home
-        yield Move((0.0, 0.0, motion.pos[2]), (lat, lon))
+        e, n = 0.0, 0.0
+        rally = self.v.fence.return_point(motion.pos[0], motion.pos[1])
+        if rally is not None:
+            e, n = rally
+            lat, lon = motion.enu_to_geo((e, n, 0.0))
+            self.v.record("rtl_rally", (round(e, 3), round(n, 3)))
+        yield Move((e, n, motion.pos[2]), (lat, lon))
         if self.is_copter and motion.in_air:
-            yield Move((0.0, 0.0, 0.0), (lat, lon))
+            yield Move((e, n, 0.0), (lat, lon))
         self.landed_disarm()
 
     def b_rtl(self) -> Behaviour:
@@ -143,6 +205,7 @@ class Autopilot:
             self.armed = False
             self.auto_armed = False
             v.record("disarmed", "landed")
+            self._fence_clear()
             motion.swap_battery_at_home()
 
     # -------------------------------------------------------------- messages
@@ -214,6 +277,7 @@ class Autopilot:
         self.armed = False
         self.auto_armed = False
         v.record("disarmed", "command")
+        self._fence_clear()
         motion.swap_battery_at_home()
         return _M.MAV_RESULT_ACCEPTED
 

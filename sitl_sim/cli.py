@@ -46,6 +46,7 @@ from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
 from sitl_sim.errors import SimError
 from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
+from sitl_sim.record import FleetRecord
 
 __all__ = ["register", "run", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
 
@@ -78,8 +79,10 @@ def register(sub: Any) -> None:
                    "messages per vehicle and real second (default: the autopilots' rates in "
                    "sim time, which a high speedup multiplies)")
     p.add_argument("--record", metavar="FILE", default=None,
-                   help="on exit, write every reading and cleaning the world produced to FILE "
-                   "(JSON lines: kind, time, sysid, site, round, ...)")
+                   help="log to FILE every vehicle's position (each turning point and at least "
+                   "once per simulated second) and every fence breach as they happen, and on "
+                   "exit every reading and cleaning the world produced (JSON lines: kind, "
+                   "time, sysid, ...)")
     add_signing_argument(p)
     p.set_defaults(func=run)
 
@@ -109,17 +112,19 @@ def _options(args: argparse.Namespace) -> FleetOptions:
                         seed=args.seed, **rates)
 
 
-async def _serve(fleet: SimFleet, stop: asyncio.Event, record: str | None = None) -> None:
-    await fleet.start()
+async def _serve(fleet: SimFleet, stop: asyncio.Event, log: FleetRecord | None = None) -> None:
     try:
+        await fleet.start()
+        if log is not None:
+            log.attach(fleet)
         for info in fleet.endpoints():
             sys.stdout.write(info.line() + "\n")
         sys.stdout.flush()
         await stop.wait()
     finally:
         await fleet.stop()
-        if record is not None:
-            write_record(fleet, record)
+        if log is not None:
+            log.close(fleet)
         write_signing_counters(fleet)
 
 
@@ -139,19 +144,7 @@ def write_signing_counters(fleet: SimFleet) -> None:
         sys.stdout.flush()
 
 
-def write_record(fleet: SimFleet, path: str) -> None:
-    """The world's log: one JSON object a line, ``kind`` "reading" or "cleaning"."""
-    import json
-    from dataclasses import asdict
-
-    with open(path, "w", encoding="utf-8") as fh:
-        for rec in fleet.world.readings:
-            fh.write(json.dumps({"kind": "reading", **asdict(rec)}) + "\n")
-        for rec in fleet.world.cleanings:
-            fh.write(json.dumps({"kind": "cleaning", **asdict(rec)}) + "\n")
-
-
-async def _main(fleet: SimFleet, record: str | None = None) -> None:
+async def _main(fleet: SimFleet, record: FleetRecord | None = None) -> None:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     installed = []
@@ -177,11 +170,18 @@ def run(args: argparse.Namespace) -> int:
         fleet = SimFleet(scenario, options)
     except (ScenarioError, SimError, SigningKeyError) as exc:
         return _fail(f"error: {exc}", EXIT_USAGE)
+    record = None
+    if args.record is not None:
+        try:
+            record = FleetRecord(args.record)
+        except OSError as exc:
+            return _fail(f"error: --record {args.record}: cannot write: {exc.strerror or exc}",
+                         EXIT_USAGE)
     if signing is not None:
         sys.stderr.write(f"signing: {signing.describe()}\n")
         sys.stderr.flush()
     try:
-        asyncio.run(_main(fleet, args.record))
+        asyncio.run(_main(fleet, record))
     except OSError as exc:
         return _fail(f"failed: cannot bind the fleet's sockets: {exc}", EXIT_FAILED)
     except KeyboardInterrupt:  # a SIGINT before the handlers were installed

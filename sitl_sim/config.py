@@ -102,6 +102,11 @@ class VehicleConfig:
     the flavour's habit, 3 for PX4, 1 for ArduPilot). ``link_time_scale`` is
     the sim seconds per link second (the speedup), used for the mission
     protocol's retry timers.
+
+    Fence: ``fence_action`` is the firmware's breach action parameter (PX4's
+    GF_ACTION, ArduPilot's FENCE_ACTION; ``None``: its default, return), enforced
+    once a fence is uploaded (:mod:`sitl_sim.fence`). ``track_period_s``: with a
+    track listener, the vehicle's position at least this often (sim seconds).
     """
 
     sysid: int
@@ -130,6 +135,8 @@ class VehicleConfig:
     reached_repeat_interval_s: float = 0.1
     reading_repeats: int = 1
     link_time_scale: float = 1.0
+    fence_action: int | None = None
+    track_period_s: float = 1.0
     faults: VehicleFaults = field(default_factory=VehicleFaults)
 
     def __post_init__(self) -> None:
@@ -165,6 +172,14 @@ class VehicleConfig:
             raise SimConfigError("reached_repeats must be >= 1")
         if self.reading_repeats < 1:
             raise SimConfigError("reading_repeats must be >= 1")
+        if not (math.isfinite(self.track_period_s) and self.track_period_s > 0):
+            raise SimConfigError(f"track_period_s must be positive, got {self.track_period_s!r}")
+        if self.fence_action is not None:
+            flavor = self.sim_flavor()
+            if self.fence_action not in flavor.fence_actions:
+                values = ", ".join(f"{k} {v}" for k, v in flavor.fence_actions.items())
+                raise SimConfigError(f"{flavor.fence_parameter} {self.fence_action} is not a "
+                                     f"{self.flavor} fence action ({values})")
 
     @property
     def repeats_of_reached(self) -> int:

@@ -22,7 +22,14 @@ mode while a takeoff climbs    TAKEOFF                      GUIDED
 mode after a takeoff           HOLD                         GUIDED
 copter on the ground, AUTO     flies at once                waits for MISSION_START
 copter after its mission       HOLD                         stays in AUTO (rover: HOLD)
+fence breach action parameter  GF_ACTION, default 3 (RTL)   FENCE_ACTION, default 1 (RTL)
+fence breach reported by       STATUSTEXT                   STATUSTEXT and FENCE_STATUS
 ============================== ============================ ==============================
+
+The fence actions, by the parameter's value: PX4's GF_ACTION 0 none, 1 warning, 2 hold
+(loiter), 3 return, 5 land (4, flight termination, is not simulated); ArduPilot's
+FENCE_ACTION 0 report only, 1 return (RTL), 2 land (copter) / hold (rover). Return goes
+to the nearest rally point or home (:meth:`sitl_sim.fence.FenceGuard.return_point`).
 
 Look one up with :func:`sim_flavor_class` (by the firmware's name, as the
 configuration spells it) and build it for a vehicle kind.
@@ -84,6 +91,16 @@ class SimFlavor:
     copter_waits_for_mission_start: ClassVar[bool]
     #: True: a copter switches to HOLD after its mission (rovers always do).
     copter_holds_after_mission: ClassVar[bool]
+    #: The fence action parameter's name, its default, and what each value does
+    #: ("none", "report", "hold", "return", "land") for a copter and a rover.
+    fence_parameter: ClassVar[str]
+    fence_action_default: ClassVar[int]
+    copter_fence_actions: ClassVar[dict[int, str]]
+    rover_fence_actions: ClassVar[dict[int, str]]
+    #: True: the firmware sends FENCE_STATUS (ArduPilot); PX4 only says it in a STATUSTEXT.
+    sends_fence_status: ClassVar[bool]
+    #: The STATUSTEXT of a breach, by action.
+    breach_texts: ClassVar[dict[str, str]]
 
     def __init__(self, kind: VehicleKind) -> None:
         self.kind = kind
@@ -121,6 +138,16 @@ class SimFlavor:
             return SimMode.HOLD
         return None
 
+    @property
+    def fence_actions(self) -> dict[int, str]:
+        """What each value of the fence action parameter does, for this vehicle kind."""
+        return self.copter_fence_actions if self.is_copter else self.rover_fence_actions
+
+    def fence_response(self, value: int | None) -> str:
+        """What the fence action parameter ``value`` (None: the default) does on a breach
+        (KeyError for a value the firmware does not have)."""
+        return self.fence_actions[self.fence_action_default if value is None else value]
+
     def complete_seq(self, total: int) -> int:
         """MISSION_CURRENT.seq of a completed mission of ``total`` items."""
         return total if self.complete_seq_is_count else max(0, total - 1)
@@ -146,6 +173,13 @@ class PX4SimFlavor(SimFlavor):
     after_takeoff_mode = SimMode.HOLD
     copter_waits_for_mission_start = False
     copter_holds_after_mission = True
+    fence_parameter = "GF_ACTION"
+    fence_action_default = 3
+    copter_fence_actions = {0: "none", 1: "report", 2: "hold", 3: "return", 5: "land"}
+    rover_fence_actions = {0: "none", 1: "report", 2: "hold", 3: "return", 5: "land"}
+    sends_fence_status = False
+    breach_texts = {"none": "", "report": "Geofence violated", "hold": "Geofence violated, holding",
+                    "return": "Geofence violated, returning", "land": "Geofence violated, landing"}
 
 
 class ArduPilotSimFlavor(SimFlavor):
@@ -164,6 +198,13 @@ class ArduPilotSimFlavor(SimFlavor):
     after_takeoff_mode = SimMode.GUIDED
     copter_waits_for_mission_start = True
     copter_holds_after_mission = False
+    fence_parameter = "FENCE_ACTION"
+    fence_action_default = 1
+    copter_fence_actions = {0: "report", 1: "return", 2: "land"}
+    rover_fence_actions = {0: "report", 1: "return", 2: "hold"}
+    sends_fence_status = True
+    breach_texts = {"report": "Fence Breached", "hold": "Fence Breached: holding",
+                    "return": "Fence Breached: RTL", "land": "Fence Breached: landing"}
 
 
 #: The simulated firmwares by name.

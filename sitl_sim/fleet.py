@@ -19,7 +19,7 @@ removed totals), :attr:`SimFleet.world` (readings/cleanings logs).
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Literal
 
@@ -31,7 +31,7 @@ from sitl_sim.endpoint import EndpointCounters, EndpointSpec
 from sitl_sim.errors import SimConfigError
 from sitl_sim.runtime import SimRuntime
 from sitl_sim.truth import WORLD_SYSID, SimWorld, Truth, WorldComponent
-from sitl_sim.vehicle import SimVehicle
+from sitl_sim.vehicle import SimVehicle, VehicleEvent
 
 if TYPE_CHECKING:
     from hazmodel.scenario import Scenario
@@ -182,6 +182,7 @@ class SimFleet:
         self.vehicles: dict[int, SimVehicle] = {}
         self.world_component: WorldComponent | None = None
         self.runtime: SimRuntime | None = None
+        self._event_listeners: list[Callable[[int, VehicleEvent], None]] = []
 
     @property
     def clock(self) -> SimClock:
@@ -200,7 +201,8 @@ class SimFleet:
         default_faults = LinkFaults.symmetric(opts.loss, opts.latency_s, opts.jitter_s)
         base = opts.base_port
         for cfg in vehicle_configs(self.scenario, opts, link_time_scale=clock.scale):
-            vehicle = SimVehicle(cfg, self.world, start=t0)
+            vehicle = SimVehicle(cfg, self.world, start=t0,
+                                 on_event=lambda e, s=cfg.sysid: self._vehicle_event(s, e))
             self.vehicles[cfg.sysid] = vehicle
             spec = EndpointSpec(opts.host, base + cfg.sysid if base else 0, opts.remote)
             runtime.add(vehicle, spec, opts.link_faults.get(cfg.sysid, default_faults))
@@ -268,6 +270,20 @@ class SimFleet:
         """Vehicle ``sysid``'s battery fails now: below the failsafe level, home it goes."""
         self.vehicles[sysid].fail_battery(self.clock.now())
         self._rt().poke(sysid)
+
+    def push(self, sysid: int, east_m: float, north_m: float) -> None:
+        """Vehicle ``sysid`` is displaced now (a gust, a bad fix): outside its geofence, it
+        breaches it and takes its firmware's fence action."""
+        self.vehicles[sysid].push(self.clock.now(), east_m, north_m)
+        self._rt().poke(sysid)
+
+    def on_vehicle_event(self, listener: Callable[[int, VehicleEvent], None]) -> None:
+        """Call ``listener(sysid, event)`` with every vehicle's events from now on."""
+        self._event_listeners.append(listener)
+
+    def _vehicle_event(self, sysid: int, event: VehicleEvent) -> None:
+        for listener in self._event_listeners:
+            listener(sysid, event)
 
     def set_link_faults(self, sysid: int, faults: LinkFaults) -> None:
         self._rt().set_faults(sysid, faults)

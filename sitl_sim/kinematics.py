@@ -9,15 +9,18 @@ change, failsafe) simply replaces the running generator.
 
 :class:`Kinematics` owns the vehicle's place, speed, battery and running
 behaviour, and :meth:`Kinematics.advance` is the event loop that moves it
-through sim time: ends of segments and waits, the seeded faults, and the
-moment the battery reaches the failsafe level.
+through sim time: ends of segments and waits, the seeded faults, the
+moment the battery reaches the failsafe level, and the moment a segment leaves
+the vehicle's geofence (:mod:`sitl_sim.fence`: computed when the segment starts).
+Every turning point of the track (a segment's start and end, a stop, a push) goes to
+``on_track(t, pos, geo)`` when one listens, so the recorded track is exact.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -93,6 +96,8 @@ class Kinematics:
         self.odometer_m = 0.0
         self.failsafe = False  # the battery failsafe has tripped
         self.battery_fault_done = False
+        self.breach_at: float | None = None  # when the current segment leaves the fence
+        self.on_track: Callable[[float, tuple, tuple], None] | None = None
 
     # ------------------------------------------------------------ geometry
     def geo_now(self, t: float) -> tuple[float, float]:
@@ -193,7 +198,14 @@ class Kinematics:
         if rate > 0 and not self.failsafe:
             margin = self.battery_pct - self.config.battery_failsafe_pct
             cands.append(self.t + max(0.0, margin) / rate)
+        if self.breach_at is not None:
+            cands.append(self.breach_at)
         return min(cands) if cands else None
+
+    def track(self) -> None:
+        """Tell the track listener where the vehicle is now."""
+        if self.on_track is not None:
+            self.on_track(self.t, self.pos, self.geo_now(self.t))
 
     def on_due_event(self, t: float) -> None:
         v = self.v
@@ -208,10 +220,16 @@ class Kinematics:
                 and self.battery_pct <= self.config.battery_failsafe_pct + 1e-9):
             v.autopilot.battery_failsafe()
             return
+        if self.breach_at is not None and t >= self.breach_at:
+            self.breach_at = None
+            self.track()
+            v.autopilot.fence_breach()
+            return
         if self.seg is not None and t >= self.seg.t1:
             self.pos = self.seg.p1
             self.geo = self.seg.g1
             self.seg = None
+            self.track()
             self.resume()
         elif self.seg is None and self.wait_until is not None and t >= self.wait_until:
             self.wait_until = None
@@ -221,8 +239,26 @@ class Kinematics:
         """Freeze where the vehicle is at ``t`` and drop its behaviour (it died)."""
         self.geo = self.geo_now(t)
         self.seg = None
+        self.breach_at = None
         self.wait_until = None
         self.proc = None
+
+    def push(self, de: float, dn: float) -> None:
+        """Move the vehicle ``de``/``dn`` metres east/north at once (a gust, a bad fix): it
+        goes on to where it was going from there; a fence it is now outside is breached."""
+        target = self.seg.p1 if self.seg is not None else None
+        target_geo = self.seg.g1 if self.seg is not None else None
+        self.seg = None
+        self.breach_at = None
+        self.pos = (self.pos[0] + de, self.pos[1] + dn, self.pos[2])
+        self.geo = self.enu_to_geo(self.pos)
+        self.track()
+        self.v.record("pushed", (round(de, 3), round(dn, 3)))
+        if target is not None:
+            self.start_move(Move(target, target_geo))
+        if (self.breach_at is None and self.v.autopilot.fence_watch(self.pos)
+                and self.v.fence.outside(self.pos[0], self.pos[1])):
+            self.breach_at = self.t
 
     # ----------------------------------------------------------- behaviours
     def set_proc(self, proc: Behaviour | None) -> None:
@@ -230,6 +266,8 @@ class Kinematics:
         if self.seg is not None:
             self.geo = self.geo_now(self.t)
             self.seg = None
+            self.track()
+        self.breach_at = None
         self.wait_until = None
         old = self.proc
         self.proc = None
@@ -286,4 +324,10 @@ class Kinematics:
             return False
         self.seg = Segment(self.t, self.t + duration, p0, p1, g0, g1)
         self.action = move
+        self.track()
+        self.breach_at = None
+        if self.v.autopilot.fence_watch(p0):
+            frac = self.v.fence.first_exit(p0, p1)
+            if frac is not None:
+                self.breach_at = self.t + frac * duration
         return True

@@ -22,6 +22,8 @@ The vehicle is composed of:
   mission, item by item, with readings and cleaning;
 * :class:`~sitl_sim.telemetry.Telemetry` (``telemetry``): streams, requested
   messages, delayed copies;
+* :class:`~sitl_sim.fence.FenceGuard` (``fence``): the geofence and rally points the
+  server holds (mission types FENCE and RALLY), which the autopilot enforces;
 * fleet_link's :class:`VehicleMissionServer` (``server``) for the mission
   protocol (composed, not re-implemented), fed link time
   ``now / link_time_scale`` so that its retry timers keep pace with a
@@ -47,6 +49,7 @@ from fleet_link.mission.vehicle import VehicleMissionServer
 from sitl_sim.autopilot import Autopilot
 from sitl_sim.config import VehicleConfig
 from sitl_sim.executor import MissionExecutor
+from sitl_sim.fence import FenceGuard
 from sitl_sim.kinematics import Kinematics
 from sitl_sim.telemetry import Telemetry
 from sitl_sim.truth import SimWorld
@@ -123,10 +126,15 @@ class SimVehicle:
                                            home=config.home)
         self._server_due: float | None = None  # link time of the server's timer
         self.motion = Kinematics(self, start)
+        self.fence = FenceGuard(self.motion.geo_to_enu)
         self.autopilot = Autopilot(self)
         self.executor = MissionExecutor(self)
         self.telemetry = Telemetry(self, start)
-        self.server.on_mission_changed = self.executor.on_mission_changed
+        self.server.on_mission_changed = self._mission_changed
+        #: ``f(time, sysid, (east, north, up), (lat, lon))`` at every turning point of the
+        #: track and at least every ``config.track_period_s`` (None: nobody listens)
+        self._track: Callable[[float, int, tuple, tuple], None] | None = None
+        self._next_track: float | None = None
 
     # ================================================================ state
     @property
@@ -223,6 +231,9 @@ class SimVehicle:
                 self.server.handle_timer(max(self._server_due, self._link_now()))
                 self._after_server()
             self.telemetry.on_timer(t)
+            if self._next_track is not None and t >= self._next_track:
+                self.motion.track()
+                self._next_track = t + self.config.track_period_s
         except Exception:
             self.counters["errors"] += 1
             log.exception("vehicle %d: error in timer", self.system_id)
@@ -232,6 +243,8 @@ class SimVehicle:
         if self.dead:
             return None
         cands = self.telemetry.next_due()
+        if self._next_track is not None:
+            cands.append(self._next_track)
         if self._server_due is not None:
             cands.append(self._server_due * self.config.link_time_scale)
         evt = self.motion.next_event()
@@ -247,6 +260,26 @@ class SimVehicle:
     def advance(self, now: float) -> None:
         """Move the vehicle and run its behaviour up to ``now`` (clamped to be monotonic)."""
         self.motion.advance(now)
+
+    def follow_track(self, listener: Callable[[float, int, tuple, tuple], None] | None) -> None:
+        """Call ``listener(time, sysid, pos, geo)`` with the vehicle's position at every
+        turning point and at least every ``track_period_s`` sim seconds (None: stop)."""
+        self._track = listener
+        if listener is None:
+            self.motion.on_track = None
+            self._next_track = None
+            return
+        self.motion.on_track = lambda t, pos, geo: listener(t, self.system_id, pos, geo)
+        self._next_track = self.motion.t
+        self.motion.track()
+
+    def push(self, now: float, east_m: float, north_m: float) -> None:
+        """Displace the vehicle by ``east_m``/``north_m`` now (a gust or a bad position fix):
+        if that puts it outside its fence it breaches it and takes the fence action."""
+        self.advance(now)
+        if not self.dead:
+            self.motion.push(east_m, north_m)
+            self.advance(now)
 
     def kill(self, now: float) -> None:
         """The vehicle dies now (same as ``faults.dies_at`` = now)."""
@@ -290,6 +323,15 @@ class SimVehicle:
         self.dead = True
         self._outbox.clear()
         self.telemetry.clear()
+
+    def _mission_changed(self, mission_type: int) -> None:
+        """The server stored a new mission of ``mission_type``: the mission's executor, or
+        the fence guard for a new FENCE or RALLY (enforced from the next segment)."""
+        if mission_type == 0:
+            self.executor.on_mission_changed(mission_type)
+            return
+        self.fence.load(self.server.items(1), self.server.items(2))
+        self.record("fence_loaded", (len(self.server.items(1)), len(self.server.items(2))))
 
     def _link_now(self) -> float:
         return self.motion.t / self.config.link_time_scale

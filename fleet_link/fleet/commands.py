@@ -9,16 +9,38 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["UploadRoute", "ArmVehicle", "StartMission", "ReturnHome", "StepWorld",
-           "ReadHolding", "FleetCommand", "UploadResult", "CommandOutcome", "WorldStep",
-           "Holding"]
+from fleet_link.fleet.fence import Geofence
+
+__all__ = ["UploadRoute", "UploadGeofence", "ArmVehicle", "StartMission", "ReturnHome",
+           "StepWorld", "ReadHolding", "FleetCommand", "UploadResult", "GeofenceResult",
+           "CommandOutcome", "WorldStep", "Holding"]
+
+#: the detour corners of a route's legs, km east and north of home: one tuple per leg
+#: (``len(sites) + 1``, the last the way home); empty: straight legs
+Legs = tuple[tuple[tuple[float, float], ...], ...]
+
 
 @dataclass(frozen=True)
 class UploadRoute:
-    """Upload the mission of ``sites`` (in visiting order) to member ``sysid``, verified."""
+    """Upload the mission of ``sites`` (in visiting order) to member ``sysid``, verified;
+    ``via_km``: each leg's detour corners (:data:`Legs`); ``home_waypoint``: end with a
+    waypoint at home before the RTL (rally points make RTL go to the nearest of them)."""
 
     sysid: int
     sites: tuple[int, ...]
+    via_km: Legs = ()
+    home_waypoint: bool = False
+
+
+@dataclass(frozen=True)
+class UploadGeofence:
+    """Upload ``fence`` (its FENCE and RALLY missions) to member ``sysid`` and verify both
+    by download; with ``check_first``, download first and upload only what differs
+    (a resumed mission checks that the vehicle still holds them)."""
+
+    sysid: int
+    fence: Geofence
+    check_first: bool = False
 
 
 @dataclass(frozen=True)
@@ -57,9 +79,12 @@ class ReadHolding:
 
     sysid: int
     flight: tuple[int, tuple[int, ...]] | None = None
+    via_km: Legs = ()  # the flight's detour corners, as it was uploaded
+    home_waypoint: bool = False
 
 
-FleetCommand = UploadRoute | ArmVehicle | StartMission | ReturnHome | StepWorld | ReadHolding
+FleetCommand = (UploadRoute | UploadGeofence | ArmVehicle | StartMission | ReturnHome
+                | StepWorld | ReadHolding)
 
 
 @dataclass(frozen=True)
@@ -72,6 +97,19 @@ class UploadResult:
     mission_id: int = 0
     site_seqs: tuple[tuple[int, int], ...] = ()
     items: int = 0
+
+
+@dataclass(frozen=True)
+class GeofenceResult:
+    """The answer to :class:`UploadGeofence`: ``uploaded`` False when the vehicle already
+    held them (``check_first``); ``fence_items``/``rally_items``: what it holds now."""
+
+    ok: bool
+    retries: int = 0
+    error: str = ""
+    uploaded: bool = False
+    fence_items: int = 0
+    rally_items: int = 0
 
 
 @dataclass(frozen=True)

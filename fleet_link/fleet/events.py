@@ -11,7 +11,7 @@ from typing import Literal
 
 __all__ = ["FleetEvent", "VehicleSeen", "LinkLost", "LinkBack", "ArmedChanged", "ItemReached",
            "MissionDone", "CurrentItem", "HazardReading", "CleaningReport", "ReadingsRefused",
-           "StatusLine", "ForeignSysid"]
+           "StatusLine", "ForeignSysid", "FenceBreached"]
 
 @dataclass(frozen=True)
 class VehicleSeen:
@@ -113,6 +113,15 @@ class ForeignSysid:
     sysid: int
 
 
+@dataclass(frozen=True)
+class FenceBreached:
+    """A member says it breached its geofence: ArduPilot's FENCE_STATUS turning to
+    breached, or a STATUSTEXT of either firmware saying so (``text``)."""
+
+    sysid: int
+    text: str
+
+
 FleetEvent = (VehicleSeen | LinkLost | LinkBack | ArmedChanged | ItemReached | MissionDone
               | CurrentItem | HazardReading | CleaningReport | ReadingsRefused | StatusLine
-              | ForeignSysid)
+              | ForeignSysid | FenceBreached)

@@ -25,12 +25,16 @@ listener, on the event loop and in arrival order, with the events of
   attributed to a site of a member's mission) and ``ReadingsRefused`` (how many it
   dropped);
 * ``StatusLine`` (a member's STATUSTEXT of severity WARNING or worse);
+* ``FenceBreached`` (a member breached its geofence: ArduPilot's FENCE_STATUS turning to
+  breached, or a STATUSTEXT that says a fence was breached or violated);
 * ``ForeignSysid`` (a member's sysid heard on another member's link: a spoof, dropped
   and counted in :attr:`Fleet.foreign_dropped`; a reading so heard also counts as
   refused).
 
 :meth:`Fleet.execute` carries out the commands of :mod:`fleet_link.fleet.commands`:
-``UploadRoute`` (sites -> mission for the member's firmware, uploaded and verified),
+``UploadRoute`` (sites -> mission for the member's firmware, with each leg's detour
+corners, uploaded and verified), ``UploadGeofence`` (the fence and rally points, each
+uploaded and verified: :mod:`fleet_link.fleet.geofence_transfer`),
 ``ArmVehicle``, ``StartMission``, ``ReturnHome``, ``StepWorld`` (the simulator world's
 round signal, :data:`ROUND_COMMAND`) and ``ReadHolding`` (what a member holds now, for a
 resume). At most ``max_concurrency`` transfers and commands are in flight at once
@@ -41,6 +45,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import re
 from collections.abc import Awaitable, Callable, Iterable, Mapping, Sequence
 from typing import Any, Literal, overload
 
@@ -54,11 +59,14 @@ from fleet_link.firmware import Flavor, VehicleKind
 from fleet_link.fleet.commands import (
     ArmVehicle,
     CommandOutcome,
+    GeofenceResult,
     Holding,
+    Legs,
     ReadHolding,
     ReturnHome,
     StartMission,
     StepWorld,
+    UploadGeofence,
     UploadResult,
     UploadRoute,
     WorldStep,
@@ -67,6 +75,7 @@ from fleet_link.fleet.events import (
     ArmedChanged,
     CleaningReport,
     CurrentItem,
+    FenceBreached,
     FleetEvent,
     ForeignSysid,
     HazardReading,
@@ -78,7 +87,8 @@ from fleet_link.fleet.events import (
     StatusLine,
     VehicleSeen,
 )
-from fleet_link.geo import GeoPoint, Site
+from fleet_link.fleet.geofence_transfer import transfer_geofence
+from fleet_link.geo import GeoPoint, Site, enu_km_to_geodetic
 from fleet_link.link import MavlinkLink, Subscription
 from fleet_link.mission.items import MissionItem, missions_equal
 from fleet_link.readings import ReadingCollector, ReadingKind, mission_id_for_items
@@ -103,6 +113,8 @@ log = logging.getLogger(__name__)
 ROUND_COMMAND = mavlink2.MAV_CMD_USER_1
 _AUTOPILOT_INVALID = mavlink2.MAV_AUTOPILOT_INVALID  # the world component is no autopilot
 _MISSION_STATE_COMPLETE = mavlink2.MISSION_STATE_COMPLETE  # MISSION_CURRENT.mission_state
+#: a STATUSTEXT that says a geofence was breached (PX4's and ArduPilot's wordings)
+_BREACH_TEXT = re.compile(r"(geo)?fence.*(breach|violat)", re.IGNORECASE)
 
 
 # ---------------------------------------------------------------------------- members
@@ -117,6 +129,7 @@ class Member:
         self.client = VehicleClient(link, sysid, config=config)
         self.texts = StatusTextAssembler()
         self.armed_reported: bool | None = None
+        self.fence_breached = False  # ArduPilot's FENCE_STATUS.breach_status, last heard
 
     @property
     def info(self) -> VehicleInfo | None:
@@ -237,6 +250,13 @@ class Fleet:
             if line is not None and line.is_warning and line.text:
                 self._listener(StatusLine(sysid, "error" if line.is_error else "warning",
                                           line.text))
+                if _BREACH_TEXT.search(line.text):
+                    self._listener(FenceBreached(sysid, line.text))
+        elif kind == "FENCE_STATUS" and member is not None:
+            breached = bool(msg.breach_status)
+            if breached and not member.fence_breached:
+                self._listener(FenceBreached(sysid, f"FENCE_STATUS: breach {msg.breach_count}"))
+            member.fence_breached = breached
         elif kind == "MISSION_CURRENT":
             current = (int(msg.seq), int(getattr(msg, "total", 0) or 0),
                        int(getattr(msg, "mission_state", 0) or 0))
@@ -285,6 +305,8 @@ class Fleet:
     @overload
     async def execute(self, command: UploadRoute) -> UploadResult: ...
     @overload
+    async def execute(self, command: UploadGeofence) -> GeofenceResult: ...
+    @overload
     async def execute(self, command: ArmVehicle | StartMission | ReturnHome
                       ) -> CommandOutcome: ...
     @overload
@@ -295,23 +317,33 @@ class Fleet:
     async def execute(self, command: Any) -> Any:
         """Carry ``command`` out and return its result (see the module docstring)."""
         if isinstance(command, UploadRoute):
-            return await self._upload(self._members[command.sysid], command.sites)
+            return await self._upload(self._members[command.sysid], command)
+        if isinstance(command, UploadGeofence):
+            member = self._members[command.sysid]
+            return await self._bounded(transfer_geofence(member.client, command))
         if isinstance(command, ArmVehicle | StartMission | ReturnHome):
             return await self._command(self._members[command.sysid], command)
         if isinstance(command, StepWorld):
             return await self._step_world(command.round, command.attempts)
         if isinstance(command, ReadHolding):
-            return await self._holding(self._members[command.sysid], command.flight)
+            return await self._holding(self._members[command.sysid], command)
         raise TypeError(f"not a fleet command: {command!r}")
 
     async def _bounded(self, operation: Awaitable[Any]) -> Any:
         async with self._sem:
             return await operation
 
-    async def _upload(self, member: Member, sites: Sequence[int]) -> UploadResult:
+    def _via(self, via_km: Legs) -> tuple[tuple[GeoPoint, ...], ...]:
+        """Detour corners in km east and north of home, made geodetic around it."""
+        return tuple(tuple(enu_km_to_geodetic(e, n, self.home) for e, n in leg)
+                     for leg in via_km)
+
+    async def _upload(self, member: Member, command: UploadRoute) -> UploadResult:
         try:
-            mission = route_to_mission(sites, self.sites, self.home, member.kind,
-                                       config=self.route, flavor=member.flavor)
+            mission = route_to_mission(command.sites, self.sites, self.home, member.kind,
+                                       config=self.route, flavor=member.flavor,
+                                       via=self._via(command.via_km),
+                                       home_waypoint=command.home_waypoint)
         except FleetLinkError as error:
             return UploadResult(False, error=f"cannot build: {error}")
         try:
@@ -370,8 +402,7 @@ class Fleet:
         while loop.time() < deadline and not want <= self._current.keys():
             await asyncio.sleep(0.05)
 
-    async def _holding(self, member: Member,
-                       flight: tuple[int, tuple[int, ...]] | None) -> Holding:
+    async def _holding(self, member: Member, command: ReadHolding) -> Holding:
         info = member.info
         if info is None or info.lost:
             return Holding(False)
@@ -379,7 +410,7 @@ class Fleet:
         try:
             res = await self._bounded(member.client.download_mission())  # in user terms
             if res.ok and res.items:
-                mission_id = self._held_mission_id(member, res.items, flight)
+                mission_id = self._held_mission_id(member, res.items, command)
         except FleetLinkError as error:
             log.warning("vehicle %d: cannot read its mission on resume: %s", member.sysid, error)
         cur = self._current.get(member.sysid)
@@ -390,7 +421,7 @@ class Fleet:
                        state == _MISSION_STATE_COMPLETE or (0 < total <= seq))
 
     def _held_mission_id(self, member: Member, items: Sequence[MissionItem],
-                         flight: tuple[int, tuple[int, ...]] | None) -> int:
+                         command: ReadHolding) -> int:
         """The id of the mission a vehicle holds (downloaded, user terms). If it is
         ``flight``'s mission, that id: the mission is rebuilt from the flight's sites and
         compared as an upload is verified (a download differs from the upload in ways the
@@ -398,11 +429,14 @@ class Fleet:
         for _INT frames, so a hash of the raw download would not match)."""
         home = (self.home.lat, self.home.lon, self.home.alt)
         fallback = mission_id_for_items(member.flavor.prepare_upload(items, home))
+        flight = command.flight
         if flight is None:
             return fallback
         try:
             rebuilt = route_to_mission(flight[1], self.sites, self.home, member.kind,
-                                       config=self.route, flavor=member.flavor)
+                                       config=self.route, flavor=member.flavor,
+                                       via=self._via(command.via_km),
+                                       home_waypoint=command.home_waypoint)
         except FleetLinkError:
             return fallback
         if rebuilt.mission_id == flight[0] and missions_equal(rebuilt.items, tuple(items)):

@@ -43,6 +43,18 @@ TABLE = [
     ("after_takeoff_mode", SimMode.HOLD, SimMode.GUIDED),
     ("copter_waits_for_mission_start", False, True),
     ("copter_holds_after_mission", True, False),
+    ("fence_parameter", "GF_ACTION", "FENCE_ACTION"),
+    ("fence_action_default", 3, 1),
+    ("copter_fence_actions", {0: "none", 1: "report", 2: "hold", 3: "return", 5: "land"},
+     {0: "report", 1: "return", 2: "land"}),
+    ("rover_fence_actions", {0: "none", 1: "report", 2: "hold", 3: "return", 5: "land"},
+     {0: "report", 1: "return", 2: "hold"}),
+    ("sends_fence_status", False, True),
+    ("breach_texts",
+     {"none": "", "report": "Geofence violated", "hold": "Geofence violated, holding",
+      "return": "Geofence violated, returning", "land": "Geofence violated, landing"},
+     {"report": "Fence Breached", "hold": "Fence Breached: holding",
+      "return": "Fence Breached: RTL", "land": "Fence Breached: landing"}),
 ]
 
 
