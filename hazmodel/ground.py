@@ -220,6 +220,19 @@ class Ground:
                 return f"lies {gap:.1f} m from no-go {zone.name} (keep area.margin_m = {m_m:g} m)"
         return None
 
+    def outlines(self) -> dict[str, object]:
+        """The ground as the map and the figures draw it, plain data in km: ``boundary``
+        (the operating area's outline, None without one), ``zones`` (each no-go zone's
+        name and outline) and ``rally`` (the rally points)."""
+        def ring(poly: Polygon) -> tuple[tuple[float, float], ...]:
+            return tuple((float(x), float(y)) for x, y in np.asarray(poly.exterior.coords)[:-1])
+
+        rally = local_km([r.lat for r in self.spec.rally], [r.lon for r in self.spec.rally],
+                         self.home).reshape(-1, 2)
+        return {"boundary": None if self.area is None else ring(self.area),
+                "zones": tuple({"name": z.name, "outline": ring(z.exact)} for z in self.zones),
+                "rally": tuple((float(x), float(y)) for x, y in rally)}
+
     def depot_km(self, points_km: np.ndarray) -> np.ndarray:
         """The shortest-path length from the depot (the origin) to each point (inf where
         none): the depot's row of :meth:`network`, without the rest of the matrix."""

@@ -128,6 +128,9 @@ class RouteMessage(BusMessage):
     sites: tuple[int, ...]
     distance_km: NonNegative
     loads: tuple[NonNegative, ...] | None = None
+    #: on the team's ground: the route as flown, (east, north) km from the depot through
+    #: each leg's detour corners and sites back to the depot (None: straight legs)
+    path: tuple[tuple[float, float], ...] | None = None
 
     @model_validator(mode="after")
     def _check(self) -> RouteMessage:
@@ -173,11 +176,20 @@ class EventMessage(BusMessage):
 
 
 class SitePosition(BusPayload):
-    """Where one site is: kilometres east (``x_km``) and north (``y_km``) of home."""
+    """Where one site is: kilometres east (``x_km``) and north (``y_km``) of home, and the
+    name the team's sites file gives it (``""``: none)."""
 
     id: int = Field(ge=0)
     x_km: float
     y_km: float
+    name: str = Field("", max_length=100)
+
+
+class ZoneShape(BusPayload):
+    """A no-go zone: its name and outline, (east, north) km of home."""
+
+    name: str = Field(max_length=100)
+    outline: tuple[tuple[float, float], ...] = Field(min_length=3)
 
 
 class HomePosition(BusPayload):
@@ -199,6 +211,11 @@ class AreaMessage(BusMessage):
     half_width_km: float = Field(gt=0.0)
     home: HomePosition
     sites: tuple[SitePosition, ...]
+    #: on the team's ground: the operating area's outline, the no-go zones and the rally
+    #: points, (east, north) km of home (None / empty without an ``[area]``)
+    boundary: tuple[tuple[float, float], ...] | None = None
+    zones: tuple[ZoneShape, ...] = ()
+    rally: tuple[tuple[float, float], ...] = ()
 
     @model_validator(mode="after")
     def _check(self) -> AreaMessage:

@@ -261,12 +261,16 @@ class PlannerBus:
     def publish_route(
         self, vehicle: str, round_index: int, phase: RoutePhase, sites: Sequence[int],
         distance_km: float, *, loads: Sequence[float] | None = None,
+        path: Sequence[Sequence[float]] | None = None,
     ) -> RouteMessage:
-        """Publish ``hazfleet/M/routes/<vehicle>``: the ordered site ids (depot excluded)."""
+        """Publish ``hazfleet/M/routes/<vehicle>``: the ordered site ids (depot excluded);
+        ``path``: the route as flown around no-go zones (km, depot to depot)."""
         key = self._key(self.keys.route, vehicle)
         fields = dict(vehicle=vehicle, round=round_index, phase=phase,
                       sites=tuple(int(s) for s in sites), distance_km=float(distance_km),
                       loads=None if loads is None else tuple(float(x) for x in loads))
+        if path is not None:
+            fields["path"] = tuple((float(p[0]), float(p[1])) for p in path)
         return self._publish(key, RouteMessage, fields)
 
     def publish_vehicle(
@@ -302,11 +306,14 @@ class PlannerBus:
     def publish_area(
         self, half_width_km: float, positions_km: Sequence[Sequence[float]], *,
         home: tuple[float, float, float] | Mapping[str, float],
-        site_ids: Sequence[int] | None = None,
+        site_ids: Sequence[int] | None = None, names: Sequence[str] | None = None,
+        ground: Mapping[str, Any] | None = None,
     ) -> AreaMessage:
         """Publish ``hazfleet/M/area``: the sites' positions (km east, north of home, rows
-        of ``positions_km``; ids default to the row index), home (lat, lon, alt) and the
-        area's half width. Call it once, before the first round."""
+        of ``positions_km``; ids default to the row index) and ``names``, home (lat, lon,
+        alt), the area's half width and, on the team's ground, ``ground``: the
+        ``boundary``, ``zones`` and ``rally`` fields of :class:`AreaMessage`. Call it once,
+        before the first round."""
         rows = [(float(p[0]), float(p[1])) for p in positions_km]
         ids = list(range(len(rows))) if site_ids is None else [int(i) for i in site_ids]
         if len(ids) != len(rows):
@@ -315,13 +322,17 @@ class PlannerBus:
         if not isinstance(home, Mapping):
             lat, lon, alt = home
             home = {"lat": lat, "lon": lon, "alt": alt}
+        labels = list(names) if names is not None else [""] * len(rows)
         try:
-            sites = tuple(SitePosition(id=i, x_km=x, y_km=y) for i, (x, y) in zip(ids, rows))
-        except ValidationError as error:
-            raise BusMessageError(_one_line(error, self.keys.area)) from None
+            sites = tuple(SitePosition(id=i, x_km=x, y_km=y, name=n)
+                          for i, (x, y), n in zip(ids, rows, labels, strict=True))
+        except (ValidationError, ValueError) as error:
+            raise BusMessageError(_one_line(error, self.keys.area)
+                                  if isinstance(error, ValidationError)
+                                  else f"{self.keys.area}: {error}") from None
         return self._publish(self.keys.area, AreaMessage,
                              dict(half_width_km=float(half_width_km), home=dict(home),
-                                  sites=sites))
+                                  sites=sites, **(ground or {})))
 
     def _key(self, make: Callable[[str], str], vehicle: str) -> str:
         try:

@@ -34,6 +34,7 @@ from planner.mission.events import (
     Arm,
     Command,
     CommandDone,
+    FenceDone,
     FleetFound,
     MissionEnded,
     NeedTruth,
@@ -50,6 +51,7 @@ from planner.mission.events import (
     TruthIs,
     Upload,
     UploadDone,
+    UploadFence,
     VerdictIs,
     WorldStepped,
 )
@@ -135,6 +137,8 @@ class InstantFleet:
                                          site_seqs=tuple((s, k + 1)
                                                          for k, s in enumerate(action.sites)),
                                          items=len(action.sites) + 1))
+            elif isinstance(action, UploadFence):  # every vehicle holds what it is given
+                events.append(FenceDone(action.vehicle, True, uploaded=not action.check))
             elif isinstance(action, Arm):
                 events.append(CommandDone(action.vehicle, action.flight, Command.ARM, True))
             elif isinstance(action, Start):

@@ -1,5 +1,6 @@
-"""What reaches the mission from outside its round loop: the operator's commands and a
-restart of the planner (:class:`~planner.mission.events.Resumed`), as :class:`Control`.
+"""What reaches the mission from outside its round loop: the operator's commands, a
+restart of the planner (:class:`~planner.mission.events.Resumed`) and which of the
+vehicles' texts are new, as :class:`Control`.
 
 A part of :class:`planner.mission.machine.MissionRun` with its own state (the operator's
 pause) that decides and does not act: the machine hands it what it needs (the command,
@@ -21,6 +22,7 @@ from planner.mission.events import (
     Phase,
     SignalRound,
     VehicleReport,
+    VehicleSays,
 )
 from planner.mission.flights import FlightState
 from planner.mission.publish import EventKind
@@ -81,6 +83,15 @@ class Control:
 
     def __init__(self) -> None:
         self.paused = False  # the operator's pause: the mission holds after its round
+        self._said: set[tuple[int, str, str]] = set()  # (round, vehicle, text) said
+
+    def first_said(self, round_index: int, ev: VehicleSays) -> bool:
+        """Whether a vehicle's text is new this round (each is said once a round)."""
+        key = (round_index, ev.vehicle, ev.text)
+        if key in self._said:
+            return False
+        self._said = {k for k in self._said if k[0] == round_index} | {key}
+        return True
 
     def command(self, ev: Operator, *, round_index: int, ended: bool,
                 vehicles: Collection[str]) -> Order:

@@ -116,6 +116,8 @@ class MissionCounters:
     upload_failures: int = 0
     start_failures: int = 0
     resumes: int = 0
+    fence_failures: int = 0  # vehicles not given the geofence (not flown)
+    fence_breaches: int = 0  # flights ended by a geofence breach
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)

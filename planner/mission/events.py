@@ -28,9 +28,10 @@ __all__ = [
     # events
     "FleetFound", "VehicleLost", "VehicleBack", "UploadDone", "CommandDone", "Progress",
     "Armed", "ReadingIn", "ReadingRefused", "VehicleSays", "WorldStepped", "TruthIs",
-    "VerdictIs", "Operator", "TimerFired", "VehicleReport", "Resumed",
+    "VerdictIs", "Operator", "TimerFired", "VehicleReport", "Resumed", "FenceDone",
+    "FenceBreach",
     # actions
-    "Upload", "Arm", "Start", "SendHome", "SignalRound", "NeedTruth", "NeedVerdict",
+    "Upload", "UploadFence", "Arm", "Start", "SendHome", "SignalRound", "NeedTruth", "NeedVerdict",
     "Watch", "ReadingAccepted", "RoundBegins", "RoundEnds", "MissionEnded",
 ]
 
@@ -270,6 +271,32 @@ class Resumed:
     reports: tuple[VehicleReport, ...]
 
 
+@dataclass(frozen=True)
+class FenceDone:
+    """The result of an :class:`UploadFence`: the vehicle holds the scenario's geofence and
+    rally points (``ok``; ``uploaded`` False: it held them already, a resume's check), with
+    the number of FENCE and RALLY items it holds."""
+
+    KIND: ClassVar[str] = "fence_done"
+    vehicle: str
+    ok: bool
+    retries: int = 0
+    error: str = ""
+    uploaded: bool = True
+    fence_items: int = 0
+    rally_items: int = 0
+
+
+@dataclass(frozen=True)
+class FenceBreach:
+    """The vehicle says it breached its geofence (``text``: how it said so); it is taking
+    its firmware's fence action."""
+
+    KIND: ClassVar[str] = "fence_breach"
+    vehicle: str
+    text: str = ""
+
+
 # ============================================================================ actions
 
 
@@ -287,6 +314,17 @@ class Upload:
 
     def __post_init__(self) -> None:
         _as_members(self, phase=Phase)
+
+
+@dataclass(frozen=True)
+class UploadFence:
+    """Give ``vehicle`` the scenario's geofence and rally points, verified by download
+    (``check``: download first and upload only what differs; answered by
+    :class:`FenceDone`)."""
+
+    KIND: ClassVar[str] = "upload_fence"
+    vehicle: str
+    check: bool = False
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ class FlightState(enum.StrEnum):
     ABORTED = "aborted"
     UPLOAD_FAILED = "upload_failed"
     START_FAILED = "start_failed"
+    BREACHED = "breached"  # it breached the geofence: its firmware's fence action took over
 
 
 class FlightTrigger(enum.StrEnum):
@@ -74,6 +75,7 @@ class FlightTrigger(enum.StrEnum):
     RECALLED = "recalled"
     REUPLOAD = "reupload"  # resumed: the vehicle no longer holds the mission
     REARM = "rearm"  # resumed: it disarmed, unflown, while the planner was down
+    BREACHED = "breached"  # it says it breached the geofence
 
 
 class FlightStatus(enum.StrEnum):
@@ -85,6 +87,7 @@ class FlightStatus(enum.StrEnum):
     ABORTED = "aborted"
     UPLOAD_FAILED = "upload_failed"
     START_FAILED = "start_failed"
+    BREACHED = "breached"
     SKIPPED = "skipped"  # the plan gave the vehicle no site: no flight
 
 
@@ -110,6 +113,8 @@ TRANSITIONS: dict[tuple[FlightState, FlightTrigger], FlightState] = {
     (S.RUNNING, T.FINISHED): S.FINISHED,
     (S.RUNNING, T.DEADLINE): S.TIMEOUT,
     (S.RUNNING, T.DISARMED): S.ABORTED,
+    (S.STARTING, T.BREACHED): S.BREACHED,  # flying (the start's answer lost)
+    (S.RUNNING, T.BREACHED): S.BREACHED,
     **{(s, T.LOST): S.LOST for s in OPEN},
     **{(s, T.RECALLED): S.ABORTED for s in OPEN},
 }
@@ -140,6 +145,7 @@ class Flight:
     ran: bool = False
     resumed: bool = False  # it flew while the planner was down
     saw_finish: bool = False
+    breach_text: str = ""
     started_at: float | None = None
     ended_at: float | None = None
 
@@ -152,14 +158,25 @@ class Flight:
         self.state = nxt
         return nxt
 
+    def breach_leg(self) -> tuple[int | None, int | None]:
+        """The leg it was on (sites; None: the depot): from the last site it reached (or
+        read) to the next one of its route, or home."""
+        last = -1
+        for i, site in enumerate(self.sites):
+            if site in self.values or self.seq_of.get(site, 1 << 30) <= self.max_reached_seq:
+                last = i
+        start = self.sites[last] if last >= 0 else None
+        end = self.sites[last + 1] if last + 1 < len(self.sites) else None
+        return start, end
+
     def missing(self, status: FlightStatus) -> tuple[list[int], list[int]]:
         """The sites without a reading, as (lost, unobserved): a finished flight passed them
         all; a flight that ended early passed those up to its last reached item."""
         missing = [s for s in self.sites if s not in self.values]
         if status is FlightStatus.FINISHED:
             return missing, []
-        if status in (FlightStatus.LOST, FlightStatus.TIMEOUT, FlightStatus.ABORTED) \
-                and self.mission_id:
+        if status in (FlightStatus.LOST, FlightStatus.TIMEOUT, FlightStatus.ABORTED,
+                      FlightStatus.BREACHED) and self.mission_id:
             far = 1 << 30
             return ([s for s in missing if self.seq_of.get(s, far) <= self.max_reached_seq],
                     [s for s in missing if self.seq_of.get(s, far) > self.max_reached_seq])

@@ -6,8 +6,7 @@ happened (:meth:`MissionRun.handle`), asks when the next timer is due
 actions each call returns (:mod:`planner.mission.events`, the bus messages of
 :mod:`planner.mission.publish`). It reads no clock, does no I/O and owns no randomness:
 the same events at the same times give the same actions, which is what makes the journal,
-resume and ``hazfleet replay`` work. Solves (PyVRP) run inside :meth:`handle`; the asyncio
-shell calls it in an executor.
+resume and ``hazfleet replay`` work. Solves (PyVRP) run inside :meth:`handle`.
 
 Here is the round loop of Algorithm 2 over :class:`planner.core.RoundPlanner`: sense (upload
 every UAV route, then arm all, then start all, then wait), update, clean (the same: all rovers
@@ -15,14 +14,12 @@ armed before any starts, so those sharing a site arrive in the order the ground 
 assumes), update, the stop rule, the world's round signal; the stage changes only through
 :data:`planner.mission.stages.STAGE_TRANSITIONS` (:meth:`MissionRun._move`). Its parts have
 their own state: the phase's flights (:class:`planner.mission.phase.PhaseFlights`), the
-rounds' plans and records (:class:`planner.mission.rounds.RoundBook`) and the operator's
-commands and the reconciliation after a crash (:class:`planner.mission.control.Control`,
-which decides what the machine carries out).
+rounds' records (:class:`planner.mission.rounds.RoundBook`), the operator and a restart
+(:class:`planner.mission.control.Control`), the geofence (:class:`~.fencing.Fencing`).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from typing import Any, Literal
 
 import numpy as np
@@ -36,6 +33,8 @@ from planner.mission.data import MissionConfig, MissionCounters, RoundRecord, Ve
 from planner.mission.events import (
     Armed,
     CommandDone,
+    FenceBreach,
+    FenceDone,
     FleetFound,
     HomeReason,
     MissionEnded,
@@ -60,20 +59,21 @@ from planner.mission.events import (
     VerdictIs,
     WorldStepped,
 )
+from planner.mission.fencing import NO_FENCE, Fencing
 from planner.mission.outbox import Outbox
 from planner.mission.phase import PhaseFlights
 from planner.mission.publish import (
     EventKind,
-    PlanOutline,
     PublishBelief,
     PublishLinkAlive,
     PublishLinkLost,
     PublishRound,
-    PublishRoute,
     RoundPhase,
+    plan_publications,
 )
 from planner.mission.rounds import RoundBook
 from planner.mission.stages import STAGE_TRANSITIONS, Stage, StageTrigger
+from planner.mission.summary import state_summary
 from planner.strategies.base import Strategy
 from planner.strategies.registry import make_strategy
 
@@ -113,7 +113,8 @@ class MissionRun:
         self.flights = PhaseFlights(scenario, self.config, self.vehicles, self.counters,
                                     self._out, self.reading_range)
         self.book = RoundBook()
-        self._said: set[tuple[int, str, str]] = set()
+        self.fencing = Fencing(scenario.has_ground, self.config, self.vehicles, self.counters,
+                               self._out)
         self._now = 0.0
 
     # ================================================================ the interface
@@ -166,25 +167,12 @@ class MissionRun:
         """The vehicles of ``kind`` this round plans for (alive, not resting, not recalled)."""
         return [v.name for v in self.vehicles.values()
                 if v.kind == kind and v.alive and not v.recalled
-                and v.rest_until_round <= self.round]
+                and v.rest_until_round <= self.round and self.fencing.allowed(v.name)]
 
     def state_summary(self) -> dict[str, Any]:
-        """A plain summary of where the mission stands (equal states give equal summaries)."""
-        b = self.planner.belief if self.planner is not None else None
-        flights, timers = self.flights.summary()
-        return {
-            "stage": self._stage.value, "round": self.round, "phase": self.phase,
-            "paused": self.paused, "counters": self.counters.as_dict(), "flights": flights,
-            "vehicles": {v.name: (v.alive, v.armed, v.rest_until_round, v.recalled, v.homing)
-                         for v in self.vehicles.values()},
-            "timers": timers,
-            "rounds": [(r.round, r.readings, r.reports, r.remaining_belief)
-                       for r in self.records],
-            "sensing_counts": None if b is None else self.planner.sensing_counts.tolist(),
-            "mu": None if b is None else b.mu.tolist(),
-            "var": None if b is None else b.var.tolist(),
-            "ended": None if self.ended is None else asdict(self.ended),
-        }
+        """A plain summary of where the mission stands (equal states give equal summaries):
+        :func:`planner.mission.summary.state_summary`."""
+        return state_summary(self)
 
     # ================================================================ the stage
 
@@ -195,8 +183,6 @@ class MissionRun:
             raise MissionError(f"no stage transition from {self._stage} on {trigger}")
         self._stage = nxt
         return nxt
-
-    # ================================================================ small helpers
 
     def _event(self, kind: EventKind, message: str, *, level: EventLevel = "info",
                vehicle: str | None = None) -> None:
@@ -247,13 +233,37 @@ class MissionRun:
         ugvs = [v.name for v in self.vehicles.values() if v.kind == "ugv"]
         if not uavs or not ugvs:
             raise MissionError(f"a mission needs a UAV and a rover (got {uavs + ugvs})")
-        self.planner = RoundPlanner(self.positions_km, self.scenario,
-                                    self._strategy, self.config.seed,
-                                    uavs=uavs, ugvs=ugvs)
+        self.planner = RoundPlanner(self.positions_km, self.scenario, self._strategy,
+                                    self.config.seed, uavs=uavs, ugvs=ugvs)
         for v in self.vehicles.values():
             self._out.emit(PublishLinkAlive(v.name))
             self._status(v.name, "idle", "waiting for round 1", reached=0, total=0)
+        if self.fencing.required:  # on the team's ground: no vehicle flies without its fence
+            self._move(G.FENCE)
+            self.fencing.begin(self.vehicles)
+            return
         self._begin_round(1)
+
+    # ================================================================ the geofence
+
+    def _on_fence(self, ev: FenceDone) -> None:
+        self.fencing.done(ev, self.round)
+        self._fenced()
+
+    def _fenced(self) -> None:
+        """Every vehicle answered the fence's upload: round 1, with those that hold it."""
+        if self._stage is Stage.FENCING and not self.fencing.waiting:
+            if self.available("uav") and self.available("ugv"):
+                self._begin_round(1)
+            else:
+                self._end(False, "no vehicle flies without its geofence", error=NO_FENCE)
+
+    def _on_breach(self, ev: FenceBreach) -> None:
+        """A breach ends the vehicle's flight; the leg it was on is planned no more."""
+        leg = self.flights.breach(ev.vehicle, ev.text, self._now)
+        if leg is not None and self.planner is not None and self.planner.ban_leg(*leg):
+            self.fencing.banned(self.round, ev.vehicle, leg)
+        self._advance()
 
     # ================================================================ the round loop
 
@@ -287,18 +297,8 @@ class MissionRun:
         solve = self.planner.sensing_plan if sensing else self.planner.cleaning_plan
         plan = solve(t, truth, self.available("uav" if sensing else "ugv"))
         self.book.plans[phase] = plan
-        outline = PlanOutline(float(plan.objective), bool(plan.feasible),
-                              tuple(r.vehicle for r in plan.routes))
-        self._out.emit(PublishRound(t, RoundPhase(phase), sensing=outline if sensing else None,
-                                    cleaning=None if sensing else outline))
-        for route in plan.routes:
-            self._out.emit(PublishRoute(route.vehicle, t, phase, tuple(route.sites),
-                                        float(route.distance_km),
-                                        None if sensing else tuple(route.loads)))
-        text = "; ".join(f"{r.vehicle}: {'-'.join(map(str, r.sites)) or 'stays'}"
-                         for r in plan.routes)
-        self._event(E.PLAN, f"{phase} plan (objective {plan.objective:.1f}): "
-                    f"{text or 'no vehicle'}")
+        for action in plan_publications(plan, phase, t, self.planner.travel):
+            self._out.emit(action)
         self._move(G.FLY)
         self.flights.start(plan, phase, t)
         self._advance()
@@ -344,6 +344,7 @@ class MissionRun:
         if v is None or not v.alive:
             return
         v.alive = False
+        self.fencing.lost(name)
         self.counters.vehicles_lost += 1
         self._out.emit(PublishLinkLost(v.name))
         self._status(v.name, "lost", why)
@@ -351,6 +352,7 @@ class MissionRun:
                     vehicle=v.name)
         if self.flights.lose(v.name, self._now):
             self._advance()
+        self._fenced()
 
     def _on_back(self, ev: VehicleBack) -> None:
         v = self.vehicles.get(ev.vehicle)
@@ -364,12 +366,9 @@ class MissionRun:
                     vehicle=v.name)
 
     def _on_says(self, ev: VehicleSays) -> None:
-        key = (self.round, ev.vehicle, ev.text)  # each text once a round
-        if ev.vehicle not in self.vehicles or key in self._said:
-            return
-        self._said = {k for k in self._said if k[0] == self.round} | {key}
-        self._event(E.VEHICLE_SAYS, ev.text, level="error" if ev.level == "error" else "warning",
-                    vehicle=ev.vehicle)
+        if ev.vehicle in self.vehicles and self.control.first_said(self.round, ev):
+            self._event(E.VEHICLE_SAYS, ev.text, level="error" if ev.level == "error"
+                        else "warning", vehicle=ev.vehicle)
 
     # ---------------------------------------------------------------- operator and resume
 
@@ -399,6 +398,7 @@ class MissionRun:
         self._event(E.RESUMED, f"planner restarted in round {self.round} ({self._stage.value}, "
                     f"{self.phase})", level="warning")
         present, absent = self.control.answering(ev.reports, self.vehicles)
+        self.fencing.begin(present, check=True)  # do they still hold the geofence?
         for name, rep in present.items():
             v = self.vehicles[name]
             if not v.alive:
@@ -486,7 +486,7 @@ class MissionRun:
         Armed: _on_armed, ReadingIn: _on_reading, ReadingRefused: _on_refused,
         VehicleSays: _on_says, WorldStepped: _on_world, TruthIs: _on_truth,
         VerdictIs: _on_verdict, Operator: _on_operator, TimerFired: _on_timer,
-        Resumed: _on_resumed,
+        Resumed: _on_resumed, FenceDone: _on_fence, FenceBreach: _on_breach,
     }
 
 

@@ -340,6 +340,18 @@ class PhaseFlights:
         self._close(f, now)
         return True
 
+    def breach(self, vehicle: str, text: str, now: float) -> tuple[int | None, int | None] | None:
+        """The vehicle breached its geofence: its flight (starting or running) ends
+        ``breached``, its readings kept; returns the leg it was on (None: no such flight)."""
+        f = self._flights.get(vehicle)
+        if f is None or f.state not in (S.STARTING, S.RUNNING):
+            return None
+        leg = f.breach_leg()
+        f.move(T.BREACHED)
+        f.breach_text = text
+        self._close(f, now)
+        return leg
+
     def recall(self, vehicle: str, reason: HomeReason, now: float) -> None:
         """End the vehicle's flight; one that may be under way (starting, running) goes home."""
         f = self._flights.get(vehicle)
@@ -435,6 +447,13 @@ class PhaseFlights:
                                f"the vehicle disarmed after {len(f.values)}/{len(f.sites)} "
                                f"{what}s", level="warning", vehicle=f.vehicle)
                 self._status(f, "idle", f"{f.phase} round {f.round}: aborted by the vehicle")
+        elif status is FlightStatus.BREACHED:
+            self.counters.fence_breaches += 1
+            self.out.event(f.round, E.FENCE_BREACH, f"{f.phase} mission ended by a geofence "
+                           f"breach ({f.breach_text or 'breach'}) after {len(f.values)}/"
+                           f"{len(f.sites)} {what}s; its fence action takes it back",
+                           level="warning", vehicle=f.vehicle)
+            self._status(f, "returning", f"{f.phase} round {f.round}: breached the geofence")
         elif status is FlightStatus.FINISHED:
             self._status(f, "done", f"{f.phase} round {f.round}: finished, "
                          f"{len(f.values)}/{len(f.sites)} {what}s", reached=f.items)

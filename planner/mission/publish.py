@@ -18,16 +18,20 @@ from __future__ import annotations
 import dataclasses
 import enum
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
 from planner.bus.messages import EventLevel, VehicleStatus
 from planner.mission.events import Phase
 
+if TYPE_CHECKING:
+    from planner.routing.problems import Plan
+    from planner.routing.travel import Travel
+
 __all__ = ["RoundPhase", "EventKind", "PlanOutline", "Publication", "PublishRound",
            "PublishBelief", "PublishRoute", "PublishVehicle", "PublishEvent",
-           "PublishLinkAlive", "PublishLinkLost", "PUBLICATIONS"]
+           "PublishLinkAlive", "PublishLinkLost", "PUBLICATIONS", "plan_publications"]
 
 
 class RoundPhase(enum.StrEnum):
@@ -59,6 +63,8 @@ class EventKind(enum.StrEnum):
     OPERATOR = "operator"
     OPERATOR_REFUSED = "operator_refused"
     RESUMED = "resumed"
+    FENCE = "fence"  # a vehicle given (or found holding) the geofence, or not
+    FENCE_BREACH = "fence_breach"
 
 
 @dataclass(frozen=True)
@@ -122,15 +128,19 @@ class PublishBelief(Publication):
 
 @dataclass(frozen=True)
 class PublishRoute(Publication):
-    """``hazfleet/M/routes/<vehicle>``: a planned route (``loads``: cleaning only)."""
+    """``hazfleet/M/routes/<vehicle>``: a planned route (``loads``: cleaning only; ``path``:
+    on the team's ground, the route as flown in km, from the depot through each leg's
+    detour corners and sites back to the depot)."""
 
     TOPIC: ClassVar[str] = "route"
+    OMITTED_WHEN_NONE: ClassVar[frozenset[str]] = frozenset({"path"})
     vehicle: str
     round: int
     phase: Phase
     sites: tuple[int, ...]
     distance_km: float
     loads: tuple[float, ...] | None = None
+    path: tuple[tuple[float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "phase", Phase(self.phase))
@@ -185,3 +195,25 @@ class PublishLinkLost(Publication):
 PUBLICATIONS: dict[str, type[Publication]] = {c.TOPIC: c for c in (
     PublishRound, PublishBelief, PublishRoute, PublishVehicle, PublishEvent,
     PublishLinkAlive, PublishLinkLost)}
+
+
+def plan_publications(plan: Plan, phase: Phase, t: int,
+                      travel: Travel | None) -> list[Publication]:
+    """What round ``t``'s planned phase puts on the bus: the round's outline of the plan,
+    each route (on the team's ground with the path it flies, ``travel``), and the plan's
+    line on the events topic."""
+    sensing = phase is Phase.SENSING
+    outline = PlanOutline(float(plan.objective), bool(plan.feasible),
+                          tuple(r.vehicle for r in plan.routes))
+    out: list[Publication] = [PublishRound(t, RoundPhase(phase),
+                                           sensing=outline if sensing else None,
+                                           cleaning=None if sensing else outline)]
+    for route in plan.routes:
+        out.append(PublishRoute(route.vehicle, t, phase, tuple(route.sites),
+                                float(route.distance_km), None if sensing else tuple(route.loads),
+                                None if travel is None else travel.route_path(route.sites)))
+    text = "; ".join(f"{r.vehicle}: {'-'.join(map(str, r.sites)) or 'stays'}"
+                     for r in plan.routes)
+    out.append(PublishEvent(EventKind.PLAN, f"{phase} plan (objective {plan.objective:.1f}): "
+                            f"{text or 'no vehicle'}"[:500], "info", None, t or None))
+    return out

@@ -17,6 +17,8 @@ from planner.mission.events import (
     Arm,
     Armed,
     CommandDone,
+    FenceBreach,
+    FenceDone,
     FleetFound,
     MissionEnded,
     NeedTruth,
@@ -36,6 +38,7 @@ from planner.mission.events import (
     TruthIs,
     Upload,
     UploadDone,
+    UploadFence,
     VehicleBack,
     VehicleLost,
     VehicleReport,
@@ -58,9 +61,10 @@ PUBLISH = Publication.KIND
 
 EVENTS: dict[str, type] = {c.KIND: c for c in (
     FleetFound, VehicleLost, VehicleBack, UploadDone, CommandDone, Progress, Armed, ReadingIn,
-    ReadingRefused, VehicleSays, WorldStepped, TruthIs, VerdictIs, Operator, TimerFired, Resumed)}
+    ReadingRefused, VehicleSays, WorldStepped, TruthIs, VerdictIs, Operator, TimerFired, Resumed,
+    FenceDone, FenceBreach)}
 ACTIONS: dict[str, type] = {c.KIND: c for c in (
-    Upload, Arm, Start, SendHome, SignalRound, NeedTruth, NeedVerdict, Watch, Publication,
+    Upload, UploadFence, Arm, Start, SendHome, SignalRound, NeedTruth, NeedVerdict, Watch, Publication,
     ReadingAccepted, RoundBegins, RoundEnds, MissionEnded)}
 
 

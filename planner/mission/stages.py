@@ -21,6 +21,7 @@ __all__ = ["Stage", "StageTrigger", "STAGE_TRANSITIONS", "check_table"]
 
 class Stage(enum.StrEnum):
     DISCOVERING = "discovering"
+    FENCING = "fencing"  # before round 1: every vehicle given the geofence
     TRUTH = "truth"  # waiting for the true hazards
     FLYING = "flying"
     VERDICT = "verdict"
@@ -32,6 +33,7 @@ class Stage(enum.StrEnum):
 class StageTrigger(enum.StrEnum):
     """What moves the mission from one stage to the next."""
 
+    FENCE = "fence"  # the fleet found, on the team's ground: the geofence first
     ASK_TRUTH = "ask_truth"  # a phase is to be planned with the true hazards: asked for
     FLY = "fly"  # a phase is planned: its flights begin
     ASK_VERDICT = "ask_verdict"  # a round closed under the external stop rule
@@ -49,6 +51,8 @@ _BETWEEN = {**_BEGIN, _T.HOLD: _S.PAUSED, _T.SIGNAL_WORLD: _S.WORLD}
 #: (stage, trigger) -> next stage; any other pair is a bug (MissionError)
 STAGE_TRANSITIONS: dict[tuple[Stage, StageTrigger], Stage] = {
     **{(_S.DISCOVERING, t): s for t, s in _BEGIN.items()},  # the fleet found: round 1
+    (_S.DISCOVERING, _T.FENCE): _S.FENCING,  # ... or first the geofence
+    **{(_S.FENCING, t): s for t, s in _BEGIN.items()},  # every vehicle answered: round 1
     (_S.TRUTH, _T.FLY): _S.FLYING,  # the truth came: the phase is planned
     # a phase closed: the cleaning phase, or the next round (belief stop rule)
     **{(_S.FLYING, t): s for t, s in _BETWEEN.items()},

@@ -26,10 +26,14 @@ from fleet_link.fleet.commands import (
     ReturnHome,
     StartMission,
     StepWorld,
+    UploadGeofence,
     UploadRoute,
     WorldStep,
 )
 from fleet_link.fleet.facade import Fleet, Member
+from fleet_link.fleet.fence import FenceCircle, FencePolygon, Geofence
+from hazmodel.area import AreaSpec
+from hazmodel.ground_files import scenario_ground
 from hazmodel.scenario import Scenario
 from planner.bus.errors import BusError
 from planner.bus.monitor_side import CONTROL_ACTIONS
@@ -47,6 +51,14 @@ log = logging.getLogger(__name__)
 #: the machine's vehicle commands: the fleet's command, the machine's name, the task's
 _COMMANDS = {ev.Arm: (ArmVehicle, "arm", "arm"), ev.Start: (StartMission, "start", "start"),
              ev.SendHome: (ReturnHome, "home", "return to launch")}
+
+
+def geofence_of(area: AreaSpec) -> Geofence:
+    """The scenario's area, zones and rally points as the fleet uploads them."""
+    return Geofence(
+        tuple(FencePolygon(p.inclusion, tuple(p.points)) for p in area.polygons),
+        tuple(FenceCircle(c.inclusion, c.lat, c.lon, c.radius_m) for c in area.circles),
+        tuple((r.lat, r.lon, r.alt) for r in area.rally))
 
 
 @dataclass
@@ -86,6 +98,10 @@ class ActionRunner:
         self._truth = truth
         self._verdict = verdict
         self.slots: dict[str, _Slot] = {}
+        fence = scenario.area.fence
+        self.geofence = None if fence is None else geofence_of(fence)
+        # with rally points, RTL goes to the nearest of them or home: missions end at home
+        self.home_waypoint = bool(fence is not None and fence.rally)
         self.publisher = MissionPublisher(bus, self._telemetry)
         self._listeners: list[Callable[[str, dict[str, Any]], None]] = []
 
@@ -147,8 +163,10 @@ class ActionRunner:
         """Before round 1: the operating area on the bus, then the vehicles' states every
         ``state_period_s`` (the returned task)."""
         home = self.home
+        ground = scenario_ground(self.scenario)
         self.publisher.publish_area(self.scenario.sites.half_width_km, self.positions_km,
-                                    (home.lat, home.lon, home.alt))
+                                    (home.lat, home.lon, home.alt), self.scenario.site_names(),
+                                    None if ground is None else ground.outlines())
         return self._spawn(self.publisher.state_loop(self.config.state_period_s),
                            "state publisher")
 
@@ -162,11 +180,19 @@ class ActionRunner:
                     EventKind.VEHICLE_LOST, EventKind.VEHICLE_RETURNED):
                 self._notify(action.kind.value, round=action.round, vehicle=action.vehicle)
         elif isinstance(action, ev.Upload):
-            self._ask(UploadRoute(self._sysid(action.vehicle), action.sites),
+            self._ask(UploadRoute(self._sysid(action.vehicle), action.sites,
+                                  self._corners(action.sites), self.home_waypoint),
                       lambda r, a=action: ev.UploadDone(a.vehicle, a.flight, r.ok, r.retries,
                                                         r.error, r.mission_id, r.site_seqs,
                                                         r.items),
                       f"upload {action.vehicle}")
+        elif isinstance(action, ev.UploadFence):
+            if self.geofence is None:
+                raise ServiceError("the mission asks for a geofence its scenario has not")
+            self._ask(UploadGeofence(self._sysid(action.vehicle), self.geofence, action.check),
+                      lambda r, v=action.vehicle: ev.FenceDone(
+                          v, r.ok, r.retries, r.error, r.uploaded, r.fence_items,
+                          r.rally_items), f"geofence {action.vehicle}")
         elif isinstance(action, ev.Arm | ev.Start | ev.SendHome):
             command, what, task = _COMMANDS[type(action)]
             flight = 0 if isinstance(action, ev.SendHome) else action.flight
@@ -204,6 +230,13 @@ class ActionRunner:
     def _sysid(self, vehicle: str) -> int:
         return self.slots[vehicle].role.sysid
 
+    def _corners(self, sites: tuple[int, ...]) -> tuple:
+        """Each leg's detour corners around the no-go zones (km), none without an area."""
+        planner = self.machine.planner
+        if planner is None or planner.travel is None:
+            return ()
+        return planner.travel.route_corners(sites)
+
     def _ask(self, command: Any, answer: Callable[[Any], Any], what: str) -> None:
         """Carry ``command`` out on the fleet as a tracked task; feed ``answer(result)``."""
 
@@ -227,8 +260,10 @@ class ActionRunner:
         await self.fleet.wait_for_progress((s.role.sysid for s in slots),
                                            self.config.resume_wait_s)
         flights = self.machine.open_flights()
-        held = await asyncio.gather(*(self.fleet.execute(
-            ReadHolding(s.role.sysid, flights.get(s.name))) for s in slots))
+        held = await asyncio.gather(*(self.fleet.execute(ReadHolding(
+            s.role.sysid, flights.get(s.name),
+            self._corners(flights[s.name][1]) if s.name in flights else (),
+            self.home_waypoint)) for s in slots))
         return tuple(ev.VehicleReport(s.name, h.present, h.armed, h.mission_id, h.current_seq,
                                       h.finished) for s, h in zip(slots, held, strict=True))
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -76,11 +76,13 @@ class MissionPublisher:
         self._by_type[type(action)](action, solve_s)
 
     def publish_area(self, half_width_km: float, positions_km: np.ndarray,
-                     home: tuple[float, float, float]) -> None:
+                     home: tuple[float, float, float], names: Sequence[str] | None = None,
+                     ground: Mapping[str, Any] | None = None) -> None:
         """The operating area (once, before round 1): the maps place the sites with it
-        (hazmodel.projection)."""
-        self._send("publish_area", lambda bus: bus.publish_area(half_width_km, positions_km,
-                                                                home=home))
+        (hazmodel.projection); ``names`` the sites' (from the team's file), ``ground`` the
+        area's outline, its no-go zones and rally points (``Ground.outlines``)."""
+        self._send("publish_area", lambda bus: bus.publish_area(
+            half_width_km, positions_km, home=home, names=names, ground=ground))
 
     def publish_vehicles(self) -> None:
         """Every vehicle's state, with its telemetry now."""
@@ -118,7 +120,7 @@ class MissionPublisher:
     def _route(self, a: PublishRoute, _solve_s: float) -> None:
         self._send("publish_route", lambda bus: bus.publish_route(
             a.vehicle, a.round, a.phase.value, list(a.sites), a.distance_km,
-            loads=None if a.loads is None else list(a.loads)))
+            loads=None if a.loads is None else list(a.loads), path=a.path))
 
     def _vehicle(self, a: PublishVehicle, _solve_s: float) -> None:
         telemetry = self._fleet().get(a.vehicle)

@@ -36,6 +36,7 @@ import numpy as np
 from fleet_link.fleet.events import (
     ArmedChanged,
     CleaningReport,
+    FenceBreached,
     FleetEvent,
     HazardReading,
     ItemReached,
@@ -189,6 +190,8 @@ class PlannerService:
             self.feed(ev.VehicleLost(name, event.silent_for))
         elif isinstance(event, LinkBack):
             self.feed(ev.VehicleBack(name))
+        elif isinstance(event, FenceBreached):
+            self.feed(ev.FenceBreach(name, event.text))
 
     # -------------------------------------------------------------- the loop
 

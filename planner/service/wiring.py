@@ -27,7 +27,7 @@ import numpy as np
 
 from fleet_link.endpoint import LinkConfig
 from fleet_link.fleet.facade import Fleet
-from fleet_link.geo import GeoPoint, sites_from_local_km
+from fleet_link.geo import GeoPoint, Site, sites_from_local_km
 from fleet_link.link import MavlinkLink, open_link
 from fleet_link.routes import RouteConfig
 from fleet_link.signing import KINDS, SigningConfig
@@ -70,6 +70,9 @@ def mission_fleet(scenario: Scenario, positions_km: np.ndarray, links: Sequence[
     positions = np.asarray(positions_km, dtype=float)
     sites = sites_from_local_km(
         {i: (float(e), float(n)) for i, (e, n) in enumerate(positions)}, home)
+    if scenario.sites.points:  # the team's own sites: exactly where their file puts them
+        sites = {i: Site(i, GeoPoint(p.lat, p.lon, home.alt))
+                 for i, p in enumerate(scenario.sites.points)}
     fl = scenario.fleet
     route = RouteConfig(survey_alt_m=fl.survey_altitude_m, sensing_dwell_s=fl.sensing_dwell_s,
                         cleaning_dwell_s=fl.cleaning_dwell_s)

@@ -10,11 +10,12 @@ from pathlib import Path
 
 import pytest
 
+from hazmodel.scenario import load_scenario
 from hazmodel.world_params import world_params
 from planner.errors import MissionError
 from planner.experiment.headless import InstantFleet
 from planner.mission.data import MissionConfig
-from planner.mission.events import FleetFound, Operator, WorldStepped
+from planner.mission.events import FenceDone, FleetFound, Operator, WorldStepped
 from planner.mission.flights import OPEN, TRANSITIONS, FlightState, FlightTrigger
 from planner.mission.machine import MissionRun
 from planner.mission.stages import STAGE_TRANSITIONS, Stage, StageTrigger, check_table
@@ -23,6 +24,8 @@ from tests.planner.mission.test_machine import TINY
 
 ROOT = Path(__file__).resolve().parents[3]
 S, G = Stage, StageTrigger
+#: a scenario on the team's ground: the geofence is uploaded before round 1
+GROUND = load_scenario(ROOT / "missions" / "examples" / "plant.toml")
 
 
 class _Moves:
@@ -45,9 +48,9 @@ class _Fleet(InstantFleet):
     """Instant vehicles; ``edit(fleet, events) -> events`` rewrites their answers, and every
     step checks that the stage moved only through the recorded moves."""
 
-    def __init__(self, moves: _Moves, config: MissionConfig, edit=None) -> None:
-        world = HazardWorld.draw(TINY.sites.count, world_params(TINY), config.seed)
-        machine = MissionRun(TINY, world.positions_km, config)
+    def __init__(self, moves: _Moves, config: MissionConfig, edit=None, scenario=TINY) -> None:
+        world = HazardWorld.draw(scenario.sites.count, world_params(scenario), config.seed)
+        machine = MissionRun(scenario, world.positions_km, config)
         super().__init__(machine, world, step=self._checked)
         self.moves, self.edit = moves, edit
         self.marks: set[str] = set()
@@ -96,6 +99,11 @@ def _world_fails(fleet, events):
     return [WorldStepped(e.round, False) if isinstance(e, WorldStepped) else e for e in events]
 
 
+def _fences_fail(fleet, events):
+    return [FenceDone(e.vehicle, False, error="DENIED") if isinstance(e, FenceDone) else e
+            for e in events]
+
+
 ORACLE = "oracle"  # a strategy that asks for the true hazards
 RUNS = {
     "world and verdict": (dict(world=True, stop_rule="external"), None),
@@ -113,17 +121,21 @@ RUNS = {
                                       _abort_in(Stage.TRUTH)),
     "aborted while paused": (dict(max_rounds=3), _pause_then_abort),
     "the world fails": (dict(world=True, stop_rule="external"), _world_fails),
+    "on the team's ground": (dict(world=True, stop_rule="external"), None, GROUND),
+    "on the team's ground, the truth": (dict(strategy=ORACLE, max_rounds=2), None, GROUND),
+    "no vehicle given its fence": (dict(max_rounds=2), _fences_fail, GROUND),
 }
 
 
 def test_every_stage_change_goes_through_the_table(monkeypatch):
     """Missions of every kind (world or none, verdict or belief, the truth asked for, the
-    operator's pause, abort, a failing world): each step's stage change is a chain of
+    operator's pause, abort, a failing world, the geofence first, its uploads failing):
+    each step's stage change is a chain of
     moves in STAGE_TRANSITIONS, and together they use every pair of the table but the
     operator's abort before round 1 (the next test's)."""
     moves = _Moves(monkeypatch)
-    for name, (config, edit) in RUNS.items():
-        fleet = _Fleet(moves, MissionConfig(**config), edit)
+    for name, (config, edit, *scenario) in RUNS.items():
+        fleet = _Fleet(moves, MissionConfig(**config), edit, *scenario)
         ended = fleet.run()
         assert fleet.machine.stage is Stage.ENDED, name
         assert ended is not None, name
