@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -92,6 +93,26 @@ def final_mae_belief(mu_before: np.ndarray, mu_after: np.ndarray,
 def routes_text(plan: Plan) -> str:
     """``uav1:3-7-2|uav2:`` -- a plan's routes as one CSV-safe string."""
     return "|".join(f"{r.vehicle}:{'-'.join(map(str, r.sites))}" for r in plan.routes)
+
+
+def named_routes(routes: str, names: Sequence[str]) -> str:
+    """``routes`` (:func:`routes_text`) with each site's name (the team's sites file's; its
+    id where it has none) in place of its id: ``uav1:pump house-east tank|uav2:``."""
+    def name(site: str) -> str:
+        i = int(site)
+        return names[i] if 0 <= i < len(names) and names[i] else site
+
+    out = []
+    for route in routes.split("|") if routes else []:
+        vehicle, _, sites = route.partition(":")
+        out.append(f"{vehicle}:{'-'.join(name(s) for s in sites.split('-') if s)}")
+    return "|".join(out)
+
+
+def name_columns(row: Mapping[str, Any], names: Sequence[str]) -> dict[str, str]:
+    """The rounds.csv columns of a scenario with named sites: both phases' routes by name."""
+    return {"sensing_route_names": named_routes(row["sensing_routes"], names),
+            "cleaning_route_names": named_routes(row["cleaning_routes"], names)}
 
 
 def _sensing(record: RoundRecord) -> tuple[int, float]:

@@ -197,6 +197,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"hazfleet experiment: error: --out {args.out} exists and is not a directory",
               file=sys.stderr)
         return 2
+    site_names = {s.name: s.site_names() for s in scenarios}
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     tasks = make_tasks(scenarios, args.strategies, seeds, args.rho_max or [None], scales,
                        args.policies)
@@ -218,13 +219,13 @@ def run(args: argparse.Namespace) -> int:
         return 1
     except Interrupted as stop:
         if stop.done:
-            write_outputs(args.out, stop.done)
+            write_outputs(args.out, stop.done, site_names)
         print(f"hazfleet experiment: {stop}: {len(stop.done)} of {len(tasks)} runs finished"
               + (f"; wrote them to {args.out}/runs.csv, rounds.csv, summary.json "
                  f"(continue with --resume {args.out})" if stop.done else "; nothing written"),
               file=sys.stderr)
         return 130 if stop.signum == signal.SIGINT else 143
-    summary = write_outputs(args.out, results)
+    summary = write_outputs(args.out, results, site_names)
     elapsed = time.perf_counter() - started
     print(format_summary(summary))
     engine = f"Dask {args.dask}" if args.dask else f"{args.workers} worker(s)"

@@ -29,7 +29,7 @@ from hazmodel.errors import ScenarioError
 from hazmodel.scenario import Scenario, scenario_from_stored
 from planner.errors import PlannerError
 from planner.experiment.headless import EpisodeResult, run_episode
-from planner.metrics import EpisodeMetrics, RoundTrace
+from planner.metrics import EpisodeMetrics, RoundTrace, name_columns
 from planner.report.paper import paper_termination
 from planner.routing.starts import solver_threads
 from planner.strategies.model import PolicyParams
@@ -40,9 +40,13 @@ log = logging.getLogger(__name__)
 RUN_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [
     f.name for f in fields(EpisodeMetrics)
 ] + ["baseline_score_scale"]
+#: rounds.csv's columns of a sweep with named sites (the team's file): routes by name
+NAME_COLUMNS = ["sensing_route_names", "cleaning_route_names"]
 ROUND_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [
     f.name for f in fields(RoundTrace)
 ] + ["baseline_score_scale"]
+#: rounds.csv's columns of a sweep with named sites (the team's file): routes by name
+NAME_COLUMNS = ["sensing_route_names", "cleaning_route_names"]
 METRICS = ("termination_round", "cumulative_hazard", "cleaning_rate", "final_mae",
            "final_mae_before_cleaning")
 
@@ -400,8 +404,12 @@ def _csv_value(value):
     return value
 
 
-def write_outputs(out: Path, results: Sequence[EpisodeResult]) -> list[dict]:
-    """Write runs.csv, rounds.csv and summary.json into ``out``; return the summary."""
+def write_outputs(out: Path, results: Sequence[EpisodeResult],
+                  names: Mapping[str, Sequence[str]] | None = None) -> list[dict]:
+    """Write runs.csv, rounds.csv and summary.json into ``out``; return the summary.
+    ``names``: each scenario's site names (:meth:`Scenario.site_names`); when a scenario
+    has named sites, rounds.csv also has the routes by name."""
+    named = {k: v for k, v in (names or {}).items() if any(v)}
     out.mkdir(parents=True, exist_ok=True)
     with (out / "runs.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, RUN_COLUMNS)
@@ -409,10 +417,12 @@ def write_outputs(out: Path, results: Sequence[EpisodeResult]) -> list[dict]:
         for r in results:
             w.writerow({k: _csv_value(v) for k, v in r.run_row().items()})
     with (out / "rounds.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, ROUND_COLUMNS)
+        w = csv.DictWriter(fh, ROUND_COLUMNS + (NAME_COLUMNS if named else []))
         w.writeheader()
         for r in results:
             for row in r.round_rows():
+                if named:
+                    row = {**row, **name_columns(row, named.get(r.scenario, ()))}
                 w.writerow({k: _csv_value(v) for k, v in row.items()})
     summary = summarise(results)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

@@ -36,7 +36,7 @@ from planner.bus.endpoints import DEFAULT_ENDPOINT, default_or_free_endpoint
 from planner.bus.errors import BusConfigError, BusError
 from planner.bus.options import add_zenoh_arguments, bus_config_from_args
 from planner.errors import PlannerError
-from planner.metrics import belief_row
+from planner.metrics import belief_row, name_columns
 from planner.mission.journal import JournalError
 from planner.service.config import REHEARSAL_SPEEDUP as DEFAULT_SPEEDUP
 from planner.strategies.registry import STRATEGIES, describe_strategies
@@ -340,7 +340,11 @@ def run_command(args: argparse.Namespace) -> int:
         summary["signing"] = link_signing_summary(links)
     if outcome.ended is None:
         summary.update(interrupted=True, stopped_in=outcome.stopped_in)
-    write_mission_files(out, summary, [belief_row(rec) for rec in outcome.rounds])
+    rows = [belief_row(rec) for rec in outcome.rounds]
+    names = scenario.site_names()
+    if any(names):  # the team's named sites: the routes by name too
+        rows = [{**row, **name_columns(row, names)} for row in rows]
+    write_mission_files(out, summary, rows)
     if signum is not None:
         print(f"interrupted in {outcome.stopped_in}: {len(outcome.rounds)} round(s) closed; "
               f"wrote {out} (journal {journal_path}; continue with --resume)", flush=True)

@@ -38,7 +38,7 @@ from planner.bus.auth import LOCAL_VIEWER, BusAuth
 from planner.bus.config import BusConfig
 from planner.bus.endpoints import free_local_endpoint
 from planner.bus.tls import BusTls
-from planner.metrics import TruthSpan, episode_metrics, round_trace
+from planner.metrics import TruthSpan, episode_metrics, name_columns, round_trace
 from planner.mission.data import MissionConfig, RoundRecord
 from planner.mission.replay import mission_meta
 from planner.service.config import (
@@ -282,11 +282,14 @@ def summarise(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutcom
 
 def rounds_rows(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutcome,
                 spans: Sequence[TruthSpan]) -> list[dict[str, Any]]:
-    """rounds.csv rows: the run's keys plus the columns of :class:`planner.metrics.RoundTrace`."""
+    """rounds.csv rows: the run's keys plus the columns of :class:`planner.metrics.RoundTrace`
+    (and, with the team's named sites, the routes by name)."""
     keys = {"scenario": scenario.name, "strategy": opts.strategy, "seed": opts.seed,
             "rho_max": float(scenario.hazard.growth_rate_max)}
-    return [{**keys, **asdict(round_trace(rec, span))}
+    rows = [{**keys, **asdict(round_trace(rec, span))}
             for rec, span in zip(outcome.rounds, spans)]
+    names = scenario.site_names()
+    return [{**row, **name_columns(row, names)} for row in rows] if any(names) else rows
 
 
 def write_outputs(result: RehearsalResult, out_dir: str | Path) -> tuple[Path, Path]:
