@@ -244,6 +244,13 @@ class MissionState:
             return None
         return AreaProjection(self.area.half_width_km)
 
+    def site_names(self) -> dict[int, str]:
+        """Each site's name from the team's sites file, by id (empty until the area is
+        known; ``""`` for a site without one)."""
+        if self.area is None:
+            return {}
+        return {s.id: s.name for s in self.area.sites}
+
     def site_positions_km(self) -> dict[int, tuple[float, float]]:
         """Each site's (east, north) km around home, by id (empty until the area is known)."""
         if self.area is None:

@@ -22,11 +22,14 @@ import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+import shapely
 from rich import box
 from rich.console import Console, Group, RenderableType
 from rich.panel import Panel
 from rich.table import Table
 from rich.text import Text
+from shapely.geometry import Polygon
 
 from planner.bus.config import BusConfig
 from planner.bus.errors import BusAuthError, BusConnectError
@@ -127,10 +130,13 @@ def _num(x: float) -> str:
     return f"{x:.1f}" if abs(x) >= 10 else f"{x:.2f}"
 
 
-def _sites_table(belief: BeliefMessage | None, width: int) -> RenderableType:
+def _sites_table(belief: BeliefMessage | None, width: int,
+                 names: dict[int, str] | None = None) -> RenderableType:
     if belief is None or not belief.sites:
         return Text("no belief yet", style="dim")
-    groups = max(1, min(8, (width - 4) // 18))
+    names = names or {}
+    named = any(names.values())
+    groups = max(1, min(8, (width - 4) // (30 if named else 18)))
     rows = -(-len(belief.sites) // groups)
     groups = -(-len(belief.sites) // rows)
     table = Table(box=box.SIMPLE_HEAD, padding=(0, 1), pad_edge=False, show_edge=False,
@@ -149,7 +155,8 @@ def _sites_table(belief: BeliefMessage | None, width: int) -> RenderableType:
                 continue
             site = belief.sites[index]
             style = "dim strike" if site.resolved else ""
-            cells += [Text(f"{site.id}", style=style), Text(_num(site.mu), style=style),
+            label = f"{site.id} {names[site.id][:12]}" if names.get(site.id) else f"{site.id}"
+            cells += [Text(label, style=style), Text(_num(site.mu), style=style),
                       Text(_num(site.sigma), style="dim")]
         table.add_row(*cells)
     return table
@@ -160,10 +167,13 @@ def _bar(progress: float, width: int = 8) -> str:
     return "#" * filled + "." * (width - filled)
 
 
-def _route_text(route: RouteMessage | None, current: RoundMessage | None) -> str:
+def _route_text(route: RouteMessage | None, current: RoundMessage | None,
+                names: dict[int, str] | None = None) -> str:
     if route is None:
         return "-"
-    stops = " ".join(str(s) for s in route.sites) or "home"
+    names = names or {}
+    sep = ", " if any(names.get(s) for s in route.sites) else " "
+    stops = sep.join(names.get(s) or str(s) for s in route.sites) or "home"
     old = "" if current is not None and current.round == route.round else f"r{route.round} "
     return f"{old}{stops} ({route.distance_km:.1f} km)"
 
@@ -176,6 +186,7 @@ def _vehicles_table(state: MonitorState) -> RenderableType:
                   title="vehicles", title_justify="left")
     for name in ("vehicle", "link", "status", "task", "progress", "batt", "route (sites)"):
         table.add_column(name, overflow="fold" if name in ("task", "route (sites)") else "ellipsis")
+    labels = state.site_names()
     for name in names:
         v = state.vehicles.get(name)
         link = state.links.get(name)
@@ -183,14 +194,15 @@ def _vehicles_table(state: MonitorState) -> RenderableType:
                      None: Text("-", style="dim")}[link]
         if v is None:
             table.add_row(name, link_text, "-", "", "", "",
-                          _route_text(state.routes.get(name), state.round))
+                          _route_text(state.routes.get(name), state.round, labels))
             continue
         label = Text(name, style="bold")
         label.append(f" #{v.sysid}", style="dim")
         progress = f"{_bar(v.progress)} {v.reached}/{v.total}" if v.total else _bar(v.progress)
         battery = "-" if v.battery is None else f"{v.battery:.0f}%"
         table.add_row(label, link_text, Text(v.status, style=_STATUS_STYLE.get(v.status, "")),
-                      v.task, progress, battery, _route_text(state.routes.get(name), state.round))
+                      v.task, progress, battery,
+                      _route_text(state.routes.get(name), state.round, labels))
     return table
 
 
@@ -227,6 +239,21 @@ def site_cells(state: MissionState, cols: int, rows: int) -> dict[int, tuple[int
     return {i: (int(c), int(r)) for i, (c, r) in zip(ids, cells)}
 
 
+def zone_cells(state: MissionState, cols: int, rows: int) -> list[tuple[int, int]]:
+    """The (column, row) cells of the character map whose centre lies in a no-go zone."""
+    projection = state.projection()
+    if projection is None or state.area is None or not state.area.zones:
+        return []
+    x_min, x_max, y_min, y_max = projection.extent_km
+    xs = x_min + (np.arange(cols) + 0.5) * (x_max - x_min) / cols
+    ys = y_max - (np.arange(rows) + 0.5) * (y_max - y_min) / rows
+    gx, gy = np.meshgrid(xs, ys)
+    inside = np.zeros(gx.shape, dtype=bool)
+    for zone in state.area.zones:
+        inside |= shapely.contains_xy(Polygon(zone.outline), gx, gy)
+    return [(int(c), int(r)) for r, c in zip(*np.nonzero(inside))]
+
+
 def _hazard_style(mu: float, scale: float) -> str:
     level = mu / scale if scale > 0 else 0.0
     return "red" if level > 2 / 3 else "yellow" if level > 1 / 3 else "green"
@@ -240,6 +267,8 @@ def area_map(state: MissionState, cols: int = 40, rows: int = 20) -> RenderableT
     if projection is None:
         return Text("no area yet", style="dim")
     grid: list[list[tuple[str, str]]] = [[(" ", "")] * cols for _ in range(rows)]
+    for c, r in zone_cells(state, cols, rows):
+        grid[r][c] = ("#", "red")
     beliefs = {s.id: s for s in state.belief.sites} if state.belief is not None else {}
     for site, (c, r) in site_cells(state, cols, rows).items():
         b = beliefs.get(site)
@@ -263,7 +292,8 @@ def area_map(state: MissionState, cols: int = 40, rows: int = 20) -> RenderableT
     text.append("o site (hazard: ", style="dim")
     for word, style in (("low", "green"), ("mid", "yellow"), ("high", "red")):
         text.append(word + (" " if word != "high" else ""), style=style)
-    text.append(") x resolved\nH home  A UAV  G UGV\n", style="dim")
+    text.append(") x resolved\nH home  A UAV  G UGV" + ("  # no-go zone" if state.area.zones
+                                                       else "") + "\n", style="dim")
     text.append("+" + "-" * cols + "+\n", style="dim")
     for row in grid:
         text.append("|", style="dim")
@@ -277,7 +307,7 @@ def area_map(state: MissionState, cols: int = 40, rows: int = 20) -> RenderableT
 def render(state: MonitorState, *, width: int = 100, events: int = 10) -> RenderableType:
     """The dashboard of ``state`` for a terminal ``width`` columns wide (with the area's
     character map once it is known)."""
-    sites: RenderableType = _sites_table(state.belief, width)
+    sites: RenderableType = _sites_table(state.belief, width, state.site_names())
     if state.area is not None:
         # beside the sites' table when there is room, else above it; a character is
         # about twice as tall as wide, so the square area takes half as many rows
@@ -287,7 +317,7 @@ def render(state: MonitorState, *, width: int = 100, events: int = 10) -> Render
             grid.add_column(width=cols + 2)
             grid.add_column()
             grid.add_row(area_map(state, cols, cols // 2),
-                         _sites_table(state.belief, width - cols - 8))
+                         _sites_table(state.belief, width - cols - 8, state.site_names()))
             sites = grid
         else:
             cols = max(10, min(MAP_COLS, width - 8))

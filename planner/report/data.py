@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hazmodel.ground import Network
+from hazmodel.ground_files import scenario_ground, scenario_network
 from hazmodel.scenario import Scenario
 from planner.errors import PlannerError
 from planner.strategies.model import PolicyParams
@@ -259,6 +261,25 @@ class RunView:
     hazard_is_truth: bool = False  # the rounds' hazards: the truth (else the planner's belief)
     true_hazard_by_round: list[np.ndarray] | None = None  # at each round's start, if known
     note: str = ""
+    # the team's ground (hazmodel.ground): its outlines (boundary, zones, rally) and the
+    # paths routes fly around the zones; the sites' names from the team's file
+    ground: dict | None = None
+    network: Network | None = None
+    names: tuple[str, ...] = ()
+
+    def route_points(self, sites: Sequence[int]) -> list[tuple[float, float]]:
+        """A route as flown (km): from the depot through each leg's detour corners (on the
+        team's ground) and its sites back to the depot."""
+        assert self.positions_km is not None
+        pos = self.positions_km
+        legs = self.network.route_corners(tuple(sites)) if self.network is not None else None
+        points: list[tuple[float, float]] = [(0.0, 0.0)]
+        ends = [tuple(pos[s]) for s in sites if 0 <= s < len(pos)] + [(0.0, 0.0)]
+        for k, end in enumerate(ends):
+            if legs is not None and k < len(legs):
+                points.extend(legs[k])
+            points.append((float(end[0]), float(end[1])))
+        return points
 
     @property
     def n_rounds(self) -> int:
@@ -340,7 +361,7 @@ def run_view_from_experiment(exp: Experiment, run: RunRow) -> RunView:
         rounds=rounds, traces=traces, initial_hazard=np.asarray(detail.initial_hazard),
         initial_is_truth=True, hazard_is_truth=True,
         true_hazard_by_round=[np.asarray(s.hazard_start, dtype=float) for s in detail.truths],
-        note=note)
+        note=note, **_ground_of(scenario, detail.positions_km))
 
 
 def run_view_from_journal(path: str | Path, traces: Sequence[dict] | None = None) -> RunView:
@@ -383,7 +404,17 @@ def run_view_from_journal(path: str | Path, traces: Sequence[dict] | None = None
         label=f"{scenario.name} {strategy} seed {seed} ({meta.get('command', 'mission')})",
         half_width_km=scenario.sites.half_width_km, positions_km=positions, rounds=rounds,
         traces=list(traces), initial_hazard=initial, initial_is_truth=truth,
-        hazard_is_truth=False, note=note)
+        hazard_is_truth=False, note=note, **_ground_of(scenario, positions))
+
+
+def _ground_of(scenario: Scenario, positions: np.ndarray) -> dict:
+    """The RunView fields of a scenario's own ground (none without one)."""
+    names = scenario.site_names()
+    ground = scenario_ground(scenario)
+    if ground is None:
+        return {"names": names if any(names) else ()}
+    return {"ground": ground.outlines(), "network": scenario_network(scenario, positions),
+            "names": names if any(names) else ()}
 
 
 def simulated_initial_hazard(scenario: Scenario, seed, positions_km: np.ndarray):

@@ -2,7 +2,9 @@
 
 The initial hazard map, sensing and cleaning activity maps, route snapshots of chosen
 rounds, the run's hazard trend and its per-round curves, each with a title, axis labels
-and a legend, on the canvas of planner/report/canvas.py. Maps place the sites through
+and a legend, on the canvas of planner/report/canvas.py. On the team's ground the maps
+also draw the operating area's outline, the no-go zones and the rally points, routes as
+flown (with their detour corners), and the sites' names. Maps place the sites through
 :class:`hazmodel.projection.AreaProjection` (the same projection as the live web map
 and the terminal monitor): the axes span its ``extent_km`` and sites are drawn at
 their km east/north of home, the depot at the origin.
@@ -32,6 +34,20 @@ def _map_axes(ax, view: RunView, projection: AreaProjection) -> None:
             linestyle=":")
     ax.set_xlabel("east of home (km)")
     ax.set_ylabel("north of home (km)")
+    ground = view.ground
+    if ground is not None:
+        if ground["boundary"] is not None:
+            xs, ys = zip(*[*ground["boundary"], ground["boundary"][0]])
+            ax.plot(xs, ys, color="#37474f", linewidth=1.4, linestyle="--", zorder=2,
+                    label="operating area")
+        for k, zone in enumerate(ground["zones"]):
+            ax.fill(*zip(*zone["outline"]), facecolor="#e53935", alpha=0.25,
+                    edgecolor="#b71c1c", linewidth=1.0, zorder=2,
+                    label="no-go zone" if k == 0 else None)
+        if ground["rally"]:
+            rx, ry = zip(*ground["rally"])
+            ax.scatter(rx, ry, marker="D", s=70, color="#ffb300", edgecolors="#5d4037",
+                       linewidths=0.8, zorder=5, label="rally point")
 
 
 def _depot(ax):
@@ -54,7 +70,8 @@ def fig_site_map(view: RunView, values: np.ndarray, title: str, colour_label: st
                     vmax=vmax)
     if annotate and len(pos) <= 60:
         for i, (x, y) in enumerate(pos):
-            ax.annotate(str(i), (x, y), xytext=(5, 4), textcoords="offset points", fontsize=7,
+            label = view.names[i] if i < len(view.names) and view.names[i] else str(i)
+            ax.annotate(label, (x, y), xytext=(5, 4), textcoords="offset points", fontsize=7,
                         color="#333333")
     _depot(ax)
     bar = fig.colorbar(sc, ax=ax, label=colour_label, shrink=0.85)
@@ -69,9 +86,8 @@ def fig_site_map(view: RunView, values: np.ndarray, title: str, colour_label: st
     return fig
 
 
-def _route_line(ax, pos: np.ndarray, sites: Sequence[int], **style) -> None:
-    pts = [(0.0, 0.0)] + [tuple(pos[s]) for s in sites if 0 <= s < len(pos)] + [(0.0, 0.0)]
-    xs, ys = zip(*pts)
+def _route_line(ax, view: RunView, sites: Sequence[int], **style) -> None:
+    xs, ys = zip(*view.route_points(sites))  # as flown: around the no-go zones on a ground
     ax.plot(xs, ys, **style)
 
 
@@ -112,11 +128,11 @@ def fig_route_snapshots(view: RunView, rounds: Sequence[int]) -> Figure:
                        linewidths=0.5, zorder=4, label="site")
         for j, (vehicle, sites) in enumerate(sorted(rv.sensing_routes.items())):
             if sites:
-                _route_line(ax, pos, sites, color=_SENSE_SHADES[j % len(_SENSE_SHADES)],
+                _route_line(ax, view, sites, color=_SENSE_SHADES[j % len(_SENSE_SHADES)],
                             linewidth=1.8, zorder=3, label=f"{vehicle} sensing")
         for j, (vehicle, sites) in enumerate(sorted(rv.cleaning_routes.items())):
             if sites:
-                _route_line(ax, pos, sites, color=_CLEAN_SHADES[j % len(_CLEAN_SHADES)],
+                _route_line(ax, view, sites, color=_CLEAN_SHADES[j % len(_CLEAN_SHADES)],
                             linewidth=1.8, linestyle="--", zorder=3,
                             label=f"{vehicle} cleaning")
         _depot(ax)

@@ -8,6 +8,11 @@ SVG view box), so the map, the terminal's character map
 place the sites the same way from the same data. The page's JavaScript only draws the
 numbers it is given.
 
+On the team's ground the area message also carries the operating area's outline, the
+no-go zones and the rally points, drawn under the routes, and each route its path as
+flown (with the detour corners around the zones) instead of straight legs; sites carry
+the names of the team's file.
+
 An optional basemap (``--tiles URL_TEMPLATE``, ``{z}/{x}/{y}`` web-mercator tiles of
 the team's own tile server) is laid out here too: each tile's corners go from lat/lon
 to km around home (:func:`fleet_link.geo.geodetic_to_enu_km`) and then through the
@@ -114,6 +119,22 @@ def _r(v: float) -> float:
     return round(float(v), 3)
 
 
+def _outline(projection: AreaProjection, points, size: float) -> list[list[float]]:
+    return [[_r(x), _r(y)] for x, y in projection.to_screen(list(points), size, size)]
+
+
+def _ground(projection: AreaProjection, area: Any, size: float) -> dict[str, Any]:
+    """The operating area's outline, the zones and the rally points in view-box pixels."""
+    return {
+        "boundary": None if area.boundary is None
+        else _outline(projection, area.boundary, size),
+        "zones": [{"name": z.name, "points": _outline(projection, z.outline, size)}
+                  for z in area.zones],
+        "rally": [{"x": p[0], "y": p[1]} for p in _outline(projection, area.rally, size)]
+        if area.rally else [],
+    }
+
+
 def view_model(state: MissionState, *, tiles: str | None = None,
                size: float = CANVAS) -> dict[str, Any]:
     """Everything the page shows, as JSON-ready data (see the module docstring)."""
@@ -157,12 +178,15 @@ def view_model(state: MissionState, *, tiles: str | None = None,
             "scale": scale_bar(projection, size),
             "tiles": tile_layout(tiles, home, projection, size)
             if tiles and home is not None else [],
+            **_ground(projection, state.area, size),
         }
+        names = {s.id: s.name for s in state.area.sites}
         for i in ids:
             b = beliefs.get(i)
             sx, sy = screen[i]
             site: dict[str, Any] = {"id": i, "x_km": positions[i][0], "y_km": positions[i][1],
-                                    "x": _r(sx), "y": _r(sy), "r": SITE_R}
+                                    "x": _r(sx), "y": _r(sy), "r": SITE_R,
+                                    "name": names.get(i, "")}
             if b is not None:
                 ring = 0.0 if state.sigma_scale <= 0 else \
                     min(1.0, b.sigma / state.sigma_scale) * SIGMA_RING_MAX
@@ -188,10 +212,14 @@ def view_model(state: MissionState, *, tiles: str | None = None,
         view["vehicles"].append(entry)
         route = state.routes.get(name)
         if route is not None:
-            points = [home_xy, *(screen[s] for s in route.sites if s in screen), home_xy]
+            if route.path is not None and projection is not None:  # as flown, around zones
+                points = [tuple(p) for p in projection.to_screen(list(route.path), size, size)]
+            else:
+                points = [home_xy, *(screen[s] for s in route.sites if s in screen), home_xy]
             view["routes"].append({
                 "vehicle": name, "phase": route.phase, "round": route.round,
                 "current": r is not None and route.round == r.round,
                 "sites": list(route.sites), "distance_km": route.distance_km,
+                "detour": route.path is not None and len(route.path) > len(route.sites) + 2,
                 "points": [[_r(x), _r(y)] for x, y in points] if screen else []})
     return view

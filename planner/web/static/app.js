@@ -52,7 +52,7 @@ function drawHeader(v) {
 function drawMap(v) {
   const area = v.area;
   document.getElementById("waiting").style.display = area ? "none" : "";
-  for (const id of ["tiles", "grid", "routes", "sites", "home", "vehicles", "scale"]) {
+  for (const id of ["tiles", "grid", "ground", "routes", "sites", "home", "vehicles", "scale"]) {
     clear(document.getElementById(id));
   }
   if (!area) return;
@@ -73,12 +73,27 @@ function drawMap(v) {
     for (let x = area.home.x % step; x < v.canvas; x += step) el("line", {x1: x, y1: 0, x2: x, y2: v.canvas}, grid);
     for (let y = area.home.y % step; y < v.canvas; y += step) el("line", {x1: 0, y1: y, x2: v.canvas, y2: y}, grid);
   }
+  // the team's ground: the operating area, its no-go zones, the rally points
+  const ground = document.getElementById("ground");
+  const poly = (pts) => pts.map((p) => p.join(",")).join(" ");
+  if (area.boundary) el("polygon", {points: poly(area.boundary), class: "boundary", "data-boundary": "area"}, ground);
+  for (const z of area.zones || []) {
+    const g = el("polygon", {points: poly(z.points), class: "zone", "data-zone": z.name}, ground);
+    el("title", {}, g).textContent = "no-go " + z.name;
+  }
+  for (const [i, p] of (area.rally || []).entries()) {
+    const g = el("g", {class: "rally", "data-rally": i, transform: `translate(${p.x},${p.y})`}, ground);
+    el("path", {d: "M0,-11 L10,0 L0,11 L-10,0 Z"}, g);
+    el("text", {x: 0, y: 4, "text-anchor": "middle"}, g).textContent = "R";
+    el("title", {}, g).textContent = "rally point " + (i + 1);
+  }
   const routes = document.getElementById("routes");
   for (const r of v.routes) {
     if (r.points.length < 2) continue;
     el("polyline", {points: r.points.map((p) => p.join(",")).join(" "),
                     class: "route " + r.phase + (r.current ? "" : " old"),
                     "data-route": r.vehicle, "data-phase": r.phase,
+                    "data-detour": r.detour ? "true" : "false",
                     "marker-mid": "url(#arrow-" + r.phase + ")"}, routes);
   }
   const sites = document.getElementById("sites");
@@ -91,9 +106,10 @@ function drawMap(v) {
     el("circle", {class: "dot", cx: s.x, cy: s.y, r: s.r, fill: s.colour}, g);
     if (s.resolved) el("path", {class: "tick", d: `M${s.x - 6},${s.y} l4,5 l8,-11`}, g);
     const label = el("text", {x: s.x + s.r + 2, y: s.y - s.r + 2}, g);
-    label.textContent = String(s.id);
+    label.textContent = s.name ? s.name : String(s.id);
+    if (s.name) g.setAttribute("data-name", s.name);
     const title = el("title", {}, g);
-    title.textContent = `site ${s.id}: mean ${num(s.mu, 3)}, sigma ${num(s.sigma, 3)}` +
+    title.textContent = `site ${s.id}${s.name ? " (" + s.name + ")" : ""}: mean ${num(s.mu, 3)}, sigma ${num(s.sigma, 3)}` +
       (s.resolved ? " (resolved)" : "");
   }
   const home = document.getElementById("home");

@@ -217,6 +217,84 @@ async def test_the_live_map_follows_a_rehearsal_in_a_browser(browser, tmp_path):
             await rehearsal
 
 
+_READ_GROUND = """
+const pts = (el) => el.getAttribute('points').trim().split(/\\s+/).map(p => p.split(',').map(Number));
+return {boundary: [...document.querySelectorAll('[data-boundary]')].map(pts),
+        zones: [...document.querySelectorAll('[data-zone]')].map(
+          z => ({name: z.getAttribute('data-zone'), points: pts(z)})),
+        rally: document.querySelectorAll('[data-rally]').length,
+        names: [...document.querySelectorAll('[data-site]')].map(g => g.getAttribute('data-name')),
+        labels: [...document.querySelectorAll('[data-site] text')].map(t => t.textContent),
+        detours: document.querySelectorAll('[data-route][data-detour="true"]').length,
+        round: document.getElementById('round').textContent};
+"""
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(240)
+async def test_the_live_map_draws_the_teams_ground_and_the_routes_as_flown(browser, tmp_path):
+    """A rehearsal of the example on the team's ground: the page draws the operating
+    area's outline, both no-go zones (where AreaProjection.to_screen puts their corners)
+    and both rally points, labels every site with its name from the sites file, and draws
+    at least one route with its detour corners (data-detour)."""
+    from hazmodel.ground_files import scenario_ground
+
+    sc = load_scenario(ROOT / "missions" / "examples" / "plant.toml")
+    started = asyncio.Event()
+    bus_cfgs: list[BusConfig] = []
+
+    def on_start(_service, _fleet, bus_cfg):
+        bus_cfgs.append(bus_cfg)
+        started.set()
+
+    rehearsal = asyncio.create_task(
+        rehearse(sc, RehearsalOptions(seed=0, speedup=250.0), on_start=on_start))
+    monitor: WebMonitor | None = None
+    follow: asyncio.Task | None = None
+    try:
+        await asyncio.wait_for(started.wait(), 90)
+        client = BusConfig(sc.name, "client", connect=bus_cfgs[0].listen, connect_timeout_s=3.0)
+        monitor = WebMonitor(client, host="127.0.0.1", port=0)
+        url = await monitor.start()
+        follow = asyncio.create_task(monitor.follow())
+        await asyncio.to_thread(browser.get, url)
+        deadline = time.monotonic() + 120
+        while True:
+            page = await asyncio.to_thread(browser.execute_script, _READ_GROUND)
+            if page["detours"] and len(page["zones"]) == 2 and page["boundary"]:
+                break
+            assert time.monotonic() < deadline, f"the ground and a detour never drawn: {page}"
+            await asyncio.sleep(0.1)
+        outlines = scenario_ground(sc).outlines()
+        projection = AreaProjection(sc.sites.half_width_km)
+        for drawn, zone in zip(page["zones"], outlines["zones"], strict=True):
+            assert drawn["name"] == zone["name"]
+            assert np.allclose(drawn["points"], projection.to_screen(list(zone["outline"]),
+                                                                     CANVAS, CANVAS), atol=0.01)
+        assert np.allclose(page["boundary"][0], projection.to_screen(
+            list(outlines["boundary"]), CANVAS, CANVAS), atol=0.01)
+        assert page["rally"] == 2
+        names = [p.name for p in sc.sites.points]
+        assert page["names"] == names and page["labels"] == names
+        shot = tmp_path / "ground-map.png"
+        await asyncio.to_thread(browser.save_screenshot, str(shot))
+        assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        if os.environ.get("HAZFLEET_GROUND_MAP_PNG"):
+            shutil.copyfile(shot, os.environ["HAZFLEET_GROUND_MAP_PNG"])
+        await asyncio.wait_for(asyncio.shield(rehearsal), 180)
+    finally:
+        if follow is not None:
+            follow.cancel()
+            with contextlib_suppress():
+                await follow
+        if monitor is not None:
+            await monitor.close()
+        if not rehearsal.done():
+            rehearsal.cancel()
+        with contextlib_suppress():
+            await rehearsal
+
+
 def contextlib_suppress():
     import contextlib
 
