@@ -47,6 +47,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from hazmodel.area import AreaSpec
+from hazmodel.battery import check_packs
 from hazmodel.errors import ScenarioError
 from hazmodel.ground_files import check_ground, load_ground_files
 from hazmodel.routing import FLAT_KEYS, SENSING_SOLVERS, RoutingConfig, merge_sensing, new_spelling
@@ -118,6 +119,12 @@ class FleetConfig(_Section):
     cleaning_dwell_s: NonNegativeFloat = 30.0
     uav_flavor: Literal["px4", "ardupilot"] = "px4"
     ugv_flavor: Literal["px4", "ardupilot"] = "ardupilot"
+    # packs (hazmodel/battery.py): a full pack's minutes at cruise (absent: D_m alone),
+    # the reserve the planner keeps, the minutes a swap takes at home (absent: no swap)
+    uav_endurance_min: PositiveFloat | None = None
+    ugv_endurance_min: PositiveFloat | None = None
+    battery_reserve_pct: Annotated[float, Field(ge=0, lt=100)] = 20.0
+    battery_swap_min: NonNegativeFloat | None = None
 
 
 class HazardConfig(_Section):
@@ -334,6 +341,9 @@ def _validate(data: dict[str, Any], source: str) -> Scenario:
             raise ScenarioError(f"{source}: area: needs the team's sites (sites.file): sites "
                                 "drawn at random would fall into the no-go zones")
         _check_reach(scenario, source)
+    packs = check_packs(scenario)
+    if packs is not None:
+        raise ScenarioError(f"{source}: {packs}")
     return scenario
 
 

@@ -97,6 +97,7 @@ class Autopilot:
         motion.failsafe = True
         v.record("battery_failsafe", round(motion.battery_pct, 2))
         v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: battery low, returning to launch")
+        v.emit_status()
         if motion.in_air or (not self.is_copter and self.armed):
             v.executor.leave_mission()
             self.set_mode_quiet(SimMode.RTL)
@@ -207,6 +208,7 @@ class Autopilot:
             v.record("disarmed", "landed")
             self._fence_clear()
             motion.swap_battery_at_home()
+            v.emit_status()  # the pack as it landed, before the mission's end is said
 
     # -------------------------------------------------------------- messages
     def _addressed(self, msg: Any) -> bool:
@@ -258,6 +260,9 @@ class Autopilot:
                 if not force:
                     v.statustext(_M.MAV_SEVERITY_CRITICAL, "Arming denied: battery low")
                     return self.flavor.refusal
+            if self.config.faults.no_gps_fix and not force:
+                v.statustext(_M.MAV_SEVERITY_CRITICAL, "Arming denied: no 3D GPS fix")
+                return self.flavor.refusal
             self.armed = True
             motion.odometer_m = 0.0
             v.record("armed")

@@ -60,12 +60,15 @@ class VehicleFaults:
       the vehicle keeps flying; ``silent_until=None`` means for good.
     * ``battery_fails_at``: the battery drops to just below the failsafe level
       at this time (a failing cell), which triggers the battery failsafe.
+    * ``no_gps_fix``: the GPS never gets a 3D fix (GPS_RAW_INT fix_type 1): the
+      pre-arm check fails and arming is refused.
     """
 
     dies_at: float | None = None
     silent_from: float | None = None
     silent_until: float | None = None
     battery_fails_at: float | None = None
+    no_gps_fix: bool = False
 
     def __post_init__(self) -> None:
         for name in ("dies_at", "silent_from", "silent_until", "battery_fails_at"):
@@ -95,7 +98,9 @@ class VehicleConfig:
     ``battery_swap_at_home`` the pack is swapped for a full one whenever the
     vehicle disarms on the ground within 5 m of home, as a field team does
     between sorties (a pack that failed by an injected fault is not: the
-    vehicle stays grounded).
+    vehicle stays grounded). ``battery_work_only`` (a scenario with packs,
+    ``hazmodel/battery.py``): the pack drains only while the vehicle works (moving,
+    in the air, or holding at a mission item), never armed and idle on the ground.
 
     Telemetry rates are in Hz of sim time. ``reached_repeats`` copies of each
     MISSION_ITEM_REACHED are sent ``reached_repeat_interval_s`` apart (``None``:
@@ -127,6 +132,7 @@ class VehicleConfig:
     battery_idle_fraction: float = 0.05
     battery_failsafe_pct: float = 20.0
     battery_start_pct: float = 100.0
+    battery_work_only: bool = False
     heartbeat_hz: float = 1.0
     position_hz: float = 10.0
     status_hz: float = 1.0

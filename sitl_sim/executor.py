@@ -148,6 +148,10 @@ class MissionExecutor:
             return self.start_mission()
         return _M.MAV_RESULT_ACCEPTED
 
+    def working(self) -> bool:
+        """Armed and running its mission (a hold at an item drains a pack)."""
+        return self.v.autopilot.armed and self.mission_state == _M.MISSION_STATE_ACTIVE
+
     def leave_mission(self) -> None:
         if self.mission_state == _M.MISSION_STATE_ACTIVE:
             self.mission_state = _M.MISSION_STATE_PAUSED

@@ -99,6 +99,8 @@ class SimFlavor:
     rover_fence_actions: ClassVar[dict[int, str]]
     #: True: the firmware sends FENCE_STATUS (ArduPilot); PX4 only says it in a STATUSTEXT.
     sends_fence_status: ClassVar[bool]
+    #: BATTERY_STATUS.time_remaining estimated (PX4) or 0, unknown (ArduPilot)
+    estimates_time_left: ClassVar[bool]
     #: The STATUSTEXT of a breach, by action.
     breach_texts: ClassVar[dict[str, str]]
 
@@ -178,6 +180,7 @@ class PX4SimFlavor(SimFlavor):
     copter_fence_actions = {0: "none", 1: "report", 2: "hold", 3: "return", 5: "land"}
     rover_fence_actions = {0: "none", 1: "report", 2: "hold", 3: "return", 5: "land"}
     sends_fence_status = False
+    estimates_time_left = True
     breach_texts = {"none": "", "report": "Geofence violated", "hold": "Geofence violated, holding",
                     "return": "Geofence violated, returning", "land": "Geofence violated, landing"}
 
@@ -203,6 +206,7 @@ class ArduPilotSimFlavor(SimFlavor):
     copter_fence_actions = {0: "report", 1: "return", 2: "land"}
     rover_fence_actions = {0: "report", 1: "return", 2: "hold"}
     sends_fence_status = True
+    estimates_time_left = False
     breach_texts = {"report": "Fence Breached", "hold": "Fence Breached: holding",
                     "return": "Fence Breached: RTL", "land": "Fence Breached: landing"}
 

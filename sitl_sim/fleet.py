@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Literal
 
 from fleet_link.firmware import VehicleKind
 from fleet_link.signing import SigningConfig
+from hazmodel.battery import failsafe_pct, pack_model
 from sitl_sim.clock import ScaledClock, SimClock
 from sitl_sim.config import FLAVOR_NAMES, FlavorName, LinkFaults, VehicleConfig, VehicleFaults
 from sitl_sim.endpoint import EndpointCounters, EndpointSpec
@@ -122,6 +123,14 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
     out: list[VehicleConfig] = []
     range_m = fl.uav_max_distance_km * 1000.0
     uav_endurance = opts.uav_battery_endurance_s or (2.0 * range_m / fl.uav_speed_mps + 900.0)
+    ugv_endurance = opts.ugv_battery_endurance_s or 4 * 3600.0
+    # a scenario's packs (hazmodel/battery.py): their endurance, drained only at work, the
+    # failsafe at half the planner's reserve, swapped when the planner asks the team
+    uav_pack, ugv_pack = pack_model(scenario, "uav"), pack_model(scenario, "ugv")
+    packs = {"battery_failsafe_pct": failsafe_pct(fl.battery_reserve_pct),
+             "battery_work_only": True, "battery_swap_at_home": False}
+    uav_extra = {} if uav_pack is None else {**packs, "battery_endurance_s": uav_pack.endurance_s}
+    ugv_extra = {} if ugv_pack is None else {**packs, "battery_endurance_s": ugv_pack.endurance_s}
     for i in range(fl.uavs):
         sysid = 1 + i
         out.append(VehicleConfig(
@@ -132,18 +141,18 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
             position_hz=opts.position_hz, link_time_scale=link_time_scale,
             heartbeat_hz=opts.heartbeat_hz, status_hz=opts.status_hz,
             mission_current_hz=opts.mission_current_hz,
-            faults=opts.vehicle_faults.get(sysid, VehicleFaults()),
+            faults=opts.vehicle_faults.get(sysid, VehicleFaults()), **uav_extra,
         ))
     for j in range(fl.ugvs):
         sysid = 1 + fl.uavs + j
         out.append(VehicleConfig(
             sysid=sysid, kind=VehicleKind.ROVER, flavor=opts.flavor or fl.ugv_flavor, home=home,
             cruise_speed_mps=fl.ugv_speed_mps, tank_capacity=fl.ugv_capacity,
-            battery_endurance_s=opts.ugv_battery_endurance_s or 4 * 3600.0, position_hz=opts.position_hz,
+            battery_endurance_s=ugv_endurance, position_hz=opts.position_hz,
             battery_swap_at_home=opts.battery_swap,
             link_time_scale=link_time_scale, heartbeat_hz=opts.heartbeat_hz,
             status_hz=opts.status_hz, mission_current_hz=opts.mission_current_hz,
-            faults=opts.vehicle_faults.get(sysid, VehicleFaults()),
+            faults=opts.vehicle_faults.get(sysid, VehicleFaults()), **ugv_extra,
         ))
     if opts.world_sysid in {c.sysid for c in out}:
         raise SimConfigError(f"world sysid {opts.world_sysid} clashes with a vehicle")
@@ -208,6 +217,10 @@ class SimFleet:
             runtime.add(vehicle, spec, opts.link_faults.get(cfg.sysid, default_faults))
         self.world_component = WorldComponent(self.world, system_id=opts.world_sysid,
                                               heartbeat_hz=opts.heartbeat_hz, start=t0)
+        swap_min = self.scenario.fleet.battery_swap_min
+        if swap_min is not None:
+            self.world_component.swap = lambda sysid, now: self._swap(sysid, now,
+                                                                      swap_min * 60.0)
         runtime.add(self.world_component, EndpointSpec(opts.host, base, opts.remote),
                     default_faults if opts.world_link_faults else LinkFaults())
         self.runtime = runtime
@@ -270,6 +283,14 @@ class SimFleet:
         """Vehicle ``sysid``'s battery fails now: below the failsafe level, home it goes."""
         self.vehicles[sysid].fail_battery(self.clock.now())
         self._rt().poke(sysid)
+
+    def _swap(self, sysid: int, now: float, after_s: float) -> bool:
+        """The field team swaps vehicle ``sysid``'s pack (the world's swap command)."""
+        vehicle = self.vehicles.get(sysid)
+        if vehicle is None or not vehicle.swap_pack(now, after_s):
+            return False
+        self._rt().poke(sysid)
+        return True
 
     def push(self, sysid: int, east_m: float, north_m: float) -> None:
         """Vehicle ``sysid`` is displaced now (a gust, a bad fix): outside its geofence, it

@@ -96,6 +96,7 @@ class Kinematics:
         self.odometer_m = 0.0
         self.failsafe = False  # the battery failsafe has tripped
         self.battery_fault_done = False
+        self.swap_at: float | None = None  # when the field team's pack swap is done
         self.breach_at: float | None = None  # when the current segment leaves the fence
         self.on_track: Callable[[float, tuple, tuple], None] | None = None
 
@@ -132,6 +133,8 @@ class Kinematics:
         full = 100.0 / self.config.battery_endurance_s
         if self.in_air or self.seg is not None:
             return full
+        if self.config.battery_work_only:  # holding at a mission item works; idling does not
+            return full if self.v.executor.working() else 0.0
         return full * self.config.battery_idle_fraction
 
     def drop_battery(self) -> None:
@@ -143,9 +146,23 @@ class Kinematics:
         if (not self.config.battery_swap_at_home or self.battery_fault_done or self.in_air
                 or math.hypot(self.pos[0], self.pos[1]) > HOME_SWAP_RADIUS_M):
             return
+        self.fresh_pack()
+
+    def fresh_pack(self) -> None:
         self.battery_pct = float(self.config.battery_start_pct)
         self.failsafe = False
         self.v.record("battery_swapped")
+
+    def begin_swap(self, after_s: float) -> bool:
+        """The field team starts swapping the pack (done ``after_s`` sim seconds from now):
+        only a vehicle disarmed on the ground within 5 m of home; a swap under way goes on."""
+        if (self.v.autopilot.armed or self.in_air
+                or math.hypot(self.pos[0], self.pos[1]) > HOME_SWAP_RADIUS_M):
+            return False
+        if self.swap_at is None:
+            self.swap_at = self.t + max(0.0, after_s)
+            self.v.record("battery_swap_begins", self.swap_at)
+        return True
 
     # ----------------------------------------------------------- event loop
     def advance(self, now: float) -> None:
@@ -200,6 +217,8 @@ class Kinematics:
             cands.append(self.t + max(0.0, margin) / rate)
         if self.breach_at is not None:
             cands.append(self.breach_at)
+        if self.swap_at is not None:
+            cands.append(self.swap_at)
         return min(cands) if cands else None
 
     def track(self) -> None:
@@ -216,6 +235,10 @@ class Kinematics:
         if f.battery_fails_at is not None and not self.battery_fault_done and t >= f.battery_fails_at:
             self.battery_fault_done = True
             self.drop_battery()
+        if self.swap_at is not None and t >= self.swap_at:
+            self.swap_at = None
+            self.fresh_pack()
+            v.emit_status()
         if (not self.failsafe and v.autopilot.armed
                 and self.battery_pct <= self.config.battery_failsafe_pct + 1e-9):
             v.autopilot.battery_failsafe()

@@ -87,6 +87,8 @@ class Telemetry:
             v.emit(self._stream_message(name))
             if name == "status":
                 v.emit(self.extended_sys_state())
+                v.emit(self.battery_status())
+                v.emit(self.gps_raw_int())
             period = self.periods[name]
             assert period is not None
             nxt = due + period
@@ -129,6 +131,8 @@ class Telemetry:
             _M.MAVLINK_MSG_ID_HEARTBEAT: self.heartbeat,
             _M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position,
             _M.MAVLINK_MSG_ID_SYS_STATUS: self.sys_status,
+            _M.MAVLINK_MSG_ID_BATTERY_STATUS: self.battery_status,
+            _M.MAVLINK_MSG_ID_GPS_RAW_INT: self.gps_raw_int,
             _M.MAVLINK_MSG_ID_MISSION_CURRENT: self.mission_current,
         }
         return builders.get(message_id)
@@ -179,16 +183,62 @@ class Telemetry:
             int(round(vn * 100)), int(round(ve * 100)), int(round(-vu * 100)), hdg,
         )
 
+    def _current_ca(self) -> int:
+        motion = self.v.motion
+        moving = motion.drain_rate() >= 100.0 / self.config.battery_endurance_s * 0.99
+        return 1500 if moving else (100 if self.v.autopilot.armed else 20)  # cA
+
+    def prearm_ok(self) -> bool:
+        """The pre-arm check passes: a 3D fix, and a pack above the failsafe level."""
+        motion = self.v.motion
+        return not (self.config.faults.no_gps_fix or motion.failsafe
+                    or motion.battery_pct <= self.config.battery_failsafe_pct)
+
     def sys_status(self) -> Any:
-        """SYS_STATUS with the battery (4S pack, 13.2-16.8 V)."""
+        """SYS_STATUS with the battery (4S pack, 13.2-16.8 V) and the pre-arm check's
+        health bit (MAV_SYS_STATUS_PREARM_CHECK, as both firmwares report it)."""
         motion = self.v.motion
         frac = max(0.0, min(1.0, motion.battery_pct / 100.0))
-        moving = motion.drain_rate() >= 100.0 / self.config.battery_endurance_s * 0.99
-        current = 1500 if moving else (100 if self.v.autopilot.armed else 20)  # cA
+        present = _SENSORS | _M.MAV_SYS_STATUS_PREARM_CHECK
+        health = present if self.prearm_ok() else _SENSORS
         return _M.MAVLink_sys_status_message(
-            _SENSORS, _SENSORS, _SENSORS, 250, int(13200 + 3600 * frac), current,
+            present, present, health, 250, int(13200 + 3600 * frac), self._current_ca(),
             int(math.floor(motion.battery_pct)), 0, 0, 0, 0, 0, 0,
         )
+
+    def battery_status(self) -> Any:
+        """BATTERY_STATUS: remaining percent, the work left at the pack's rate
+        (``time_remaining``: PX4 estimates it, ArduPilot sends 0, unknown) and the charge
+        state (CRITICAL once the failsafe tripped, FAILED after a failed cell)."""
+        motion = self.v.motion
+        cfg = self.config
+        pct = motion.battery_pct
+        if motion.battery_fault_done and motion.failsafe:
+            state = _M.MAV_BATTERY_CHARGE_STATE_FAILED
+        elif motion.failsafe or pct <= cfg.battery_failsafe_pct:
+            state = _M.MAV_BATTERY_CHARGE_STATE_CRITICAL
+        elif pct <= 2 * cfg.battery_failsafe_pct:
+            state = _M.MAV_BATTERY_CHARGE_STATE_LOW
+        else:
+            state = _M.MAV_BATTERY_CHARGE_STATE_OK
+        left = (int(max(0.0, pct) / 100.0 * cfg.battery_endurance_s)
+                if self.flavor.estimates_time_left else 0)
+        cell = int((13200 + 3600 * max(0.0, min(1.0, pct / 100.0))) / 4)
+        return _M.MAVLink_battery_status_message(
+            0, _M.MAV_BATTERY_FUNCTION_ALL, _M.MAV_BATTERY_TYPE_LIPO, 32767,
+            [cell] * 4 + [65535] * 6, self._current_ca(), -1, -1, int(math.floor(pct)),
+            left, state)
+
+    def gps_raw_int(self) -> Any:
+        """GPS_RAW_INT: a 3D fix (fix_type 3, 12 satellites) where the vehicle is, or no
+        fix (1) under the ``no_gps_fix`` fault."""
+        motion = self.v.motion
+        lat, lon = motion.geo_now(motion.t)
+        fix = 1 if self.config.faults.no_gps_fix else 3
+        return _M.MAVLink_gps_raw_int_message(
+            int(motion.t * 1e6), fix, int(round(lat * 1e7)), int(round(lon * 1e7)),
+            int(round((self.config.home[2] + motion.pos[2]) * 1000)), 80, 120, 0, 0,
+            12 if fix == 3 else 3)
 
     def extended_sys_state(self) -> Any:
         motion = self.v.motion

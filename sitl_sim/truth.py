@@ -25,6 +25,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -56,6 +57,8 @@ _M = mavlink2
 
 #: COMMAND_LONG command of the round signal (param1 = new round number).
 ROUND_COMMAND = _M.MAV_CMD_USER_1
+#: the field team's pack swap (MAV_CMD_USER_2, param1 = the vehicle's sysid; docs/sitl.md)
+SWAP_COMMAND = _M.MAV_CMD_USER_2
 #: Default system id of the world component.
 WORLD_SYSID = 250
 
@@ -274,7 +277,10 @@ class WorldComponent:
     * param1 lower, not an integer, or continuous mode: ACK DENIED.
 
     Every ACK carries the world's current round (after the command) in
-    ``result_param2``. Other commands: ACK UNSUPPORTED.
+    ``result_param2``. MAV_CMD_USER_2 with param1 = a vehicle's sysid: the field team
+    swaps that vehicle's pack (``swap``, set by the fleet: ACCEPTED once begun or under
+    way, DENIED for a vehicle not disarmed at home, UNSUPPORTED without a team). Other
+    commands: ACK UNSUPPORTED.
     """
 
     def __init__(
@@ -295,6 +301,7 @@ class WorldComponent:
         self._next_hb = float(start)
         self._outbox: list[Any] = []
         self.signals: list[tuple[float, float, RoundSignal]] = []
+        self.swap: Callable[[int, float], bool] | None = None  # the field team (SimFleet)
 
     def receive(self, msg: Any, now: float) -> None:
         """Feed one decoded message. Never raises."""
@@ -312,6 +319,9 @@ class WorldComponent:
                 self.signals.append((now, float(msg.param1), outcome))
                 result = (_M.MAV_RESULT_DENIED if outcome is RoundSignal.DENIED
                           else _M.MAV_RESULT_ACCEPTED)
+            elif command == SWAP_COMMAND and self.swap is not None:
+                result = (_M.MAV_RESULT_ACCEPTED if self.swap(int(msg.param1), now)
+                          else _M.MAV_RESULT_DENIED)
             else:
                 result = _M.MAV_RESULT_UNSUPPORTED
             self._outbox.append(

@@ -295,6 +295,17 @@ class SimVehicle:
             self.autopilot.battery_failsafe()
 
     # ================================================ shared by the components
+    def swap_pack(self, now: float, after_s: float) -> bool:
+        """The field team swaps the pack, done ``after_s`` sim seconds from ``now``
+        (False: the vehicle is not disarmed at home)."""
+        self.advance(now)
+        return self.motion.begin_swap(after_s)
+
+    def emit_status(self) -> None:
+        """The battery's state now, out of turn (a landing, a failsafe, a fresh pack)."""
+        self.emit(self.telemetry.sys_status())
+        self.emit(self.telemetry.battery_status())
+
     def record(self, what: str, detail: Any = None) -> None:
         """Note a :class:`VehicleEvent` now (and tell ``on_event``)."""
         ev = VehicleEvent(self.motion.t, what, detail)

@@ -50,6 +50,7 @@ TABLE = [
     ("rover_fence_actions", {0: "none", 1: "report", 2: "hold", 3: "return", 5: "land"},
      {0: "report", 1: "return", 2: "hold"}),
     ("sends_fence_status", False, True),
+    ("estimates_time_left", True, False),
     ("breach_texts",
      {"none": "", "report": "Geofence violated", "hold": "Geofence violated, holding",
       "return": "Geofence violated, returning", "land": "Geofence violated, landing"},
