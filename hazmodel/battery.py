@@ -30,7 +30,7 @@ if TYPE_CHECKING:
     from hazmodel.scenario import Scenario
 
 __all__ = ["CLIMB_MPS", "DESCENT_MPS", "FRESH_PCT", "USEFUL_FRACTION", "PackModel",
-           "failsafe_pct", "pack_model"]
+           "check_packs", "failsafe_pct", "pack_model", "reported_pct"]
 
 #: a multicopter's climb and descent rates (the simulator flies them)
 CLIMB_MPS = 3.0
@@ -39,6 +39,12 @@ DESCENT_MPS = 1.5
 USEFUL_FRACTION = 0.5
 #: a reading at or above this is a fresh pack (a swap is done)
 FRESH_PCT = 95
+
+
+def reported_pct(pct: float) -> int:
+    """The whole percent a vehicle reports for a pack at ``pct`` (SYS_STATUS and
+    BATTERY_STATUS's ``battery_remaining``): rounded down, float noise forgiven."""
+    return max(0, min(100, math.floor(pct + 1e-6)))
 
 
 def failsafe_pct(reserve_pct: float) -> float:
@@ -119,8 +125,6 @@ def farthest_unreachable(model: PackModel, distances_km: list[float]) -> float |
 def check_packs(scenario: Scenario) -> str | None:
     """Why the scenario's packs cannot work (one line), or None."""
     fl = scenario.fleet
-    if fl.battery_reserve_pct >= 100:
-        return "fleet.battery_reserve_pct must be below 100"
     uav = pack_model(scenario, "uav")
     if uav is None or scenario.sites.points:  # a team's sites: the ground's own reach check
         return None

@@ -16,17 +16,20 @@ may be asked for a subset of the fleet (the vehicles still alive).
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from hazmodel.battery import pack_model
 from hazmodel.ground_files import scenario_network
 from hazmodel.scenario import Scenario
 from planner.beliefs import BeliefParams, BeliefState, CleanReport, Reading
 from planner.errors import PlannerError
+from planner.packs import sensing_within, trim_within
 from planner.routing.cleaning import solve_cleaning
 from planner.routing.problems import CleaningProblem, Plan, SensingProblem
+from planner.routing.pyvrp_data import route_km
 from planner.routing.sensing import solve_sensing
 from planner.routing.starts import Seeded
 from planner.routing.travel import Travel, mission_travel
@@ -188,18 +191,36 @@ class RoundPlanner:
 
     def sensing_plan(
         self, round_index: int, truth: np.ndarray | None = None,
-        vehicles: Sequence[str] | None = None,
+        vehicles: Sequence[str] | None = None, packs: Mapping[str, float] | None = None,
     ) -> Plan:
-        """Steps 1-3: score the sites and solve the sensing VRPP for ``vehicles``."""
+        """Steps 1-3: score the sites and solve the sensing VRPP for ``vehicles``; with
+        ``packs`` (each vehicle's reported percent), within each one's pack
+        (:func:`planner.packs.sensing_within`)."""
         vehicles = self.uavs if vehicles is None else tuple(vehicles)
         values = self.sensing_scores(round_index, truth)
         if not vehicles:
             return Plan("sensing", (), 0.0, True, round_index)
-        problem = SensingProblem(
-            self.positions_km, values, vehicles, self.scenario.fleet.uav_max_distance_km,
-            self.scenario.routing.cost_per_km, travel=self.travel,
-        )
+        model = pack_model(self.scenario, "uav")
+        if packs is not None and model is not None:
+            return sensing_within(model, packs, vehicles, values,
+                                  lambda v, group, km: self._solve_sensing(round_index, v, group,
+                                                                           km),
+                                  self.route_km, self.scenario.routing.cost_per_km, round_index)
+        return self._solve_sensing(round_index, values, vehicles,
+                                   self.scenario.fleet.uav_max_distance_km)
+
+    def _solve_sensing(self, round_index: int, values: np.ndarray, vehicles: Sequence[str],
+                       max_km: float) -> Plan:
+        problem = SensingProblem(self.positions_km, values, tuple(vehicles), max_km,
+                                 self.scenario.routing.cost_per_km, travel=self.travel)
         return solve_sensing(problem, self.solve_settings(round_index, SENSING), round_index)
+
+    def route_km(self, sites: Sequence[int]) -> float:
+        """The length (km) of a route through ``sites`` from the depot and back, as flown
+        (around the no-go zones with a travel matrix)."""
+        if self.travel is not None:
+            return float(self.travel.route_km(sites))
+        return route_km(self.positions_km, list(sites), np.zeros(2))
 
     # -- step 4-6 ------------------------------------------------------------------------
     def ingest_readings(self, round_index: int, readings: Iterable[Reading]) -> np.ndarray:
@@ -218,9 +239,21 @@ class RoundPlanner:
     # -- step 7-8 ------------------------------------------------------------------------
     def cleaning_plan(
         self, round_index: int, truth: np.ndarray | None = None,
-        vehicles: Sequence[str] | None = None,
+        vehicles: Sequence[str] | None = None, packs: Mapping[str, float] | None = None,
     ) -> Plan:
-        """Steps 7-8: cleaning values from the belief and the cleaning VRPP for ``vehicles``."""
+        """Steps 7-8: cleaning values from the belief and the cleaning VRPP for
+        ``vehicles``; with ``packs``, each route cut to its rover's pack
+        (:func:`planner.packs.trim_within`)."""
+        plan = self._cleaning_plan(round_index, truth, vehicles)
+        model = pack_model(self.scenario, "ugv")
+        if packs is None or model is None:
+            return plan
+        mu = np.where(self.belief.resolved, 0.0, self.belief.mu)
+        return trim_within(model, packs, plan, mu, self.route_km,
+                           self.scenario.routing.cost_per_km)
+
+    def _cleaning_plan(self, round_index: int, truth: np.ndarray | None,
+                       vehicles: Sequence[str] | None) -> Plan:
         self._truth(truth)
         vehicles = self.ugvs if vehicles is None else tuple(vehicles)
         if not vehicles:

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from hazmodel.battery import reported_pct
 from sitl_sim.modes import SimMode
 
 if TYPE_CHECKING:
@@ -203,7 +204,7 @@ class Telemetry:
         health = present if self.prearm_ok() else _SENSORS
         return _M.MAVLink_sys_status_message(
             present, present, health, 250, int(13200 + 3600 * frac), self._current_ca(),
-            int(math.floor(motion.battery_pct)), 0, 0, 0, 0, 0, 0,
+            reported_pct(motion.battery_pct), 0, 0, 0, 0, 0, 0,
         )
 
     def battery_status(self) -> Any:
@@ -226,7 +227,7 @@ class Telemetry:
         cell = int((13200 + 3600 * max(0.0, min(1.0, pct / 100.0))) / 4)
         return _M.MAVLink_battery_status_message(
             0, _M.MAV_BATTERY_FUNCTION_ALL, _M.MAV_BATTERY_TYPE_LIPO, 32767,
-            [cell] * 4 + [65535] * 6, self._current_ca(), -1, -1, int(math.floor(pct)),
+            [cell] * 4 + [65535] * 6, self._current_ca(), -1, -1, reported_pct(pct),
             left, state)
 
     def gps_raw_int(self) -> Any:

@@ -6,7 +6,10 @@ but plays every vehicle in-process and at once (no MAVLink, no travel time), so
 that experiments run fast: an upload succeeds, a started UAV reports a reading
 at each of its sites (the world's noise keyed by site and round), started rovers
 clean in the order vehicles of equal speed reach the sites, and the world's
-round signal evolves the hazards. One :func:`run_episode` is one run of
+round signal evolves the hazards. With a scenario's packs (``hazmodel/battery.py``) each
+vehicle's pack drains by the model's cost of every sortie it flies, is reported
+(:class:`~planner.mission.events.BatteryIs`, before the sortie's end) as a vehicle
+reports it, and is swapped at once when the machine asks. One :func:`run_episode` is one run of
 Algorithm 2 for one (scenario, strategy, seed, rho_max); it returns the
 metrics of METHOD.md (:mod:`planner.metrics`) and the per-round traces.
 """
@@ -19,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from hazmodel.battery import PackModel, pack_model, reported_pct
 from hazmodel.scenario import Scenario
 from hazmodel.world_params import WorldParams, world_params  # noqa: F401  (re-exported)
 from planner.core import cleaning_visit_order, dwell_km
@@ -32,6 +36,7 @@ from planner.metrics import (
 from planner.mission.data import MissionConfig
 from planner.mission.events import (
     Arm,
+    BatteryIs,
     Command,
     CommandDone,
     FenceDone,
@@ -47,6 +52,7 @@ from planner.mission.events import (
     RoundBegins,
     SignalRound,
     Start,
+    SwapPack,
     TimerFired,
     TruthIs,
     Upload,
@@ -103,6 +109,10 @@ class InstantFleet:
         self._removed_by: dict[str, float] = {}
         self._now = 0.0
         self.ended: MissionEnded | None = None
+        sc = machine.scenario
+        self._models: dict[str, PackModel | None] = {k: pack_model(sc, k) for k in ("uav", "ugv")}
+        self._px4 = {"uav": sc.fleet.uav_flavor == "px4", "ugv": sc.fleet.ugv_flavor == "px4"}
+        self.packs: dict[str, float] = {}  # vehicle -> percent left (a scenario's packs)
 
     def run(self) -> MissionEnded:
         sc = self.machine.scenario
@@ -155,11 +165,32 @@ class InstantFleet:
             elif isinstance(action, SignalRound):
                 self.world.evolve()
                 events.append(WorldStepped(action.round, True))
+            elif isinstance(action, SwapPack):  # the field team is quick here
+                self.packs[action.vehicle] = 100.0
+                events.append(self._battery(action.vehicle))
             elif isinstance(action, MissionEnded):
                 self.ended = action
         if starts:
             events.extend(self._fly(starts))
         return events
+
+    def _battery(self, vehicle: str) -> BatteryIs:
+        """What the vehicle reports of its pack now (PX4 estimates the time left)."""
+        kind = self.machine.vehicles[vehicle].kind
+        model, pct = self._models[kind], self.packs.get(vehicle, 100.0)
+        left = model.time_left_s(pct) if model is not None and self._px4[kind] else None
+        return BatteryIs(vehicle, reported_pct(pct), None if left is None else float(int(left)))
+
+    def _landed(self, up: Upload) -> list:
+        """A sortie's end: its pack's reading (a scenario's packs), then the finish."""
+        done = Progress(up.vehicle, ProgressKind.FINISHED, len(up.sites) + 1)
+        model = self._models["uav" if up.phase is Phase.SENSING else "ugv"]
+        if model is None or self.machine.planner is None:
+            return [done]
+        km = self.machine.planner.route_km(up.sites)
+        pct = self.packs.get(up.vehicle, 100.0) - model.sortie_pct(km, len(up.sites))
+        self.packs[up.vehicle] = pct
+        return [self._battery(up.vehicle), done]
 
     def _fly(self, flights: list[Upload]) -> list:
         events: list = []
@@ -168,7 +199,7 @@ class InstantFleet:
                 for site in up.sites:
                     events.append(ReadingIn(up.vehicle, ReadingKind.HAZARD, up.flight, site,
                                             self.world.sense(site, up.round, 0)))
-                events.append(Progress(up.vehicle, ProgressKind.FINISHED, len(up.sites) + 1))
+                events.extend(self._landed(up))
             return events
         tank = {up.vehicle: self.capacity for up in flights}
         self._removed_by = dict.fromkeys(tank, 0.0)
@@ -184,7 +215,7 @@ class InstantFleet:
             events.append(ReadingIn(vehicle, ReadingKind.CLEANING, by_vehicle[vehicle].flight,
                                     site, 1.0 if outcome.hazard_remains else 0.0))
         for up in flights:
-            events.append(Progress(up.vehicle, ProgressKind.FINISHED, len(up.sites) + 1))
+            events.extend(self._landed(up))
         return events
 
     def _close_round(self) -> bool:

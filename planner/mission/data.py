@@ -34,7 +34,9 @@ class MissionConfig:
     ``belief`` (every site resolved in the belief) or ``external`` (ask with
     :class:`NeedVerdict`: the simulator's truth, in a rehearsal or headless).
     ``abort_grace_s``: after a flying vehicle says disarmed, how long before its
-    flight ends as aborted. ``max_rounds``: None is the scenario's T.
+    flight ends as aborted. ``max_rounds``: None is the scenario's T. ``preflight``:
+    check every vehicle before round 1 and end the mission, unflown, on a failure
+    (:mod:`planner.mission.preflight`).
     ``max_reading``: the largest hazard reading accepted; None derives it from the
     scenario (:func:`hazmodel.scenario.reading_bounds`: K plus ten noise deviations).
     """
@@ -53,6 +55,7 @@ class MissionConfig:
     abort_grace_s: float = 2.0
     max_rounds: int | None = None
     max_reading: float | None = None
+    preflight: bool = False  # check every vehicle before round 1, refuse on a failure
 
     def __post_init__(self) -> None:
         if self.max_reading is not None and not (
@@ -118,6 +121,8 @@ class MissionCounters:
     resumes: int = 0
     fence_failures: int = 0  # vehicles not given the geofence (not flown)
     fence_breaches: int = 0  # flights ended by a geofence breach
+    battery_failsafes: int = 0  # flights ended by a vehicle's low-battery failsafe
+    pack_swaps: int = 0  # packs the planner had swapped
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)

@@ -29,10 +29,11 @@ __all__ = [
     "FleetFound", "VehicleLost", "VehicleBack", "UploadDone", "CommandDone", "Progress",
     "Armed", "ReadingIn", "ReadingRefused", "VehicleSays", "WorldStepped", "TruthIs",
     "VerdictIs", "Operator", "TimerFired", "VehicleReport", "Resumed", "FenceDone",
-    "FenceBreach",
+    "FenceBreach", "BatteryIs", "PreflightDone",
     # actions
     "Upload", "UploadFence", "Arm", "Start", "SendHome", "SignalRound", "NeedTruth", "NeedVerdict",
-    "Watch", "ReadingAccepted", "RoundBegins", "RoundEnds", "MissionEnded",
+    "Watch", "ReadingAccepted", "RoundBegins", "RoundEnds", "MissionEnded", "SwapPack",
+    "CheckPreflight", "PreflightTable",
 ]
 
 
@@ -297,6 +298,35 @@ class FenceBreach:
     text: str = ""
 
 
+@dataclass(frozen=True)
+class BatteryIs:
+    """A vehicle's pack as it reports it (fed when the percent or ``critical`` changes):
+    ``pct`` remaining, ``time_left_s`` (None: the firmware does not say), ``critical``:
+    its low-battery failsafe has tripped (or the pack failed)."""
+
+    KIND: ClassVar[str] = "battery"
+    vehicle: str
+    pct: int
+    time_left_s: float | None = None
+    critical: bool = False
+
+
+@dataclass(frozen=True)
+class PreflightDone:
+    """One vehicle's preflight check (:class:`CheckPreflight`): ``heard`` (a heartbeat),
+    ``armable`` (its pre-arm check passes), ``gps_fix`` (GPS_RAW_INT fix type, 0: none
+    heard), ``battery_pct`` (None: none heard), ``home_m`` (its home's distance from the
+    scenario's, None: no home position)."""
+
+    KIND: ClassVar[str] = "preflight_done"
+    vehicle: str
+    heard: bool
+    armable: bool = False
+    gps_fix: int = 0
+    battery_pct: int | None = None
+    home_m: float | None = None
+
+
 # ============================================================================ actions
 
 
@@ -435,3 +465,31 @@ class MissionEnded:
     finished: bool
     reason: str
     error: str = ""
+
+
+@dataclass(frozen=True)
+class SwapPack:
+    """Have ``vehicle``'s pack swapped at home (the simulator's field team, or the
+    operator); done when the vehicle reports a fresh pack (:class:`BatteryIs`)."""
+
+    KIND: ClassVar[str] = "swap_pack"
+    vehicle: str
+
+
+@dataclass(frozen=True)
+class CheckPreflight:
+    """Check ``vehicle`` before round 1 (answered by :class:`PreflightDone`)."""
+
+    KIND: ClassVar[str] = "check_preflight"
+    vehicle: str
+
+
+@dataclass(frozen=True)
+class PreflightTable:
+    """The preflight check's result: ``columns`` and one row per vehicle (its name, then
+    one cell per column: ``ok`` or why not), ``ok``: every cell passed."""
+
+    KIND: ClassVar[str] = "preflight_table"
+    ok: bool
+    columns: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]

@@ -76,6 +76,7 @@ class FlightTrigger(enum.StrEnum):
     REUPLOAD = "reupload"  # resumed: the vehicle no longer holds the mission
     REARM = "rearm"  # resumed: it disarmed, unflown, while the planner was down
     BREACHED = "breached"  # it says it breached the geofence
+    FAILSAFE = "failsafe"  # its low-battery failsafe tripped: it returns on its own
 
 
 class FlightStatus(enum.StrEnum):
@@ -115,6 +116,8 @@ TRANSITIONS: dict[tuple[FlightState, FlightTrigger], FlightState] = {
     (S.RUNNING, T.DISARMED): S.ABORTED,
     (S.STARTING, T.BREACHED): S.BREACHED,  # flying (the start's answer lost)
     (S.RUNNING, T.BREACHED): S.BREACHED,
+    (S.STARTING, T.FAILSAFE): S.ABORTED,
+    (S.RUNNING, T.FAILSAFE): S.ABORTED,
     **{(s, T.LOST): S.LOST for s in OPEN},
     **{(s, T.RECALLED): S.ABORTED for s in OPEN},
 }
@@ -146,6 +149,7 @@ class Flight:
     resumed: bool = False  # it flew while the planner was down
     saw_finish: bool = False
     breach_text: str = ""
+    failsafe: bool = False  # ended by its low-battery failsafe
     started_at: float | None = None
     ended_at: float | None = None
 

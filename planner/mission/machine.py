@@ -15,7 +15,8 @@ assumes), update, the stop rule, the world's round signal; the stage changes onl
 :data:`planner.mission.stages.STAGE_TRANSITIONS` (:meth:`MissionRun._move`). Its parts have
 their own state: the phase's flights (:class:`planner.mission.phase.PhaseFlights`), the
 rounds' records (:class:`planner.mission.rounds.RoundBook`), the operator and a restart
-(:class:`planner.mission.control.Control`), the geofence (:class:`~.fencing.Fencing`).
+(:class:`planner.mission.control.Control`), the geofence (:class:`~.fencing.Fencing`), the
+packs (:class:`~.battery.Packs`) and the preflight check (:class:`~.preflight.Preflight`).
 """
 
 from __future__ import annotations
@@ -28,10 +29,13 @@ from hazmodel.scenario import Scenario
 from planner.bus.messages import EventLevel, VehicleStatus
 from planner.core import RoundPlanner
 from planner.errors import MissionError
+from planner.mission.battery import Packs
+from planner.mission.checks import Checks
 from planner.mission.control import Control, Effect
 from planner.mission.data import MissionConfig, MissionCounters, RoundRecord, VehicleState
 from planner.mission.events import (
     Armed,
+    BatteryIs,
     CommandDone,
     FenceBreach,
     FenceDone,
@@ -42,6 +46,7 @@ from planner.mission.events import (
     NeedVerdict,
     Operator,
     Phase,
+    PreflightDone,
     Progress,
     ReadingIn,
     ReadingRefused,
@@ -59,9 +64,10 @@ from planner.mission.events import (
     VerdictIs,
     WorldStepped,
 )
-from planner.mission.fencing import NO_FENCE, Fencing
+from planner.mission.fencing import Fencing
 from planner.mission.outbox import Outbox
 from planner.mission.phase import PhaseFlights
+from planner.mission.preflight import Preflight
 from planner.mission.publish import (
     EventKind,
     PublishBelief,
@@ -82,7 +88,7 @@ __all__ = ["MissionRun"]
 E, G = EventKind, StageTrigger
 
 
-class MissionRun:
+class MissionRun(Checks):
     """One mission (see the module docstring). ``positions_km``: the site layout (n, 2).
     ``strategy``: the strategy to plan with, named ``config.strategy`` (default: a new
     :func:`~planner.strategies.registry.make_strategy` of that name)."""
@@ -115,6 +121,8 @@ class MissionRun:
         self.book = RoundBook()
         self.fencing = Fencing(scenario.has_ground, self.config, self.vehicles, self.counters,
                                self._out)
+        self.packs = Packs(scenario, self.config, self.vehicles, self.counters, self._out)
+        self.preflight = Preflight(self.config.preflight, self.vehicles, self._out)
         self._now = 0.0
 
     # ================================================================ the interface
@@ -135,7 +143,8 @@ class MissionRun:
 
     def next_timer(self) -> float | None:
         """When the earliest timer is due (the events' clock), or None."""
-        return self.flights.next_timer()
+        due = [t for t in (self.flights.next_timer(), self.packs.next_timer()) if t is not None]
+        return min(due, default=None)
 
     def handle(self, event: Any, now: float) -> list[Any]:
         """Feed one event that happened at ``now``; return the actions to carry out."""
@@ -164,9 +173,10 @@ class MissionRun:
         return self.flights.open_flights()
 
     def available(self, kind: Literal["uav", "ugv"]) -> list[str]:
-        """The vehicles of ``kind`` this round plans for (alive, not resting, not recalled)."""
+        """The vehicles of ``kind`` this round plans for (alive, not resting, not recalled,
+        fenced, not waiting for a pack)."""
         return [v.name for v in self.vehicles.values()
-                if v.kind == kind and v.alive and not v.recalled
+                if v.kind == kind and v.alive and not v.recalled and self.packs.allowed(v.name)
                 and v.rest_until_round <= self.round and self.fencing.allowed(v.name)]
 
     def state_summary(self) -> dict[str, Any]:
@@ -238,32 +248,7 @@ class MissionRun:
         for v in self.vehicles.values():
             self._out.emit(PublishLinkAlive(v.name))
             self._status(v.name, "idle", "waiting for round 1", reached=0, total=0)
-        if self.fencing.required:  # on the team's ground: no vehicle flies without its fence
-            self._move(G.FENCE)
-            self.fencing.begin(self.vehicles)
-            return
-        self._begin_round(1)
-
-    # ================================================================ the geofence
-
-    def _on_fence(self, ev: FenceDone) -> None:
-        self.fencing.done(ev, self.round)
-        self._fenced()
-
-    def _fenced(self) -> None:
-        """Every vehicle answered the fence's upload: round 1, with those that hold it."""
-        if self._stage is Stage.FENCING and not self.fencing.waiting:
-            if self.available("uav") and self.available("ugv"):
-                self._begin_round(1)
-            else:
-                self._end(False, "no vehicle flies without its geofence", error=NO_FENCE)
-
-    def _on_breach(self, ev: FenceBreach) -> None:
-        """A breach ends the vehicle's flight; the leg it was on is planned no more."""
-        leg = self.flights.breach(ev.vehicle, ev.text, self._now)
-        if leg is not None and self.planner is not None and self.planner.ban_leg(*leg):
-            self.fencing.banned(self.round, ev.vehicle, leg)
-        self._advance()
+        self._open()
 
     # ================================================================ the round loop
 
@@ -277,12 +262,19 @@ class MissionRun:
         self._plan_phase(Phase.SENSING)
 
     def _plan_phase(self, phase: Phase) -> None:
-        """Plan ``phase`` now, or first ask for the truth if the strategy needs it."""
+        """Plan ``phase`` once the packs it waits for are swapped (:class:`Packs`)."""
         self.phase = phase
+        if self.packs.begin_phase(self._kind, self.round, self._now):
+            self._move(G.WAIT_PACKS)
+            return
+        self._plan_now()
+
+    def _plan_now(self) -> None:
+        """Plan the phase now, or first ask for the truth if the strategy needs it."""
         assert self.planner is not None
         if self.planner.strategy.uses_truth:
             self._move(G.ASK_TRUTH)
-            self._out.emit(NeedTruth(self.round, phase))
+            self._out.emit(NeedTruth(self.round, self.phase))
             return
         self._solve_and_fly(None)
 
@@ -295,7 +287,9 @@ class MissionRun:
         t, phase = self.round, self.phase
         sensing = phase is Phase.SENSING
         solve = self.planner.sensing_plan if sensing else self.planner.cleaning_plan
-        plan = solve(t, truth, self.available("uav" if sensing else "ugv"))
+        names = self.available(self._kind)
+        plan = solve(t, truth, names, self.packs.percents(self._kind, names))
+        self.packs.planned()
         self.book.plans[phase] = plan
         for action in plan_publications(plan, phase, t, self.planner.travel):
             self._out.emit(action)
@@ -332,6 +326,8 @@ class MissionRun:
 
     def _on_timer(self, _ev: TimerFired) -> None:
         self.flights.timers_due(self._now)
+        if self._stage is Stage.PACKS and self.packs.timer_due(self._kind, self._now, self.round):
+            self._plan_now()
         self._advance()
 
     # ---------------------------------------------------------------- vehicles
@@ -399,6 +395,7 @@ class MissionRun:
                     f"{self.phase})", level="warning")
         present, absent = self.control.answering(ev.reports, self.vehicles)
         self.fencing.begin(present, check=True)  # do they still hold the geofence?
+        self.packs.resumed(present)  # the swaps asked for, asked again (the team ignores repeats)
         for name, rep in present.items():
             v = self.vehicles[name]
             if not v.alive:
@@ -420,6 +417,7 @@ class MissionRun:
     def _close_phase(self) -> None:
         assert self.planner is not None
         t = self.round
+        self.packs.swap_spent(self._kind, t)  # swapped while the other kind flies
         outcomes = self.flights.outcomes(self.book.plans[self.phase])
         if self.phase is Phase.SENSING:
             self.planner.ingest_readings(t, self.book.sensing_closed(t, outcomes))
@@ -486,7 +484,8 @@ class MissionRun:
         Armed: _on_armed, ReadingIn: _on_reading, ReadingRefused: _on_refused,
         VehicleSays: _on_says, WorldStepped: _on_world, TruthIs: _on_truth,
         VerdictIs: _on_verdict, Operator: _on_operator, TimerFired: _on_timer,
-        Resumed: _on_resumed, FenceDone: _on_fence, FenceBreach: _on_breach,
+        Resumed: _on_resumed, FenceDone: Checks._on_fence, FenceBreach: Checks._on_breach,
+        BatteryIs: Checks._on_battery, PreflightDone: Checks._on_preflight,
     }
 
 

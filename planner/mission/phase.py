@@ -340,15 +340,17 @@ class PhaseFlights:
         self._close(f, now)
         return True
 
-    def breach(self, vehicle: str, text: str, now: float) -> tuple[int | None, int | None] | None:
-        """The vehicle breached its geofence: its flight (starting or running) ends
-        ``breached``, its readings kept; returns the leg it was on (None: no such flight)."""
+    def breach(self, vehicle: str, text: str, now: float, trigger: FlightTrigger = T.BREACHED
+               ) -> tuple[int | None, int | None] | None:
+        """The vehicle breached its geofence (or, ``FAILSAFE``, its battery failsafe
+        tripped): its flight (starting or running) ends ``breached`` (``aborted``), its
+        readings kept; returns the leg it was on (None: no such flight)."""
         f = self._flights.get(vehicle)
         if f is None or f.state not in (S.STARTING, S.RUNNING):
             return None
         leg = f.breach_leg()
-        f.move(T.BREACHED)
-        f.breach_text = text
+        f.move(trigger)
+        f.breach_text, f.failsafe = text, trigger is T.FAILSAFE
         self._close(f, now)
         return leg
 
@@ -440,6 +442,12 @@ class PhaseFlights:
                            level="warning", vehicle=f.vehicle)
             self._status(f, "returning", "timed out: sent home")
             self.send_home(f.vehicle, HomeReason.TIMEOUT)
+        elif status is FlightStatus.ABORTED and f.failsafe:
+            self.counters.battery_failsafes += 1
+            self.out.event(f.round, E.BATTERY, f"{f.phase} mission ended by the battery "
+                           f"failsafe after {len(f.values)}/{len(f.sites)} {what}s; it returns "
+                           "on its own", level="warning", vehicle=f.vehicle)
+            self._status(f, "returning", f"{f.phase} round {f.round}: battery failsafe")
         elif status is FlightStatus.ABORTED:
             self.counters.vehicles_aborted += 1
             if not v.recalled:

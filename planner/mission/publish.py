@@ -65,6 +65,8 @@ class EventKind(enum.StrEnum):
     RESUMED = "resumed"
     FENCE = "fence"  # a vehicle given (or found holding) the geofence, or not
     FENCE_BREACH = "fence_breach"
+    BATTERY = "battery"  # a pack's failsafe, a swap asked or done, a vehicle without one
+    PREFLIGHT = "preflight"  # a vehicle's preflight check, or its result
 
 
 @dataclass(frozen=True)

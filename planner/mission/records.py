@@ -16,6 +16,8 @@ from planner.errors import PlannerError
 from planner.mission.events import (
     Arm,
     Armed,
+    BatteryIs,
+    CheckPreflight,
     CommandDone,
     FenceBreach,
     FenceDone,
@@ -24,6 +26,8 @@ from planner.mission.events import (
     NeedTruth,
     NeedVerdict,
     Operator,
+    PreflightDone,
+    PreflightTable,
     Progress,
     ReadingAccepted,
     ReadingIn,
@@ -34,6 +38,7 @@ from planner.mission.events import (
     SendHome,
     SignalRound,
     Start,
+    SwapPack,
     TimerFired,
     TruthIs,
     Upload,
@@ -62,10 +67,11 @@ PUBLISH = Publication.KIND
 EVENTS: dict[str, type] = {c.KIND: c for c in (
     FleetFound, VehicleLost, VehicleBack, UploadDone, CommandDone, Progress, Armed, ReadingIn,
     ReadingRefused, VehicleSays, WorldStepped, TruthIs, VerdictIs, Operator, TimerFired, Resumed,
-    FenceDone, FenceBreach)}
+    FenceDone, FenceBreach, BatteryIs, PreflightDone)}
 ACTIONS: dict[str, type] = {c.KIND: c for c in (
     Upload, UploadFence, Arm, Start, SendHome, SignalRound, NeedTruth, NeedVerdict, Watch, Publication,
-    ReadingAccepted, RoundBegins, RoundEnds, MissionEnded)}
+    ReadingAccepted, RoundBegins, RoundEnds, MissionEnded, SwapPack, CheckPreflight,
+    PreflightTable)}
 
 
 def _plain(value: Any) -> Any:

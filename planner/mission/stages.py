@@ -21,7 +21,9 @@ __all__ = ["Stage", "StageTrigger", "STAGE_TRANSITIONS", "check_table"]
 
 class Stage(enum.StrEnum):
     DISCOVERING = "discovering"
+    PREFLIGHT = "preflight"  # before round 1: every vehicle checked
     FENCING = "fencing"  # before round 1: every vehicle given the geofence
+    PACKS = "packs"  # a phase waits for the packs being swapped
     TRUTH = "truth"  # waiting for the true hazards
     FLYING = "flying"
     VERDICT = "verdict"
@@ -33,7 +35,9 @@ class Stage(enum.StrEnum):
 class StageTrigger(enum.StrEnum):
     """What moves the mission from one stage to the next."""
 
-    FENCE = "fence"  # the fleet found, on the team's ground: the geofence first
+    PREFLIGHT = "preflight"  # the fleet found: every vehicle checked first
+    FENCE = "fence"  # the fleet found (checked), on the team's ground: the geofence first
+    WAIT_PACKS = "wait_packs"  # a phase to plan waits for packs being swapped
     ASK_TRUTH = "ask_truth"  # a phase is to be planned with the true hazards: asked for
     FLY = "fly"  # a phase is planned: its flights begin
     ASK_VERDICT = "ask_verdict"  # a round closed under the external stop rule
@@ -44,7 +48,7 @@ class StageTrigger(enum.StrEnum):
 
 _S, _T = Stage, StageTrigger
 #: where a round (or a phase) begins: from the end of discovery, a round or a phase
-_BEGIN = {_T.ASK_TRUTH: _S.TRUTH, _T.FLY: _S.FLYING}
+_BEGIN = {_T.ASK_TRUTH: _S.TRUTH, _T.FLY: _S.FLYING, _T.WAIT_PACKS: _S.PACKS}
 #: where a closed round goes when the mission goes on
 _BETWEEN = {**_BEGIN, _T.HOLD: _S.PAUSED, _T.SIGNAL_WORLD: _S.WORLD}
 
@@ -52,6 +56,10 @@ _BETWEEN = {**_BEGIN, _T.HOLD: _S.PAUSED, _T.SIGNAL_WORLD: _S.WORLD}
 STAGE_TRANSITIONS: dict[tuple[Stage, StageTrigger], Stage] = {
     **{(_S.DISCOVERING, t): s for t, s in _BEGIN.items()},  # the fleet found: round 1
     (_S.DISCOVERING, _T.FENCE): _S.FENCING,  # ... or first the geofence
+    (_S.DISCOVERING, _T.PREFLIGHT): _S.PREFLIGHT,  # ... or first the preflight check
+    **{(_S.PREFLIGHT, t): s for t, s in _BEGIN.items()},  # every vehicle passed: round 1
+    (_S.PREFLIGHT, _T.FENCE): _S.FENCING,  # ... or the geofence
+    **{(_S.PACKS, t): s for t, s in _BEGIN.items() if t is not _T.WAIT_PACKS},  # swapped
     **{(_S.FENCING, t): s for t, s in _BEGIN.items()},  # every vehicle answered: round 1
     (_S.TRUTH, _T.FLY): _S.FLYING,  # the truth came: the phase is planned
     # a phase closed: the cleaning phase, or the next round (belief stop rule)
