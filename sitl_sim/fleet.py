@@ -128,16 +128,18 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
     # failsafe at half the planner's reserve, swapped when the planner asks the team
     uav_pack, ugv_pack = pack_model(scenario, "uav"), pack_model(scenario, "ugv")
     packs = {"battery_failsafe_pct": failsafe_pct(fl.battery_reserve_pct),
-             "battery_work_only": True, "battery_swap_at_home": False}
-    uav_extra = {} if uav_pack is None else {**packs, "battery_endurance_s": uav_pack.endurance_s}
-    ugv_extra = {} if ugv_pack is None else {**packs, "battery_endurance_s": ugv_pack.endurance_s}
+             "battery_work_only": True}
+    uav_extra = {} if uav_pack is None else packs
+    ugv_extra = {} if ugv_pack is None else packs
+    uav_endurance = uav_endurance if uav_pack is None else uav_pack.endurance_s
+    ugv_endurance = ugv_endurance if ugv_pack is None else ugv_pack.endurance_s
     for i in range(fl.uavs):
         sysid = 1 + i
         out.append(VehicleConfig(
             sysid=sysid, kind=VehicleKind.COPTER, flavor=opts.flavor or fl.uav_flavor, home=home,
             cruise_speed_mps=fl.uav_speed_mps, max_distance_m=range_m,
             range_policy=opts.range_policy, battery_endurance_s=uav_endurance,
-            battery_swap_at_home=opts.battery_swap,
+            battery_swap_at_home=opts.battery_swap and uav_pack is None,
             position_hz=opts.position_hz, link_time_scale=link_time_scale,
             heartbeat_hz=opts.heartbeat_hz, status_hz=opts.status_hz,
             mission_current_hz=opts.mission_current_hz,
@@ -149,7 +151,7 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
             sysid=sysid, kind=VehicleKind.ROVER, flavor=opts.flavor or fl.ugv_flavor, home=home,
             cruise_speed_mps=fl.ugv_speed_mps, tank_capacity=fl.ugv_capacity,
             battery_endurance_s=ugv_endurance, position_hz=opts.position_hz,
-            battery_swap_at_home=opts.battery_swap,
+            battery_swap_at_home=opts.battery_swap and ugv_pack is None,
             link_time_scale=link_time_scale, heartbeat_hz=opts.heartbeat_hz,
             status_hz=opts.status_hz, mission_current_hz=opts.mission_current_hz,
             faults=opts.vehicle_faults.get(sysid, VehicleFaults()), **ugv_extra,

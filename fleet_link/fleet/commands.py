@@ -12,8 +12,9 @@ from dataclasses import dataclass
 from fleet_link.fleet.fence import Geofence
 
 __all__ = ["UploadRoute", "UploadGeofence", "ArmVehicle", "StartMission", "ReturnHome",
-           "StepWorld", "ReadHolding", "FleetCommand", "UploadResult", "GeofenceResult",
-           "CommandOutcome", "WorldStep", "Holding"]
+           "StepWorld", "ReadHolding", "SwapPack", "ReadPreflight", "FleetCommand",
+           "UploadResult", "GeofenceResult", "CommandOutcome", "WorldStep", "Holding",
+           "PreflightReport"]
 
 #: the detour corners of a route's legs, km east and north of home: one tuple per leg
 #: (``len(sites) + 1``, the last the way home); empty: straight legs
@@ -83,8 +84,24 @@ class ReadHolding:
     home_waypoint: bool = False
 
 
+@dataclass(frozen=True)
+class SwapPack:
+    """Have member ``sysid``'s pack swapped (the simulator world's field team)."""
+
+    sysid: int
+
+
+@dataclass(frozen=True)
+class ReadPreflight:
+    """Member ``sysid``'s preflight state (its home asked for; up to ``wait_s`` for the
+    rest)."""
+
+    sysid: int
+    wait_s: float = 3.0
+
+
 FleetCommand = (UploadRoute | UploadGeofence | ArmVehicle | StartMission | ReturnHome
-                | StepWorld | ReadHolding)
+                | StepWorld | ReadHolding | SwapPack | ReadPreflight)
 
 
 @dataclass(frozen=True)
@@ -141,3 +158,16 @@ class Holding:
     mission_id: int | None = None
     current_seq: int | None = None
     finished: bool = False
+
+
+@dataclass(frozen=True)
+class PreflightReport:
+    """The answer to :class:`ReadPreflight`: ``heard`` (a heartbeat on its link), its
+    pre-arm check (``armable``), GPS_RAW_INT's fix type (0: none heard), its pack
+    (None: none heard) and its home's distance from the mission's (None: none heard)."""
+
+    heard: bool
+    armable: bool = False
+    gps_fix: int = 0
+    battery_pct: int | None = None
+    home_m: float | None = None

@@ -11,7 +11,7 @@ from typing import Literal
 
 __all__ = ["FleetEvent", "VehicleSeen", "LinkLost", "LinkBack", "ArmedChanged", "ItemReached",
            "MissionDone", "CurrentItem", "HazardReading", "CleaningReport", "ReadingsRefused",
-           "StatusLine", "ForeignSysid", "FenceBreached"]
+           "StatusLine", "ForeignSysid", "FenceBreached", "BatteryChanged"]
 
 @dataclass(frozen=True)
 class VehicleSeen:
@@ -122,6 +122,18 @@ class FenceBreached:
     text: str
 
 
+@dataclass(frozen=True)
+class BatteryChanged:
+    """A member's pack (BATTERY_STATUS) changed its percent or its failsafe state:
+    ``time_left_s`` None where the firmware does not estimate it, ``critical`` once the
+    charge state is critical or worse (its low-battery failsafe)."""
+
+    sysid: int
+    pct: int
+    time_left_s: float | None
+    critical: bool
+
+
 FleetEvent = (VehicleSeen | LinkLost | LinkBack | ArmedChanged | ItemReached | MissionDone
               | CurrentItem | HazardReading | CleaningReport | ReadingsRefused | StatusLine
-              | ForeignSysid | FenceBreached)
+              | ForeignSysid | FenceBreached | BatteryChanged)

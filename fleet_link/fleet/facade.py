@@ -27,6 +27,8 @@ listener, on the event loop and in arrival order, with the events of
 * ``StatusLine`` (a member's STATUSTEXT of severity WARNING or worse);
 * ``FenceBreached`` (a member breached its geofence: ArduPilot's FENCE_STATUS turning to
   breached, or a STATUSTEXT that says a fence was breached or violated);
+* ``BatteryChanged`` (a member's pack changed its percent or failsafe state:
+  :mod:`fleet_link.fleet.readiness`);
 * ``ForeignSysid`` (a member's sysid heard on another member's link: a spoof, dropped
   and counted in :attr:`Fleet.foreign_dropped`; a reading so heard also counts as
   refused).
@@ -36,8 +38,9 @@ listener, on the event loop and in arrival order, with the events of
 corners, uploaded and verified), ``UploadGeofence`` (the fence and rally points, each
 uploaded and verified: :mod:`fleet_link.fleet.geofence_transfer`),
 ``ArmVehicle``, ``StartMission``, ``ReturnHome``, ``StepWorld`` (the simulator world's
-round signal, :data:`ROUND_COMMAND`) and ``ReadHolding`` (what a member holds now, for a
-resume). At most ``max_concurrency`` transfers and commands are in flight at once
+round signal, :data:`ROUND_COMMAND`), ``ReadHolding`` (what a member holds now, for a
+resume), ``SwapPack`` (the world's field team swaps a member's pack) and
+``ReadPreflight`` (a member's fix, pre-arm check, pack and home). At most ``max_concurrency`` transfers and commands are in flight at once
 across the fleet.
 """
 
@@ -62,10 +65,13 @@ from fleet_link.fleet.commands import (
     GeofenceResult,
     Holding,
     Legs,
+    PreflightReport,
     ReadHolding,
+    ReadPreflight,
     ReturnHome,
     StartMission,
     StepWorld,
+    SwapPack,
     UploadGeofence,
     UploadResult,
     UploadRoute,
@@ -88,6 +94,7 @@ from fleet_link.fleet.events import (
     VehicleSeen,
 )
 from fleet_link.fleet.geofence_transfer import transfer_geofence
+from fleet_link.fleet.readiness import Readiness, read_preflight, swap_pack
 from fleet_link.geo import GeoPoint, Site, enu_km_to_geodetic
 from fleet_link.link import MavlinkLink, Subscription
 from fleet_link.mission.items import MissionItem, missions_equal
@@ -130,6 +137,7 @@ class Member:
         self.texts = StatusTextAssembler()
         self.armed_reported: bool | None = None
         self.fence_breached = False  # ArduPilot's FENCE_STATUS.breach_status, last heard
+        self.ready = Readiness(sysid)  # its pack, fix, pre-arm check and home
 
     @property
     def info(self) -> VehicleInfo | None:
@@ -266,6 +274,10 @@ class Fleet:
                                            current[2] == _MISSION_STATE_COMPLETE))
         elif kind == "DEBUG_FLOAT_ARRAY":
             self._on_reading(msg)
+        elif member is not None and msg.get_srcComponent() == 1:
+            changed = member.ready.observe(msg)  # BATTERY_STATUS, GPS_RAW_INT, ...
+            if changed is not None:
+                self._listener(changed)
 
     def _on_reading(self, msg: Any) -> None:
         got = self.collector.accept_message(msg)
@@ -313,6 +325,10 @@ class Fleet:
     async def execute(self, command: StepWorld) -> WorldStep: ...
     @overload
     async def execute(self, command: ReadHolding) -> Holding: ...
+    @overload
+    async def execute(self, command: SwapPack) -> CommandOutcome: ...
+    @overload
+    async def execute(self, command: ReadPreflight) -> PreflightReport: ...
 
     async def execute(self, command: Any) -> Any:
         """Carry ``command`` out and return its result (see the module docstring)."""
@@ -327,6 +343,17 @@ class Fleet:
             return await self._step_world(command.round, command.attempts)
         if isinstance(command, ReadHolding):
             return await self._holding(self._members[command.sysid], command)
+        cfg = self.client_config
+        if isinstance(command, SwapPack):
+            return await swap_pack(self._world or self._find_world(), command.sysid,
+                                   timeout=cfg.command_timeout, retries=cfg.command_retries)
+        if isinstance(command, ReadPreflight):
+            member = self._members[command.sysid]
+            info = member.info
+            return await self._bounded(read_preflight(
+                member.link, member.ready, info is not None and not info.lost, self.home,
+                wait_s=command.wait_s, timeout=cfg.command_timeout,
+                retries=cfg.command_retries))
         raise TypeError(f"not a fleet command: {command!r}")
 
     async def _bounded(self, operation: Awaitable[Any]) -> Any:

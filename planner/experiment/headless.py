@@ -37,6 +37,7 @@ from planner.mission.data import MissionConfig
 from planner.mission.events import (
     Arm,
     BatteryIs,
+    CheckPreflight,
     Command,
     CommandDone,
     FenceDone,
@@ -45,6 +46,7 @@ from planner.mission.events import (
     NeedTruth,
     NeedVerdict,
     Phase,
+    PreflightDone,
     Progress,
     ProgressKind,
     ReadingIn,
@@ -165,6 +167,9 @@ class InstantFleet:
             elif isinstance(action, SignalRound):
                 self.world.evolve()
                 events.append(WorldStepped(action.round, True))
+            elif isinstance(action, CheckPreflight):  # every one ready, at home
+                pct = reported_pct(self.packs.get(action.vehicle, 100.0))
+                events.append(PreflightDone(action.vehicle, True, True, 3, pct, 0.0))
             elif isinstance(action, SwapPack):  # the field team is quick here
                 self.packs[action.vehicle] = 100.0
                 events.append(self._battery(action.vehicle))

@@ -47,20 +47,22 @@ class StageTrigger(enum.StrEnum):
 
 
 _S, _T = Stage, StageTrigger
-#: where a round (or a phase) begins: from the end of discovery, a round or a phase
-_BEGIN = {_T.ASK_TRUTH: _S.TRUTH, _T.FLY: _S.FLYING, _T.WAIT_PACKS: _S.PACKS}
+#: where round 1 begins (no swap was begun before it, so none is waited for)
+_FIRST = {_T.ASK_TRUTH: _S.TRUTH, _T.FLY: _S.FLYING}
+#: where a later round (or a phase) begins: from the end of a round or a phase
+_BEGIN = {**_FIRST, _T.WAIT_PACKS: _S.PACKS}
 #: where a closed round goes when the mission goes on
 _BETWEEN = {**_BEGIN, _T.HOLD: _S.PAUSED, _T.SIGNAL_WORLD: _S.WORLD}
 
 #: (stage, trigger) -> next stage; any other pair is a bug (MissionError)
 STAGE_TRANSITIONS: dict[tuple[Stage, StageTrigger], Stage] = {
-    **{(_S.DISCOVERING, t): s for t, s in _BEGIN.items()},  # the fleet found: round 1
+    **{(_S.DISCOVERING, t): s for t, s in _FIRST.items()},  # the fleet found: round 1
     (_S.DISCOVERING, _T.FENCE): _S.FENCING,  # ... or first the geofence
     (_S.DISCOVERING, _T.PREFLIGHT): _S.PREFLIGHT,  # ... or first the preflight check
-    **{(_S.PREFLIGHT, t): s for t, s in _BEGIN.items()},  # every vehicle passed: round 1
+    **{(_S.PREFLIGHT, t): s for t, s in _FIRST.items()},  # every vehicle passed: round 1
     (_S.PREFLIGHT, _T.FENCE): _S.FENCING,  # ... or the geofence
-    **{(_S.PACKS, t): s for t, s in _BEGIN.items() if t is not _T.WAIT_PACKS},  # swapped
-    **{(_S.FENCING, t): s for t, s in _BEGIN.items()},  # every vehicle answered: round 1
+    **{(_S.PACKS, t): s for t, s in _FIRST.items()},  # the packs swapped (or waited out)
+    **{(_S.FENCING, t): s for t, s in _FIRST.items()},  # every vehicle answered: round 1
     (_S.TRUTH, _T.FLY): _S.FLYING,  # the truth came: the phase is planned
     # a phase closed: the cleaning phase, or the next round (belief stop rule)
     **{(_S.FLYING, t): s for t, s in _BETWEEN.items()},

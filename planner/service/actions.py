@@ -23,9 +23,11 @@ import numpy as np
 from fleet_link.fleet.commands import (
     ArmVehicle,
     ReadHolding,
+    ReadPreflight,
     ReturnHome,
     StartMission,
     StepWorld,
+    SwapPack,
     UploadGeofence,
     UploadRoute,
     WorldStep,
@@ -202,6 +204,15 @@ class ActionRunner:
         elif isinstance(action, ev.SignalRound):
             self._ask(StepWorld(action.round, self.config.mission.command_attempts),
                       lambda r, n=action.round: self._world_stepped(n, r), "round signal")
+        elif isinstance(action, ev.SwapPack):
+            self._spawn(self._swap(action.vehicle), f"swap {action.vehicle}")
+        elif isinstance(action, ev.CheckPreflight):
+            self._ask(ReadPreflight(self._sysid(action.vehicle), self.config.preflight_wait_s),
+                      lambda r, v=action.vehicle: ev.PreflightDone(
+                          v, r.heard, r.armable, r.gps_fix, r.battery_pct, r.home_m),
+                      f"preflight {action.vehicle}")
+        elif isinstance(action, ev.PreflightTable):
+            self._notify("preflight", table=action)
         elif isinstance(action, ev.Watch):
             self.fleet.watch(self._sysid(action.vehicle), action.mission_id, action.site_seqs)
         elif isinstance(action, ev.NeedTruth):
@@ -244,6 +255,16 @@ class ActionRunner:
             self._feed(answer(await self.fleet.execute(command)))
 
         self._spawn(ask(), what)
+
+    async def _swap(self, vehicle: str) -> None:
+        """The world's field team swaps the pack; without one, the operator is told."""
+        res = await self.fleet.execute(SwapPack(self._sysid(vehicle)))
+        if not res.ok:
+            log.warning("%s: swap its pack (%s)", vehicle, res.error)
+            if self.bus is not None:
+                self.publisher.publish(PublishEvent(
+                    EventKind.BATTERY, f"swap the pack by hand: {res.error}", "warning",
+                    vehicle, self.machine.round), 0.0)
 
     def _world_stepped(self, new_round: int, step: WorldStep) -> ev.WorldStepped:
         if step.present:

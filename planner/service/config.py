@@ -70,7 +70,9 @@ class ServiceConfig:
     no round signal); ``world_required`` False steps it only if it heartbeats
     (``hazfleet run``). ``resume_wait_s``: on a resume, how long to wait for each
     vehicle's MISSION_CURRENT. ``drain_s``: after the end, how long the last requests
-    (vehicles sent home) may take. ``client``: fleet_link's timeouts and retries.
+    (vehicles sent home) may take. ``preflight_wait_s``: how long the preflight check
+    waits for a vehicle's fix, pre-arm check, pack and home. ``client``: fleet_link's
+    timeouts and retries.
     """
 
     mission: MissionConfig = field(default_factory=MissionConfig)
@@ -81,6 +83,7 @@ class ServiceConfig:
     state_period_s: float = 0.5
     resume_wait_s: float = 3.0
     drain_s: float = 10.0
+    preflight_wait_s: float = 3.0
     client: ClientConfig = field(default_factory=ClientConfig)
 
     def __post_init__(self) -> None:

@@ -22,7 +22,7 @@ import contextlib
 import logging
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -57,6 +57,7 @@ from planner.service.wiring import (
     run_until_stopped,
     write_mission_files,
 )
+from sitl_sim.config import VehicleFaults
 from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
 from sitl_sim.truth import Truth
 
@@ -90,7 +91,9 @@ class RehearsalOptions:
     the dashboard joins as an extra viewer whose random password never leaves the process.
     ``signing``: one MAVLink 2 signing key for the simulated fleet and the planner's
     links (a :class:`~fleet_link.signing.SigningConfig`); the summary then has the
-    links' signing counters under ``"signing"``.
+    links' signing counters under ``"signing"``. ``preflight``: check every vehicle
+    before round 1 (``--skip-preflight``: False). ``vehicle_faults``: the simulated
+    vehicles' faults by sysid (:class:`sitl_sim.config.VehicleFaults`).
     """
 
     seed: int = 0
@@ -109,6 +112,8 @@ class RehearsalOptions:
     zenoh_tls: BusTls | None = None
     zenoh_insecure: bool = False
     signing: SigningConfig | None = None
+    preflight: bool = True
+    vehicle_faults: Mapping[int, VehicleFaults] = field(default_factory=dict)
 
 
 @dataclass
@@ -147,7 +152,8 @@ def service_config(opts: RehearsalOptions) -> ServiceConfig:
                           command_retries=6, confirm_busy_wait=1.0)
     return ServiceConfig(mission=MissionConfig(strategy=opts.strategy, seed=opts.seed,
                                                time_scale=opts.speedup,
-                                               max_rounds=opts.max_rounds),
+                                               max_rounds=opts.max_rounds,
+                                               preflight=opts.preflight),
                          world_sysid=WORLD_SYSID, client=client)
 
 
@@ -177,7 +183,7 @@ async def rehearse(
                               # swaps packs at home between sorties, as a field team would)
                               uav_battery_endurance_s=BATTERY_ENDURANCE_S,
                               ugv_battery_endurance_s=BATTERY_ENDURANCE_S,
-                              signing=opts.signing)
+                              signing=opts.signing, vehicle_faults=opts.vehicle_faults)
     bus_cfg = _bus_config(scenario, opts)
     monitor_task: asyncio.Task | None = None
     spans: list[TruthSpan] = []

@@ -35,6 +35,7 @@ import numpy as np
 
 from fleet_link.fleet.events import (
     ArmedChanged,
+    BatteryChanged,
     CleaningReport,
     FenceBreached,
     FleetEvent,
@@ -110,6 +111,7 @@ class PlannerService:
         self._tasks: set[asyncio.Task] = set()
         self._executor = concurrent.futures.ThreadPoolExecutor(1, "hazfleet-mission")
         self.step_seconds: list[tuple[str, float]] = []  # (event kind, seconds) per step
+        self._packs = any(m is not None for m in self.machine.packs.models.values())
         self._closed = False
 
     @property
@@ -192,6 +194,8 @@ class PlannerService:
             self.feed(ev.VehicleBack(name))
         elif isinstance(event, FenceBreached):
             self.feed(ev.FenceBreach(name, event.text))
+        elif isinstance(event, BatteryChanged) and self._packs:  # a scenario's packs
+            self.feed(ev.BatteryIs(name, event.pct, event.time_left_s, event.critical))
 
     # -------------------------------------------------------------- the loop
 

@@ -15,7 +15,15 @@ from hazmodel.world_params import world_params
 from planner.errors import MissionError
 from planner.experiment.headless import InstantFleet
 from planner.mission.data import MissionConfig
-from planner.mission.events import FenceDone, FleetFound, Operator, WorldStepped
+from planner.mission.events import (
+    BatteryIs,
+    FenceDone,
+    FleetFound,
+    Operator,
+    PreflightDone,
+    SwapPack,
+    WorldStepped,
+)
 from planner.mission.flights import OPEN, TRANSITIONS, FlightState, FlightTrigger
 from planner.mission.machine import MissionRun
 from planner.mission.stages import STAGE_TRANSITIONS, Stage, StageTrigger, check_table
@@ -104,7 +112,41 @@ def _fences_fail(fleet, events):
             for e in events]
 
 
+def _slow_swaps(fleet, events):
+    """The fresh packs of the swaps are reported only once a phase waits for them."""
+    held = fleet.__dict__.setdefault("held", [])
+    fresh = [e for e in events if isinstance(e, BatteryIs) and e.pct == 100]
+    held.extend(fresh)
+    events = [e for e in events if e not in fresh]
+    if held and fleet.machine.stage is Stage.PACKS:
+        events, held[:] = [*held, *events], []
+    return events
+
+
+def _never_swapped(fleet, events):
+    """No fresh pack is ever reported: each wait for one times out."""
+    return [e for e in events if not (isinstance(e, BatteryIs) and e.pct == 100)]
+
+
+def _abort_waiting_for_packs(fleet, events):
+    if fleet.machine.stage is Stage.PACKS:
+        return [Operator("abort")]
+    return _slow_swaps(fleet, events)
+
+
+def _pause_with_packs(fleet, events):
+    return _pause_once(fleet, _slow_swaps(fleet, events))
+
+
+def _low_pack(fleet, events):
+    return [PreflightDone(e.vehicle, True, True, 3, 40, 0.0) if isinstance(e, PreflightDone)
+            else e for e in events]
+
+
 ORACLE = "oracle"  # a strategy that asks for the true hazards
+#: packs that a sortie spends, swapped in a minute
+PACKED = TINY.with_overrides(fleet={"uav_endurance_min": 4, "ugv_endurance_min": 20,
+                                    "battery_swap_min": 1})
 RUNS = {
     "world and verdict": (dict(world=True, stop_rule="external"), None),
     "belief stop rule and world": (dict(world=True, max_rounds=3), None),
@@ -124,6 +166,18 @@ RUNS = {
     "on the team's ground": (dict(world=True, stop_rule="external"), None, GROUND),
     "on the team's ground, the truth": (dict(strategy=ORACLE, max_rounds=2), None, GROUND),
     "no vehicle given its fence": (dict(max_rounds=2), _fences_fail, GROUND),
+    "packs: world and verdict": (dict(world=True, stop_rule="external"), _slow_swaps, PACKED),
+    "packs: belief, no world": (dict(max_rounds=3), _slow_swaps, PACKED),
+    "packs: verdict, no world": (dict(stop_rule="external", max_rounds=3), _slow_swaps,
+                                 PACKED),
+    "packs: the truth": (dict(strategy=ORACLE, max_rounds=3), _slow_swaps, PACKED),
+    "packs: paused": (dict(max_rounds=3), _pause_with_packs, PACKED),
+    "packs: never swapped": (dict(max_rounds=3), _never_swapped, PACKED),
+    "packs: aborted waiting": (dict(max_rounds=3), _abort_waiting_for_packs, PACKED),
+    "preflight": (dict(preflight=True, max_rounds=2), None),
+    "preflight, the truth": (dict(preflight=True, strategy=ORACLE, max_rounds=2), None),
+    "preflight on the team's ground": (dict(preflight=True, max_rounds=2), None, GROUND),
+    "preflight fails": (dict(preflight=True, max_rounds=2), _low_pack),
 }
 
 
