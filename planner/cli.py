@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
 # modules that register a subcommand, in help order; a module not built yet is skipped,
 # but an error inside one that exists is not hidden
 _SUBCOMMANDS = ("planner.experiment.cli", "planner.report.cli", "fleet_link.cli", "sitl_sim.cli",
-               "planner.service.cli", "planner.monitor.cli", "planner.monitor.control_cli",
+               "planner.service.cli", "planner.service.preflight_cli", "planner.monitor.cli", "planner.monitor.control_cli",
                "planner.area_cli")
 
 

@@ -44,7 +44,8 @@ from fleet_link.errors import SigningKeyError
 from fleet_link.signing import KINDS, add_signing_argument, signing_config_from_args
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
-from sitl_sim.errors import SimError
+from sitl_sim.config import VehicleFaults
+from sitl_sim.errors import SimConfigError, SimError
 from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
 from sitl_sim.record import FleetRecord
 
@@ -83,8 +84,38 @@ def register(sub: Any) -> None:
                    "once per simulated second) and every fence breach as they happen, and on "
                    "exit every reading and cleaning the world produced (JSON lines: kind, "
                    "time, sysid, ...)")
+    p.add_argument("--fault", action="append", default=[], metavar="SYSID:FAULT",
+                   help="inject a fault into vehicle SYSID (repeatable): no-gps-fix (never a 3D "
+                   "fix: its pre-arm check fails), pack=PCT (it starts on a pack at PCT %%), "
+                   "battery-fails-at=T (a cell fails at sim time T s: its failsafe returns it)")
     add_signing_argument(p)
     p.set_defaults(func=run)
+
+
+def parse_faults(items: list[str]) -> dict[int, VehicleFaults]:
+    """``--fault`` values as each vehicle's :class:`VehicleFaults` (SimError if malformed)."""
+    given: dict[int, dict[str, Any]] = {}
+    for item in items:
+        sysid, sep, fault = item.partition(":")
+        name, _, value = fault.partition("=")
+        try:
+            key = int(sysid)
+            if not sep or not 1 <= key <= 255:
+                raise ValueError
+            if name == "no-gps-fix" and not value:
+                given.setdefault(key, {})["no_gps_fix"] = True
+            elif name in ("pack", "battery-fails-at") and value:
+                field = "pack_pct" if name == "pack" else "battery_fails_at"
+                given.setdefault(key, {})[field] = float(value)
+            else:
+                raise ValueError
+        except ValueError:
+            raise SimError(f"--fault {item!r}: give SYSID:no-gps-fix, SYSID:pack=PCT or "
+                           "SYSID:battery-fails-at=T") from None
+    try:
+        return {k: VehicleFaults(**v) for k, v in given.items()}
+    except (SimConfigError, TypeError) as error:
+        raise SimError(f"--fault: {error}") from None
 
 
 def _fail(line: str, code: int) -> int:
@@ -109,7 +140,7 @@ def _options(args: argparse.Namespace) -> FleetOptions:
         rates = telemetry_rates(args.speedup, args.telemetry_hz)
     return FleetOptions(flavor=args.flavor, host=args.host, base_port=args.base_port,
                         speedup=args.speedup, loss=args.loss, latency_s=args.latency,
-                        seed=args.seed, **rates)
+                        seed=args.seed, vehicle_faults=parse_faults(args.fault), **rates)
 
 
 async def _serve(fleet: SimFleet, stop: asyncio.Event, log: FleetRecord | None = None) -> None:

@@ -62,6 +62,7 @@ class VehicleFaults:
       at this time (a failing cell), which triggers the battery failsafe.
     * ``no_gps_fix``: the GPS never gets a 3D fix (GPS_RAW_INT fix_type 1): the
       pre-arm check fails and arming is refused.
+    * ``pack_pct``: the vehicle starts on a pack at this percent (not charged).
     """
 
     dies_at: float | None = None
@@ -69,8 +70,11 @@ class VehicleFaults:
     silent_until: float | None = None
     battery_fails_at: float | None = None
     no_gps_fix: bool = False
+    pack_pct: float | None = None
 
     def __post_init__(self) -> None:
+        if self.pack_pct is not None and not 0 <= self.pack_pct <= 100:
+            raise SimConfigError(f"pack_pct must be in 0..100, got {self.pack_pct!r}")
         for name in ("dies_at", "silent_from", "silent_until", "battery_fails_at"):
             _opt_time(name, getattr(self, name))
         if self.silent_until is not None and (

@@ -92,7 +92,8 @@ class Kinematics:
         self.action: Action | None = None
         self.proc: Behaviour | None = None
         self.speed = cfg.cruise_speed_mps
-        self.battery_pct = float(cfg.battery_start_pct)
+        start_pct = cfg.faults.pack_pct
+        self.battery_pct = float(cfg.battery_start_pct if start_pct is None else start_pct)
         self.odometer_m = 0.0
         self.failsafe = False  # the battery failsafe has tripped
         self.battery_fault_done = False

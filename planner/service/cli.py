@@ -64,6 +64,9 @@ def _common(p: argparse.ArgumentParser, *, scenario_optional: bool = False) -> N
     p.add_argument("--strategy", default="bucb", choices=list(STRATEGIES), metavar="NAME",
                    help="the strategy that plans the rounds (default bucb; the list below)")
     describe_strategies(p, "--strategy NAME")
+    p.add_argument("--skip-preflight", action="store_true",
+                   help="fly without the preflight check (heartbeat, pre-arm check, 3D fix, "
+                   "charged pack, home, geofence) that otherwise refuses a fleet not ready")
 
 
 def _journal_args(p: argparse.ArgumentParser, sync: str) -> None:
@@ -213,7 +216,8 @@ def rehearse_command(args: argparse.Namespace) -> int:
         zenoh_connect=tuple(bus_cfg.connect) if bus_cfg and bus_cfg.connect else None,
         zenoh_auth=bus_cfg.auth if bus_cfg else None, zenoh_tls=bus_cfg.tls if bus_cfg else None,
         zenoh_insecure=bool(bus_cfg and bus_cfg.insecure),
-        journal=journal, journal_sync=args.journal_sync, signing=signing)
+        journal=journal, journal_sync=args.journal_sync, signing=signing,
+        preflight=not args.skip_preflight)
     if monitor == "none":
         print(f"rehearsing {scenario.name} (seed {args.seed}, {args.strategy}, "
               f"speedup {args.speedup:g}x, loss {args.loss:g}); journal {journal}", flush=True)
@@ -264,7 +268,13 @@ def _announce(service: Any, _fleet: Any, bus_cfg: Any) -> None:
 
 
 def _print_round(kind: str, info: dict[str, Any]) -> None:
-    if kind == "round_closed":
+    if kind == "preflight":
+        from planner.service.preflight_cli import format_table
+
+        table = info["table"]
+        print(format_table(table) + "\npreflight: "
+              + ("every check passed" if table.ok else "FAILED: nothing flown"), flush=True)
+    elif kind == "round_closed":
         rec = info["record"]
         print(f"round {rec.round}: {len(rec.readings)} readings, {len(rec.reports)} "
               f"reports, {rec.sites_resolved_belief} sites resolved", flush=True)
@@ -306,7 +316,8 @@ def run_command(args: argparse.Namespace) -> int:
             scenario = load_scenario(args.scenario)
             world = 250 if args.world_sysid is None else args.world_sysid
             cfg = ServiceConfig(mission=MissionConfig(strategy=args.strategy, seed=args.seed,
-                                                      time_scale=args.time_scale),
+                                                      time_scale=args.time_scale,
+                                                      preflight=not args.skip_preflight),
                                 world_sysid=world or None, world_required=False,
                                 discovery_timeout_s=args.discovery_timeout)
             journal_path = Path(args.journal) if args.journal else \
