@@ -157,6 +157,7 @@ class VehicleMessage(BusMessage):
     lat: float | None = Field(default=None, ge=-90.0, le=90.0)
     lon: float | None = Field(default=None, ge=-180.0, le=180.0)
     battery: float | None = Field(default=None, ge=0.0, le=100.0)
+    pack: str = Field(default="", max_length=40)  # swapping, failsafe, "m:ss left" or ""
 
     @model_validator(mode="after")
     def _check(self) -> VehicleMessage:

@@ -278,6 +278,7 @@ class PlannerBus:
         flavor: str = "", task: str = "", round_index: int | None = None,
         progress: float | None = None, reached: int = 0, total: int = 0,
         lat: float | None = None, lon: float | None = None, battery: float | None = None,
+        pack: str = "",
     ) -> VehicleMessage:
         """Publish ``hazfleet/M/vehicles/<vehicle>/state``.
 
@@ -288,7 +289,7 @@ class PlannerBus:
             progress = reached / total if total > 0 else 0.0
         fields = dict(vehicle=vehicle, sysid=sysid, kind=kind, flavor=flavor, status=status,
                       task=task, round=round_index, progress=float(progress), reached=reached,
-                      total=total, lat=lat, lon=lon, battery=battery)
+                      total=total, lat=lat, lon=lon, battery=battery, pack=pack)
         return self._publish(key, VehicleMessage, fields)
 
     def publish_event(

@@ -87,6 +87,19 @@ class Packs:
             return None, None, vehicle in self.swapping
         return float(got.pct), got.time_left_s, vehicle in self.swapping
 
+    def text(self, vehicle: str) -> str:
+        """The pack's state in a few words for the monitors: ``swapping``, ``failsafe``,
+        the time left (``m:ss left``) or nothing."""
+        got = self.last.get(vehicle)
+        if vehicle in self.swapping:
+            return "swapping"
+        if got is None:
+            return ""
+        if got.critical:
+            return "failsafe"
+        left = got.time_left_s
+        return "" if left is None else f"{int(left) // 60}:{int(left) % 60:02d} left"
+
     def summary(self) -> tuple:
         return (sorted((v, b.pct, b.time_left_s, b.critical) for v, b in self.last.items()),
                 sorted(self.swapping.items()), sorted(self.waited_out), self.phases,

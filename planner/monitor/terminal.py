@@ -200,6 +200,7 @@ def _vehicles_table(state: MonitorState) -> RenderableType:
         label.append(f" #{v.sysid}", style="dim")
         progress = f"{_bar(v.progress)} {v.reached}/{v.total}" if v.total else _bar(v.progress)
         battery = "-" if v.battery is None else f"{v.battery:.0f}%"
+        battery += f" {v.pack}" if v.pack else ""
         table.add_row(label, link_text, Text(v.status, style=_STATUS_STYLE.get(v.status, "")),
                       v.task, progress, battery,
                       _route_text(state.routes.get(name), state.round, labels))

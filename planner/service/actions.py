@@ -298,5 +298,5 @@ class ActionRunner:
             out[slot.name] = VehicleTelemetry(
                 slot.role.sysid, slot.role.kind, slot.client.flavor.name,
                 None if pos is None else pos.lat, None if pos is None else pos.lon,
-                None if bat is None else bat.remaining_pct)
+                None if bat is None else bat.remaining_pct, self.machine.packs.text(slot.name))
         return out

@@ -50,6 +50,7 @@ class VehicleTelemetry:
     lat: float | None = None
     lon: float | None = None
     battery_pct: float | None = None  # as the vehicle says it (clamped to 0..100 when shown)
+    pack: str = ""  # the pack's state in a few words (swapping, failsafe, time left)
 
 
 class MissionPublisher:
@@ -134,7 +135,7 @@ class MissionPublisher:
         self._send("publish_vehicle", lambda bus: bus.publish_vehicle(
             name, sysid=t.sysid, kind=t.kind, status=said.status, flavor=t.flavor,
             task=said.task, round_index=said.round, reached=min(said.reached, said.total),
-            total=said.total, lat=t.lat, lon=t.lon, battery=battery))
+            total=said.total, lat=t.lat, lon=t.lon, battery=battery, pack=t.pack))
 
     def _event(self, a: PublishEvent, _solve_s: float) -> None:
         log.log(logging.WARNING if a.level in ("warning", "error") else logging.INFO,

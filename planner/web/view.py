@@ -205,6 +205,7 @@ def view_model(state: MissionState, *, tiles: str | None = None,
             "progress": None if v is None else v.progress,
             "reached": 0 if v is None else v.reached, "total": 0 if v is None else v.total,
             "battery": None if v is None else v.battery, "link": state.links.get(name),
+            "pack": "" if v is None else v.pack,
             "heading": state.vehicle_heading_deg(name), "x": None, "y": None}
         if xy is not None and projection is not None:
             sx, sy = projection.to_screen(xy, size, size)

@@ -165,7 +165,7 @@ function drawVehicles(v) {
     cell.appendChild(bar);
     cell.appendChild(document.createTextNode(veh.total ? veh.reached + "/" + veh.total : ""));
     tr.appendChild(cell);
-    tr.appendChild(html("td", veh.battery === null || veh.battery === undefined ? "-" : Math.round(veh.battery) + "%"));
+    tr.appendChild(html("td", (veh.battery === null || veh.battery === undefined ? "-" : Math.round(veh.battery) + "%") + (veh.pack ? " " + veh.pack : "")));
     body.appendChild(tr);
   }
 }
