@@ -21,7 +21,6 @@ from planner.mission.events import (
     FleetFound,
     Operator,
     PreflightDone,
-    SwapPack,
     WorldStepped,
 )
 from planner.mission.flights import OPEN, TRANSITIONS, FlightState, FlightTrigger
