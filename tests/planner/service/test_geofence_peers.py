@@ -79,8 +79,9 @@ async def test_mavsdk_downloads_the_plans_fence_and_rally_points_after_the_plann
             link = await open_link(f"udpout:127.0.0.1:{sim.address(sysid)[1]}", LinkConfig())
             try:
                 fleet = Fleet([link], home=home, sites={})
-                await wait_until_async(lambda: any(v.sysid == sysid for v in fleet.vehicles()),
-                                       30.0, f"vehicle {sysid}'s heartbeat")
+                await wait_until_async(
+                    lambda f=fleet, s=sysid: any(v.sysid == s for v in f.vehicles()),
+                    30.0, f"vehicle {sysid}'s heartbeat")
                 fleet.adopt([(sysid, "uav" if sysid == 1 else "ugv")], lambda _e: None)
                 result = await fleet.execute(UploadGeofence(
                     sysid, geofence_of(scenario.area.fence)))
