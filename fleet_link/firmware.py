@@ -15,7 +15,7 @@ A :class:`Flavor` answers two kinds of question:
 
 Pick the class from HEARTBEAT.autopilot with :func:`flavor_for_autopilot`.
 
-The behaviours follow ``shared/notes/MAVLINK.md`` and the firmware sources
+The behaviours follow ``docs/mavlink-conventions.md`` and the firmware sources
 (PX4 ``mavlink_mission.cpp``, ArduPilot ``MissionItemProtocol.cpp``):
 
 ========================== ============================== ===================================

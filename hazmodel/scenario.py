@@ -1,10 +1,10 @@
-"""Scenario files: every parameter of METHOD.md, with the paper's values as defaults.
+"""Scenario files: every parameter of docs/method.md, with the paper's values as defaults.
 
 A scenario is a TOML file validated by pydantic. Unknown keys, out-of-range
 values and missing files raise :class:`~hazmodel.errors.ScenarioError` with one
 line naming the file, the field and the problem. The paper's Tables 2-4 give
-the defaults; the places METHOD.md settles are named options whose default is
-METHOD.md's choice.
+the defaults; the places docs/method.md settles are named options whose default is
+the choice of docs/method.md.
 
 Example (``missions/scenario1.toml``)::
 
@@ -33,7 +33,7 @@ Limits (each a one-line :class:`ScenarioError`, never a hang or a traceback):
   so the mission could never end). Sites exactly at the range limit are allowed.
 
 :func:`reading_bounds` is the range a hazard reading of a scenario can take
-(``y = max(H + eps, 0)`` with ``H`` in ``[0, K]``, METHOD.md "Sensing"); the
+(``y = max(H + eps, 0)`` with ``H`` in ``[0, K]``, docs/method.md "Sensing"); the
 planner refuses and counts readings outside it.
 """
 
@@ -107,7 +107,7 @@ class HazardConfig(_Section):
 
     carrying_capacity: PositiveFloat = 200.0  # K
     spread_coefficient: NonNegativeFloat = 0.01  # phi
-    spread_distance_unit: Literal["m", "km"] = "m"  # METHOD.md: metres
+    spread_distance_unit: Literal["m", "km"] = "m"  # docs/method.md: metres
     initial_max: PositiveFloat = 100.0  # H_i(0) ~ U(0, initial_max)
     growth_rate_max: NonNegativeFloat = 0.1  # rho_max; rho_i ~ U(0, rho_max)
     safe_level: PositiveFloat = 1.0  # h_safe
@@ -135,7 +135,7 @@ class ScoringConfig(_Section):
 
     beta: NonNegativeFloat = 20.0  # exploration weight of BUCB
     distance_penalty_per_km: NonNegativeFloat = 0.1  # kappa
-    baseline_score_scale: PositiveFloat = 1.0  # METHOD.md: paper's 0-1 scores; 200 = BUCB range
+    baseline_score_scale: PositiveFloat = 1.0  # docs/method.md: paper's 0-1 scores; 200 = BUCB range
     # Point-Estimate's "unvisited sites are prioritized": sites never observed
     # (literal), or also sites whose latest reading is 0 (a clipped reading)
     point_estimate_top: Literal["never_observed", "zero_reading"] = "never_observed"
@@ -304,7 +304,7 @@ def reading_bounds(scenario: Scenario) -> tuple[float, float]:
     """``(low, high)``: the values a hazard reading of ``scenario`` can plausibly take.
 
     A reading is ``y = max(H + eps, 0)`` with the true hazard ``H`` in ``[0, K]``
-    (``hazard.carrying_capacity``) and ``eps ~ N(0, sigma^2)`` (METHOD.md, "Sensing"),
+    (``hazard.carrying_capacity``) and ``eps ~ N(0, sigma^2)`` (docs/method.md, "Sensing"),
     so ``high = K + READING_NOISE_MARGIN * sigma`` with ``sigma`` the larger of the
     sensors' and the planner's noise (``hazard.noise_std``, ``belief.noise_std``), and
     ``low = 0`` (``-READING_NOISE_MARGIN * sigma`` when ``hazard.clip_readings`` is off).

@@ -17,7 +17,7 @@ __all__ = ["WorldParams", "world_params"]
 
 @dataclass(frozen=True)
 class WorldParams:
-    """Ground truth parameters (METHOD.md: dynamics, sensing, cleaning)."""
+    """Ground truth parameters (docs/method.md: dynamics, sensing, cleaning)."""
 
     carrying_capacity: float = 200.0  # K
     spread_coefficient: float = 0.01  # phi

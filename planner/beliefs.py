@@ -1,4 +1,4 @@
-"""Per-site hazard beliefs: Algorithm 1, propagation and the residual boost (METHOD.md).
+"""Per-site hazard beliefs: Algorithm 1, propagation and the residual boost (docs/method.md).
 
 Each equation is one small function named after what it computes; the
 :class:`BeliefState` keeps the per-site arrays and applies them, vectorised
@@ -7,7 +7,7 @@ over sites. Rounds are counted from 1; round 0 is the prior.
 The update is the paper's, taken literally: each time a site is observed,
 *all* its past observations are re-weighted and combined with the previous
 posterior as the prior, so old evidence is counted again every round (the
-variance falls fast; METHOD.md, "What a prototype measured").
+variance falls fast; docs/method.md, "What a prototype measured").
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The mission's metrics (METHOD.md, Metrics), in one place for ``experiment``,
+"""The mission's metrics (docs/method.md, Metrics), in one place for ``experiment``,
 ``rehearse`` and ``run``.
 
 The headless engine and a rehearsal measure the same mission the same way: from
@@ -54,7 +54,7 @@ class EpisodeMetrics:
     cleaning_rate: float
     final_mae: float
     # the other reading of the final MAE: beliefs as they stood before the final
-    # round's cleaning (METHOD.md's reading, above, gives 0 for most cleaned sites)
+    # round's cleaning (docs/method.md's reading, above, gives 0 for most cleaned sites)
     final_mae_before_cleaning: float
 
 
@@ -73,14 +73,14 @@ class TruthSpan:
 
 
 def final_mae(mu: np.ndarray, hazard: np.ndarray) -> float:
-    """Final MAE: ``mean_i |mu_i - H_i|`` (METHOD.md, Metrics)."""
+    """Final MAE: ``mean_i |mu_i - H_i|`` (docs/method.md, Metrics)."""
     return float(np.mean(np.abs(mu - hazard)))
 
 
 def final_mae_belief(mu_before: np.ndarray, mu_after: np.ndarray,
                      reports: Iterable[CleanReport]) -> np.ndarray:
     """The belief the final MAE is taken on: a site reported clean in the final round
-    counts with ``max(mu - planned, 0)``, the belief without the report (METHOD.md)."""
+    counts with ``max(mu - planned, 0)``, the belief without the report (docs/method.md)."""
     planned = np.zeros(len(mu_before))
     clean_now = np.zeros(len(mu_before), dtype=bool)
     for rep in reports:
@@ -125,7 +125,7 @@ def round_trace(record: RoundRecord, truth: TruthSpan) -> RoundTrace:
 
 def episode_metrics(records: Sequence[RoundRecord], truths: Sequence[TruthSpan],
                     termination_round: int) -> EpisodeMetrics:
-    """The four metrics of METHOD.md (plus the before-cleaning MAE) of a whole mission."""
+    """The four metrics of docs/method.md (plus the before-cleaning MAE) of a whole mission."""
     end = truths[-1]
     last = records[-1]
     cleared = bool(end.all_safe)

@@ -1,4 +1,4 @@
-"""The ground-truth hazard world of METHOD.md: seeded, vectorised over sites, no I/O.
+"""The ground-truth hazard world of docs/method.md: seeded, vectorised over sites, no I/O.
 
 The world owns the true hazard ``H_i`` of every site. The planner never sees it;
 it only sees noisy readings (:meth:`HazardWorld.sense`) and yes/no cleaning

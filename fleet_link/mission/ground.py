@@ -25,7 +25,7 @@ The caller (the asyncio adapter, or a test's virtual-time loop) drives it::
 * Neither ``receive`` nor ``handle_timer`` ever raises: a refusal or a timeout
   is ``result.ok is False`` with ``result.error`` naming the stage.
 
-Protocol rules (MAVLink mission protocol, see ``shared/notes/MAVLINK.md``):
+Protocol rules (MAVLink mission protocol, see ``docs/mavlink-conventions.md``):
 
 * Upload (:mod:`fleet_link.mission.upload`, on the base here): MISSION_COUNT is
   resent on silence, items are sent only when requested, ACCEPTED counts only once

@@ -129,7 +129,7 @@ def add_arguments(p: argparse.ArgumentParser, policies: Mapping[str, PolicyParam
     p.add_argument("--rho-max", type=_rhos, default=None,
                    help="comma-separated growth-rate maxima (default: the scenario's)")
     p.add_argument("--baseline-score-scale", type=_scales, default=None, metavar="S[,S...]",
-                   help="multiply the baselines' 0-1 scores (METHOD.md: 1 = paper, 200); "
+                   help="multiply the baselines' 0-1 scores (docs/method.md: 1 = paper, 200); "
                    "several values (1,10,200) sweep the scale: each baseline runs at each, "
                    "BUCB and the Oracle once (the report draws termination against scale)")
     p.add_argument("--set", action="append", default=[], dest="overrides",

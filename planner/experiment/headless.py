@@ -8,7 +8,7 @@ at each of its sites (the world's noise keyed by site and round), started rovers
 clean in the order vehicles of equal speed reach the sites, and the world's
 round signal evolves the hazards. One :func:`run_episode` is one run of
 Algorithm 2 for one (scenario, strategy, seed, rho_max); it returns the
-metrics of METHOD.md (:mod:`planner.metrics`) and the per-round traces.
+metrics of docs/method.md (:mod:`planner.metrics`) and the per-round traces.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The two vehicle routing problems with profits (METHOD.md, VRPP) and their solvers.
+"""The two vehicle routing problems with profits (docs/method.md, VRPP) and their solvers.
 
 Each solve is a pure function of its problem, its solver's settings (the scenario's
 ``[routing.sensing]`` or ``[routing.cleaning]``: ``hazmodel/routing.py``) and a seed

@@ -1,7 +1,7 @@
 """Solving the cleaning VRPP: the loads assigned first, PyVRP's search on the routes.
 
 Each UGV routes in its own PyVRP profile where the copies of other UGVs are
-unreachable (notes/PYVRP.md), so no UGV takes two copies of one site. The search
+unreachable (docs/routing.md), so no UGV takes two copies of one site. The search
 (``planner/routing/pyvrp_search.py``) starts from the load assignment
 (``planner/routing/loads.py``) with each route by cheapest insertion, and reads
 :class:`~hazmodel.routing.CleaningSettings`: ``iterations``, ``neighbours``,
@@ -47,7 +47,7 @@ def cleaning_params(settings: CleaningSettings, penalty: PenaltyParams) -> Solve
 
 def load_penalty(prizes, demands) -> PenaltyParams:
     """A load penalty a little above the best prize per unit of load: it keeps the search
-    near feasibility (notes/PYVRP.md)."""
+    near feasibility (docs/routing.md)."""
     ratio = max(p / d for p, d in zip(prizes, demands) if d > 0)
     return PenaltyParams(max_penalty=max(LOAD_PENALTY_FACTOR * ratio, 1.0))
 
@@ -102,7 +102,7 @@ def _solve_cleaning_split(
     its own copies by PyVRP (one vehicle, its copies optional, from the cheapest-insertion
     route). Not the knapsack MIP: with eight identical tanks or more its branch and bound
     meets the tanks' symmetry (measured: 5-17 s for some rounds of the 200-site scenario). One PyVRP
-    instance for the whole fleet needs one distance matrix per UGV over every copy (notes/PYVRP.md: the profiles that
+    instance for the whole fleet needs one distance matrix per UGV over every copy (docs/routing.md: the profiles that
     keep a UGV off other UGVs' copies), about n_UGV x n_copies^2 integers: 20 UGVs and
     1,500 copies are 360 MB a round. The assignment is where the value is (a unit of load
     is worth about 25 km); PyVRP still orders each route and may drop a visit not worth

@@ -20,7 +20,7 @@ def drop_add(dist: np.ndarray, prizes: np.ndarray, routes: list[list[int]],
     gain in PyVRP's units: prize in, less the detour, less the value of what went
     out) is made first. PyVRP's operators replace a client only in place, so a route
     at its range that should trade one site for another elsewhere on it stays as it
-    is (README, "Routing speed": the worst instance of a benchmark sample). Routes are
+    is (docs/routing.md: the worst instance of a benchmark sample). Routes are
     lists of client indices (0-based; node ``i + 1`` in ``dist``); ties go to the
     first route, the first client taken out (none first) and the first client put in.
     """

@@ -2,7 +2,7 @@
 with numba (the sensing default: ``[routing.sensing] solver = "ils"``, run by
 ``planner/routing/sensing_ils.py``).
 
-The problem (METHOD.md, VRPP, sensing): ``K`` routes from the depot and back, each at
+The problem (docs/method.md, VRPP, sensing): ``K`` routes from the depot and back, each at
 most ``L`` long, at most one visit per site; maximise the prizes of the sites visited
 less the distance flown. Everything is in PyVRP's integer units (the instance
 :func:`planner.routing.sensing_instance.sensing_instance` builds): ``dist`` is
@@ -24,7 +24,7 @@ The search (:func:`solve_orienteering`):
 * after ``restart_after`` iterations without a new best, a fresh start: each route from
   one random site, then the local search (the best plan so far is kept). The searches
   that miss a 50-site round by most end in another region of the area than the best
-  plan (README, "Routing speed"); the fresh starts reach it.
+  plan (docs/routing.md); the fresh starts reach it.
 
 Iteration-based and seeded (xorshift64, its state in an array): the same input gives the
 same routes on any machine, in any process. Compiled once per machine (numba's cache in

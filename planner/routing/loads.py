@@ -101,7 +101,7 @@ def assign_loads_mip(
     # Without them the MIP takes half the time (scenario 3: 31.7 against 62.9 ms a call,
     # worst 250 against 471 ms) at a small cost in value (30 captured scenario-2 cleaning
     # plans: 0.10% mean, 2.3% worst, against 0.00% with them); the node limit stays at
-    # 200: at 5000 the same values as with them, but calls of up to 1.6 s (README)
+    # 200: at 5000 the same values as with them, but calls of up to 1.6 s (benchmarks/routing.py)
     for option, value in (("output_flag", False), ("threads", 1), ("mip_rel_gap", rel_gap),
                           ("mip_max_nodes", node_limit), ("mip_heuristic_run_rins", False),
                           ("mip_heuristic_run_rens", False),

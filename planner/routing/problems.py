@@ -1,6 +1,6 @@
 """The two VRPPs with profits as validated problems, and their solution as a plan.
 
-Objective of both (METHOD.md, VRPP): ``max sum_i pi_i x_i - c sum_ij d_ij z_ij``;
+Objective of both (docs/method.md, VRPP): ``max sum_i pi_i x_i - c sum_ij d_ij z_ij``;
 every route starts and ends at the depot (the origin).
 
 * :class:`SensingProblem` (UAVs): visit value ``S~_i``, at most one vehicle per site,

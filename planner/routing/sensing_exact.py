@@ -79,7 +79,7 @@ def exact_sensing_solution(data: ProblemData, dist: np.ndarray, vehicles: int,
     is within the range, its profit (prizes less the tour, PyVRP's objective); with two
     vehicles the best subset within each complement (a max over subsets) pairs with it.
     On a dozen sites the local search can stay in a poor arrangement (a 7.5% gap on a
-    13-site round, round 22 of seed 5 in a benchmark sample: README, "Routing speed");
+    13-site round, round 22 of seed 5 in a benchmark sample: docs/routing.md);
     there the optimum costs a few milliseconds. Ties go to the lowest subset, so the plan
     is a function of the data.
     """

@@ -40,8 +40,8 @@ def initial_penalties(data: ProblemData, scale: float, max_distance: int,
     PyVRP's midpoint (50,000 per unit) is fixed, whatever the prizes: a few hundred
     times the prize per unit of range for BUCB's early rounds, tens of thousands of
     times for a baseline's 0-1 scores. Tied to the prizes, the search starts at the
-    same balance between prize and excess distance on every instance (README,
-    "Routing speed": on 90 captured 50-site instances, one search of 400 iterations at
+    same balance between prize and excess distance on every instance (measured
+    with benchmarks/sensing_settings.py: on 90 captured 50-site instances, one search of 400 iterations at
     scale 60, the scenarios' default, has the mean gap of two searches of 300 from
     PyVRP's start, the previous default).
     """

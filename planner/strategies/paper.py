@@ -8,7 +8,7 @@ sensed again). Every other hook is :class:`planner.strategies.base.StrategyBase`
 default: the paper's cleaning (prizes ``mu R``).
 
 The baselines' scores are the paper's, in [0, 1]; ``score_scale`` multiplies
-them (METHOD.md: at the paper's scale they sit below the travel cost of a far
+them (docs/method.md: at the paper's scale they sit below the travel cost of a far
 site; x200 brings them to the BUCB range). Point-Estimate scores are the
 latest reading divided by K (so at scale K they are the reading itself).
 """

@@ -37,7 +37,7 @@ def reading_loglik(h: np.ndarray, y: float, noise_std: float) -> np.ndarray:
 
 
 def visit_removal(h: np.ndarray, unit: float, tank_left) -> np.ndarray:
-    """What one UGV visit removes: ``min(H, Q_unit, tank left)`` (METHOD.md, Cleaning)."""
+    """What one UGV visit removes: ``min(H, Q_unit, tank left)`` (docs/method.md, Cleaning)."""
     return np.minimum(np.minimum(h, unit), np.maximum(tank_left, 0.0))
 
 

@@ -77,7 +77,7 @@ def sensing_value(m: np.ndarray, s: np.ndarray, beta: float) -> np.ndarray:
 def site_copies(amount: np.ndarray, unit_value: np.ndarray, unit: float, n_veh: int,
                 minimum: float = 1e-6) -> list[CleaningCopy]:
     """Copies of each site for the cleaning VRPP: copy k plans ``min(Q_unit, a - (k-1) Q_unit)``,
-    at most one per UGV, worth its load times the site's unit value (notes/PYVRP.md)."""
+    at most one per UGV, worth its load times the site's unit value (docs/routing.md)."""
     out = []
     for site in np.flatnonzero(amount > minimum):
         a = float(amount[site])

@@ -1,4 +1,4 @@
-"""The belief equations of METHOD.md (Algorithm 1, propagation, cleaning, boost) by hand."""
+"""The belief equations of docs/method.md (Algorithm 1, propagation, cleaning, boost) by hand."""
 
 import math
 

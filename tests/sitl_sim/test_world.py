@@ -1,4 +1,4 @@
-"""The ground-truth world: clipping, resolution, cleaning, readings (METHOD.md); its
+"""The ground-truth world: clipping, resolution, cleaning, readings (docs/method.md); its
 dynamics' equations are hazmodel's (tests/hazmodel/test_dynamics.py)."""
 
 import numpy as np

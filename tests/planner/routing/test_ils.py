@@ -87,7 +87,7 @@ def test_a_far_rich_cluster_is_found_by_a_fresh_start():
     cluster, and a far cluster that pays more as a whole. The best insertion start takes
     the near sites and the range is spent; the search with fresh starts reaches the
     cluster (the optimum by enumeration), as on the 50-site round where the search missed
-    most (README, "Routing speed")."""
+    most (docs/routing.md)."""
     near = [[0.1 * np.cos(a), 0.1 * np.sin(a)] for a in np.linspace(0, 2 * np.pi, 7)[:-1]]
     far = [[0.6 + dx, dy] for dx, dy in ((0, 0), (0.03, 0.03), (0.03, -0.03), (0.06, 0))]
     pos = np.array(near + far)
