@@ -1,6 +1,6 @@
 """Benchmark: upload a 50-item mission to each of 8 vehicles at once on loopback UDP.
 
-The vehicles are the simulator's (``sitl_sim.SimFleet``: PX4 or ArduPilot
+The vehicles are the simulator's (``sitl_sim.fleet.SimFleet``: PX4 or ArduPilot
 behaviour, heartbeats and telemetry as an autopilot sends them), pointed at
 one ground link (``udpin:127.0.0.1:0``) the way SITL vehicles are pointed at
 a ground station, with the simulator's seeded packet loss in both

@@ -8,7 +8,7 @@ A :class:`Flavor` answers two kinds of question:
   :meth:`Flavor.auto_mode` / :meth:`Flavor.set_mode_params` (AUTO/Mission mode),
   :meth:`Flavor.mission_start_steps` (how to start a mission).
 * **Vehicle side** -- how the firmware's mission manager behaves, used by
-  :class:`fleet_link.mission.VehicleMissionServer` (and the in-repo
+  :class:`fleet_link.mission.vehicle.VehicleMissionServer` (and the in-repo
   SITL simulator): re-request period and give-up, wrong-seq items, atomic or
   in-place uploads, which frames it accepts per command, seq 0 as home,
   busy answers.

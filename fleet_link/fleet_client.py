@@ -1,7 +1,7 @@
 """Many vehicles behind one link: :class:`FleetClient`, uploads fanned out with a bound.
 
 A tool's view of a fleet (``hazfleet mission``-style uploads to many vehicles at once,
-benchmarks/mission_upload.py); a mission's fleet is :class:`fleet_link.fleet.Fleet`.
+benchmarks/mission_upload.py); a mission's fleet is :class:`fleet_link.fleet.facade.Fleet`.
 """
 
 from __future__ import annotations

@@ -296,7 +296,7 @@ class SigningSession:
     the stream timestamp table its parsers share, and the counters.
 
     ``totals`` is any object with the :class:`SigningCounters` attributes
-    (:class:`~fleet_link.link.LinkCounters`, the simulator's endpoint counters);
+    (:class:`~fleet_link.endpoint.LinkCounters`, the simulator's endpoint counters);
     ``by_peer`` keeps a :class:`SigningCounters` for each of the last ``max_peers``
     source addresses. ``streams``: the stream timestamp table (default: the
     config's, shared by every session of that config; a simulated vehicle gets

@@ -13,5 +13,5 @@ class ScenarioError(ModelError):
     """A scenario file is missing, unreadable or invalid.
 
     ``str(error)`` is one line naming the file, the field and the problem, fit to
-    print to a person as it is. ``planner.errors.ScenarioError`` is this class.
+    print to a person as it is.
     """

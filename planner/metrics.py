@@ -2,7 +2,7 @@
 ``rehearse`` and ``run``.
 
 The headless engine and a rehearsal measure the same mission the same way: from
-the planner's :class:`~planner.mission.machine.RoundRecord` of each round and a
+the planner's :class:`~planner.mission.data.RoundRecord` of each round and a
 :class:`TruthSpan` (the ground truth at the round's start and after its
 cleaning). ``hazfleet run`` has no truth: :func:`belief_row` gives the columns
 that need none.

@@ -1,7 +1,7 @@
 """The mission executor: flies (drives) the stored mission item by item.
 
 :class:`MissionExecutor` runs the items the composed
-:class:`~fleet_link.mission.VehicleMissionServer` holds: takeoff, waypoints and
+:class:`~fleet_link.mission.vehicle.VehicleMissionServer` holds: takeoff, waypoints and
 timed loiters (a sensing reading at a UAV's site), unlimited loiter, land,
 RTL, delays, speed changes and DO_SET_SERVO (a rover cleans the site of the
 waypoint before it). It keeps MISSION_STATE, the current seq, the range check

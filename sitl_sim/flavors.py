@@ -2,7 +2,7 @@
 
 fleet_link's :class:`~fleet_link.firmware.Flavor` (``SimFlavor.firmware``)
 already holds the mission manager's behaviour (used by the composed
-:class:`~fleet_link.mission.VehicleMissionServer`) and HEARTBEAT.autopilot;
+:class:`~fleet_link.mission.vehicle.VehicleMissionServer`) and HEARTBEAT.autopilot;
 a SimFlavor adds how the rest of the simulated autopilot behaves. Every
 difference is stated once, as a class attribute of :class:`PX4SimFlavor` or
 :class:`ArduPilotSimFlavor`, so the vehicle's modules never ask which firmware

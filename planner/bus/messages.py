@@ -14,7 +14,7 @@ message carries:
 - ``time``: the planner's clock (seconds; wall clock unless the service injects
   a simulated one) when the message was made.
 
-The publisher fills these four; callers of :class:`planner.bus.PlannerBus`
+The publisher fills these four; callers of :class:`planner.bus.planner_side.PlannerBus`
 give only the content fields.
 """
 
@@ -230,7 +230,7 @@ class SnapshotMessage(BusMessage):
     remaining_history: tuple[tuple[int, float], ...] = ()
 
 
-#: the model of each topic (see :func:`planner.bus.classify_key`)
+#: the model of each topic (see :meth:`planner.bus.keys.KeySpace.classify`)
 TOPIC_MODELS: dict[str, type[BusMessage]] = {
     "round": RoundMessage,
     "belief": BeliefMessage,

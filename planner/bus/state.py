@@ -2,7 +2,7 @@
 and the web map all hold, built by the same pure :meth:`MissionState.apply`.
 
 :meth:`MissionState.apply` takes one bus message (:mod:`planner.bus.messages`) or one
-update of :class:`planner.bus.MonitorBus` (a message, a liveliness change, a rejected
+update of :class:`planner.bus.monitor_side.MonitorBus` (a message, a liveliness change, a rejected
 payload, the end of the snapshot query) and returns whether anything shown changed.
 No I/O, no clock: the same messages in the same order give the same state.
 
@@ -11,7 +11,7 @@ No I/O, no clock: the same messages in the same order give the same state.
   nothing; events are kept once each, in ``seq`` order, the last ``events_kept``.
 * Each message's ``run`` is the planner run: a message of another run (a restarted
   planner) drops the old run's content first.
-* The planner (:class:`planner.bus.PlannerBus`) applies every message it publishes
+* The planner (:class:`planner.bus.planner_side.PlannerBus`) applies every message it publishes
   and answers the snapshot query from the result (:meth:`MissionState.snapshot`).
 
 Derived views, pure too: :meth:`MissionState.projection` (the one

@@ -203,7 +203,7 @@ class EpisodeDetail:
     result: EpisodeResult
     positions_km: np.ndarray
     initial_hazard: np.ndarray
-    records: tuple  # planner.mission.machine.RoundRecord per round
+    records: tuple  # planner.mission.data.RoundRecord per round
     truths: tuple[TruthSpan, ...]
 
 

@@ -65,7 +65,7 @@ REJECTED = "rejected"
 class JournaledMission:
     """A machine and (optionally) its journal: :meth:`step` commits, handles, records.
 
-    An event the machine refuses (:class:`~planner.mission.machine.MissionError`, a shell's
+    An event the machine refuses (:class:`~planner.errors.MissionError`, a shell's
     bug) stays in the journal with a ``rejected`` action row naming the error, so that
     a replay or a resume refuses it again in the same place and goes on.
     """

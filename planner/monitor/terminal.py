@@ -4,7 +4,7 @@ Three layers:
 
 - :class:`MonitorState`: pure state (no I/O, no clock), the one reducer
   :class:`planner.bus.state.MissionState` (the planner's snapshot and the web
-  map use it too): ``apply`` takes the updates of :class:`planner.bus.MonitorBus`
+  map use it too): ``apply`` takes the updates of :class:`planner.bus.monitor_side.MonitorBus`
   and keeps the latest round, belief, routes, vehicle states, the last events and
   who is alive, by each message's ``seq`` and ``run``.
 - :func:`render`: the state as a rich renderable (50 sites fit in a compact

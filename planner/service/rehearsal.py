@@ -86,7 +86,7 @@ class RehearsalOptions:
     ``zenoh_listen``/``zenoh_connect``: the planner bus's endpoints (default: a
     free loopback port). ``monitor``: ``"tui"`` runs the terminal dashboard.
     ``zenoh_auth``/``zenoh_tls``/``zenoh_insecure``: the bus's users, TLS files and
-    consent to an open non-loopback bus (:class:`~planner.bus.BusConfig`); with users,
+    consent to an open non-loopback bus (:class:`~planner.bus.config.BusConfig`); with users,
     the dashboard joins as an extra viewer whose random password never leaves the process.
     ``signing``: one MAVLink 2 signing key for the simulated fleet and the planner's
     links (a :class:`~fleet_link.signing.SigningConfig`); the summary then has the

@@ -1,6 +1,6 @@
 """The web monitor's server: joins a mission over Zenoh, reduces it, pushes it to browsers.
 
-:class:`WebMonitor` follows a :class:`planner.bus.MonitorBus` (reconnecting while no
+:class:`WebMonitor` follows a :class:`planner.bus.monitor_side.MonitorBus` (reconnecting while no
 planner listens), applies every update to a :class:`planner.bus.state.MissionState`
 (the reducer the terminal monitor and the planner's snapshot use) and serves, with
 aiohttp on the asyncio loop it runs in:
