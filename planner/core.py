@@ -214,7 +214,7 @@ class RoundPlanner:
         custom = self.strategy.cleaning_plan(round_index, vehicles)  # a policy's own prizes
         if custom is not None:
             return custom
-        mu = np.where(self.belief.resolved, 0.0, self.belief.mu)
+        mu = np.where(self.belief.resolved, 0.0, np.maximum(self.belief.mu, 0.0))
         sc = self.scenario
         problem = CleaningProblem(
             self.positions_km, mu, vehicles, sc.fleet.ugv_capacity, sc.cleaning.unit_removal,

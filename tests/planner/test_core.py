@@ -71,6 +71,17 @@ def test_four_steps_update_the_belief_in_order():
     assert p.belief.resolved[site] and p.sensing_scores(2)[site] == 0.0
 
 
+def test_a_negative_mean_is_nothing_to_clean():
+    """Unclipped readings (``hazard.clip_readings = false``) can leave a site's mean below
+    0: the cleaning VRPP gets 0 there (nothing to remove) instead of refusing the plan."""
+    p = _planner()
+    sensed = p.sensing_plan(1).visited
+    p.ingest_readings(1, [Reading(s, -30.0, 1) for s in sensed])
+    assert (p.belief.mu[list(sensed)] < 0).all()
+    plan = p.cleaning_plan(1)
+    assert plan.feasible and not set(plan.visited) & set(sensed)
+
+
 def test_oracle_needs_truth_and_uses_it_for_cleaning():
     """The oracle's plans take the truth; without it the planner refuses."""
     p = _planner("oracle")
