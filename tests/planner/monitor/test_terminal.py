@@ -21,6 +21,7 @@ from tests.planner.bus.support import (
     MISSION,
     N_SITES,
     FakeClock,
+    beliefs,
     monitor_config,
     planner_config,
     publish_mission,
@@ -230,3 +231,38 @@ async def test_live_dashboard_follows_the_planner_and_stops_cleanly_on_cancel():
         # the monitor's token vanished: it left
         await asyncio.sleep(0.1)
         assert bus.is_open
+
+
+def test_render_on_the_teams_ground_names_the_sites_and_marks_the_zones():
+    """The example's area as the planner service publishes it (names from the sites file,
+    the ground's outlines): the sites table and the routes name the sites, and the
+    character map marks the cells inside the no-go zones (``#``), none of them a site's."""
+    from hazmodel.ground_files import scenario_ground, site_points_km
+    from hazmodel.scenario import load_scenario
+    from planner.monitor.terminal import area_map, site_cells, zone_cells
+
+    sc = load_scenario(ROOT / "missions" / "examples" / "plant.toml")
+    names = sc.site_names()
+    clock = FakeClock(1.7e9)
+    with PlannerBus(planner_config(mission=sc.name), now=clock) as bus:
+        bus.publish_area(sc.sites.half_width_km, site_points_km(sc),
+                         home=(sc.home.lat, sc.home.lon, sc.home.alt), names=names,
+                         ground=scenario_ground(sc).outlines())
+        bus.publish_round(1, "sensing", total_rounds=10)
+        bus.publish_route("uav1", 1, "sensing", [0, 1], 1.2)
+        bus.publish_vehicle("uav1", sysid=1, kind="uav", flavor="px4", status="active",
+                            task="sensing round 1", round_index=1, reached=0, total=3)
+        bus.publish_belief(1, *beliefs(1, len(names)))
+        snapshot = bus.snapshot()
+    state = MonitorState(sc.name)
+    state.apply(_msg(snapshot))
+    text = _text(render(state, width=120), 120)
+    assert all(len(line) <= 120 for line in text.splitlines())
+    assert f"{names[0]}, {names[1]} (1.2 km)" in text  # the route by name
+    for i, name in enumerate(names):  # the sites table: id and name (cut to 12)
+        assert f"{i} {name[:12]}" in text, name
+    cols, rows = 40, 20
+    zones = set(zone_cells(state, cols, rows))
+    assert zones and not zones & set(site_cells(state, cols, rows).values())
+    drawn = _text(area_map(state, cols, rows), 60).splitlines()
+    assert sum(line.count("#") for line in drawn) >= len(zones) > 4
