@@ -42,7 +42,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SIZES = {50: "scenario2.toml", 200: "scenario200.toml"}
-STEPS = ("sensing_plan", "ingest_readings", "cleaning_plan", "ingest_reports")
 
 
 def place_zones(xy: np.ndarray, half: float, count: int, radius: float, margin_km: float,
@@ -135,23 +134,12 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT))
 
     import hazmodel.ground as ground_mod
-    import planner.core as core
+    from benchmarks.planner_time import time_steps
     from hazmodel.layout import scenario_positions
     from hazmodel.scenario import load_scenario
     from planner.experiment.headless import run_episode_detail
 
-    spent = {"round": 0.0, "builds": 0}
-    for name in STEPS:  # time each step of every RoundPlanner the engine builds
-        real = getattr(core.RoundPlanner, name)
-
-        def step(self, *a, _real=real, **k):
-            t0 = time.process_time()
-            try:
-                return _real(self, *a, **k)
-            finally:
-                spent["round"] += time.process_time() - t0
-
-        setattr(core.RoundPlanner, name, step)
+    spent = time_steps({"round": 0.0, "builds": 0}, "round")  # the four RoundPlanner steps
     real_network = ground_mod.Ground.network
 
     def network(self, points_km):  # counts the mission matrices built

@@ -25,6 +25,25 @@ ROOT = Path(__file__).resolve().parents[1]
 STEPS = ("sensing_plan", "ingest_readings", "cleaning_plan", "ingest_reports")
 
 
+def time_steps(spent: dict, key: str) -> dict:
+    """Add the CPU time of each step of every RoundPlanner built from now on to
+    ``spent[key]``; returns ``spent``."""
+    import planner.core as core
+
+    for name in STEPS:
+        real = getattr(core.RoundPlanner, name)
+
+        def step(self, *a, _real=real, **k):
+            t0 = time.process_time()
+            try:
+                return _real(self, *a, **k)
+            finally:
+                spent[key] += time.process_time() - t0
+
+        setattr(core.RoundPlanner, name, step)
+    return spent
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--strategies", default="best,bucb")
@@ -35,23 +54,11 @@ def main() -> None:
     os.environ["HAZFLEET_SOLVER_THREADS"] = "1"  # CPU time of one thread, no pool
 
     sys.path.insert(0, str(ROOT))  # for benchmarks.ablation
-    import planner.core as core
     from benchmarks.ablation import SETS
     from hazmodel.scenario import load_scenario
     from planner.experiment.headless import run_episode
 
-    spent = {"s": 0.0}
-    for name in STEPS:  # time each step of every RoundPlanner the engine builds
-        real = getattr(core.RoundPlanner, name)
-
-        def step(self, *a, _real=real, **k):
-            t0 = time.process_time()
-            try:
-                return _real(self, *a, **k)
-            finally:
-                spent["s"] += time.process_time() - t0
-
-        setattr(core.RoundPlanner, name, step)
+    spent = time_steps({"s": 0.0}, "s")
 
     strategies = [s.strip() for s in args.strategies.split(",") if s.strip()]
     seeds = range(args.seed_start, args.seed_start + args.seeds)
