@@ -10,8 +10,10 @@ over a fleet_link link to the vehicle's UDP socket (OS-chosen ports, loopback).
 
 from __future__ import annotations
 
+import asyncio
 import json
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +23,10 @@ import pytest_asyncio
 from fleet_link.endpoint import LinkConfig
 from fleet_link.fleet.commands import UploadGeofence
 from fleet_link.fleet.facade import Fleet
+from fleet_link.fleet.fence import fence_items, rally_items
 from fleet_link.geo import GeoPoint
 from fleet_link.link import open_link
+from fleet_link.mission.items import missions_equal
 from hazmodel.scenario import load_scenario
 from planner.service.actions import geofence_of
 from sitl_sim.fleet import FleetOptions, SimFleet
@@ -110,3 +114,56 @@ async def test_mavsdk_downloads_the_plans_fence_and_rally_points_after_the_plann
             assert [(r.x, r.y) for r in rally] == [(round(p[0] * 1e7), round(p[1] * 1e7))
                                                   for p in points]
             assert all(math.isclose(r.z, p[2]) for r, p in zip(rally, points, strict=True))
+
+
+def _clear_fence_with_pymavlink(port: int) -> int:
+    """Another ground station (pymavlink) clears vehicle 1's FENCE mission; the ACK type."""
+    from pymavlink import mavutil
+
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=254,
+                                     source_component=190, dialect="common")
+    try:
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            gcs.mav.heartbeat_send(6, 8, 0, 0, 0)
+            gcs.mav.mission_clear_all_send(1, 1, 1)  # mission_type FENCE
+            ack = gcs.recv_match(type="MISSION_ACK", blocking=True, timeout=1.0)
+            if ack is not None and ack.mission_type == 1:
+                return int(ack.type)
+        raise AssertionError("no MISSION_ACK to MISSION_CLEAR_ALL")
+    finally:
+        gcs.close()
+
+
+async def test_a_check_finds_the_fence_held_and_mends_one_another_station_cleared():
+    """What a resumed mission asks (``check_first``): a vehicle that still holds its fence
+    and rally points is left alone; one whose fence another ground station cleared gets it
+    again, and holds exactly the plan's items afterwards."""
+    scenario = load_scenario(EXAMPLE / "plant.toml").with_overrides(fleet={"uavs": 1,
+                                                                          "ugvs": 1})
+    home = GeoPoint(scenario.home.lat, scenario.home.lon, scenario.home.alt)
+    geofence = geofence_of(scenario.area.fence)
+    async with SimFleet(scenario, FleetOptions(speedup=20.0)) as sim:
+        port = sim.address(1)[1]
+        link = await open_link(f"udpout:127.0.0.1:{port}", LinkConfig())
+        try:
+            fleet = Fleet([link], home=home, sites={})
+            await wait_until_async(lambda: any(v.sysid == 1 for v in fleet.vehicles()),
+                                   30.0, "vehicle 1's heartbeat")
+            fleet.adopt([(1, "uav")], lambda _e: None)
+            first = await fleet.execute(UploadGeofence(1, geofence))
+            held = await fleet.execute(UploadGeofence(1, geofence, check_first=True))
+            vehicle = sim.vehicles[1]
+            assert first.ok and first.uploaded and vehicle.fence.active
+            assert held.ok and not held.uploaded, held
+
+            assert await asyncio.to_thread(_clear_fence_with_pymavlink, port) == 0  # ACCEPTED
+            await wait_until_async(lambda: not vehicle.fence.active, 10.0, "fence cleared")
+            mended = await fleet.execute(UploadGeofence(1, geofence, check_first=True))
+            fleet.close()
+        finally:
+            await link.close()
+    assert mended.ok and mended.uploaded and (mended.fence_items, mended.rally_items) == (10, 2)
+    assert vehicle.fence.active
+    assert missions_equal(tuple(fence_items(geofence)), tuple(vehicle.server.items(1)))
+    assert missions_equal(tuple(rally_items(geofence)), tuple(vehicle.server.items(2)))
