@@ -13,6 +13,8 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -167,3 +169,22 @@ async def test_a_check_finds_the_fence_held_and_mends_one_another_station_cleare
     assert vehicle.fence.active
     assert missions_equal(tuple(fence_items(geofence)), tuple(vehicle.server.items(1)))
     assert missions_equal(tuple(rally_items(geofence)), tuple(vehicle.server.items(2)))
+
+
+async def test_mavsdk_imports_the_exported_plan_as_the_original(mavsdk_ground, tmp_path):
+    """``hazfleet area export`` writes a .plan a ground station reads: MAVSDK's own
+    QGroundControl import gives the same fence and rally items as the original's."""
+    out = tmp_path / "exported.plan"
+    proc = subprocess.run([sys.executable, "-m", "planner.cli", "area", "export",
+                           str(EXAMPLE / "plant.toml"), "--plan", str(out)],
+                          capture_output=True, text=True, cwd=EXAMPLE.parents[1], timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    scenario = load_scenario(EXAMPLE / "plant.toml").with_overrides(fleet={"uavs": 1,
+                                                                          "ugvs": 1})
+    async with SimFleet(scenario, FleetOptions(speedup=20.0)) as sim:
+        mission = await mavsdk_ground(sim.address(1)[1])
+        original = await mission.import_qgroundcontrol_mission(str(PLAN))
+        exported = await mission.import_qgroundcontrol_mission(str(out))
+    assert len(exported.geofence_items) == 10 and len(exported.rally_items) == 2
+    assert _geometry(exported.geofence_items) == _geometry(original.geofence_items)
+    assert _rally(exported.rally_items) == _rally(original.rally_items)
