@@ -40,8 +40,6 @@ log = logging.getLogger(__name__)
 RUN_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [
     f.name for f in fields(EpisodeMetrics)
 ] + ["baseline_score_scale"]
-#: rounds.csv's columns of a sweep with named sites (the team's file): routes by name
-NAME_COLUMNS = ["sensing_route_names", "cleaning_route_names"]
 ROUND_COLUMNS = ["scenario", "strategy", "seed", "rho_max"] + [
     f.name for f in fields(RoundTrace)
 ] + ["baseline_score_scale"]

@@ -265,3 +265,32 @@ def test_set_changes_a_key_of_every_scenario_and_a_resume_must_repeat_it(tmp_pat
     assert not (tmp_path / "b").exists()
     malformed = hazfleet(*args, "--set", "sensing_iterations=1", "--out", str(tmp_path / "c"))
     _assert_one_line_error(malformed, "want SECTION.KEY=VALUE")
+
+
+def test_an_experiment_on_the_teams_ground_keeps_the_layout_and_names_the_routes(tmp_path):
+    """``[sites] file``: rounds.csv adds each round's routes by the sites' names (every
+    seed's: the layout is the file's, tests/hazmodel/test_ground_files.py); a sweep
+    without named sites keeps the columns it had."""
+    plant = str(ROOT / "missions" / "examples" / "plant.toml")
+    out = tmp_path / "exp"
+    proc = hazfleet("experiment", plant, "--strategies", "bucb", "--seeds", "2", "--workers",
+                    "1", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    with (out / "rounds.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    names = {"pump house", "east tank", "north gate", "loading bay", "drain 1", "drain 2",
+             "yard west", "yard south", "silo", "outfall", "culvert", "workshop"}
+    for row in rows:
+        for ids, named in ((row["sensing_routes"], row["sensing_route_names"]),
+                           (row["cleaning_routes"], row["cleaning_route_names"])):
+            assert [r.split(":")[0] for r in ids.split("|")] == \
+                [r.split(":")[0] for r in named.split("|")]
+            stops = {s for r in named.split("|") for s in r.split(":")[1].split("-") if s}
+            assert stops <= names
+    assert {r["seed"] for r in rows} == {"0", "1"}
+    assert any(r["sensing_route_names"].count("-") for r in rows)
+    plain = tmp_path / "plain"
+    assert hazfleet("experiment", SCENARIO1, "--strategies", "bucb", "--seeds", "1",
+                    "--workers", "1", "--out", str(plain)).returncode == 0
+    with (plain / "rounds.csv").open() as fh:
+        assert "sensing_route_names" not in fh.readline()
