@@ -183,9 +183,28 @@ def _figure_list(report: Report, titles: dict[str, str], prefix: str = "") -> li
     return lines
 
 
+def _basemap(view: RunView, tiles: str | None, report: Report) -> None:
+    """Put the team's basemap under ``view``'s maps (``tiles``: the URL template)."""
+    if tiles is None:
+        return
+    if view.home is None or view.positions_km is None:
+        report.notes.append("basemap: the run's home is not known (a rounds.csv without "
+                            "--scenario); the maps are drawn without it")
+        return
+    from hazmodel.projection import AreaProjection
+    from planner.report.basemap import fetch_basemap
+
+    view.basemap, note = fetch_basemap(tiles, view.home,
+                                       AreaProjection(view.half_width_km).extent_km)
+    if note is not None:
+        report.notes.append(note)
+
+
 def experiment_report(folder: str | Path, out: str | Path | None = None,
-                      run: str | None = None, rounds: Sequence[int] | None = None) -> Report:
-    """Every figure of an experiment's folder, the chosen run's figures and report.md."""
+                      run: str | None = None, rounds: Sequence[int] | None = None,
+                      tiles: str | None = None) -> Report:
+    """Every figure of an experiment's folder, the chosen run's figures and report.md
+    (``tiles``: a tile server's URL template for the maps' basemap)."""
     exp = load_experiment(folder)
     out = Path(out) if out is not None else Path(folder) / "report"
     out.mkdir(parents=True, exist_ok=True)
@@ -202,6 +221,8 @@ def experiment_report(folder: str | Path, out: str | Path | None = None,
         report.notes.append(f"no single-run figures: {error}")
     if view is not None and view.note:
         report.notes.append(view.note)
+    if view is not None:
+        _basemap(view, tiles, report)
     agg = len(report.figures)
     for stem, fig in (run_figures(view, rounds) if view is not None else {}).items():
         report.figures.append(_save(fig, out / f"run_{stem}.png"))
@@ -235,6 +256,8 @@ def experiment_report(folder: str | Path, out: str | Path | None = None,
         md += [f"## One run: {view.label}", ""]
         if view.note:
             md += [view.note, ""]
+        if view.basemap:
+            md += [f"The maps' basemap: {len(view.basemap)} tiles from `{tiles}`.", ""]
         md += [f"Termination round {chosen.termination_round}; cumulative hazard "
                f"{chosen.cumulative_hazard:.0f}; cleaning rate {chosen.cleaning_rate:.2f}. "
                "Maps place the sites through the shared `AreaProjection` (km east/north of "
@@ -258,8 +281,9 @@ def is_journal(path: Path) -> bool:
 
 def run_report(source: str | Path, out: str | Path | None = None,
                rounds: Sequence[int] | None = None, scenario=None,
-               seed: int | None = None) -> Report:
-    """One run's figures from a journal file, a rounds.csv, or a folder holding them."""
+               seed: int | None = None, tiles: str | None = None) -> Report:
+    """One run's figures from a journal file, a rounds.csv, or a folder holding them
+    (``tiles``: a tile server's URL template for the maps' basemap)."""
     source = Path(source)
     if source.is_dir():
         if (source / "rounds.csv").is_file():
@@ -280,11 +304,14 @@ def run_report(source: str | Path, out: str | Path | None = None,
     out = Path(out) if out is not None else base / "report"
     out.mkdir(parents=True, exist_ok=True)
     report = Report(out)
+    _basemap(view, tiles, report)
     for stem, fig in run_figures(view, rounds).items():
         report.figures.append(_save(fig, out / f"run_{stem}.png"))
     if view.note:
         report.notes.append(view.note)
     md = [f"# Report: {view.label}", "", f"From `{source}`: {view.n_rounds} rounds.", ""]
+    if view.basemap:
+        md += [f"The maps' basemap: {len(view.basemap)} tiles from `{tiles}`.", ""]
     if view.note:
         md += [view.note, ""]
     if view.traces:

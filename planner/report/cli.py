@@ -49,6 +49,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="scenario file of a rounds.csv without a journal (for its layout)")
     p.add_argument("--seed", type=int, default=None,
                    help="seed of a rounds.csv that does not name one")
+    p.add_argument("--tiles", default=None, metavar="URL_TEMPLATE",
+                   help="draw the maps over the team's own tile server's basemap, e.g. "
+                   "http://tiles.local/{z}/{x}/{y}.png (web-mercator tiles; without it "
+                   "nothing is fetched)")
     p.set_defaults(func=run)
 
 
@@ -62,6 +66,13 @@ def run(args: argparse.Namespace) -> int:
         from planner.report import build as report
     except ImportError as error:  # matplotlib is the report extra
         return _fail(f"the report needs matplotlib ({error}): pip install -e '.[report]'", 1)
+    tiles = args.tiles
+    if tiles is not None:
+        from planner.report.basemap import check_template
+
+        problem = check_template(tiles)
+        if problem is not None:
+            return _fail(problem, 2)
     scenario = None
     if args.scenario is not None:
         from hazmodel.scenario import load_scenario
@@ -75,12 +86,14 @@ def run(args: argparse.Namespace) -> int:
         return _fail(f"{source}: no such file or folder", 2)
     try:
         if source.is_dir() and (source / "runs.csv").is_file():
-            written = report.experiment_report(source, args.out, args.run, args.rounds)
+            written = report.experiment_report(source, args.out, args.run, args.rounds,
+                                                tiles)
         else:
             if args.run:
                 return _fail("--run picks a run of an experiment folder (one with runs.csv)",
                              2)
-            written = report.run_report(source, args.out, args.rounds, scenario, args.seed)
+            written = report.run_report(source, args.out, args.rounds, scenario, args.seed,
+                                         tiles)
     except PlannerError as error:
         return _fail(str(error), 2)
     for note in written.notes:
@@ -92,5 +105,5 @@ def run(args: argparse.Namespace) -> int:
 def report_experiment(folder: Path, out: Path | None = None) -> int:
     """``hazfleet experiment --report``: the report of the sweep just written."""
     ns = argparse.Namespace(source=Path(folder), out=out, run=None, rounds=None,
-                            scenario=None, seed=None)
+                            scenario=None, seed=None, tiles=None)
     return run(ns)

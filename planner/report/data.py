@@ -266,6 +266,9 @@ class RunView:
     ground: dict | None = None
     network: Network | None = None
     names: tuple[str, ...] = ()
+    home: tuple[float, float, float] | None = None  # lat, lon, alt (None: not known)
+    # the maps' basemap (planner.report.basemap.BasemapTile), when --tiles gave one
+    basemap: list = field(default_factory=list)
 
     def route_points(self, sites: Sequence[int]) -> list[tuple[float, float]]:
         """A route as flown (km): from the depot through each leg's detour corners (on the
@@ -408,13 +411,14 @@ def run_view_from_journal(path: str | Path, traces: Sequence[dict] | None = None
 
 
 def _ground_of(scenario: Scenario, positions: np.ndarray) -> dict:
-    """The RunView fields of a scenario's own ground (none without one)."""
+    """The RunView fields of a scenario's home and own ground (none without one)."""
     names = scenario.site_names()
+    home = (scenario.home.lat, scenario.home.lon, scenario.home.alt)
     ground = scenario_ground(scenario)
     if ground is None:
-        return {"names": names if any(names) else ()}
+        return {"names": names if any(names) else (), "home": home}
     return {"ground": ground.outlines(), "network": scenario_network(scenario, positions),
-            "names": names if any(names) else ()}
+            "names": names if any(names) else (), "home": home}
 
 
 def simulated_initial_hazard(scenario: Scenario, seed, positions_km: np.ndarray):

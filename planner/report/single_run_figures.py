@@ -4,7 +4,8 @@ The initial hazard map, sensing and cleaning activity maps, route snapshots of c
 rounds, the run's hazard trend and its per-round curves, each with a title, axis labels
 and a legend, on the canvas of planner/report/canvas.py. On the team's ground the maps
 also draw the operating area's outline, the no-go zones and the rally points, routes as
-flown (with their detour corners), and the sites' names. Maps place the sites through
+flown (with their detour corners), and the sites' names; with ``--tiles``, over the
+team's basemap (planner/report/basemap.py). Maps place the sites through
 :class:`hazmodel.projection.AreaProjection` (the same projection as the live web map
 and the terminal monitor): the axes span its ``extent_km`` and sites are drawn at
 their km east/north of home, the depot at the origin.
@@ -25,6 +26,9 @@ from planner.report.data import RunView
 __all__ = ["fig_site_map", "fig_route_snapshots", "fig_run_hazard_trend", "fig_run_curves"]
 
 def _map_axes(ax, view: RunView, projection: AreaProjection) -> None:
+    for tile in view.basemap:  # under everything (planner/report/basemap.py)
+        ax.imshow(tile.image, extent=(tile.west, tile.east, tile.south, tile.north),
+                  origin="upper", interpolation="bilinear", zorder=0)
     x0, x1, y0, y1 = projection.extent_km
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)

@@ -85,12 +85,13 @@ def _tile_xy(lat: float, lon: float, z: int) -> tuple[float, float]:
             (1.0 - math.asinh(math.tan(lat_r)) / math.pi) / 2.0 * n)
 
 
-def tile_layout(template: str, home: GeoPoint, projection: AreaProjection,
-                size: float = CANVAS) -> list[dict[str, Any]]:
-    """The web-mercator tiles that cover the drawn area: ``{"url", "x", "y", "w", "h",
-    "z"}`` in view-box pixels (the page clips them to the area). The zoom puts about
-    :data:`TILES_ACROSS` tiles across the area."""
-    x_min, x_max, y_min, y_max = projection.extent_km
+def tile_cover(template: str, home: GeoPoint,
+               extent_km: tuple[float, float, float, float]) -> list[dict[str, Any]]:
+    """The web-mercator tiles that cover ``extent_km`` (x_min, x_max, y_min, y_max, km
+    around ``home``): ``{"url", "z", "x", "y", "west", "north", "east", "south"}``, the
+    tile's edges in km east and north of home. The zoom puts about :data:`TILES_ACROSS`
+    tiles across the extent."""
+    x_min, x_max, y_min, y_max = extent_km
     width_m = (x_max - x_min) * 1000.0
     # a tile at zoom z spans EARTH * cos(lat) / 2^z metres
     z = int(min(20, max(0, math.floor(math.log2(
@@ -107,11 +108,24 @@ def tile_layout(template: str, home: GeoPoint, projection: AreaProjection,
                 e, n, _u = geodetic_to_enu_km(
                     GeoPoint(_tile_lat(cy, z), _tile_lon(cx, z), home.alt), home)
                 corners.append((e, n))
-            (sx0, sy0), (sx1, sy1) = projection.to_screen(corners, size, size)
             url = (template.replace("{z}", str(z)).replace("{x}", str(tx))
                    .replace("{y}", str(ty)))
-            tiles.append({"url": url, "x": float(sx0), "y": float(sy0),
-                          "w": float(sx1 - sx0), "h": float(sy1 - sy0), "z": z})
+            tiles.append({"url": url, "z": z, "x": tx, "y": ty,
+                          "west": corners[0][0], "north": corners[0][1],
+                          "east": corners[1][0], "south": corners[1][1]})
+    return tiles
+
+
+def tile_layout(template: str, home: GeoPoint, projection: AreaProjection,
+                size: float = CANVAS) -> list[dict[str, Any]]:
+    """The web-mercator tiles that cover the drawn area (:func:`tile_cover`): ``{"url",
+    "x", "y", "w", "h", "z"}`` in view-box pixels (the page clips them to the area)."""
+    tiles = []
+    for t in tile_cover(template, home, projection.extent_km):
+        (sx0, sy0), (sx1, sy1) = projection.to_screen(
+            [(t["west"], t["north"]), (t["east"], t["south"])], size, size)
+        tiles.append({"url": t["url"], "x": float(sx0), "y": float(sy0),
+                      "w": float(sx1 - sx0), "h": float(sy1 - sy0), "z": t["z"]})
     return tiles
 
 
