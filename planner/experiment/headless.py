@@ -11,7 +11,7 @@ vehicle's pack drains by the model's cost of every sortie it flies, is reported
 (:class:`~planner.mission.events.BatteryIs`, before the sortie's end) as a vehicle
 reports it, and is swapped at once when the machine asks. One :func:`run_episode` is one run of
 Algorithm 2 for one (scenario, strategy, seed, rho_max); it returns the
-metrics of METHOD.md (:mod:`planner.metrics`) and the per-round traces.
+metrics of docs/method.md (:mod:`planner.metrics`) and the per-round traces.
 """
 
 from __future__ import annotations
@@ -244,7 +244,7 @@ class EpisodeDetail:
     result: EpisodeResult
     positions_km: np.ndarray
     initial_hazard: np.ndarray
-    records: tuple  # planner.mission.machine.RoundRecord per round
+    records: tuple  # planner.mission.data.RoundRecord per round
     truths: tuple[TruthSpan, ...]
 
 
