@@ -8,6 +8,13 @@ mode (hold, takeoff, RTL, land) on the vehicle's
 :class:`~sitl_sim.executor.MissionExecutor`'s. Where the firmwares differ
 (refusal results, the SET_MODE ack, takeoff altitude and modes) it asks the
 vehicle's :class:`~sitl_sim.flavors.SimFlavor`.
+
+GPS loss (:meth:`Autopilot.lose_gps`, an injected fault): no position fix until
+:meth:`Autopilot.regain_gps`. A copter in the air lands where it is (LAND, as PX4's
+failsafe and ArduCopter's EKF failsafe do), an armed rover holds; arming, takeoff, a
+mission start and the modes that need a position (mission, RTL, guided, takeoff, and a
+copter's hold/loiter) are refused; SYS_STATUS reports the GPS unhealthy. The vehicle's
+own position stays exact (a simulator's dead reckoning that never drifts).
 """
 
 from __future__ import annotations
@@ -28,6 +35,7 @@ __all__ = ["Autopilot"]
 
 _M = mavlink2
 _FORCE_MAGIC = 21196.0  # param2 of a forced (dis)arm
+_NEED_POSITION = frozenset({SimMode.MISSION, SimMode.RTL, SimMode.GUIDED, SimMode.TAKEOFF})
 
 
 class Autopilot:
@@ -41,6 +49,7 @@ class Autopilot:
         self.armed = False
         self.mode = SimMode.MANUAL
         self.auto_armed = False  # MISSION_START received (ArduCopter needs it on the ground)
+        self.gps_ok = True  # False from an injected GPS loss until the fix is regained
 
     # ----------------------------------------------------------------- modes
     def set_mode_quiet(self, mode: SimMode) -> None:
@@ -54,6 +63,9 @@ class Autopilot:
         v = self.v
         ex = v.executor
         motion = v.motion
+        if not self.gps_ok and self._needs_position(mode):
+            v.statustext(_M.MAV_SEVERITY_WARNING, "Mode change refused: no GPS fix")
+            return self.flavor.refusal
         if mode is SimMode.MISSION:
             if not ex.executable():
                 return self.flavor.refusal
@@ -87,16 +99,56 @@ class Autopilot:
             motion.set_proc(self.b_hold())
         return _M.MAV_RESULT_ACCEPTED
 
+    def _needs_position(self, mode: SimMode) -> bool:
+        return mode in _NEED_POSITION or (self.is_copter and mode is SimMode.HOLD)
+
     def battery_failsafe(self) -> None:
         v = self.v
         motion = v.motion
         motion.failsafe = True
         v.record("battery_failsafe", round(motion.battery_pct, 2))
+        if not self.gps_ok:  # no way home: land (copter) or stop (rover) where it is
+            v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: battery low, no GPS, landing")
+            self._stop_without_position()
+            return
         v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: battery low, returning to launch")
         if motion.in_air or (not self.is_copter and self.armed):
             v.executor.leave_mission()
             self.set_mode_quiet(SimMode.RTL)
             motion.set_proc(self.b_rtl())
+
+    def lose_gps(self) -> None:
+        """The GPS fix is lost (see the module docstring)."""
+        if not self.gps_ok:
+            return
+        v = self.v
+        self.gps_ok = False
+        v.record("gps_lost")
+        airborne = v.motion.in_air or (not self.is_copter and self.armed)
+        v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: GPS lost, landing" if airborne
+                     and self.is_copter else "Failsafe: GPS lost, holding" if airborne
+                     else "GPS lost")
+        if airborne:
+            self._stop_without_position()
+
+    def regain_gps(self) -> None:
+        """The GPS has a fix again; the vehicle stays in the mode it is in."""
+        if self.gps_ok:
+            return
+        self.gps_ok = True
+        self.v.record("gps_regained")
+        self.v.statustext(_M.MAV_SEVERITY_INFO, "GPS fix regained")
+
+    def _stop_without_position(self) -> None:
+        v = self.v
+        motion = v.motion
+        v.executor.leave_mission()
+        if self.is_copter and motion.in_air:
+            self.set_mode_quiet(SimMode.LAND)
+            motion.set_proc(self.b_land())
+        elif not self.is_copter and self.armed:
+            self.set_mode_quiet(SimMode.HOLD)
+            motion.set_proc(self.b_hold())
 
     # ------------------------------------------------------------ behaviours
     def b_hold(self) -> Behaviour:
@@ -195,6 +247,9 @@ class Autopilot:
                 if not force:
                     v.statustext(_M.MAV_SEVERITY_CRITICAL, "Arming denied: battery low")
                     return self.flavor.refusal
+            if not self.gps_ok and not force:
+                v.statustext(_M.MAV_SEVERITY_CRITICAL, "Arming denied: no GPS fix")
+                return self.flavor.refusal
             self.armed = True
             motion.odometer_m = 0.0
             v.record("armed")
@@ -227,7 +282,7 @@ class Autopilot:
     def _cmd_mission_start(self, msg: Any, *_: float) -> int:
         v = self.v
         ex = v.executor
-        if not ex.executable():
+        if not ex.executable() or not self.gps_ok:
             return self.flavor.refusal
         first = int(msg.param1) if math.isfinite(msg.param1) and msg.param1 > 0 else None
         previous = self.mode
@@ -262,7 +317,7 @@ class Autopilot:
         motion = self.v.motion
         if not self.is_copter:
             return _M.MAV_RESULT_UNSUPPORTED
-        if not self.armed or motion.in_air:
+        if not self.armed or motion.in_air or not self.gps_ok:
             return self.flavor.refusal
         if not math.isfinite(alt):
             target = self.config.takeoff_alt_m

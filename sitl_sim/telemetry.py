@@ -185,8 +185,9 @@ class Telemetry:
         frac = max(0.0, min(1.0, motion.battery_pct / 100.0))
         moving = motion.drain_rate() >= 100.0 / self.config.battery_endurance_s * 0.99
         current = 1500 if moving else (100 if self.v.autopilot.armed else 20)  # cA
+        health = _SENSORS if self.v.autopilot.gps_ok else _SENSORS & ~_M.MAV_SYS_STATUS_SENSOR_GPS
         return _M.MAVLink_sys_status_message(
-            _SENSORS, _SENSORS, _SENSORS, 250, int(13200 + 3600 * frac), current,
+            _SENSORS, _SENSORS, health, 250, int(13200 + 3600 * frac), current,
             int(math.floor(motion.battery_pct)), 0, 0, 0, 0, 0, 0,
         )
 

@@ -116,6 +116,7 @@ class SimVehicle:
         self.on_event = on_event
         self.events: list[VehicleEvent] = []
         self.dead = False
+        self.radio_cut = False  # an injected link loss (cut_radio): silent, still flying
         self.counters = {"received": 0, "ignored": 0, "commands": 0, "errors": 0,
                          "suppressed": 0}
         self._outbox: list[Any] = []
@@ -143,14 +144,15 @@ class SimVehicle:
     battery_pct = _Forward("motion", "Battery left, percent.")
     odometer_m = _Forward("motion", "Horizontal path since arming / the mission start (m).")
     failsafe = _Forward("motion", "True once the battery failsafe tripped.")
+    gps_ok = _Forward("autopilot", "False while the GPS has no fix (an injected fault).")
     tank = _Forward("executor", "The rover's cleaning load left.")
     mission_state = _Forward("executor", "MISSION_STATE of the stored mission.")
     mission_id = _Forward("executor", "``mission_id_for_items`` of the stored mission (0: none).")
 
     @property
     def radio_up(self) -> bool:
-        """False when dead or in a silent period."""
-        if self.dead:
+        """False when dead, in a silent period or while the radio is cut."""
+        if self.dead or self.radio_cut:
             return False
         f = self.config.faults
         t = self.motion.t
@@ -252,6 +254,26 @@ class SimVehicle:
         """The vehicle dies now (same as ``faults.dies_at`` = now)."""
         self.advance(now)
         self.die(now)
+
+    def cut_radio(self, now: float, cut: bool = True) -> None:
+        """The radio fails now (``cut``) or works again: while it is cut the vehicle hears
+        and sends nothing but flies on, as in a ``VehicleFaults`` silent period."""
+        self.advance(now)
+        if cut != self.radio_cut:
+            self.radio_cut = cut
+            self.record("radio_cut" if cut else "radio_restored")
+
+    def lose_gps(self, now: float) -> None:
+        """The GPS fix is lost now (see :mod:`sitl_sim.autopilot`): a copter in the air
+        lands where it is, an armed rover holds, and nothing that needs a position is
+        accepted until :meth:`regain_gps`."""
+        self.advance(now)
+        self.autopilot.lose_gps()
+
+    def regain_gps(self, now: float) -> None:
+        """The GPS has a fix again (the vehicle stays in its mode)."""
+        self.advance(now)
+        self.autopilot.regain_gps()
 
     def fail_battery(self, now: float) -> None:
         """The battery fails now (same as ``faults.battery_fails_at`` = now): it drops to

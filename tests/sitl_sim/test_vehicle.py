@@ -455,3 +455,87 @@ def test_mission_set_current_jumps_while_flying():
     bus.send(g, m2.MAVLink_mission_set_current_message(1, 1, 3))
     bus.run_until(300, stop=lambda: v.mission_state == m2.MISSION_STATE_COMPLETE)
     assert dedup(reached(g)) == [0, 1, 3, 4]
+
+
+def _texts(gnode) -> list[str]:
+    return [m.text if isinstance(m.text, str) else m.text.decode()
+            for _, m in of_type(gnode, "STATUSTEXT")]
+
+
+@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
+def test_gps_loss_lands_a_copter_where_it_is_and_refuses_what_needs_a_position(flavor):
+    """An injected GPS loss mid-mission: the copter lands where it is (not home), says so,
+    reports the GPS unhealthy, refuses to arm, take off, start or switch to a position
+    mode; once the fix is back it may arm again."""
+    items = uav_mission([(0, 300)], hold=1.0)
+    bus, v, g = rig(copter(flavor=flavor), items=items)
+    refusal = m2.MAV_RESULT_DENIED if flavor == "px4" else m2.MAV_RESULT_FAILED
+    bus.send(g, command(1, ARM, 1))
+    if flavor == "px4":
+        bus.send(g, command(1, SET_MODE, *PX4_MISSION))
+    else:
+        bus.send(g, command(1, SET_MODE, *AP_COPTER_AUTO))
+        bus.send(g, command(1, START))
+    bus.run_until(30)
+    north = v.pos[1]
+    assert v.in_air and 50 < north < 290
+    v.lose_gps(bus.now)
+    assert not v.gps_ok and v.mode.value == "land"
+    bus.run_until(bus.now + 60, stop=lambda: not v.armed)
+    assert not v.in_air and v.pos[1] == pytest.approx(north, abs=1.0)  # down where it was
+    assert "Failsafe: GPS lost, landing" in _texts(g)
+    bus.run_until(bus.now + 2)
+    status = of_type(g, "SYS_STATUS")[-1][1]
+    assert not status.onboard_control_sensors_health & m2.MAV_SYS_STATUS_SENSOR_GPS
+    assert status.onboard_control_sensors_present & m2.MAV_SYS_STATUS_SENSOR_GPS
+    bus.send(g, command(1, ARM, 1))
+    assert acks(g, ARM)[-1] == refusal and "Arming denied: no GPS fix" in _texts(g)
+    bus.send(g, command(1, SET_MODE, *(PX4_MISSION if flavor == "px4" else AP_COPTER_AUTO)))
+    assert acks(g, SET_MODE)[-1] == refusal
+    bus.send(g, command(1, ARM, 1, 21196))  # forced: armed, but still no position modes
+    bus.send(g, command(1, TAKEOFF))
+    bus.send(g, command(1, START))
+    assert acks(g, TAKEOFF)[-1] == refusal and acks(g, START)[-1] == refusal
+    bus.send(g, command(1, ARM, 0))
+    v.regain_gps(bus.now)
+    bus.run_until(bus.now)  # delivers what the vehicle said
+    assert v.gps_ok and "GPS fix regained" in _texts(g)
+    bus.send(g, command(1, ARM, 1))
+    assert acks(g, ARM)[-1] == m2.MAV_RESULT_ACCEPTED
+
+
+def test_gps_loss_holds_a_driving_rover_and_its_battery_failsafe_stays_put():
+    """An armed rover without a fix stops where it is (HOLD) and stays armed; a battery
+    failsafe then cannot take it home either: it stays where it is."""
+    bus, v, g = rig(rover(), items=rover_mission([(60, 0)], hold=1.0))
+    bus.send(g, command(3, ARM, 1))
+    bus.send(g, command(3, SET_MODE, *AP_ROVER_AUTO))
+    bus.run_until(10)
+    east = v.pos[0]
+    assert 5 < east < 55
+    v.lose_gps(bus.now)
+    bus.run_until(bus.now + 30)
+    assert v.mode.value == "hold" and v.armed and v.pos[0] == pytest.approx(east, abs=0.1)
+    assert "Failsafe: GPS lost, holding" in _texts(g)
+    v.fail_battery(bus.now)
+    bus.run_until(bus.now + 30)
+    assert v.failsafe and v.mode.value == "hold" and v.pos[0] == pytest.approx(east, abs=0.1)
+    assert "Failsafe: battery low, no GPS, landing" in _texts(g)
+
+
+def test_a_cut_radio_drops_traffic_both_ways_until_restored():
+    """cut_radio: nothing is sent or heard while it is cut, the mission flies on;
+    cut=False brings the telemetry back."""
+    bus, v, g = rig(copter(), items=uav_mission([(0, 300)], hold=1.0))
+    start_px4(bus, g)
+    bus.run_until(10)
+    v.cut_radio(bus.now)
+    bus.run_until(12)
+    bus.send(g, command(1, RTL))
+    bus.run_until(20)
+    assert acks(g, RTL) == [] and not [t for t, _ in g.log if 10.0 < t < 20.0]
+    v.cut_radio(bus.now, False)
+    bus.run_until(25)
+    assert of_type(g, "HEARTBEAT")[-1][0] > 20.0 and v.mode.value == "mission"
+    assert [e.what for e in v.events if e.what.startswith("radio")] == ["radio_cut",
+                                                                        "radio_restored"]
