@@ -5,6 +5,7 @@ Registered into the ``hazfleet`` command line by :func:`register` (called by
 
     hazfleet sim SCENARIO [--flavor px4|ardupilot] [--base-port P] [--speedup X]
                           [--loss P] [--latency S] [--seed N] [--signing-key FILE]
+                          [--gcs udpout:HOST:PORT ...]
 
 Prints one line per vehicle, then one for the world component, and flushes::
 
@@ -16,6 +17,15 @@ Vehicle ``sysid`` binds ``127.0.0.1:base_port + sysid`` and the world binds
 ``base_port`` (``--base-port 0``: OS-chosen ports, as printed); each waits for
 a ground station. Runs until SIGINT/SIGTERM, then closes every socket and
 exits 0. A bad scenario or option: one line on stderr, exit 2.
+
+``--gcs udpout:HOST:PORT`` (repeatable): the whole fleet's traffic also goes to a ground
+station listening there (QGroundControl's 14550), from one socket, and what it sends back
+is routed to the vehicles by target system (:mod:`sitl_sim.gcs`). One more line per
+ground station after the world's, and its counters on exit::
+
+    gcs=udpout:127.0.0.1:14550 from=127.0.0.1:40219
+    ...
+    gcs=udpout:127.0.0.1:14550 datagrams_in=40 packets_in=40 routed=38 broadcast=2 unroutable=0 ...
 
 ``--signing-key FILE`` (or ``$HAZFLEET_SIGNING_KEY``): every vehicle and the
 world component sign what they send and accept only packets signed with that
@@ -44,8 +54,9 @@ from fleet_link.errors import SigningKeyError
 from fleet_link.signing import KINDS, add_signing_argument, signing_config_from_args
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
-from sitl_sim.errors import SimError
+from sitl_sim.errors import GcsLinkError, SimError
 from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
+from sitl_sim.gcs import GcsSpec
 
 __all__ = ["register", "run", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
 
@@ -80,6 +91,10 @@ def register(sub: Any) -> None:
     p.add_argument("--record", metavar="FILE", default=None,
                    help="on exit, write every reading and cleaning the world produced to FILE "
                    "(JSON lines: kind, time, sysid, site, round, ...)")
+    p.add_argument("--gcs", action="append", default=[], metavar="udpout:HOST:PORT",
+                   help="also send the whole fleet's traffic to a ground station listening "
+                   "there, from one socket, and route its replies by target system "
+                   "(repeatable; QGroundControl listens on udpout:127.0.0.1:14550)")
     add_signing_argument(p)
     p.set_defaults(func=run)
 
@@ -104,9 +119,12 @@ def _options(args: argparse.Namespace) -> FleetOptions:
         if not args.telemetry_hz > 0:
             raise SimError(f"--telemetry-hz must be > 0, got {args.telemetry_hz:g}")
         rates = telemetry_rates(args.speedup, args.telemetry_hz)
+    gcs = tuple(GcsSpec.parse(text) for text in args.gcs)
+    if len(set(gcs)) < len(gcs):
+        raise SimError("--gcs: the same ground station twice")
     return FleetOptions(flavor=args.flavor, host=args.host, base_port=args.base_port,
                         speedup=args.speedup, loss=args.loss, latency_s=args.latency,
-                        seed=args.seed, **rates)
+                        seed=args.seed, gcs=gcs, **rates)
 
 
 async def _serve(fleet: SimFleet, stop: asyncio.Event, record: str | None = None) -> None:
@@ -114,6 +132,8 @@ async def _serve(fleet: SimFleet, stop: asyncio.Event, record: str | None = None
     try:
         for info in fleet.endpoints():
             sys.stdout.write(info.line() + "\n")
+        for gcs in fleet.gcs_links():
+            sys.stdout.write(gcs.line() + "\n")
         sys.stdout.flush()
         await stop.wait()
     finally:
@@ -121,6 +141,16 @@ async def _serve(fleet: SimFleet, stop: asyncio.Event, record: str | None = None
         if record is not None:
             write_record(fleet, record)
         write_signing_counters(fleet)
+        write_gcs_counters(fleet)
+
+
+def write_gcs_counters(fleet: SimFleet) -> None:
+    """One ``gcs=udpout:H:P datagrams_in=.. routed=.. ...`` line per ground station."""
+    if fleet.runtime is None or not fleet.gcs_links():
+        return
+    sys.stdout.write("".join(f"gcs={g.spec.url} {g.counters.line()}\n"
+                             for g in fleet.gcs_links()))
+    sys.stdout.flush()
 
 
 def write_signing_counters(fleet: SimFleet) -> None:
@@ -182,6 +212,8 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.flush()
     try:
         asyncio.run(_main(fleet, args.record))
+    except GcsLinkError as exc:
+        return _fail(f"failed: {exc}", EXIT_FAILED)
     except OSError as exc:
         return _fail(f"failed: cannot bind the fleet's sockets: {exc}", EXIT_FAILED)
     except KeyboardInterrupt:  # a SIGINT before the handlers were installed

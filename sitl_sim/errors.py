@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from sitl_sim.world import WorldError
 
-__all__ = ["SimError", "SimConfigError", "ClockError", "SimStateError"]
+__all__ = ["SimError", "SimConfigError", "ClockError", "SimStateError", "GcsLinkError"]
 
 
 class SimError(WorldError):
@@ -29,3 +29,7 @@ class ClockError(SimError):
 
 class SimStateError(SimError):
     """The runtime was driven out of order (start twice, add after start, unknown sysid)."""
+
+
+class GcsLinkError(SimError):
+    """A ground station's socket (``--gcs``) could not be opened (a host that does not resolve)."""

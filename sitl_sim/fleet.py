@@ -10,7 +10,9 @@
 * the ground truth :class:`~sitl_sim.truth.SimWorld` from the scenario and
   seed (the planner's layout), and the world component (sysid 250);
 * each vehicle on ``host:base_port + sysid`` and the world on ``host:base_port``
-  (``base_port`` 0: every port OS-chosen).
+  (``base_port`` 0: every port OS-chosen);
+* ``FleetOptions.gcs``: ground stations that hear the whole fleet on one port each
+  (:mod:`sitl_sim.gcs`).
 
 In-process truth for metrics: :meth:`SimFleet.truth` (hazards, resolved,
 removed totals), :attr:`SimFleet.world` (readings/cleanings logs).
@@ -29,6 +31,7 @@ from sitl_sim.clock import ScaledClock, SimClock
 from sitl_sim.config import FLAVOR_NAMES, FlavorName, LinkFaults, VehicleConfig, VehicleFaults
 from sitl_sim.endpoint import EndpointCounters, EndpointSpec
 from sitl_sim.errors import SimConfigError
+from sitl_sim.gcs import GcsLink, GcsSpec
 from sitl_sim.runtime import SimRuntime
 from sitl_sim.truth import WORLD_SYSID, SimWorld, Truth, WorldComponent
 from sitl_sim.vehicle import SimVehicle
@@ -49,7 +52,9 @@ class FleetOptions:
     ``latency_s`` and ``jitter_s`` apply to every vehicle's link (both ways)
     unless ``link_faults`` has an entry for its sysid; ``vehicle_faults``
     schedules deaths, silences and battery faults per sysid. ``remote``: every
-    node also sends to this fixed address from the start (udpout style).
+    node also sends to this fixed address from the start (udpout style). ``gcs``: ground
+    stations each given the whole fleet's traffic from one socket, their replies routed
+    by target system (:mod:`sitl_sim.gcs`).
     """
 
     flavor: FlavorName | None = None
@@ -80,6 +85,7 @@ class FleetOptions:
     link_faults: Mapping[int, LinkFaults] = field(default_factory=dict)
     # MAVLink 2 signing of every node (fleet_link.signing.SigningConfig; None: unsigned)
     signing: SigningConfig | None = None
+    gcs: tuple[GcsSpec, ...] = ()
 
     def __post_init__(self) -> None:
         if self.flavor is not None and self.flavor not in FLAVOR_NAMES:
@@ -208,6 +214,8 @@ class SimFleet:
                                               heartbeat_hz=opts.heartbeat_hz, start=t0)
         runtime.add(self.world_component, EndpointSpec(opts.host, base, opts.remote),
                     default_faults if opts.world_link_faults else LinkFaults())
+        for spec in opts.gcs:
+            runtime.add_gcs(spec)
         self.runtime = runtime
         await runtime.start()
         for info in self.endpoints():
@@ -245,6 +253,10 @@ class SimFleet:
 
     def address(self, sysid: int) -> tuple[str, int]:
         return self._rt().address(sysid)
+
+    def gcs_links(self) -> list[GcsLink]:
+        """The ground stations' sockets (``FleetOptions.gcs``), with their counters."""
+        return self._rt().gcs_links()
 
     def connect(self, sysid: int) -> str:
         """``udpout:HOST:PORT`` of node ``sysid``."""

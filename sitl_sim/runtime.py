@@ -23,6 +23,10 @@ one process, each on its own UDP socket:
   order of their due sim time (``handle_timer(due)``), and every incoming
   datagram first catches the fleet up to ``now``, so events of different
   vehicles (two rovers cleaning one site) apply in sim-time order.
+* **Ground stations.** :meth:`SimRuntime.add_gcs`: one socket per ground station
+  (:class:`~sitl_sim.gcs.GcsLink`) that every node's packets also go out of, and whose
+  incoming packets are routed to the nodes by target system, as mavlink-router does
+  (:mod:`sitl_sim.gcs`). A routed packet does not make the ground station a peer.
 * **Faults.** Per-node :class:`~sitl_sim.config.LinkFaults`: seeded loss and
   latency/jitter (link seconds) in both directions, from a
   ``numpy.random.Generator`` per node keyed by (seed, sysid).
@@ -47,6 +51,7 @@ from sitl_sim.clock import SimClock, TimerHandle
 from sitl_sim.config import LinkFaults
 from sitl_sim.endpoint import EndpointCounters, EndpointSpec, NodeEndpoint, Peer, SimNode
 from sitl_sim.errors import SimConfigError, SimStateError
+from sitl_sim.gcs import GcsLink, GcsSpec, route
 
 __all__ = ["SimRuntime"]
 
@@ -91,6 +96,8 @@ class SimRuntime:
         self.seed = int(seed)
         self.peer_timeout_s = float(peer_timeout_s)
         self._ports: dict[int, NodeEndpoint] = {}
+        self._gcs: list[GcsLink] = []
+        self._compids: dict[int, int] = {}  # sysid -> compid, for routing
         self._heap: list[tuple[float, int, int]] = []
         self._counter = itertools.count()
         self._armed: TimerHandle | None = None
@@ -116,6 +123,18 @@ class SimRuntime:
         port = NodeEndpoint(node, spec or EndpointSpec(), faults or LinkFaults(), rng)
         port.set_signing(self.signing if signing == "runtime" else signing)
         self._ports[sysid] = port
+        self._compids[sysid] = int(node.component_id)
+
+    def add_gcs(self, spec: GcsSpec) -> GcsLink:
+        """Forward every node's traffic to the ground station at ``spec`` and route what it
+        sends back by target system (before :meth:`start`; see :mod:`sitl_sim.gcs`)."""
+        if self._started:
+            raise SimStateError("add ground stations before start()")
+        if any(g.spec == spec for g in self._gcs):
+            raise SimConfigError(f"ground station {spec.url} given twice")
+        gcs = GcsLink(spec)
+        self._gcs.append(gcs)
+        return gcs
 
     async def start(self) -> None:
         """Bind every socket and start the scheduler. A failure closes what was opened."""
@@ -132,6 +151,8 @@ class SimRuntime:
                 port.transport = transport  # type: ignore[assignment]
                 sock = transport.get_extra_info("sockname")
                 port.address = (sock[0], sock[1])
+            for gcs in self._gcs:
+                await gcs.open(loop, self._on_gcs_datagram)
         except BaseException:
             await self.stop()
             raise
@@ -155,6 +176,10 @@ class SimRuntime:
             if port.transport is not None:
                 port.transport.close()
                 port.transport = None
+        for gcs in self._gcs:
+            if gcs.transport is not None:
+                gcs.transport.close()
+                gcs.transport = None
         await asyncio.sleep(0)  # let the transports finish closing
 
     async def __aenter__(self) -> SimRuntime:
@@ -200,6 +225,16 @@ class SimRuntime:
             self._flush(self._port(sid))
             self._reschedule(sid)
         self._arm()
+
+    def gcs_links(self) -> list[GcsLink]:
+        """The ground stations' sockets, in the order added."""
+        return list(self._gcs)
+
+    def catch_up(self) -> None:
+        """Run every node timer due by now (before reading the nodes' state from outside)."""
+        if self._started and not self._closed:
+            self._run_due(self.clock.now())
+            self._arm()
 
     def _port(self, sysid: int) -> NodeEndpoint:
         try:
@@ -273,7 +308,24 @@ class SimRuntime:
     def _link_now(self) -> float:
         return self.clock.now() / self.clock.scale
 
-    def _on_datagram(self, port: NodeEndpoint, data: bytes, peer: Peer) -> None:
+    def _on_gcs_datagram(self, gcs: GcsLink, data: bytes) -> None:
+        """A ground station's datagram: each packet to the node(s) it is for, unchanged."""
+        if self._closed or gcs.remote is None:
+            return
+        for raw, msg in gcs.packets(data):
+            targets = route(msg, self._compids)
+            if not targets:
+                gcs.counters.unroutable += 1
+                continue
+            if len(targets) == 1:
+                gcs.counters.routed += 1
+            else:
+                gcs.counters.broadcast += 1
+            for sysid in targets:
+                self._on_datagram(self._ports[sysid], raw, gcs.remote, learn=False)
+
+    def _on_datagram(self, port: NodeEndpoint, data: bytes, peer: Peer, *,
+                     learn: bool = True) -> None:
         if self._closed:
             return
         port.counters.datagrams_in += 1
@@ -283,17 +335,20 @@ class SimRuntime:
             return
         delay = self._delay(port)
         if delay > 0:
-            self._later(delay, lambda: self._deliver(port, data, peer))
+            self._later(delay, lambda: self._deliver(port, data, peer, learn))
         else:
-            self._deliver(port, data, peer)
+            self._deliver(port, data, peer, learn)
 
-    def _deliver(self, port: NodeEndpoint, data: bytes, peer: Peer) -> None:
+    def _deliver(self, port: NodeEndpoint, data: bytes, peer: Peer, learn: bool = True) -> None:
+        """``learn`` False: ``peer`` is a ground station's socket, a destination already
+        (a packet routed from it must not make the node send to it from its own socket)."""
         if self._closed:
             return
         if not data:  # a zero-length datagram carries no packet: junk, counted
             port.counters.parse_errors += 1
             return
-        port.peers[peer] = self._link_now()
+        if learn:
+            port.peers[peer] = self._link_now()
         parser = port.parser_for(peer)
         try:
             messages = parser.parse_buffer(bytes(data)) or []
@@ -361,8 +416,10 @@ class SimRuntime:
             enc.seq = (enc.seq + 1) % 256
             for dest in dests:
                 self._send(port, buf, dest)
+            for gcs in self._gcs:
+                self._send(port, buf, gcs)
 
-    def _send(self, port: NodeEndpoint, buf: bytes, dest: Peer) -> None:
+    def _send(self, port: NodeEndpoint, buf: bytes, dest: Peer | GcsLink) -> None:
         faults = port.faults
         if faults.loss_from_vehicle and port.rng.random() < faults.loss_from_vehicle:
             port.counters.lost_out += 1
@@ -373,14 +430,23 @@ class SimRuntime:
         else:
             self._sendto(port, buf, dest)
 
-    def _sendto(self, port: NodeEndpoint, buf: bytes, dest: Peer) -> None:
-        if port.transport is None:
+    def _sendto(self, port: NodeEndpoint, buf: bytes, dest: Peer | GcsLink) -> None:
+        """Out of the node's socket to a peer, or out of a ground station's socket."""
+        if isinstance(dest, GcsLink):
+            transport, addr, gcs = dest.transport, None, dest.counters
+        else:
+            transport, addr, gcs = port.transport, dest, None
+        if transport is None:
             return
         try:
-            port.transport.sendto(buf, dest)
+            transport.sendto(buf, addr)
             port.counters.datagrams_out += 1
+            if gcs is not None:
+                gcs.datagrams_out += 1
         except (OSError, ValueError) as exc:
             port.counters.send_errors += 1
+            if gcs is not None:
+                gcs.send_errors += 1
             log.debug("sysid %d: sendto %s failed: %s", port.node.system_id, dest, exc)
 
     # --------------------------------------------------------------- delays
