@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import socket
+import time
 
 import numpy as np
 import pymap3d
@@ -79,3 +81,61 @@ def scenario(text: str = "", name: str = "t"):
 
 def dist(a, b) -> float:
     return math.dist(a, b)
+
+
+class Ground:
+    """A bare ground station: one UDP socket, MAVLink 2, sysid 255."""
+
+    def __init__(self, signing_key: bytes | None = None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.2)
+        self.mav = m2.MAVLink(None, srcSystem=255, srcComponent=190)
+        self.mav.robust_parsing = True
+        if signing_key is not None:
+            self.mav.signing.secret_key = signing_key
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.link_id = 1
+            self.mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+        self.heard: list = []
+        self.sources: set[tuple[str, int]] = set()  # every address a datagram came from
+
+    def send(self, address, msg) -> None:
+        self.sock.sendto(msg.pack(self.mav), address)
+
+    def hello(self, address) -> None:
+        self.send(address, self.mav.heartbeat_encode(6, 8, 0, 0, 4))
+
+    def command(self, address, target, cmd, *params) -> None:
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(address, self.mav.command_long_encode(target, 1, cmd, 0, *p))
+
+    def drain(self) -> None:
+        """Forget what was received and not read yet."""
+        self.sock.setblocking(False)
+        try:
+            while True:
+                self.sock.recvfrom(65535)
+        except BlockingIOError:
+            pass
+        finally:
+            self.sock.settimeout(0.2)
+
+    def listen(self, until, deadline_s: float = 30.0):
+        """Receive until ``until(msg)`` holds for a message; return it."""
+        end = time.monotonic() + deadline_s
+        while time.monotonic() < end:
+            try:
+                data, source = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            self.sources.add(source)
+            for msg in self.mav.parse_buffer(data) or []:
+                self.heard.append(msg)
+                if until(msg):
+                    return msg
+        raise AssertionError(f"nothing matched within {deadline_s} s; heard "
+                             f"{sorted({m.get_type() for m in self.heard})}")
+
+    def close(self) -> None:
+        self.sock.close()
