@@ -8,14 +8,14 @@ A :class:`Flavor` answers two kinds of question:
   :meth:`Flavor.auto_mode` / :meth:`Flavor.set_mode_params` (AUTO/Mission mode),
   :meth:`Flavor.mission_start_steps` (how to start a mission).
 * **Vehicle side** -- how the firmware's mission manager behaves, used by
-  :class:`fleet_link.mission.VehicleMissionServer` (and the in-repo
+  :class:`fleet_link.mission.vehicle.VehicleMissionServer` (and the in-repo
   SITL simulator): re-request period and give-up, wrong-seq items, atomic or
   in-place uploads, which frames it accepts per command, seq 0 as home,
   busy answers.
 
 Pick the class from HEARTBEAT.autopilot with :func:`flavor_for_autopilot`.
 
-The behaviours follow ``shared/notes/MAVLINK.md`` and the firmware sources
+The behaviours follow ``docs/mavlink-conventions.md`` and the firmware sources
 (PX4 ``mavlink_mission.cpp``, ArduPilot ``MissionItemProtocol.cpp``):
 
 ========================== ============================== ===================================
