@@ -122,6 +122,41 @@ def test_signing_holds_on_the_gcs_port(sitl_fleet):
         plain.close()
 
 
+@pytest.mark.timeout(60)
+def test_an_injected_link_loss_silences_that_vehicle_on_the_gcs_port_too(sitl_fleet):
+    """A cut radio is cut on every path: the ground station on the fleet's one port stops
+    hearing that vehicle (and still hears the other), and what it sends there is not
+    acted on, until the link is back."""
+    g, gcs = _listening_ground()
+    try:
+        fleet = sitl_fleet(uavs=2, speedup=20.0, gcs=[gcs])
+        [router] = fleet.gcs_addresses()
+        two = fleet.vehicle(2)
+        g.listen(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 2)
+        fleet.inject(two, "link_loss")
+        g.drain()  # what it sent before the cut
+        mark = len(g.heard)
+        ones = 0
+
+        def five_from_one(msg) -> bool:
+            nonlocal ones
+            ones += msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() == 1
+            return ones >= 5
+
+        heard_in = two.counters().datagrams_in
+        g.command(router, 2, 400, 1)  # arm: routed to it, not heard
+        g.listen(five_from_one)
+        assert {m.get_srcSystem() for m in g.heard[mark:]} == {1}
+        assert two.counters().datagrams_in > heard_in and not two.armed
+        fleet.inject(two, "link_loss", loss=0.0)  # back
+        g.command(router, 2, 400, 1)
+        ack = g.listen(lambda m: m.get_type() == "COMMAND_ACK" and m.get_srcSystem() == 2)
+        assert ack.result == m2.MAV_RESULT_ACCEPTED and two.armed
+        assert not fleet.vehicle(1).armed
+    finally:
+        g.close()
+
+
 # ---------------------------------------------------------------------- MAVSDK, one port
 @pytest.mark.asyncio
 @pytest.mark.timeout(120)

@@ -48,6 +48,18 @@ def _socket_inodes() -> set[str]:
     return out
 
 
+def _udp_ports() -> dict[int, str]:
+    """This process's bound UDP sockets (IPv4): local port -> ``socket:[inode]``."""
+    mine = _socket_inodes()
+    out = {}
+    for line in Path("/proc/self/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        inode = f"socket:[{fields[9]}]"
+        if inode in mine:
+            out[int(fields[1].rpartition(":")[2], 16)] = inode
+    return out
+
+
 def _threads() -> set[str]:
     return set(os.listdir("/proc/self/task"))
 
@@ -83,10 +95,15 @@ def test_eight_vehicles_start_answer_and_stop_leaving_no_thread_socket_or_proces
     new_threads, new_sockets = _threads() - threads, _socket_inodes() - sockets
     assert len(new_threads) == 1  # the fleet's loop, and no other
     assert any(t.name.startswith("sitl-fleet-") for t in threading.enumerate())
-    assert len(new_sockets) >= 8  # one per vehicle (and the loop's self-pipe)
     assert _children() == children  # no process
     ports = {v.port for v in fleet.vehicles}
     assert len(ports) == 8 and [v.sysid for v in fleet.vehicles] == list(range(1, 9))
+    bound = _udp_ports()
+    assert ports <= set(bound), (ports, bound)  # each vehicle's own UDP socket, ours
+    vehicle_sockets = {bound[p] for p in ports}
+    assert vehicle_sockets <= new_sockets and len(vehicle_sockets) == 8
+    # and besides them only the loop's self-pipe (a socket pair)
+    assert len(new_sockets - vehicle_sockets) == 2, new_sockets - vehicle_sockets
     g = Ground()
     try:
         for v in fleet.vehicles:
@@ -99,6 +116,7 @@ def test_eight_vehicles_start_answer_and_stop_leaving_no_thread_socket_or_proces
     assert seen == set(range(1, 9))
     fleet.stop()
     assert not (_socket_inodes() & new_sockets), "a socket of the fleet outlived stop()"
+    assert not (ports & set(_udp_ports())), "a vehicle's port is still bound"
     assert not any(t.name.startswith("sitl-fleet-") for t in threading.enumerate())
     # joined; the OS thread itself ends a moment after its Python side has
     wait_until(lambda: not (_threads() & new_threads), 10.0, "the fleet's OS thread to end")
@@ -330,17 +348,29 @@ async def test_wait_for_async_waits_on_the_callers_loop(sitl_fleet):
 
     task = asyncio.create_task(tick())
     try:
-        with pytest.raises(AssertionError, match="timed out after 0.5 s"):
+        with pytest.raises(AssertionError) as err:
             await fleet.wait_for_async(lambda: uav.armed, timeout=0.5)
+        with pytest.raises(AssertionError, match="waiting for uav1 in the air"):
+            await fleet.wait_for_async(lambda: uav.in_air, timeout=0.1, what="uav1 in the air")
+        assert await fleet.wait_for_async(lambda: uav.mode) == "POSCTL"  # the value
     finally:
         task.cancel()
+    text = str(err.value)
+    assert "timed out after 0.5 s waiting for lambda: uav.armed (last: False)" in text, text
+    assert "uav1 sysid=1 px4 uav: mode=POSCTL disarmed battery=100.0%" in text, text
     assert ticks > 1  # the caller's loop ran while it waited
+    fleet.stop()
+    with pytest.raises(AssertionError, match="the fleet is stopped"):
+        await fleet.wait_for_async(lambda: uav.armed, timeout=600)
 
 
 def test_several_fleets_in_one_test_are_apart(sitl_fleet, ground):
     one = sitl_fleet(uavs=1)
-    two = sitl_fleet(uavs=1, uav_flavor="ardupilot")
+    elsewhere = (-35.363262, 149.165237, 584.0)  # ArduPilot SITL's home (Canberra)
+    two = sitl_fleet(uavs=1, uav_flavor="ardupilot", home=elsewhere)
     assert one.vehicles[0].port != two.vehicles[0].port
+    assert one.vehicles[0].position() == pytest.approx(DEFAULT_HOME)
+    assert two.vehicles[0].position() == pytest.approx(elsewhere)
     g = ground()
     g.command(two.vehicles[0].address, 1, 400, 1)
     two.wait_for(lambda: two.vehicles[0].armed)
