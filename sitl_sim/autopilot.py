@@ -108,7 +108,8 @@ class Autopilot:
         motion.failsafe = True
         v.record("battery_failsafe", round(motion.battery_pct, 2))
         if not self.gps_ok:  # no way home: land (copter) or stop (rover) where it is
-            v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: battery low, no GPS, landing")
+            v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: battery low, no GPS, "
+                         + ("landing" if self.is_copter else "holding"))
             self._stop_without_position()
             return
         v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: battery low, returning to launch")

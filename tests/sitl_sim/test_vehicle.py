@@ -520,7 +520,7 @@ def test_gps_loss_holds_a_driving_rover_and_its_battery_failsafe_stays_put():
     v.fail_battery(bus.now)
     bus.run_until(bus.now + 30)
     assert v.failsafe and v.mode.value == "hold" and v.pos[0] == pytest.approx(east, abs=0.1)
-    assert "Failsafe: battery low, no GPS, landing" in _texts(g)
+    assert "Failsafe: battery low, no GPS, holding" in _texts(g)
 
 
 def test_a_cut_radio_drops_traffic_both_ways_until_restored():
