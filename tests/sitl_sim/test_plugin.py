@@ -315,6 +315,29 @@ def test_the_vehicle_state_follows_a_mission_uploaded_over_pymavlink(sitl_fleet,
         rover.mission_items(7)
 
 
+@pytest.mark.timeout(60)
+def test_url_is_a_pymavlink_connection_string(sitl_fleet):
+    """``v.url`` as it is: pymavlink's mavlink_connection reaches that vehicle and
+    commands it; ``mavsdk_url`` names the same port for MAVSDK."""
+    from pymavlink import mavutil
+
+    fleet = sitl_fleet(uavs=1, ugvs=1)
+    rover = fleet.vehicle("ugv1")
+    assert rover.url == f"udpout:127.0.0.1:{rover.port}"
+    assert rover.mavsdk_url == f"udpout://127.0.0.1:{rover.port}"
+    conn = mavutil.mavlink_connection(rover.url, source_system=255, source_component=190)
+    try:
+        conn.mav.heartbeat_send(6, 8, 0, 0, 4)
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=30)
+        assert hb is not None and hb.get_srcSystem() == 2
+        conn.mav.command_long_send(2, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=30)
+        assert ack is not None and ack.result == m2.MAV_RESULT_ACCEPTED
+    finally:
+        conn.close()
+    assert rover.armed and not fleet.vehicle(1).armed
+
+
 def test_wait_for_fails_naming_what_it_waited_for_and_every_vehicle(sitl_fleet):
     fleet = sitl_fleet(uavs=1, ugvs=1)
     uav = fleet.vehicles[0]
