@@ -192,7 +192,7 @@ class Telemetry:
     def prearm_ok(self) -> bool:
         """The pre-arm check passes: a 3D fix, and a pack above the failsafe level."""
         motion = self.v.motion
-        return not (self.config.faults.no_gps_fix or motion.failsafe
+        return not (not self.v.autopilot.gps_ok or motion.failsafe
                     or motion.battery_pct <= self.config.battery_failsafe_pct)
 
     def sys_status(self) -> Any:
@@ -201,7 +201,8 @@ class Telemetry:
         motion = self.v.motion
         frac = max(0.0, min(1.0, motion.battery_pct / 100.0))
         present = _SENSORS | _M.MAV_SYS_STATUS_PREARM_CHECK
-        health = present if self.prearm_ok() else _SENSORS
+        health = _SENSORS if self.v.autopilot.gps_ok else _SENSORS & ~_M.MAV_SYS_STATUS_SENSOR_GPS
+        health |= _M.MAV_SYS_STATUS_PREARM_CHECK if self.prearm_ok() else 0
         return _M.MAVLink_sys_status_message(
             present, present, health, 250, int(13200 + 3600 * frac), self._current_ca(),
             reported_pct(motion.battery_pct), 0, 0, 0, 0, 0, 0,
@@ -232,10 +233,10 @@ class Telemetry:
 
     def gps_raw_int(self) -> Any:
         """GPS_RAW_INT: a 3D fix (fix_type 3, 12 satellites) where the vehicle is, or no
-        fix (1) under the ``no_gps_fix`` fault."""
+        fix (1) under the ``no_gps_fix`` fault or a GPS loss."""
         motion = self.v.motion
         lat, lon = motion.geo_now(motion.t)
-        fix = 1 if self.config.faults.no_gps_fix else 3
+        fix = 3 if self.v.autopilot.gps_ok else 1
         return _M.MAVLink_gps_raw_int_message(
             int(motion.t * 1e6), fix, int(round(lat * 1e7)), int(round(lon * 1e7)),
             int(round((self.config.home[2] + motion.pos[2]) * 1000)), 80, 120, 0, 0,
