@@ -53,6 +53,14 @@ class Checks:
         """The kind of vehicle the current phase flies."""
         return "uav" if self.phase is Phase.SENSING else "ugv"
 
+    def _recheck(self, present: dict[str, Any]) -> None:
+        """After a restart: the geofence checked again on every vehicle that answers, the
+        swaps under way asked again, and the preflight questions not answered yet."""
+        self.fencing.begin(present, check=True)  # do they still hold the geofence?
+        self.packs.resumed(present)  # the team ignores a repeat of a swap under way
+        if self._stage is Stage.PREFLIGHT:
+            self.preflight.begin([n for n in present if n not in self.preflight.rows])
+
     def _open(self) -> None:
         """After discovery: the preflight check first (with one), then :meth:`_checked`."""
         if self.preflight.required:

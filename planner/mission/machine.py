@@ -394,8 +394,7 @@ class MissionRun(Checks):
         self._event(E.RESUMED, f"planner restarted in round {self.round} ({self._stage.value}, "
                     f"{self.phase})", level="warning")
         present, absent = self.control.answering(ev.reports, self.vehicles)
-        self.fencing.begin(present, check=True)  # do they still hold the geofence?
-        self.packs.resumed(present)  # the swaps asked for, asked again (the team ignores repeats)
+        self._recheck(present)  # the geofence, the swaps, the preflight (Checks)
         for name, rep in present.items():
             v = self.vehicles[name]
             if not v.alive:
