@@ -266,3 +266,19 @@ def test_render_on_the_teams_ground_names_the_sites_and_marks_the_zones():
     assert zones and not zones & set(site_cells(state, cols, rows).values())
     drawn = _text(area_map(state, cols, rows), 60).splitlines()
     assert sum(line.count("#") for line in drawn) >= len(zones) > 4
+
+
+def test_a_vehicle_s_pack_shows_beside_its_battery():
+    """The bus's ``pack`` field (docs/battery.md): a swap under way, or the time left."""
+    clock = FakeClock(1.7e9)
+    with PlannerBus(planner_config(), now=clock) as bus:
+        publish_mission(bus, clock, range(1, 2))
+        bus.publish_vehicle("uav1", sysid=1, kind="uav", flavor="px4", status="idle",
+                            battery=31.0, pack="swapping")
+        bus.publish_vehicle("uav2", sysid=2, kind="uav", flavor="px4", status="active",
+                            battery=88.0, pack="3:31 left")
+        snapshot = bus.snapshot()
+    state = MonitorState(MISSION)
+    state.apply(_msg(snapshot))
+    text = _text(render(state, width=120), 120)
+    assert "31% swapping" in text and "88% 3:31 left" in text
