@@ -262,6 +262,7 @@ def experiment_report(folder: str | Path, out: str | Path | None = None,
                f"{chosen.cumulative_hazard:.0f}; cleaning rate {chosen.cleaning_rate:.2f}. "
                "Maps place the sites through the shared `AreaProjection` (km east/north of "
                "home, the depot a star).", "",
+               *_sites_table(view),
                *_figure_list(Report(out, report.figures[agg:]), RUN_FIGURES, prefix="run_")]
     report.markdown = out / "report.md"
     report.markdown.write_text("\n".join(md) + "\n", encoding="utf-8")
@@ -322,10 +323,27 @@ def run_report(source: str | Path, out: str | Path | None = None,
         for t in view.traces:
             md.append("| " + " | ".join(_cell(t.get(c)) for c in cols) + " |")
         md.append("")
-    md += ["## Figures", "", *_figure_list(report, RUN_FIGURES, prefix="run_")]
+    md += [*_sites_table(view), "## Figures", "",
+           *_figure_list(report, RUN_FIGURES, prefix="run_")]
     report.markdown = out / "report.md"
     report.markdown.write_text("\n".join(md) + "\n", encoding="utf-8")
     return report
+
+
+def _sites_table(view: RunView) -> list[str]:
+    """report.md's table of the team's named sites: where each lies and how often each
+    phase's vehicles went there (nothing for a drawn layout)."""
+    if not view.names or view.positions_km is None:
+        return []
+    sensed, cleaned = view.visit_counts("sensing"), view.visit_counts("cleaning")
+    md = ["## Sites", "", "The team's sites by name (km east and north of home) and their "
+          "visits over the run.", "", "| site | name | east km | north km | sensing visits | "
+          "cleaning visits |", "|---|---|---|---|---|---|"]
+    for i, name in enumerate(view.names):
+        e, n = (round(float(v), 3) + 0.0 for v in view.positions_km[i])  # no "-0.000"
+        label = (name or "-").replace("|", "\\|")
+        md.append(f"| {i} | {label} | {e:.3f} | {n:.3f} | {sensed[i]} | {cleaned[i]} |")
+    return [*md, ""]
 
 
 def _cell(value) -> str:

@@ -58,14 +58,6 @@ def tile_server():
         thread.join(10)
 
 
-@pytest.fixture(scope="module")
-def plant_experiment(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("plant") / "exp"
-    assert main(["experiment", str(PLANT), "--strategies", "bucb", "--seeds", "1",
-                 "--workers", "1", "--out", str(out)]) == 0
-    return out
-
-
 def _magenta(png: Path) -> float:
     """The share of the figure's pixels that are the tiles' magenta."""
     img = imread(png)[..., :3]

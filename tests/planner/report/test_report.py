@@ -116,6 +116,7 @@ def test_report_writes_real_pngs_of_a_sensible_size_and_the_tables(experiment, t
     assert "score scale" in md and ("reproduce" in md)
     for path in report.figures:
         assert f"({path.name})" in md
+    assert "## Sites" not in md  # a drawn layout names no sites
 
 
 def test_rho_and_scale_sweeps_key_their_runs_and_resume_byte_identically(experiment, tmp_path):
