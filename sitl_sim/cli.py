@@ -4,7 +4,8 @@ Registered into the ``hazfleet`` command line by :func:`register` (called by
 ``planner.cli``)::
 
     hazfleet sim SCENARIO [--flavor px4|ardupilot] [--base-port P] [--speedup X]
-                          [--loss P] [--latency S] [--seed N] [--signing-key FILE]
+                          [--loss P] [--latency S] [--seed N] [--record FILE]
+                          [--fence-action N] [--signing-key FILE]
 
 Prints one line per vehicle, then one for the world component, and flushes::
 
@@ -44,8 +45,8 @@ from fleet_link.errors import SigningKeyError
 from fleet_link.signing import KINDS, add_signing_argument, signing_config_from_args
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
-from sitl_sim.errors import SimError
-from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
+from sitl_sim.errors import SimConfigError, SimError
+from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates, vehicle_configs
 from sitl_sim.record import FleetRecord
 
 __all__ = ["register", "run", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
@@ -83,6 +84,11 @@ def register(sub: Any) -> None:
                    "once per simulated second) and every fence breach as they happen, and on "
                    "exit every reading and cleaning the world produced (JSON lines: kind, "
                    "time, sysid, ...)")
+    p.add_argument("--fence-action", type=int, default=None, metavar="N",
+                   help="every vehicle's geofence breach action, the firmware's parameter "
+                   "value: PX4's GF_ACTION (0 none, 1 warning, 2 hold, 3 return, 5 land), "
+                   "ArduPilot's FENCE_ACTION (0 report, 1 return, 2 land / rover: hold); "
+                   "default: the firmware's, return")
     add_signing_argument(p)
     p.set_defaults(func=run)
 
@@ -109,7 +115,7 @@ def _options(args: argparse.Namespace) -> FleetOptions:
         rates = telemetry_rates(args.speedup, args.telemetry_hz)
     return FleetOptions(flavor=args.flavor, host=args.host, base_port=args.base_port,
                         speedup=args.speedup, loss=args.loss, latency_s=args.latency,
-                        seed=args.seed, **rates)
+                        seed=args.seed, fence_action=args.fence_action, **rates)
 
 
 async def _serve(fleet: SimFleet, stop: asyncio.Event, log: FleetRecord | None = None) -> None:
@@ -167,6 +173,11 @@ def run(args: argparse.Namespace) -> int:
         signing = signing_config_from_args(args, wall_clock=time.time)
         if signing is not None:
             options = dataclasses.replace(options, signing=signing)
+        if options.fence_action is not None:  # a value each vehicle's firmware has
+            try:
+                vehicle_configs(scenario, options)
+            except SimConfigError as exc:
+                raise SimConfigError(f"--fence-action {options.fence_action}: {exc}") from None
         fleet = SimFleet(scenario, options)
     except (ScenarioError, SimError, SigningKeyError) as exc:
         return _fail(f"error: {exc}", EXIT_USAGE)

@@ -80,6 +80,9 @@ class FleetOptions:
     link_faults: Mapping[int, LinkFaults] = field(default_factory=dict)
     # MAVLink 2 signing of every node (fleet_link.signing.SigningConfig; None: unsigned)
     signing: SigningConfig | None = None
+    # every vehicle's fence action parameter (PX4's GF_ACTION, ArduPilot's FENCE_ACTION;
+    # None: the firmware's default, return)
+    fence_action: int | None = None
 
     def __post_init__(self) -> None:
         if self.flavor is not None and self.flavor not in FLAVOR_NAMES:
@@ -133,6 +136,7 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
             heartbeat_hz=opts.heartbeat_hz, status_hz=opts.status_hz,
             mission_current_hz=opts.mission_current_hz,
             faults=opts.vehicle_faults.get(sysid, VehicleFaults()),
+            fence_action=opts.fence_action,
         ))
     for j in range(fl.ugvs):
         sysid = 1 + fl.uavs + j
@@ -144,6 +148,7 @@ def vehicle_configs(scenario: Scenario, options: FleetOptions | None = None,
             link_time_scale=link_time_scale, heartbeat_hz=opts.heartbeat_hz,
             status_hz=opts.status_hz, mission_current_hz=opts.mission_current_hz,
             faults=opts.vehicle_faults.get(sysid, VehicleFaults()),
+            fence_action=opts.fence_action,
         ))
     if opts.world_sysid in {c.sysid for c in out}:
         raise SimConfigError(f"world sysid {opts.world_sysid} clashes with a vehicle")

@@ -24,6 +24,7 @@ from tests.sitl_sim.helpers import scenario
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "missions" / "examples"
 SCRIPT = Path(sys.executable).with_name("hazfleet")
+ROOT = Path(__file__).resolve().parents[2]
 
 
 async def _upload(capsys, connect, sysid, path):
@@ -165,3 +166,28 @@ async def test_hazfleet_sim_process_serves_uploads_and_exits_cleanly(tmp_path, c
         with contextlib.suppress(Exception):
             stderr = (await proc.stderr.read()).decode()
     assert rc == 0, stderr
+
+
+def test_sim_fence_action_goes_to_every_vehicle_and_a_value_its_firmware_lacks_is_refused(
+        capsys):
+    """``--fence-action N``: every vehicle's GF_ACTION / FENCE_ACTION; a value one of the
+    fleet's firmwares has no action for is one line naming it, exit 2."""
+    from hazmodel.scenario import load_scenario
+    from sitl_sim.fleet import FleetOptions, vehicle_configs
+
+    plant = str(ROOT / "missions" / "examples" / "plant.toml")
+    sc = load_scenario(plant)
+    configs = vehicle_configs(sc, FleetOptions(fence_action=2))
+    assert [c.fence_action for c in configs] == [2] * 4
+    actions = {(c.flavor, c.kind.name): c.sim_flavor().fence_response(2) for c in configs}
+    assert actions == {("px4", "COPTER"): "hold", ("ardupilot", "ROVER"): "hold"}
+    # PX4 has 3 (return), ArduPilot's rovers do not
+    assert hazfleet_main(["sim", plant, "--base-port", "0", "--fence-action", "3"]) == 2
+    assert hazfleet_main(["sim", plant, "--base-port", "0", "--flavor", "px4",
+                          "--fence-action", "4"]) == 2
+    out, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert out == "" and len(lines) == 2
+    assert lines[0].startswith("error: --fence-action 3: FENCE_ACTION 3 is not a ardupilot "
+                               "fence action (0 report, 1 return, 2 hold)")
+    assert lines[1].startswith("error: --fence-action 4: GF_ACTION 4 is not a px4 fence action")
