@@ -2,15 +2,17 @@
 // server's /events and /state (and the --tiles server's tiles, when one is given).
 // Every position arrives already projected (planner/web/view.py, AreaProjection.to_screen
 // on the 1000 x 1000 view box): this page draws the numbers it is given.
+//
+// Each update patches what changed: every layer keeps one element per item (a site, a
+// vehicle, a route, a tile), found by its key, created once, updated in place when its
+// data changed and removed when its item goes. Nothing is re-created on an update.
 "use strict";
 
 const NS = "http://www.w3.org/2000/svg";
 
 function el(tag, attrs, parent) {
   const node = document.createElementNS(NS, tag);
-  for (const [k, v] of Object.entries(attrs || {})) {
-    if (v !== null && v !== undefined) node.setAttribute(k, String(v));
-  }
+  setAttrs(node, attrs);
   if (parent) parent.appendChild(node);
   return node;
 }
@@ -24,6 +26,48 @@ function html(tag, text, cls) {
 
 function clear(node) { while (node.firstChild) node.removeChild(node.firstChild); }
 
+// set the attributes that differ (null or undefined removes one)
+function setAttrs(node, attrs) {
+  for (const [k, v] of Object.entries(attrs || {})) {
+    if (v === null || v === undefined) {
+      if (node.hasAttribute(k)) node.removeAttribute(k);
+    } else if (node.getAttribute(k) !== String(v)) {
+      node.setAttribute(k, String(v));
+    }
+  }
+}
+
+function setText(node, text) {
+  const t = String(text);
+  if (node.textContent !== t) node.textContent = t;
+}
+
+// One child of `parent` per item, keyed by keyOf(item) (kept in data-key): create(item)
+// makes a missing one, update(node, item) runs only when sig(item) changed since the
+// node last showed it; children whose item went are removed; the order follows `items`.
+function patchChildren(parent, items, keyOf, create, update, sig) {
+  const have = new Map();
+  for (const child of Array.from(parent.children)) have.set(child.getAttribute("data-key"), child);
+  let at = parent.firstElementChild;
+  for (const item of items) {
+    const key = String(keyOf(item));
+    let node = have.get(key);
+    if (node === undefined) {
+      node = create(item);
+      node.setAttribute("data-key", key);
+    }
+    have.delete(key);
+    const s = sig ? sig(item) : JSON.stringify(item);
+    if (node._sig !== s) {
+      update(node, item);
+      node._sig = s;
+    }
+    if (node !== at) parent.insertBefore(node, at);
+    else at = at.nextElementSibling;
+  }
+  for (const gone of have.values()) gone.remove();
+}
+
 function num(x, digits) {
   if (x === null || x === undefined) return "-";
   const d = digits === undefined ? (Math.abs(x) >= 10 ? 1 : 2) : digits;
@@ -36,126 +80,207 @@ function clock(t) {
 }
 
 function drawHeader(v) {
-  document.getElementById("mission").textContent = v.mission;
+  setText(document.getElementById("mission"), v.mission);
   const r = v.round;
-  document.getElementById("round").textContent = r ? String(r.round) : "-";
-  document.getElementById("total").textContent = r && r.total_rounds ? " / " + r.total_rounds : "";
-  document.getElementById("phase").textContent = r ? r.phase : "-";
-  document.getElementById("remaining").textContent = num(v.remaining);
+  setText(document.getElementById("round"), r ? String(r.round) : "-");
+  setText(document.getElementById("total"), r && r.total_rounds ? " / " + r.total_rounds : "");
+  setText(document.getElementById("phase"), r ? r.phase : "-");
+  setText(document.getElementById("remaining"), num(v.remaining));
   const resolved = v.sites.filter((s) => s.resolved).length;
-  document.getElementById("resolved").textContent = v.sites.length ? resolved + " / " + v.sites.length : "-";
+  setText(document.getElementById("resolved"), v.sites.length ? resolved + " / " + v.sites.length : "-");
   const alive = {true: "alive", false: "gone", null: "unknown"}[v.planner_alive];
-  document.getElementById("planner").textContent = alive === undefined ? "unknown" : alive;
-  document.getElementById("connection").textContent = v.connection || "";
+  setText(document.getElementById("planner"), alive === undefined ? "unknown" : alive);
+  setText(document.getElementById("connection"), v.connection || "");
+}
+
+// -- the map's layers, bottom to top
+
+function drawArea(area) {
+  const sq = area.square;
+  setAttrs(document.getElementById("area-square"), {x: sq.x, y: sq.y, width: sq.w, height: sq.h});
+  document.getElementById("area-bg").style.fill = area.tiles.length ? "#ddd" : "";
+  patchChildren(document.getElementById("tiles"), area.tiles, (t) => t.url,
+    () => el("image", {preserveAspectRatio: "none"}),
+    (node, t) => setAttrs(node, {href: t.url, x: t.x, y: t.y, width: t.w, height: t.h,
+                                 "data-tile": t.z}));
+}
+
+// grid lines every scale-bar length, from home (the projection is linear in km)
+function drawGrid(area, canvas) {
+  const grid = document.getElementById("grid");
+  const step = area.scale.px;
+  const key = [step, area.home.x, area.home.y, canvas].join(",");
+  if (grid._sig === key) return;
+  grid._sig = key;
+  clear(grid);
+  if (step <= 20) return;
+  for (let x = area.home.x % step; x < canvas; x += step) el("line", {x1: x, y1: 0, x2: x, y2: canvas}, grid);
+  for (let y = area.home.y % step; y < canvas; y += step) el("line", {x1: 0, y1: y, x2: canvas, y2: y}, grid);
+}
+
+function drawRoutes(routes) {
+  patchChildren(document.getElementById("routes"), routes.filter((r) => r.points.length >= 2),
+    (r) => r.vehicle, () => el("polyline", {}),
+    (node, r) => setAttrs(node, {
+      points: r.points.map((p) => p.join(",")).join(" "),
+      class: "route " + r.phase + (r.current ? "" : " old"),
+      "data-route": r.vehicle, "data-phase": r.phase,
+      "marker-mid": "url(#arrow-" + r.phase + ")"}));
+}
+
+function makeSite() {
+  const g = el("g", {});
+  el("circle", {class: "ring"}, g);
+  el("circle", {class: "dot"}, g);
+  el("path", {class: "tick"}, g);
+  el("text", {}, g);
+  el("title", {}, g);
+  return g;
+}
+
+function updateSite(g, s) {
+  setAttrs(g, {class: "site" + (s.resolved ? " resolved" : ""), "data-site": s.id,
+               "data-mu": s.mu === null ? "" : s.mu, "data-sigma": s.sigma === null ? "" : s.sigma,
+               "data-resolved": s.resolved ? "true" : "false", "data-x": s.x, "data-y": s.y});
+  const [ring, dot, tick, label, title] = g.children;
+  setAttrs(ring, {cx: s.x, cy: s.y, r: s.ring});
+  setAttrs(dot, {cx: s.x, cy: s.y, r: s.r, fill: s.colour});
+  setAttrs(tick, {d: s.resolved ? `M${s.x - 6},${s.y} l4,5 l8,-11` : null});
+  setAttrs(label, {x: s.x + s.r + 2, y: s.y - s.r + 2});
+  setText(label, s.id);
+  setText(title, `site ${s.id}: mean ${num(s.mu, 3)}, sigma ${num(s.sigma, 3)}` +
+    (s.resolved ? " (resolved)" : ""));
+}
+
+function drawSites(sites) {
+  patchChildren(document.getElementById("sites"), sites, (s) => s.id, makeSite, updateSite);
+}
+
+function drawHome(area) {
+  const home = document.getElementById("home");
+  if (!home.firstChild) {
+    el("rect", {class: "home", width: 22, height: 22}, home);
+    el("text", {}, home).textContent = "home";
+  }
+  setAttrs(home.children[0], {x: area.home.x - 11, y: area.home.y - 11});
+  setAttrs(home.children[1], {x: area.home.x + 14, y: area.home.y + 24});
+}
+
+const DISC = "M-10,0 A10,10 0 1,0 10,0 A10,10 0 1,0 -10,0 Z";
+const ARROW = "M0,-17 L11,12 L0,6 L-11,12 Z";
+
+// where each vehicle marker goes: its position, or (not placed yet) a column beside home;
+// vehicles on one spot (at home, most often) stack their labels
+function placeVehicles(vehicles, area) {
+  const stacked = {};
+  return vehicles.map((veh, i) => {
+    const placed = veh.x !== null && veh.x !== undefined;
+    const x = placed ? veh.x : area.home.x - 40;
+    const y = placed ? veh.y : area.home.y + 30 * (i - vehicles.length / 2);
+    const key = Math.round(x / 12) + "," + Math.round(y / 12);
+    const below = stacked[key] || 0;
+    stacked[key] = below + 1;
+    return {veh: veh, placed: placed, x: x, y: y, below: below};
+  });
+}
+
+function makeVehicle() {
+  const g = el("g", {});
+  el("path", {}, g);
+  el("text", {x: 14}, g);
+  return g;
+}
+
+function updateVehicle(g, p) {
+  const veh = p.veh;
+  const heading = veh.heading !== null && veh.heading !== undefined;
+  setAttrs(g, {class: "vehicle " + (veh.kind || "") + (veh.status === "lost" ? " lost" : ""),
+               "data-vehicle": veh.name, "data-placed": p.placed ? "true" : "false",
+               "data-heading": heading ? veh.heading : "", transform: `translate(${p.x},${p.y})`});
+  const [glyph, label] = g.children;
+  setAttrs(glyph, {d: heading ? ARROW : DISC, transform: heading ? `rotate(${veh.heading})` : null});
+  setAttrs(label, {y: -10 + 17 * p.below});
+  setText(label, veh.name);
+}
+
+function drawVehicleMarkers(vehicles, area) {
+  patchChildren(document.getElementById("vehicles"), placeVehicles(vehicles, area),
+    (p) => p.veh.name, makeVehicle, updateVehicle,
+    (p) => [p.veh.name, p.veh.kind, p.veh.status, p.veh.heading, p.placed, p.x, p.y, p.below].join("|"));
+}
+
+function drawScale(area, canvas) {
+  const scale = document.getElementById("scale");
+  const key = [area.scale.px, area.scale.label, canvas].join(",");
+  if (scale._sig === key) return;
+  scale._sig = key;
+  clear(scale);
+  const y0 = canvas - 24;
+  el("line", {x1: 30, y1: y0, x2: 30 + area.scale.px, y2: y0}, scale);
+  el("line", {x1: 30, y1: y0 - 8, x2: 30, y2: y0 + 8}, scale);
+  el("line", {x1: 30 + area.scale.px, y1: y0 - 8, x2: 30 + area.scale.px, y2: y0 + 8}, scale);
+  el("text", {x: 36, y: y0 - 10}, scale).textContent = area.scale.label + "  (north up)";
 }
 
 function drawMap(v) {
   const area = v.area;
   document.getElementById("waiting").style.display = area ? "none" : "";
-  for (const id of ["tiles", "grid", "routes", "sites", "home", "vehicles", "scale"]) {
-    clear(document.getElementById(id));
-  }
-  if (!area) return;
-  const sq = area.square;
-  const square = document.getElementById("area-square");
-  square.setAttribute("x", sq.x); square.setAttribute("y", sq.y);
-  square.setAttribute("width", sq.w); square.setAttribute("height", sq.h);
-  document.getElementById("area-bg").style.fill = area.tiles.length ? "#ddd" : "";
-  const tiles = document.getElementById("tiles");
-  for (const t of area.tiles) {
-    el("image", {href: t.url, x: t.x, y: t.y, width: t.w, height: t.h,
-                 preserveAspectRatio: "none", "data-tile": t.z}, tiles);
-  }
-  // grid lines every scale-bar length, from home (the projection is linear in km)
-  const grid = document.getElementById("grid");
-  const step = area.scale.px;
-  if (step > 20) {
-    for (let x = area.home.x % step; x < v.canvas; x += step) el("line", {x1: x, y1: 0, x2: x, y2: v.canvas}, grid);
-    for (let y = area.home.y % step; y < v.canvas; y += step) el("line", {x1: 0, y1: y, x2: v.canvas, y2: y}, grid);
-  }
-  const routes = document.getElementById("routes");
-  for (const r of v.routes) {
-    if (r.points.length < 2) continue;
-    el("polyline", {points: r.points.map((p) => p.join(",")).join(" "),
-                    class: "route " + r.phase + (r.current ? "" : " old"),
-                    "data-route": r.vehicle, "data-phase": r.phase,
-                    "marker-mid": "url(#arrow-" + r.phase + ")"}, routes);
-  }
-  const sites = document.getElementById("sites");
-  for (const s of v.sites) {
-    const g = el("g", {class: "site" + (s.resolved ? " resolved" : ""), "data-site": s.id,
-                       "data-mu": s.mu === null ? "" : s.mu, "data-sigma": s.sigma === null ? "" : s.sigma,
-                       "data-resolved": s.resolved ? "true" : "false",
-                       "data-x": s.x, "data-y": s.y}, sites);
-    el("circle", {class: "ring", cx: s.x, cy: s.y, r: s.ring}, g);
-    el("circle", {class: "dot", cx: s.x, cy: s.y, r: s.r, fill: s.colour}, g);
-    if (s.resolved) el("path", {class: "tick", d: `M${s.x - 6},${s.y} l4,5 l8,-11`}, g);
-    const label = el("text", {x: s.x + s.r + 2, y: s.y - s.r + 2}, g);
-    label.textContent = String(s.id);
-    const title = el("title", {}, g);
-    title.textContent = `site ${s.id}: mean ${num(s.mu, 3)}, sigma ${num(s.sigma, 3)}` +
-      (s.resolved ? " (resolved)" : "");
-  }
-  const home = document.getElementById("home");
-  el("rect", {class: "home", x: area.home.x - 11, y: area.home.y - 11, width: 22, height: 22}, home);
-  el("text", {x: area.home.x + 14, y: area.home.y + 24}, home).textContent = "home";
-  const vehicles = document.getElementById("vehicles");
-  const stacked = {};
-  v.vehicles.forEach((veh, i) => {
-    const placed = veh.x !== null && veh.x !== undefined;
-    const x = placed ? veh.x : area.home.x - 40;
-    const y = placed ? veh.y : area.home.y + 30 * (i - v.vehicles.length / 2);
-    const g = el("g", {class: "vehicle " + (veh.kind || "") + (veh.status === "lost" ? " lost" : ""),
-                       "data-vehicle": veh.name, "data-placed": placed ? "true" : "false",
-                       "data-heading": veh.heading === null ? "" : veh.heading,
-                       transform: `translate(${x},${y})`}, vehicles);
-    if (veh.heading !== null && veh.heading !== undefined) {
-      el("path", {d: "M0,-17 L11,12 L0,6 L-11,12 Z", transform: `rotate(${veh.heading})`}, g);
-    } else {
-      el("path", {d: "M-10,0 A10,10 0 1,0 10,0 A10,10 0 1,0 -10,0 Z"}, g);
+  if (!area) {
+    for (const id of ["tiles", "grid", "routes", "sites", "home", "vehicles", "scale"]) {
+      const layer = document.getElementById(id);
+      clear(layer);
+      layer._sig = undefined;
     }
-    // vehicles on one spot (at home, most often) stack their labels
-    const key = Math.round(x / 12) + "," + Math.round(y / 12);
-    const below = stacked[key] || 0;
-    stacked[key] = below + 1;
-    el("text", {x: 14, y: -10 + 17 * below}, g).textContent = veh.name;
-  });
-  const scale = document.getElementById("scale");
-  const y0 = v.canvas - 24;
-  el("line", {x1: 30, y1: y0, x2: 30 + area.scale.px, y2: y0}, scale);
-  el("line", {x1: 30, y1: y0 - 8, x2: 30, y2: y0 + 8}, scale);
-  el("line", {x1: 30 + area.scale.px, y1: y0 - 8, x2: 30 + area.scale.px, y2: y0 + 8}, scale);
-  el("text", {x: 36, y: y0 - 10}, scale).textContent = area.scale.label + "  (north up)";
+    return;
+  }
+  drawArea(area);
+  drawGrid(area, v.canvas);
+  drawRoutes(v.routes);
+  drawSites(v.sites);
+  drawHome(area);
+  drawVehicleMarkers(v.vehicles, area);
+  drawScale(area, v.canvas);
   const maxMu = Math.max(0, ...v.sites.map((s) => s.mu || 0));
-  document.getElementById("mu-scale").textContent = num(v.mu_scale || maxMu);
+  setText(document.getElementById("mu-scale"), num(v.mu_scale || maxMu));
+}
+
+// -- the side panel
+
+function makeVehicleRow() {
+  const tr = document.createElement("tr");
+  for (const cls of ["", "", "", "task", "", ""]) tr.appendChild(html("td", null, cls || null));
+  const bar = html("span", null, "bar");
+  bar.appendChild(html("span"));
+  tr.children[4].appendChild(bar);
+  tr.children[4].appendChild(document.createTextNode(""));
+  return tr;
+}
+
+function updateVehicleRow(tr, veh) {
+  tr.setAttribute("data-row", veh.name);
+  const [name, link, status, task, progress, battery] = tr.children;
+  setText(name, veh.name + (veh.kind ? " (" + veh.kind + ")" : ""));
+  const up = veh.link === null || veh.link === undefined ? "-" : (veh.link ? "up" : "lost");
+  setText(link, up);
+  link.className = "link-" + up;
+  setText(status, veh.status || "-");
+  status.className = "status-" + (veh.status || "none");
+  setText(task, veh.task || "");
+  progress.firstChild.firstChild.style.width = Math.round(100 * (veh.progress || 0)) + "%";
+  progress.lastChild.textContent = veh.total ? veh.reached + "/" + veh.total : "";
+  setText(battery, veh.battery === null || veh.battery === undefined ? "-" : Math.round(veh.battery) + "%");
 }
 
 function drawVehicles(v) {
-  const body = document.querySelector("#vehicles-table tbody");
-  clear(body);
-  for (const veh of v.vehicles) {
-    const tr = document.createElement("tr");
-    tr.setAttribute("data-row", veh.name);
-    tr.appendChild(html("td", veh.name + (veh.kind ? " (" + veh.kind + ")" : "")));
-    const link = veh.link === null || veh.link === undefined ? "-" : (veh.link ? "up" : "lost");
-    tr.appendChild(html("td", link, "link-" + link));
-    tr.appendChild(html("td", veh.status || "-", "status-" + (veh.status || "none")));
-    tr.appendChild(html("td", veh.task || "", "task"));
-    const cell = html("td");
-    const bar = html("span", null, "bar");
-    const fill = html("span");
-    fill.style.width = Math.round(100 * (veh.progress || 0)) + "%";
-    bar.appendChild(fill);
-    cell.appendChild(bar);
-    cell.appendChild(document.createTextNode(veh.total ? veh.reached + "/" + veh.total : ""));
-    tr.appendChild(cell);
-    tr.appendChild(html("td", veh.battery === null || veh.battery === undefined ? "-" : Math.round(veh.battery) + "%"));
-    body.appendChild(tr);
-  }
+  patchChildren(document.querySelector("#vehicles-table tbody"), v.vehicles, (veh) => veh.name,
+    makeVehicleRow, updateVehicleRow);
 }
 
 function drawChart(v) {
   const svg = document.getElementById("chart");
+  const key = JSON.stringify(v.history);
+  if (svg._sig === key) return;
+  svg._sig = key;
   clear(svg);
   const W = 420, H = 170, L = 46, R = 10, T = 10, B = 34;
   el("line", {class: "axis", x1: L, y1: H - B, x2: W - R, y2: H - B}, svg);
@@ -182,6 +307,9 @@ function drawChart(v) {
 
 function drawEvents(v) {
   const list = document.getElementById("events");
+  const key = JSON.stringify(v.events);
+  if (list._sig === key) return;
+  list._sig = key;
   clear(list);
   for (const e of v.events.slice().reverse()) {
     const li = html("li", null, e.level);
