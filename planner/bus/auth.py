@@ -220,7 +220,8 @@ def access_control(auth: BusAuth, keys: KeySpace) -> dict[str, Any]:
     subscribers on ``hazfleet/M/alive/**``, ask the snapshot (query in, reply out),
     query liveliness (``hazfleet/M/alive/**`` and ``hazfleet/*/alive/planner`` for
     discovery) and declare a monitor's token under ``hazfleet/M/alive/monitors/``.
-    Operators may also query ``hazfleet/M/control`` and get its reply. Nobody may put
+    Operators may also query ``hazfleet/M/control`` (and ``hazfleet/M/control/check``,
+    which tells a monitor it may control) and get their replies. Nobody may put
     or delete anything on the planner's side. A denied query is dropped by Zenoh: the
     asking side gets no reply (see :func:`send_control`).
     """
@@ -243,8 +244,8 @@ def access_control(auth: BusAuth, keys: KeySpace) -> dict[str, Any]:
         rule("monitor_token", "ingress", ["liveliness_token"], [f"{p}/alive/monitors/*"]),
     ]
     control_rules = [
-        rule("control_query", "ingress", ["query"], [keys.control]),
-        rule("control_reply", "egress", ["reply"], [keys.control]),
+        rule("control_query", "ingress", ["query"], [keys.control, keys.control_check]),
+        rule("control_reply", "egress", ["reply"], [keys.control, keys.control_check]),
     ]
     subjects = []
     policies = []

@@ -97,6 +97,13 @@ class KeySpace:
         ``{"action": ..., "vehicle": ..., "who": ...}``; the reply is the acknowledgement."""
         return f"{self.prefix}/control"
 
+    @property
+    def control_check(self) -> str:
+        """Asked by a monitor to learn whether it may control (docs/bus.md): the planner
+        answers ``{"control": true}``; access control drops a viewer's query, so only an
+        operator (or anyone on an open bus) gets the answer. Nothing is journaled."""
+        return f"{self.prefix}/control/check"
+
     def route(self, vehicle: str) -> str:
         return f"{self.prefix}/routes/{check_name(vehicle, 'vehicle name')}"
 

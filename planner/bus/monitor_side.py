@@ -26,8 +26,8 @@ from planner.bus.messages import BusMessage, PayloadError, SnapshotMessage, pars
 from planner.bus.tls import BusTls
 
 __all__ = ["CONTROL_ACTIONS", "BusUpdate", "LivelinessUpdate", "MessageUpdate", "MonitorBus",
-           "MonitorStats", "RejectedUpdate", "SnapshotDone", "decode_sample",
-           "discover_missions", "send_control"]
+           "MonitorStats", "RejectedUpdate", "SnapshotDone", "control_request", "decode_sample",
+           "discover_missions", "may_control", "send_control"]
 
 log = logging.getLogger("planner.bus")  # one logger name for the whole bus, as before the split
 
@@ -197,6 +197,22 @@ class MonitorBus:
         self._session.get(self.keys.snapshot, zenoh.handlers.Callback(on_reply, on_done),
                           timeout=self.snapshot_timeout_s)
 
+    async def may_control(self, timeout_s: float = 2.0) -> bool:
+        """Whether this monitor's credentials may control the mission (:func:`may_control`)."""
+        if self._session is None:
+            raise BusClosedError("the monitor bus is not open")
+        return await may_control(self._session, self.keys, timeout_s)
+
+    async def send_control(self, action: str, vehicle: str | None = None, *, who: str = "",
+                           timeout_s: float = 5.0) -> dict[str, Any]:
+        """An operator's control request on this monitor's session: the request
+        ``hazfleet control`` sends, with the same acknowledgement and errors
+        (:func:`control_request`)."""
+        if self._session is None:
+            raise BusClosedError("the monitor bus is not open")
+        return await control_request(self._session, self.cfg, action, vehicle, who=who,
+                                     timeout_s=timeout_s)
+
     def pending(self) -> list[BusUpdate]:
         """Take the updates already waiting, without blocking."""
         taken: list[BusUpdate] = []
@@ -333,8 +349,8 @@ async def _planner_alive(session: zenoh.Session, keys: KeySpace, timeout_s: floa
 
 async def send_control(cfg: BusConfig, action: str, vehicle: str | None = None, *,
                        who: str = "", timeout_s: float = 5.0) -> dict[str, Any]:
-    """Ask the planner of ``cfg.mission`` to ``action`` (a control query); returns its
-    acknowledgement ``{"accepted", "action", "vehicle", "reason"}``.
+    """Ask the planner of ``cfg.mission`` to ``action`` (a control query) from a session of
+    its own; returns its acknowledgement ``{"accepted", "action", "vehicle", "reason"}``.
 
     ``who`` defaults to ``cfg.credentials.user``. Raises :class:`BusAuthError` if the
     endpoint does not let these credentials in, :class:`BusConnectError` if nothing
@@ -342,47 +358,77 @@ async def send_control(cfg: BusConfig, action: str, vehicle: str | None = None, 
     answer (access control dropped it: not an operator), :class:`BusError` if no
     planner of that mission answers within ``timeout_s``.
     """
-    if not who and cfg.credentials is not None:
-        who = cfg.credentials.user
     session = await open_session(cfg)
     try:
-        loop = asyncio.get_running_loop()
-        done: asyncio.Future[dict[str, Any] | None] = loop.create_future()
-
-        def settle(value: dict[str, Any] | None) -> None:
-            try:
-                loop.call_soon_threadsafe(lambda: done.done() or done.set_result(value))
-            except RuntimeError:
-                pass
-
-        def on_reply(reply: zenoh.Reply) -> None:
-            if reply.ok is not None:
-                try:
-                    ack = json.loads(reply.ok.payload.to_bytes())
-                except ValueError:
-                    ack = None
-                settle(ack if isinstance(ack, dict) else
-                       {"accepted": False, "reason": "unreadable acknowledgement"})
-
-        body = json.dumps({"action": action, "vehicle": vehicle, "who": who})
-        session.get(cfg.keys.control, zenoh.handlers.Callback(on_reply, lambda: settle(None)),
-                    payload=body, timeout=timeout_s)
-        ack = await asyncio.wait_for(done, timeout_s + 1.0)
-        if ack is None:
-            # a query access control drops gets no reply, like one nobody serves: the
-            # planner's token (which viewers may see) tells the two apart
-            as_user = f" for user {cfg.credentials.user!r}" if cfg.credentials else ""
-            if await _planner_alive(session, cfg.keys, min(timeout_s, 2.0)):
-                if cfg.credentials is None:  # an open bus: no access control to blame
-                    raise BusError(f"the planner of mission {cfg.mission} is alive but did "
-                                   "not answer the control request (it does not take control "
-                                   "yet?)")
-                raise BusRefusedError(
-                    f"refused: no permission{as_user} to control mission {cfg.mission}: its "
-                    "planner is alive but the control request got no answer (a viewer's "
-                    "credentials? or the planner does not take control yet)")
-            raise BusError(f"no planner of mission {cfg.mission} answered the control request "
-                           f"(none is running there, or no permission{as_user})")
-        return ack
+        return await control_request(session, cfg, action, vehicle, who=who,
+                                     timeout_s=timeout_s)
     finally:
         session.close()
+
+
+async def _ask(session: zenoh.Session, key: str, payload: str | None,
+               timeout_s: float) -> Any:
+    """One query on ``key``: the first reply's JSON (a dict, else an ``unreadable`` marker),
+    or None when no reply came (nobody serves it, or access control dropped it)."""
+    loop = asyncio.get_running_loop()
+    done: asyncio.Future[dict[str, Any] | None] = loop.create_future()
+
+    def settle(value: dict[str, Any] | None) -> None:
+        try:
+            loop.call_soon_threadsafe(lambda: done.done() or done.set_result(value))
+        except RuntimeError:
+            pass
+
+    def on_reply(reply: zenoh.Reply) -> None:
+        if reply.ok is not None:
+            try:
+                answer = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                answer = None
+            settle(answer if isinstance(answer, dict) else {"unreadable": True})
+
+    if payload is None:
+        session.get(key, zenoh.handlers.Callback(on_reply, lambda: settle(None)),
+                    timeout=timeout_s)
+    else:
+        session.get(key, zenoh.handlers.Callback(on_reply, lambda: settle(None)),
+                    payload=payload, timeout=timeout_s)
+    return await asyncio.wait_for(done, timeout_s + 1.0)
+
+
+async def control_request(session: zenoh.Session, cfg: BusConfig, action: str,
+                          vehicle: str | None = None, *, who: str = "",
+                          timeout_s: float = 5.0) -> dict[str, Any]:
+    """:func:`send_control` on an open ``session`` of ``cfg`` (a monitor's): the same
+    request, the same acknowledgement, the same errors."""
+    if not who and cfg.credentials is not None:
+        who = cfg.credentials.user
+    body = json.dumps({"action": action, "vehicle": vehicle, "who": who})
+    ack = await _ask(session, cfg.keys.control, body, timeout_s)
+    if ack is not None and ack.get("unreadable"):
+        return {"accepted": False, "reason": "unreadable acknowledgement"}
+    if ack is None:
+        # a query access control drops gets no reply, like one nobody serves: the
+        # planner's token (which viewers may see) tells the two apart
+        as_user = f" for user {cfg.credentials.user!r}" if cfg.credentials else ""
+        if await _planner_alive(session, cfg.keys, min(timeout_s, 2.0)):
+            if cfg.credentials is None:  # an open bus: no access control to blame
+                raise BusError(f"the planner of mission {cfg.mission} is alive but did "
+                               "not answer the control request (it does not take control "
+                               "yet?)")
+            raise BusRefusedError(
+                f"refused: no permission{as_user} to control mission {cfg.mission}: its "
+                "planner is alive but the control request got no answer (a viewer's "
+                "credentials? or the planner does not take control yet)")
+        raise BusError(f"no planner of mission {cfg.mission} answered the control request "
+                       f"(none is running there, or no permission{as_user})")
+    return ack
+
+
+async def may_control(session: zenoh.Session, keys: KeySpace, timeout_s: float = 2.0) -> bool:
+    """Whether this session may control the mission: the planner's control check
+    (``hazfleet/M/control/check``) answers an operator, or anyone on an open bus, and
+    access control drops a viewer's query. Nothing reaches the mission or its journal.
+    False too when no planner (or one that takes no control) answers."""
+    answer = await _ask(session, keys.control_check, None, timeout_s)
+    return answer is not None and answer.get("control") is True

@@ -95,6 +95,7 @@ class PlannerBus:
         self._planner_token: zenoh.LivelinessToken | None = None
         self._queryable: zenoh.Queryable | None = None
         self._control: zenoh.Queryable | None = None
+        self._control_check: zenoh.Queryable | None = None
         # the mission's current state, by the reducer every monitor uses
         self._state = MissionState(cfg.mission, events_kept=events_kept)
         self.queries_answered = 0
@@ -133,9 +134,10 @@ class PlannerBus:
                 entities.append(self._planner_token)
             if self._queryable is not None:
                 entities.append(self._queryable)
-            if getattr(self, "_control", None) is not None:
-                entities.append(self._control)
-                self._control = None
+            for queryable in (self._control, self._control_check):
+                if queryable is not None:
+                    entities.append(queryable)
+            self._control = self._control_check = None
             self._link_tokens.clear()
             self._publishers.clear()
             self._planner_token = self._queryable = None
@@ -380,7 +382,12 @@ class PlannerBus:
 
         Who may ask is access control's business (:func:`access_control`): with users
         configured only operators' queries reach this handler; ``who`` is what the
-        operator's client says (its Zenoh user name by default)."""
+        operator's client says (its Zenoh user name by default).
+
+        Beside it, ``hazfleet/M/control/check`` answers ``{"control": true}`` to whoever
+        access control lets ask (an operator; anyone on an open bus) and nothing else: a
+        monitor learns there whether to offer controls, without a request that the
+        mission would journal."""
         keys = self.keys
 
         def text(value: object, limit: int) -> str:
@@ -417,9 +424,19 @@ class PlannerBus:
                 except Exception:
                     log.exception("control reply failed")
 
+        def on_check(query: zenoh.Query) -> None:
+            with query:
+                try:
+                    query.reply(keys.control_check, json.dumps({"control": True}),
+                                encoding=zenoh.Encoding.APPLICATION_JSON)
+                except Exception:
+                    log.exception("control check reply failed")
+
         with self._lock:
-            self._control = self._session_or_raise().declare_queryable(keys.control, on_query,
-                                                                       complete=True)
+            session = self._session_or_raise()
+            self._control = session.declare_queryable(keys.control, on_query, complete=True)
+            self._control_check = session.declare_queryable(keys.control_check, on_check,
+                                                            complete=True)
 
     def _on_query(self, query: zenoh.Query) -> None:
         # on a Zenoh thread: build under the lock, serialize and reply outside it

@@ -31,6 +31,7 @@ from planner.bus.monitor_side import (
     MonitorBus,
     SnapshotDone,
     discover_missions,
+    may_control,
     send_control,
 )
 from planner.bus.options import add_zenoh_arguments, bus_config_from_args, credentials_from_args
@@ -309,6 +310,36 @@ async def test_operators_control_viewers_watch_wrong_passwords_get_nowhere(auth)
                 for t in tasks:
                     t.cancel()
                 await asyncio.gather(*tasks, return_exceptions=True)
+
+
+@pytest.mark.asyncio
+async def test_the_control_check_tells_operators_from_viewers_and_journals_nothing(auth):
+    """``hazfleet/M/control/check`` (what the live map asks before it offers controls):
+    an operator's monitor gets ``may control``, a viewer's query is dropped by access
+    control (no), and on an open loopback bus anyone may; before the planner takes
+    control nobody is told yes. The check never reaches the control handler."""
+    cfg = _planner(auth)
+    calls: list[tuple[str, str | None, str]] = []
+    with PlannerBus(cfg) as bus:
+        async with MonitorBus(_client(cfg, "ops")) as ops, \
+                MonitorBus(_client(cfg, "viewer")) as viewer:
+            assert await ops.may_control(timeout_s=1.0) is False  # no control served yet
+            bus.serve_control(lambda a, v, w: calls.append((a, v, w)) or None)
+            assert await ops.may_control() is True
+            assert await viewer.may_control() is False
+            ack = await ops.send_control("pause", who="ops (web)")
+            assert ack["accepted"] is True
+            with pytest.raises(BusRefusedError, match="no permission for user 'viewer'"):
+                await viewer.send_control("resume")
+    assert calls == [("pause", None, "ops (web)")]
+    open_cfg = _planner(None)
+    with PlannerBus(open_cfg) as bus:
+        bus.serve_control(lambda a, v, w: None)
+        session = open_zenoh(_client(open_cfg, None))
+        try:
+            assert await may_control(session, open_cfg.keys) is True
+        finally:
+            session.close()
 
 
 def _cli(*argv: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
