@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 from hazmodel.projection import AreaProjection
 from planner.report.canvas import new_figure, wrapped_suptitle
 from planner.report.data import RunView
+from planner.report.route_style import ROUTE_STYLES, route_colour
 
 __all__ = ["fig_site_map", "fig_route_snapshots", "fig_run_hazard_trend", "fig_run_curves"]
 
@@ -75,14 +76,19 @@ def _route_line(ax, pos: np.ndarray, sites: Sequence[int], **style) -> None:
     ax.plot(xs, ys, **style)
 
 
-_SENSE_SHADES = ["#d62728", "#ff9896", "#8c1c13", "#f4a582"]
-_CLEAN_SHADES = ["#1f3fb4", "#6baed6", "#08306b", "#4292c6"]
+def _route_style(phase: str, vehicle: str) -> dict:
+    """The line of ``vehicle``'s ``phase`` route, as the live map draws it
+    (:mod:`planner.report.route_style`)."""
+    dash = ROUTE_STYLES[phase].dash
+    return {"color": route_colour(phase, vehicle),
+            "linestyle": "-" if dash is None else (0, dash)}
 
 
 def fig_route_snapshots(view: RunView, rounds: Sequence[int]) -> Figure:
     """The routes of chosen rounds: sites coloured by the hazard at the round's start (the
-    truth where known, else the planner's belief), UAV sensing routes in red, UGV
-    cleaning routes in blue (dashed), the depot a star."""
+    truth where known, else the planner's belief), UAV sensing routes in blues (dashed),
+    UGV cleaning routes in greens, each vehicle in its shade (as on the live map), the
+    depot a star."""
     assert view.positions_km is not None
     projection = AreaProjection(view.half_width_km)
     by_round = {rv.round: rv for rv in view.rounds}
@@ -110,15 +116,12 @@ def fig_route_snapshots(view: RunView, rounds: Sequence[int]) -> Figure:
         else:
             ax.scatter(pos[:, 0], pos[:, 1], color="lightgrey", s=60, edgecolors="black",
                        linewidths=0.5, zorder=4, label="site")
-        for j, (vehicle, sites) in enumerate(sorted(rv.sensing_routes.items())):
-            if sites:
-                _route_line(ax, pos, sites, color=_SENSE_SHADES[j % len(_SENSE_SHADES)],
-                            linewidth=1.8, zorder=3, label=f"{vehicle} sensing")
-        for j, (vehicle, sites) in enumerate(sorted(rv.cleaning_routes.items())):
-            if sites:
-                _route_line(ax, pos, sites, color=_CLEAN_SHADES[j % len(_CLEAN_SHADES)],
-                            linewidth=1.8, linestyle="--", zorder=3,
-                            label=f"{vehicle} cleaning")
+        for phase, routes in (("sensing", rv.sensing_routes),
+                              ("cleaning", rv.cleaning_routes)):
+            for vehicle, sites in sorted(routes.items()):
+                if sites:
+                    _route_line(ax, pos, sites, linewidth=1.8, zorder=3,
+                                label=f"{vehicle} {phase}", **_route_style(phase, vehicle))
         _depot(ax)
         ax.set_title(f"round {rv.round}", fontsize=11)
         for h, lab in zip(*ax.get_legend_handles_labels()):
@@ -129,8 +132,8 @@ def fig_route_snapshots(view: RunView, rounds: Sequence[int]) -> Figure:
                frameon=False, ncol=min(len(order), max(2, int(fig.get_figwidth() / 2.0))))
     if sc is not None:
         fig.colorbar(sc, ax=axes, label=f"{what} at the round's start", shrink=0.8)
-    wrapped_suptitle(fig, f"Routes of rounds {', '.join(map(str, chosen))}: UAV sensing (red), "
-                 f"UGV cleaning (blue, dashed); {view.label}")
+    wrapped_suptitle(fig, f"Routes of rounds {', '.join(map(str, chosen))}: UAV sensing (blue, "
+                 f"dashed), UGV cleaning (green); {view.label}")
     return fig
 
 
