@@ -3,7 +3,12 @@ or (``--web``) on a live map in the browser (:mod:`planner.web`).
 
 A planner started with ``--zenoh-auth FILE`` lets in only its users: give
 ``--zenoh-user NAME`` (a viewer is enough) and the password in
-``--zenoh-password-file FILE`` or ``$HAZFLEET_ZENOH_PASSWORD``.
+``--zenoh-password-file FILE`` or ``$HAZFLEET_ZENOH_PASSWORD``. With an operator's
+credentials the live map also offers the operator's controls (:mod:`planner.web.controls`).
+
+``--web`` prints the page's URL, with its token, as the first line on stdout (anything
+said while it looks for a mission goes to stderr); the token is never printed or logged
+again.
 """
 
 from __future__ import annotations
@@ -56,13 +61,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     web.add_argument("--web", action="store_true",
                      help="serve a live map of the mission (sites, vehicles, routes, rounds, "
                      "events) on a local web page instead of the terminal view; it needs no "
-                     "internet")
+                     "internet. The URL printed holds the page's token; with an operator's "
+                     "--zenoh-user the page also offers pause, resume, recall and abort")
     web.add_argument("--port", type=_port, default=8765, metavar="P",
                      help="with --web: the page's TCP port (default 8765; 0: any free port, "
                      "the URL is printed)")
     web.add_argument("--host", default="127.0.0.1", metavar="ADDRESS",
                      help="with --web: the address to serve on (default 127.0.0.1; the page "
-                     "has no login, so anyone who reaches another address sees the mission)")
+                     "needs its token, but plain http carries it unencrypted)")
     web.add_argument("--tiles", default=None, metavar="URL_TEMPLATE",
                      help="with --web: a basemap from your own tile server, e.g. "
                      "http://tiles.local/{z}/{x}/{y}.png (web-mercator tiles; without it the "
@@ -105,7 +111,7 @@ async def _main(args: argparse.Namespace) -> int:
         return 2
 
     connect = tuple(args.zenoh_connect or (DEFAULT_ENDPOINT,))
-    console = Console()
+    console = Console(stderr=args.web)  # --web: stdout's first line is the page's URL
     mission = args.mission
     try:  # every bus option checked (and the password read) before anything connects
         base = bus_config_from_args(args, mission or "discovery", "client")

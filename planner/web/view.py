@@ -8,6 +8,14 @@ SVG view box), so the map, the terminal's character map
 place the sites the same way from the same data. The page's JavaScript only draws the
 numbers it is given.
 
+Beside the positions it works out what the page should say: the fleet grouped by kind
+and naturally sorted (uav2 before uav10) with a summary per kind, which vehicles are at
+home (collapsed into one count there), whether the mission ended (a planner that went
+after its end "ended", a link closed after it "finished"), which round of the chart is
+still in progress, the routes' colours and dash (:mod:`planner.report.route_style`, the
+report's), the scale bars the page may pick from when zoomed, and the zoom at which site
+numbers have room.
+
 An optional basemap (``--tiles URL_TEMPLATE``, ``{z}/{x}/{y}`` web-mercator tiles of
 the team's own tile server) is laid out here too: each tile's corners go from lat/lon
 to km around home (:func:`fleet_link.geo.geodetic_to_enu_km`) and then through the
@@ -17,13 +25,16 @@ same projection.
 from __future__ import annotations
 
 import math
+import re
 from typing import Any
 
 from fleet_link.geo import GeoPoint, enu_km_to_geodetic, geodetic_to_enu_km
 from hazmodel.projection import AreaProjection
 from planner.bus.state import MissionState
+from planner.report.route_style import ROUTE_STYLES, route_colour
 
-__all__ = ["CANVAS", "hazard_colour", "scale_bar", "tile_layout", "view_model"]
+__all__ = ["CANVAS", "fleet_order", "hazard_colour", "natural_key", "scale_bar", "scale_steps",
+           "tile_layout", "view_model"]
 
 #: the SVG view box is CANVAS x CANVAS pixels (the page scales it to fit)
 CANVAS = 1000.0
@@ -33,6 +44,14 @@ SITE_R = 9.0
 SIGMA_RING_MAX = 36.0
 #: events the page lists
 EVENTS_SHOWN = 12
+#: a vehicle this close to home (view-box pixels) is at home: counted there, not labelled
+HOME_RADIUS_PX = 14.0
+#: site numbers show once sites are this far apart on the page (view-box pixels at zoom 1)
+LABEL_SPACING_PX = 64.0
+#: the map's route width (view-box pixels): the dash is in widths
+ROUTE_WIDTH = 3.5
+#: the order of the fleet's kinds on the page
+KINDS = ("uav", "ugv")
 #: tiles across the area a basemap aims at, at most (the zoom is chosen for it)
 TILES_ACROSS = 4
 
@@ -63,6 +82,51 @@ def scale_bar(projection: AreaProjection, size: float = CANVAS) -> dict[str, flo
     km = max((s for s in steps if s <= target), default=steps[0])
     return {"km": km, "px": km / width_km * size,
             "label": f"{km * 1000:g} m" if km < 1 else f"{km:g} km"}
+
+
+def scale_steps(projection: AreaProjection, size: float = CANVAS) -> list[dict[str, Any]]:
+    """Round lengths from a 256th to half the area's width, with their pixels: the page
+    shows, at each zoom (up to 32 times), the longest that fits in a quarter of what it
+    shows."""
+    x_min, x_max, _, _ = projection.extent_km
+    width_km = x_max - x_min
+    steps = [m * 10.0 ** e for e in range(-4, 4) for m in (1.0, 2.0, 2.5, 5.0)]
+    return [{"km": km, "px": km / width_km * size,
+             "label": f"{km * 1000:g} m" if km < 1 else f"{km:g} km"}
+            for km in steps if width_km / 256.0 <= km <= width_km / 2.0]
+
+
+def natural_key(name: str) -> tuple:
+    """Sort key that puts uav2 before uav10 (digit runs compare as numbers)."""
+    return tuple((0, int(part), "") if part.isdigit() else (1, 0, part)
+                 for part in re.split(r"(\d+)", name) if part)
+
+
+def fleet_order(state: MissionState) -> list[str]:
+    """Every vehicle the state knows, by kind (UAVs, UGVs, then the rest) and then
+    naturally by name."""
+    names = set(state.vehicles) | set(state.routes) | set(state.links)
+
+    def key(name: str) -> tuple:
+        v = state.vehicles.get(name)
+        kind = v.kind if v is not None else None
+        return (KINDS.index(kind) if kind in KINDS else len(KINDS), natural_key(name))
+
+    return sorted(names, key=key)
+
+
+def _summary(kind: str | None, vehicles: list[dict[str, Any]]) -> dict[str, Any]:
+    """One kind's row: how many, by status, at home, links up, battery range."""
+    by_status: dict[str, int] = {}
+    for v in vehicles:
+        by_status[v["status"] or "unknown"] = by_status.get(v["status"] or "unknown", 0) + 1
+    batteries = [v["battery"] for v in vehicles if v["battery"] is not None]
+    return {"kind": kind, "count": len(vehicles), "by_status": by_status,
+            "at_home": sum(1 for v in vehicles if v["at_home"]),
+            "links_up": sum(1 for v in vehicles if v["link"] is True),
+            "battery_min": min(batteries) if batteries else None,
+            "battery_max": max(batteries) if batteries else None,
+            "battery_mean": _r(sum(batteries) / len(batteries)) if batteries else None}
 
 
 def _tile_lon(x: float, z: int) -> float:
@@ -118,14 +182,25 @@ def view_model(state: MissionState, *, tiles: str | None = None,
                size: float = CANVAS) -> dict[str, Any]:
     """Everything the page shows, as JSON-ready data (see the module docstring)."""
     r = state.round
+    ended = r is not None and r.phase == "finished"
+    planner = {True: "alive", False: "ended" if ended else "gone"}.get(
+        state.planner_alive, "unknown")  # type: ignore[arg-type]
     view: dict[str, Any] = {
         "mission": state.mission, "run": state.run, "seq": state.seq,
-        "planner_alive": state.planner_alive, "mu_scale": state.mu_scale,
+        "planner_alive": state.planner_alive, "planner_label": planner, "ended": ended,
+        "mu_scale": state.mu_scale,
         "round": None if r is None else {"round": r.round, "phase": r.phase,
                                          "total_rounds": r.total_rounds},
         "remaining": None if state.belief is None else state.belief.remaining,
         "history": [[k, v] for k, v in sorted(state.remaining_by_round.items())],
+        # the chart's last point is provisional while its round runs
+        "history_open": r.round if r is not None and r.phase in ("sensing", "cleaning")
+        else None,
+        "route_styles": {phase: {"label": st.label, "colour": st.shades[0],
+                                 "dasharray": st.dasharray(ROUTE_WIDTH)}
+                         for phase, st in ROUTE_STYLES.items()},
         "canvas": size, "area": None, "sites": [], "vehicles": [], "routes": [],
+        "fleet": [], "home_cluster": {"count": 0, "names": []}, "label_zoom": 1.0,
         "events": [{"time": e.time, "round": e.round, "level": e.level, "kind": e.kind,
                     "vehicle": e.vehicle, "message": e.message}
                    for e in state.events[-EVENTS_SHOWN:]],
@@ -155,9 +230,15 @@ def view_model(state: MissionState, *, tiles: str | None = None,
                      "x": _r(home_xy[0]), "y": _r(home_xy[1])},
             "square": {"x": _r(x0), "y": _r(y0), "w": _r(x1 - x0), "h": _r(y1 - y0)},
             "scale": scale_bar(projection, size),
+            "scale_steps": scale_steps(projection, size),
             "tiles": tile_layout(tiles, home, projection, size)
             if tiles and home is not None else [],
         }
+        # markers and rings keep clear of each other at fleet scale: the rings' largest
+        # size follows the sites' typical spacing (at most SIGMA_RING_MAX)
+        spacing = (x1 - x0) / math.sqrt(len(ids)) if ids else size
+        ring_max = max(0.0, min(SIGMA_RING_MAX, 0.5 * spacing - SITE_R))
+        view["label_zoom"] = _r(max(1.0, LABEL_SPACING_PX / spacing)) if ids else 1.0
         for i in ids:
             b = beliefs.get(i)
             sx, sy = screen[i]
@@ -165,26 +246,32 @@ def view_model(state: MissionState, *, tiles: str | None = None,
                                     "x": _r(sx), "y": _r(sy), "r": SITE_R}
             if b is not None:
                 ring = 0.0 if state.sigma_scale <= 0 else \
-                    min(1.0, b.sigma / state.sigma_scale) * SIGMA_RING_MAX
+                    min(1.0, b.sigma / state.sigma_scale) * ring_max
                 site.update(mu=b.mu, sigma=b.sigma, resolved=b.resolved,
                             colour=hazard_colour(b.mu, scale), ring=_r(SITE_R + ring))
             else:
                 site.update(mu=None, sigma=None, resolved=False, colour="#cccccc",
                             ring=SITE_R)
             view["sites"].append(site)
-    for name in sorted(set(state.vehicles) | set(state.routes) | set(state.links)):
+    for name in fleet_order(state):
         v = state.vehicles.get(name)
         xy = state.vehicle_position_km(name)
+        link = state.links.get(name)
         entry: dict[str, Any] = {
             "name": name, "kind": None if v is None else v.kind,
             "status": None if v is None else v.status, "task": "" if v is None else v.task,
             "progress": None if v is None else v.progress,
             "reached": 0 if v is None else v.reached, "total": 0 if v is None else v.total,
-            "battery": None if v is None else v.battery, "link": state.links.get(name),
-            "heading": state.vehicle_heading_deg(name), "x": None, "y": None}
+            "battery": None if v is None else v.battery, "link": link,
+            "link_label": "-" if link is None else "up" if link else
+            "finished" if ended else "lost",
+            "heading": state.vehicle_heading_deg(name), "x": None, "y": None,
+            "at_home": True}
         if xy is not None and projection is not None:
             sx, sy = projection.to_screen(xy, size, size)
-            entry.update(x=_r(sx), y=_r(sy), x_km=xy[0], y_km=xy[1])
+            entry.update(x=_r(sx), y=_r(sy), x_km=xy[0], y_km=xy[1],
+                         at_home=math.hypot(sx - home_xy[0], sy - home_xy[1])
+                         <= HOME_RADIUS_PX)
         view["vehicles"].append(entry)
         route = state.routes.get(name)
         if route is not None:
@@ -193,5 +280,15 @@ def view_model(state: MissionState, *, tiles: str | None = None,
                 "vehicle": name, "phase": route.phase, "round": route.round,
                 "current": r is not None and route.round == r.round,
                 "sites": list(route.sites), "distance_km": route.distance_km,
+                "colour": route_colour(route.phase, name),
+                "dasharray": ROUTE_STYLES[route.phase].dasharray(ROUTE_WIDTH),
                 "points": [[_r(x), _r(y)] for x, y in points] if screen else []})
+    home = [v for v in view["vehicles"] if v["at_home"]]
+    view["home_cluster"] = {"count": len(home), "names": [v["name"] for v in home],
+                            "by_kind": {k: sum(1 for v in home if v["kind"] == k)
+                                        for k in KINDS}}
+    kinds = [*KINDS, *sorted({v["kind"] for v in view["vehicles"] if v["kind"] not in KINDS}
+                             - {None}), None]
+    view["fleet"] = [_summary(k, members) for k in kinds
+                     if (members := [v for v in view["vehicles"] if v["kind"] == k])]
     return view

@@ -45,10 +45,13 @@ function setText(node, text) {
 // One child of `parent` per item, keyed by keyOf(item) (kept in data-key): create(item)
 // makes a missing one, update(node, item) runs only when sig(item) changed since the
 // node last showed it; children whose item went are removed; the order follows `items`.
+// Children without a data-key (a table's head, a group's summary row) stay first.
 function patchChildren(parent, items, keyOf, create, update, sig) {
   const have = new Map();
-  for (const child of Array.from(parent.children)) have.set(child.getAttribute("data-key"), child);
-  let at = parent.firstElementChild;
+  for (const child of Array.from(parent.children)) {
+    if (child.hasAttribute("data-key")) have.set(child.getAttribute("data-key"), child);
+  }
+  const nodes = [];
   for (const item of items) {
     const key = String(keyOf(item));
     let node = have.get(key);
@@ -62,10 +65,15 @@ function patchChildren(parent, items, keyOf, create, update, sig) {
       update(node, item);
       node._sig = s;
     }
-    if (node !== at) parent.insertBefore(node, at);
-    else at = at.nextElementSibling;
+    nodes.push(node);
   }
   for (const gone of have.values()) gone.remove();
+  const keyed = (n) => { while (n && !n.hasAttribute("data-key")) n = n.nextElementSibling; return n; };
+  let at = keyed(parent.firstElementChild);
+  for (const node of nodes) {
+    if (node === at) at = keyed(at.nextElementSibling);
+    else parent.insertBefore(node, at);
+  }
 }
 
 function num(x, digits) {
@@ -88,8 +96,9 @@ function drawHeader(v) {
   setText(document.getElementById("remaining"), num(v.remaining));
   const resolved = v.sites.filter((s) => s.resolved).length;
   setText(document.getElementById("resolved"), v.sites.length ? resolved + " / " + v.sites.length : "-");
-  const alive = {true: "alive", false: "gone", null: "unknown"}[v.planner_alive];
-  setText(document.getElementById("planner"), alive === undefined ? "unknown" : alive);
+  const planner = document.getElementById("planner");
+  setText(planner, v.planner_label || "unknown");
+  planner.className = "planner-" + (v.planner_label || "unknown");
   setText(document.getElementById("connection"), v.connection || "");
 }
 
@@ -105,17 +114,26 @@ function drawArea(area) {
                                  "data-tile": t.z}));
 }
 
-// grid lines every scale-bar length, from home (the projection is linear in km)
-function drawGrid(area, canvas) {
+// the scale bar for what is shown: the longest round length within a quarter of it
+function scaleFor(area, box) {
+  const fits = (area.scale_steps || []).filter((s) => s.px <= box.w / 4);
+  return fits.length ? fits[fits.length - 1] : area.scale;
+}
+
+// grid lines every scale-bar length, from home (the projection is linear in km), over
+// what is shown
+function drawGrid(area, box) {
   const grid = document.getElementById("grid");
-  const step = area.scale.px;
-  const key = [step, area.home.x, area.home.y, canvas].join(",");
+  const step = scaleFor(area, box).px;
+  const key = [step, area.home.x, area.home.y, box.x, box.y, box.w].join(",");
   if (grid._sig === key) return;
   grid._sig = key;
   clear(grid);
-  if (step <= 20) return;
-  for (let x = area.home.x % step; x < canvas; x += step) el("line", {x1: x, y1: 0, x2: x, y2: canvas}, grid);
-  for (let y = area.home.y % step; y < canvas; y += step) el("line", {x1: 0, y1: y, x2: canvas, y2: y}, grid);
+  if (step * 1000 / box.w <= 20) return;
+  const x0 = area.home.x + Math.floor((box.x - area.home.x) / step) * step;
+  const y0 = area.home.y + Math.floor((box.y - area.home.y) / step) * step;
+  for (let x = x0; x <= box.x + box.w; x += step) el("line", {x1: x, y1: box.y, x2: x, y2: box.y + box.w}, grid);
+  for (let y = y0; y <= box.y + box.w; y += step) el("line", {x1: box.x, y1: y, x2: box.x + box.w, y2: y}, grid);
 }
 
 function drawRoutes(routes) {
@@ -124,6 +142,7 @@ function drawRoutes(routes) {
     (node, r) => setAttrs(node, {
       points: r.points.map((p) => p.join(",")).join(" "),
       class: "route " + r.phase + (r.current ? "" : " old"),
+      stroke: r.colour, "stroke-dasharray": r.dasharray,
       "data-route": r.vehicle, "data-phase": r.phase,
       "marker-mid": "url(#arrow-" + r.phase + ")"}));
 }
@@ -133,7 +152,7 @@ function makeSite() {
   el("circle", {class: "ring"}, g);
   el("circle", {class: "dot"}, g);
   el("path", {class: "tick"}, g);
-  el("text", {}, g);
+  el("text", {dx: "0.85em", dy: "-0.55em"}, g);
   el("title", {}, g);
   return g;
 }
@@ -146,7 +165,7 @@ function updateSite(g, s) {
   setAttrs(ring, {cx: s.x, cy: s.y, r: s.ring});
   setAttrs(dot, {cx: s.x, cy: s.y, r: s.r, fill: s.colour});
   setAttrs(tick, {d: s.resolved ? `M${s.x - 6},${s.y} l4,5 l8,-11` : null});
-  setAttrs(label, {x: s.x + s.r + 2, y: s.y - s.r + 2});
+  setAttrs(label, {x: s.x, y: s.y});
   setText(label, s.id);
   setText(title, `site ${s.id}: mean ${num(s.mu, 3)}, sigma ${num(s.sigma, 3)}` +
     (s.resolved ? " (resolved)" : ""));
@@ -156,70 +175,113 @@ function drawSites(sites) {
   patchChildren(document.getElementById("sites"), sites, (s) => s.id, makeSite, updateSite);
 }
 
-function drawHome(area) {
+// home, and the vehicles there as one count (their markers stay, unlabelled, beneath)
+function drawHome(area, cluster) {
   const home = document.getElementById("home");
   if (!home.firstChild) {
-    el("rect", {class: "home", width: 22, height: 22}, home);
-    el("text", {}, home).textContent = "home";
+    const glyph = el("g", {class: "glyph"}, home);
+    el("rect", {class: "home", x: -11, y: -11, width: 22, height: 22}, glyph);
+    el("text", {x: 15, y: 5}, glyph).textContent = "home";
+    el("text", {class: "count", x: 15, y: 24}, glyph);
+    el("title", {}, home);
   }
-  setAttrs(home.children[0], {x: area.home.x - 11, y: area.home.y - 11});
-  setAttrs(home.children[1], {x: area.home.x + 14, y: area.home.y + 24});
+  setAttrs(home, {transform: `translate(${area.home.x},${area.home.y})`,
+                  "data-home-count": cluster.count});
+  const kinds = Object.entries(cluster.by_kind || {}).filter(([, n]) => n > 0)
+    .map(([k, n]) => n + " " + k.toUpperCase());
+  setText(home.querySelector(".count"), cluster.count ? kinds.join(", ") || String(cluster.count) : "");
+  setText(home.querySelector("title"), cluster.count
+    ? `at home: ${cluster.names.join(", ")}` : "home: no vehicle here");
 }
 
 const DISC = "M-10,0 A10,10 0 1,0 10,0 A10,10 0 1,0 -10,0 Z";
 const ARROW = "M0,-17 L11,12 L0,6 L-11,12 Z";
 
-// where each vehicle marker goes: its position, or (not placed yet) a column beside home;
-// vehicles on one spot (at home, most often) stack their labels
+// where each vehicle marker goes: its position (at home when it has none yet); vehicles
+// out on one spot stack their labels (those at home are counted there instead)
 function placeVehicles(vehicles, area) {
   const stacked = {};
-  return vehicles.map((veh, i) => {
+  return vehicles.map((veh) => {
     const placed = veh.x !== null && veh.x !== undefined;
-    const x = placed ? veh.x : area.home.x - 40;
-    const y = placed ? veh.y : area.home.y + 30 * (i - vehicles.length / 2);
-    const key = Math.round(x / 12) + "," + Math.round(y / 12);
-    const below = stacked[key] || 0;
-    stacked[key] = below + 1;
+    const x = placed ? veh.x : area.home.x;
+    const y = placed ? veh.y : area.home.y;
+    let below = 0;
+    if (!veh.at_home) {
+      const key = Math.round(x / 12) + "," + Math.round(y / 12);
+      below = stacked[key] || 0;
+      stacked[key] = below + 1;
+    }
     return {veh: veh, placed: placed, x: x, y: y, below: below};
   });
 }
 
 function makeVehicle() {
   const g = el("g", {});
-  el("path", {}, g);
-  el("text", {x: 14}, g);
+  const glyph = el("g", {class: "glyph"}, g);
+  el("path", {}, glyph);
+  el("text", {x: 14}, glyph);
+  el("title", {}, g);
   return g;
 }
 
 function updateVehicle(g, p) {
   const veh = p.veh;
   const heading = veh.heading !== null && veh.heading !== undefined;
-  setAttrs(g, {class: "vehicle " + (veh.kind || "") + (veh.status === "lost" ? " lost" : ""),
+  setAttrs(g, {class: "vehicle " + (veh.kind || "") + (veh.status === "lost" ? " lost" : "") +
+                      (veh.at_home ? " at-home" : ""),
                "data-vehicle": veh.name, "data-placed": p.placed ? "true" : "false",
-               "data-heading": heading ? veh.heading : "", transform: `translate(${p.x},${p.y})`});
-  const [glyph, label] = g.children;
-  setAttrs(glyph, {d: heading ? ARROW : DISC, transform: heading ? `rotate(${veh.heading})` : null});
+               "data-heading": heading ? veh.heading : "", "data-at-home": veh.at_home ? "true" : "false",
+               transform: `translate(${p.x},${p.y})`});
+  const [glyph, title] = g.children;
+  const [shape, label] = glyph.children;
+  setAttrs(shape, {d: heading ? ARROW : DISC, transform: heading ? `rotate(${veh.heading})` : null});
   setAttrs(label, {y: -10 + 17 * p.below});
   setText(label, veh.name);
+  setText(title, `${veh.name}: ${veh.status || "-"}${veh.task ? ", " + veh.task : ""}`);
 }
 
 function drawVehicleMarkers(vehicles, area) {
   patchChildren(document.getElementById("vehicles"), placeVehicles(vehicles, area),
     (p) => p.veh.name, makeVehicle, updateVehicle,
-    (p) => [p.veh.name, p.veh.kind, p.veh.status, p.veh.heading, p.placed, p.x, p.y, p.below].join("|"));
+    (p) => [p.veh.name, p.veh.kind, p.veh.status, p.veh.task, p.veh.heading, p.veh.at_home,
+            p.placed, p.x, p.y, p.below].join("|"));
 }
 
-function drawScale(area, canvas) {
+// the scale bar in the view's lower left corner, for what is shown
+function drawScale(area, box) {
   const scale = document.getElementById("scale");
-  const key = [area.scale.px, area.scale.label, canvas].join(",");
+  const bar = scaleFor(area, box);
+  const key = [bar.px, box.x, box.y, box.w].join(",");
   if (scale._sig === key) return;
   scale._sig = key;
   clear(scale);
-  const y0 = canvas - 24;
-  el("line", {x1: 30, y1: y0, x2: 30 + area.scale.px, y2: y0}, scale);
-  el("line", {x1: 30, y1: y0 - 8, x2: 30, y2: y0 + 8}, scale);
-  el("line", {x1: 30 + area.scale.px, y1: y0 - 8, x2: 30 + area.scale.px, y2: y0 + 8}, scale);
-  el("text", {x: 36, y: y0 - 10}, scale).textContent = area.scale.label + "  (north up)";
+  const k = box.w / 1000;
+  const x0 = box.x + 30 * k, y0 = box.y + box.w - 24 * k, t = 8 * k;
+  el("line", {x1: x0, y1: y0, x2: x0 + bar.px, y2: y0}, scale);
+  el("line", {x1: x0, y1: y0 - t, x2: x0, y2: y0 + t}, scale);
+  el("line", {x1: x0 + bar.px, y1: y0 - t, x2: x0 + bar.px, y2: y0 + t}, scale);
+  el("text", {x: x0 + 6 * k, y: y0 - 10 * k}, scale).textContent = bar.label + "  (north up)";
+}
+
+// what depends on the zoom: the grid, the scale bar, whether site numbers show
+function drawForZoom(v) {
+  if (!v || !v.area) return;
+  const box = Zoom.box();
+  drawGrid(v.area, box);
+  drawScale(v.area, box);
+  document.getElementById("map").classList.toggle("labels", Zoom.zoom() >= (v.label_zoom || 1));
+  const m = 5 * box.w / 1000;  // arrow heads keep their size on the screen
+  for (const id of ["arrow-sensing", "arrow-cleaning"]) {
+    setAttrs(document.getElementById(id), {markerWidth: m, markerHeight: m});
+  }
+}
+
+function drawLegend(styles) {
+  for (const [phase, st] of Object.entries(styles || {})) {
+    const line = document.getElementById("legend-" + phase);
+    if (line) setAttrs(line, {stroke: st.colour, "stroke-dasharray": st.dasharray});
+    for (const path of document.querySelectorAll(".arrow-" + phase)) setAttrs(path, {fill: st.colour});
+  }
 }
 
 function drawMap(v) {
@@ -233,18 +295,60 @@ function drawMap(v) {
     }
     return;
   }
+  Zoom.setCanvas(v.canvas);
   drawArea(area);
-  drawGrid(area, v.canvas);
   drawRoutes(v.routes);
   drawSites(v.sites);
-  drawHome(area);
   drawVehicleMarkers(v.vehicles, area);
-  drawScale(area, v.canvas);
+  drawHome(area, v.home_cluster || {count: 0, names: []});
+  drawForZoom(v);
+  drawLegend(v.route_styles);
   const maxMu = Math.max(0, ...v.sites.map((s) => s.mu || 0));
   setText(document.getElementById("mu-scale"), num(v.mu_scale || maxMu));
 }
 
-// -- the side panel
+// -- picking out one vehicle: its route highlighted, the rest dimmed
+
+let selected = null;
+
+function select(name) {
+  selected = selected === name ? null : name;
+  showSelection();
+  if (selected) Controls.select(selected);
+}
+
+function showSelection() {
+  const map = document.getElementById("map");
+  const here = selected !== null &&
+    document.querySelector(`[data-vehicle="${CSS.escape(selected)}"], [data-row="${CSS.escape(selected)}"]`);
+  if (!here) selected = null;
+  map.classList.toggle("selecting", selected !== null);
+  for (const node of document.querySelectorAll("[data-route], [data-vehicle], [data-row]")) {
+    const name = node.getAttribute("data-route") || node.getAttribute("data-vehicle") ||
+      node.getAttribute("data-row");
+    if (name === selected) node.setAttribute("data-selected", "true");
+    else if (node.hasAttribute("data-selected")) node.removeAttribute("data-selected");
+  }
+}
+
+document.getElementById("vehicles").addEventListener("click", (e) => {
+  const g = e.target.closest("[data-vehicle]");
+  if (g) { e.stopPropagation(); select(g.getAttribute("data-vehicle")); }
+});
+document.getElementById("routes").addEventListener("click", (e) => {
+  const r = e.target.closest("[data-route]");
+  if (r) { e.stopPropagation(); select(r.getAttribute("data-route")); }
+});
+document.getElementById("map").addEventListener("click", () => { if (selected) select(selected); });
+document.getElementById("vehicles-table").addEventListener("click", (e) => {
+  const tr = e.target.closest("[data-row]");
+  if (tr) select(tr.getAttribute("data-row"));
+  const head = e.target.closest("tr.summary");
+  if (head) head.parentNode.classList.toggle("folded");
+});
+document.addEventListener("keydown", (e) => { if (e.key === "Escape" && selected) select(selected); });
+
+// -- the side panel: the fleet by kind, a summary row each, naturally sorted
 
 function makeVehicleRow() {
   const tr = document.createElement("tr");
@@ -256,11 +360,13 @@ function makeVehicleRow() {
   return tr;
 }
 
+function battery(b) { return b === null || b === undefined ? "-" : Math.round(b) + "%"; }
+
 function updateVehicleRow(tr, veh) {
   tr.setAttribute("data-row", veh.name);
-  const [name, link, status, task, progress, battery] = tr.children;
-  setText(name, veh.name + (veh.kind ? " (" + veh.kind + ")" : ""));
-  const up = veh.link === null || veh.link === undefined ? "-" : (veh.link ? "up" : "lost");
+  const [name, link, status, task, progress, batt] = tr.children;
+  setText(name, veh.name);
+  const up = veh.link_label || "-";
   setText(link, up);
   link.className = "link-" + up;
   setText(status, veh.status || "-");
@@ -268,17 +374,48 @@ function updateVehicleRow(tr, veh) {
   setText(task, veh.task || "");
   progress.firstChild.firstChild.style.width = Math.round(100 * (veh.progress || 0)) + "%";
   progress.lastChild.textContent = veh.total ? veh.reached + "/" + veh.total : "";
-  setText(battery, veh.battery === null || veh.battery === undefined ? "-" : Math.round(veh.battery) + "%");
+  setText(batt, battery(veh.battery));
+}
+
+const KIND_NAMES = {uav: "UAVs", ugv: "UGVs"};
+
+function makeGroup() {
+  const body = document.createElement("tbody");
+  const head = html("tr", null, "summary");
+  head.appendChild(html("td"));
+  head.firstChild.colSpan = 6;
+  body.appendChild(head);
+  return body;
+}
+
+function updateGroup(body, group) {
+  const kind = group.summary.kind;
+  body.setAttribute("data-kind", kind || "other");
+  const sum = group.summary;
+  const parts = [`${KIND_NAMES[kind] || "other vehicles"}: ${sum.count}`];
+  for (const [status, n] of Object.entries(sum.by_status).sort((a, b) => b[1] - a[1])) parts.push(`${n} ${status}`);
+  parts.push(`${sum.at_home} at home`, `links up ${sum.links_up}/${sum.count}`);
+  if (sum.battery_min !== null) {
+    parts.push(`battery ${battery(sum.battery_min)} to ${battery(sum.battery_max)}, mean ${battery(sum.battery_mean)}`);
+  }
+  const head = body.firstChild;
+  head.setAttribute("data-summary", kind || "other");
+  setText(head.firstChild, parts.join(" \u00b7 "));
+  patchChildren(body, group.members, (veh) => veh.name, makeVehicleRow, updateVehicleRow);
 }
 
 function drawVehicles(v) {
-  patchChildren(document.querySelector("#vehicles-table tbody"), v.vehicles, (veh) => veh.name,
-    makeVehicleRow, updateVehicleRow);
+  const groups = (v.fleet || []).map((summary) => ({
+    summary: summary, members: v.vehicles.filter((veh) => veh.kind === summary.kind)}));
+  patchChildren(document.getElementById("vehicles-table"), groups, (g) => g.summary.kind || "other",
+    makeGroup, updateGroup);
 }
 
+// the remaining belief after each closed round; a round in progress is drawn apart (a
+// hollow point on a dashed line): mid-round, new readings may raise it before cleaning
 function drawChart(v) {
   const svg = document.getElementById("chart");
-  const key = JSON.stringify(v.history);
+  const key = JSON.stringify([v.history, v.history_open]);
   if (svg._sig === key) return;
   svg._sig = key;
   clear(svg);
@@ -297,8 +434,19 @@ function drawChart(v) {
   const ymax = Math.max(...h.map((p) => p[1])) || 1;
   const sx = (r) => L + (r1 === r0 ? 0.5 : (r - r0) / (r1 - r0)) * (W - L - R);
   const sy = (y) => H - B - (y / ymax) * (H - T - B);
-  el("polyline", {points: h.map((p) => sx(p[0]) + "," + sy(p[1])).join(" ")}, svg);
-  for (const p of h) el("circle", {cx: sx(p[0]), cy: sy(p[1]), r: 2.5}, svg);
+  const closed = h.filter((p) => p[0] !== v.history_open);
+  const open = h.find((p) => p[0] === v.history_open);
+  if (closed.length) el("polyline", {class: "closed", points: closed.map((p) => sx(p[0]) + "," + sy(p[1])).join(" ")}, svg);
+  for (const p of closed) el("circle", {class: "closed", cx: sx(p[0]), cy: sy(p[1]), r: 2.5, "data-round": p[0]}, svg);
+  if (open) {
+    const last = closed[closed.length - 1];
+    if (last) el("line", {class: "open", x1: sx(last[0]), y1: sy(last[1]), x2: sx(open[0]), y2: sy(open[1])}, svg);
+    el("circle", {class: "open", cx: sx(open[0]), cy: sy(open[1]), r: 3.5, "data-round": open[0],
+                  "data-open": "true"}, svg);
+    const above = sy(open[1]) - 8 > T + 10;
+    el("text", {class: "open", x: sx(open[0]) - 6, y: sy(open[1]) + (above ? -8 : 16), "text-anchor": "end"}, svg)
+      .textContent = "round " + open[0] + " in progress";
+  }
   const ticks = r1 - r0 <= 10 ? h.map((p) => p[0]) : [r0, Math.round((r0 + r1) / 2), r1];
   for (const r of ticks) el("text", {x: sx(r), y: H - B + 14, "text-anchor": "middle"}, svg).textContent = String(r);
   el("text", {x: L - 4, y: sy(ymax) + 4, "text-anchor": "end"}, svg).textContent = num(ymax);
@@ -320,14 +468,21 @@ function drawEvents(v) {
   }
 }
 
+let shown = null;
+
 function render(v) {
+  shown = v;
   drawHeader(v);
   drawMap(v);
   drawVehicles(v);
   drawChart(v);
   drawEvents(v);
+  Controls.update(v);
+  showSelection();
   document.body.setAttribute("data-seq", String(v.seq));
 }
+
+Zoom.onChange(() => drawForZoom(shown));
 
 let lastSeq = -1;
 function take(v) { lastSeq = v.seq; render(v); }

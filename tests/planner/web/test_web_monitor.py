@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import time
-import urllib.request
 from pathlib import Path
 from urllib.parse import urlparse
 
@@ -44,83 +43,12 @@ from tests.planner.bus.support import (
     publish_round,
     wait_for,
 )
+from tests.planner.web.support import get, http, local_only, suppress, until
 from tests.processes import stop
 
 ROOT = Path(__file__).resolve().parents[3]
 SC1 = ROOT / "missions" / "scenario1.toml"
-CHROMIUM = "/usr/bin/chromium"
-CHROMEDRIVER = "/usr/bin/chromedriver"
 HOME = (47.3977, 8.5456, 488.0)
-
-
-def _chrome():
-    """A headless Chromium driven by Selenium, offline; skip if it is truly not there."""
-    missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not os.access(p, os.X_OK)]
-    if missing:
-        pytest.skip(f"no {' or '.join(missing)}: install Debian's chromium and chromium-driver "
-                    "(apt-get install -y chromium chromium-driver; .ci/run does)")
-    try:
-        from selenium import webdriver
-        from selenium.webdriver.chrome.service import Service
-    except ImportError:
-        pytest.skip("selenium is not installed (pip install -e '.[test]')")
-    options = webdriver.ChromeOptions()
-    for arg in ("--headless=new", "--no-sandbox", "--disable-gpu",
-                "--disable-background-networking", "--no-first-run",
-                "--disable-dev-shm-usage", "--window-size=1500,980"):
-        options.add_argument(arg)
-    options.binary_location = CHROMIUM
-    return webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
-
-
-@pytest.fixture
-def browser():
-    driver = _chrome()
-    try:
-        yield driver
-    finally:
-        driver.quit()
-
-
-_READ_PAGE = """
-const round = document.getElementById('round');
-const sites = [...document.querySelectorAll('[data-site]')].map(g => ({
-  id: g.getAttribute('data-site'), mu: g.getAttribute('data-mu'),
-  x: g.getAttribute('data-x'), y: g.getAttribute('data-y'),
-  cx: g.querySelector('circle.dot') && g.querySelector('circle.dot').getAttribute('cx'),
-  cy: g.querySelector('circle.dot') && g.querySelector('circle.dot').getAttribute('cy'),
-  resolved: g.getAttribute('data-resolved')}));
-const vehicles = [...document.querySelectorAll('[data-vehicle]')].map(
-  g => ({name: g.getAttribute('data-vehicle'), placed: g.getAttribute('data-placed')}));
-return {round: round ? round.textContent : null, sites: sites, vehicles: vehicles,
-        routes: document.querySelectorAll('[data-route]').length,
-        phase: document.getElementById('phase').textContent,
-        resources: performance.getEntriesByType('resource').map(e => e.name)};
-"""
-
-
-async def _read(driver) -> dict:
-    return await asyncio.to_thread(driver.execute_script, _READ_PAGE)
-
-
-async def _until(driver, predicate, what: str, timeout: float = 60.0) -> dict:
-    """Read the page until ``predicate(page)``; fail after ``timeout`` (a deadline, not a
-    measurement)."""
-    deadline = time.monotonic() + timeout
-    while True:
-        page = await _read(driver)
-        if predicate(page):
-            return page
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}; the page: {page}")
-        await asyncio.sleep(0.05)
-
-
-def _local_only(resources: list[str], url: str) -> list[str]:
-    here = urlparse(url)
-    return [r for r in resources
-            if urlparse(r).hostname not in ("127.0.0.1", "localhost")
-            or urlparse(r).port != here.port]
 
 
 @pytest.mark.asyncio
@@ -157,7 +85,7 @@ async def test_the_live_map_follows_a_rehearsal_in_a_browser(browser, tmp_path):
         want_sites = {str(i) for i in range(sc.sites.count)}
         want_vehicles = {f"uav{k + 1}" for k in range(sc.fleet.uavs)} | \
             {f"ugv{k + 1}" for k in range(sc.fleet.ugvs)}
-        first = await _until(
+        first = await until(
             browser, lambda p: {s["id"] for s in p["sites"]} == want_sites
             and all(s["mu"] for s in p["sites"])
             and {v["name"] for v in p["vehicles"]} == want_vehicles
@@ -174,7 +102,7 @@ async def test_the_live_map_follows_a_rehearsal_in_a_browser(browser, tmp_path):
 
         # the screenshot once the vehicles are out on a later round
         shot = tmp_path / "live-map.png"
-        mid = await _until(browser, lambda p: p["round"].isdigit() and int(p["round"]) >= 3
+        mid = await until(browser, lambda p: p["round"].isdigit() and int(p["round"]) >= 3
                            and p["routes"] > 0
                            and any(v["placed"] == "true" for v in p["vehicles"]),
                            "round 3 with routes drawn", timeout=120)
@@ -188,47 +116,36 @@ async def test_the_live_map_follows_a_rehearsal_in_a_browser(browser, tmp_path):
         mus = {s["id"]: s["mu"] for s in first["sites"]}
         assert int(mid["round"]) > int(first["round"]) or \
             any(s["mu"] != mus[s["id"]] for s in mid["sites"])
-        later = await _until(browser, lambda p: int(p["round"]) > int(first["round"]),
+        later = await until(browser, lambda p: int(p["round"]) > int(first["round"]),
                              "#round to change", timeout=120)
-        await _until(browser, lambda p: any(s["mu"] != mus[s["id"]] for s in p["sites"]),
+        await until(browser, lambda p: any(s["mu"] != mus[s["id"]] for s in p["sites"]),
                      "some data-mu to change", timeout=120)
 
         # a page opened late shows the current state at once (the server's reduced state)
         await asyncio.to_thread(browser.get, url)
-        late = await _until(browser, lambda p: (p["round"] or "").isdigit()
+        late = await until(browser, lambda p: (p["round"] or "").isdigit()
                             and len(p["sites"]) == sc.sites.count, "the late page's state")
         assert int(late["round"]) >= int(later["round"])
 
         await asyncio.wait_for(asyncio.shield(rehearsal), 180)
-        end = await _until(browser, lambda p: int(p["round"]) == monitor.state.round.round,
+        end = await until(browser, lambda p: int(p["round"]) == monitor.state.round.round,
                            "the last round")
-        assert _local_only(end["resources"], url) == []
+        assert local_only(end["resources"], url) == []
         assert any(r.endswith("/static/app.js") for r in end["resources"])
     finally:
         if follow is not None:
             follow.cancel()
-            with contextlib_suppress():
+            with suppress():
                 await follow
         if monitor is not None:
             await monitor.close()
         if not rehearsal.done():
             rehearsal.cancel()
-        with contextlib_suppress():
+        with suppress():
             await rehearsal
 
 
-def contextlib_suppress():
-    import contextlib
-
-    return contextlib.suppress(asyncio.CancelledError, Exception)
-
-
 # ----------------------------------------------------------------------------- server alone
-
-
-def _get(url: str) -> bytes:
-    with urllib.request.urlopen(url, timeout=10) as response:
-        return response.read()
 
 
 def _fake_mission(bus: PlannerBus, clock: FakeClock, rounds: range) -> None:
@@ -257,21 +174,24 @@ async def test_the_server_pushes_the_reduced_state_on_connect_and_after_changes(
             try:
                 await wait_for(lambda: monitor.state.round is not None
                                and monitor.state.round.round == 2, 10, "round 2")
-                view = json.loads(await asyncio.to_thread(_get, monitor.url + "state"))
+                view = json.loads(await asyncio.to_thread(get, monitor, "state"))
                 assert view["round"]["round"] == 2 and len(view["sites"]) == N_SITES
                 assert view["area"]["projection"] == AreaProjection(1.0).to_dict()
                 assert [h[0] for h in view["history"]] == [1, 2]
-                page = (await asyncio.to_thread(_get, monitor.url)).decode()
+                page = (await asyncio.to_thread(get, monitor)).decode()
                 assert 'id="round"' in page and "/static/app.js" in page
                 assert "http" not in page.replace("http://www.w3.org", "")  # no CDN
-                for asset in ("app.js", "style.css"):
-                    assert await asyncio.to_thread(_get, monitor.url + "static/" + asset)
-                with pytest.raises(urllib.error.HTTPError):
-                    await asyncio.to_thread(_get, monitor.url + "static/nothing.js")
+                for asset in ("app.js", "zoom.js", "controls.js", "style.css", "favicon.svg"):
+                    assert await asyncio.to_thread(get, monitor, "static/" + asset)
+                assert await asyncio.to_thread(get, monitor, "favicon.ico")
+                status, _, _ = await asyncio.to_thread(http, monitor.origin + "static/nothing.js",
+                                                       token=monitor.token.value)
+                assert status == 404
 
                 reader, writer = await asyncio.open_connection("127.0.0.1",
                                                                urlparse(monitor.url).port)
-                writer.write(b"GET /events HTTP/1.1\r\nHost: x\r\n\r\n")
+                writer.write(b"GET /events HTTP/1.1\r\nHost: x\r\nAuthorization: token "
+                             + monitor.token.value.encode() + b"\r\n\r\n")
                 await writer.drain()
                 first = await _next_state(reader)
                 assert first["round"]["round"] == 2
@@ -283,7 +203,7 @@ async def test_the_server_pushes_the_reduced_state_on_connect_and_after_changes(
                 assert newer["seq"] > first["seq"]
             finally:
                 follow.cancel()
-                with contextlib_suppress():
+                with suppress():
                     await follow
         # the monitor closed: its stream ended
         rest = await asyncio.wait_for(reader.read(), 10)
@@ -300,16 +220,20 @@ async def _next_state(reader: asyncio.StreamReader) -> dict:
             return json.loads(line[6:])
 
 
-@pytest.mark.timeout(60)
-def test_hazfleet_monitor_web_on_port_0_prints_its_url_and_serves_the_mission():
-    """`hazfleet monitor --web --port 0` binds a free port, prints the URL, serves the
-    mission's sites and round; SIGINT stops it with status 0. Bad option pairs exit 2."""
+@pytest.mark.timeout(90)
+def test_hazfleet_monitor_web_prints_its_url_with_a_token_and_never_logs_it_again():
+    """`hazfleet -vv monitor --web --port 0` binds a free port and prints, as its first
+    line, the URL with the page's token; it serves the mission only to requests with
+    that token (in the query, a header or the cookie the page sets): none, or a wrong
+    one, gets 401 on every path. After the first line the token appears nowhere in what
+    it printed or logged (at debug level), through requests with and without it.
+    SIGINT stops it with status 0. Bad option pairs exit 2."""
     cfg = planner_config()
     clock = FakeClock()
     with PlannerBus(cfg, now=clock) as bus:
         _fake_mission(bus, clock, range(1, 2))
         proc = subprocess.Popen(
-            [sys.executable, "-m", "planner.cli", "monitor", "--web", "--port", "0",
+            [sys.executable, "-m", "planner.cli", "-vv", "monitor", "--web", "--port", "0",
              "--mission", MISSION, "--zenoh-connect", cfg.listen[0]],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
         try:
@@ -317,17 +241,39 @@ def test_hazfleet_monitor_web_on_port_0_prints_its_url_and_serves_the_mission():
             assert "live map of mission scenario1 at http://127.0.0.1:" in line, \
                 (line, proc.stderr.read() if proc.poll() is not None else "")
             url = line.split(" at ")[1].split()[0]
+            origin, _, query = url.partition("?")
+            assert query.startswith("token=") and origin.endswith("/"), url
+            token = query[len("token="):]
+            assert len(token) >= 32
             deadline = time.monotonic() + 30
             view = {}
             while time.monotonic() < deadline:
-                view = json.loads(_get(url + "state"))
+                status, _, body = http(f"{origin}state?token={token}")
+                assert status == 200, body
+                view = json.loads(body)
                 if view["round"] is not None and len(view["sites"]) == N_SITES:
                     break
                 time.sleep(0.05)
             assert view["round"]["round"] == 1 and len(view["sites"]) == N_SITES
+            for path in ("", "state", "events", "static/app.js", "favicon.ico", "nothing"):
+                for how in ({}, {"token": "not-" + token}, {"headers": {
+                        "Cookie": f"hazfleet-token-{urlparse(origin).port}=wrong"}}):
+                    status, _, body = http(origin + path, **how)
+                    assert status == 401 and b"token" in body, (path, how, status)
+            status, _, _ = http(origin + "state", token=token)
+            assert status == 200
+            status, headers, _ = http(url)  # the page with the token: a cookie, and back to /
+            assert status == 303 and headers["Location"] == "/"
+            cookie = headers["Set-Cookie"].split(";")[0]
+            assert cookie == f"hazfleet-token-{urlparse(origin).port}={token}"
+            assert "HttpOnly" in headers["Set-Cookie"] and "SameSite=Strict" in headers["Set-Cookie"]
+            status, _, page = http(origin, headers={"Cookie": cookie})
+            assert status == 200 and b"/static/app.js" in page
         finally:
-            _out, err = stop(proc, signal.SIGINT, grace_s=20)
+            out, err = stop(proc, signal.SIGINT, grace_s=20)
         assert proc.returncode == 0, err
+        assert "web monitor" in err  # it did log, at debug level
+        assert token not in out and token not in err, "the token was printed or logged again"
     for args in (["--web", "--once"], ["--tiles", "http://t/{z}/{x}/{y}.png"],
                  ["--web", "--tiles", "http://t/{z}/{x}.png"], ["--web", "--port", "70000"]):
         done = subprocess.run([sys.executable, "-m", "planner.cli", "monitor",
@@ -381,7 +327,7 @@ async def test_tiles_from_the_teams_tile_server_draw_the_basemap(browser):
             want = len(monitor.view()["area"]["tiles"])
             assert want > 0
             await asyncio.to_thread(browser.get, monitor.url)
-            page = await _until(browser, lambda p: len([r for r in p["resources"]
+            page = await until(browser, lambda p: len([r for r in p["resources"]
                                                         if f":{tiles_port}/" in r]) >= want,
                                 "every tile fetched")
             images = await asyncio.to_thread(
