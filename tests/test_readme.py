@@ -203,7 +203,8 @@ def test_tour_rehearse_then_replay_its_journal(tmp_path):
 @pytest.mark.timeout(240)
 def test_tour_watch_a_rehearsal_on_the_live_map(tmp_path):
     """Step 2: a rehearsal and ``hazfleet monitor --web`` joining it on one endpoint:
-    the map's ``/state`` shows the mission's sites and its round. Both are stopped once it
+    the map's ``/state``, asked with the token of the URL it printed, shows the mission's
+    sites and its round. Both are stopped once it
     does (the rehearsal by SIGTERM: exit 143; the monitor by Ctrl-C: exit 0)."""
     rehearse, monitor = _block("watch")
     # neither names an endpoint: the rehearsal listens where the monitor looks by default
@@ -213,10 +214,12 @@ def test_tour_watch_a_rehearsal_on_the_live_map(tmp_path):
         planner.wait_for(r"^bus: ")
         with _background(_shorten(monitor, tmp_path, endpoint), tmp_path) as web:
             url = web.wait_for(r"live map of mission scenario1 at (http://\S+)").group(1)
+            origin, _, token = url.partition("?")  # the page's token: ?token=...
+            assert origin.endswith("/") and token.startswith("token=")
             state: dict = {}
 
             def shows_the_mission() -> bool:
-                with urllib.request.urlopen(url + "state", timeout=5) as reply:
+                with urllib.request.urlopen(f"{origin}state?{token}", timeout=5) as reply:
                     state.update(json.load(reply))
                 return state.get("round") is not None and len(state.get("sites", [])) == 20
 
