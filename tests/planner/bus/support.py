@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 from planner.bus.config import BusConfig
 from planner.bus.endpoints import free_local_endpoint
@@ -14,6 +15,31 @@ MISSION = "scenario1"
 N_SITES = 50
 UAVS = ("uav1", "uav2")
 UGVS = ("ugv1", "ugv2")
+
+# a users file (--zenoh-auth) with an operator and a viewer
+PASSWORDS = {"ops": "correct horse: battery staple", "viewer": "viewer-pw-123"}
+
+USERS_TOML = f"""\
+# who may connect to the planner, and as what
+[users.ops]
+password = "{PASSWORDS['ops']}"
+role = "operator"
+
+[users.viewer]
+password = "{PASSWORDS['viewer']}"
+role = "viewer"
+
+[planner]
+user = "planner"
+password = "planner-own-pw"
+"""
+
+
+def private(path: Path, text: str) -> Path:
+    """``text`` written to ``path``, readable by its owner only (as a users file must be)."""
+    path.write_text(text, encoding="utf-8")
+    path.chmod(0o600)
+    return path
 
 
 class FakeClock:

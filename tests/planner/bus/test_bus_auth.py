@@ -37,38 +37,16 @@ from planner.bus.monitor_side import (
 from planner.bus.options import add_zenoh_arguments, bus_config_from_args, credentials_from_args
 from planner.bus.planner_side import PlannerBus
 from planner.bus.tls import BusTls
-from tests.planner.bus.support import wait_for
+from tests.planner.bus.support import PASSWORDS, USERS_TOML, private, wait_for
 
 ROOT = Path(__file__).resolve().parents[3]
 SC1 = ROOT / "missions" / "scenario1.toml"
 MISSION = "scenario1"
-PASSWORDS = {"ops": "correct horse: battery staple", "viewer": "viewer-pw-123"}
-
-USERS_TOML = f"""\
-# who may connect to the planner, and as what
-[users.ops]
-password = "{PASSWORDS['ops']}"
-role = "operator"
-
-[users.viewer]
-password = "{PASSWORDS['viewer']}"
-role = "viewer"
-
-[planner]
-user = "planner"
-password = "planner-own-pw"
-"""
-
-
-def _private(path: Path, text: str) -> Path:
-    path.write_text(text, encoding="utf-8")
-    path.chmod(0o600)
-    return path
 
 
 @pytest.fixture
 def users_file(tmp_path) -> Path:
-    return _private(tmp_path / "users.toml", USERS_TOML)
+    return private(tmp_path / "users.toml", USERS_TOML)
 
 
 @pytest.fixture
@@ -197,7 +175,7 @@ def test_client_password_comes_from_a_file_or_the_environment(tmp_path):
     a user with neither, or a password file with no user, is a usage error."""
     parser = argparse.ArgumentParser()
     add_zenoh_arguments(parser, listen=False)
-    pw = _private(tmp_path / "pw", "s3cret pass\nignored\n")
+    pw = private(tmp_path / "pw", "s3cret pass\nignored\n")
     args = parser.parse_args(["--zenoh-user", "ops", "--zenoh-password-file", str(pw)])
     assert credentials_from_args(args, {}) == Credentials("ops", "s3cret pass")
     args = parser.parse_args(["--zenoh-user", "ops"])
@@ -355,7 +333,7 @@ def test_hazfleet_control_reports_refusals_and_bad_passwords(auth, tmp_path):
     never sees either); exit 2 for a user without a password. No password in the
     output."""
     cfg = _planner(auth)
-    ops_pw = _private(tmp_path / "ops.pw", PASSWORDS["ops"] + "\n")
+    ops_pw = private(tmp_path / "ops.pw", PASSWORDS["ops"] + "\n")
     calls: list[tuple[str, str | None, str]] = []
     base = ("control", "--mission", MISSION, "--zenoh-connect", cfg.listen[0], "--timeout", "3")
     with PlannerBus(cfg) as bus:
@@ -412,8 +390,8 @@ async def test_operator_pauses_between_rounds_and_resumes_viewers_change_nothing
     from planner.mission.stages import Stage
     from planner.service.rehearsal import RehearsalOptions, rehearse
 
-    pw = {u: _private(tmp_path / f"{u}.pw", PASSWORDS[u] + "\n") for u in PASSWORDS}
-    bad = _private(tmp_path / "bad.pw", "guess\n")
+    pw = {u: private(tmp_path / f"{u}.pw", PASSWORDS[u] + "\n") for u in PASSWORDS}
+    bad = private(tmp_path / "bad.pw", "guess\n")
     journal = tmp_path / "journal.sqlite"
     events: list[EventMessage] = []
     steps: list[str] = []

@@ -124,6 +124,25 @@ def suppress():
     return contextlib.suppress(asyncio.CancelledError, Exception)
 
 
+async def stop_all(tasks=(), monitors=(), rehearsal: asyncio.Task | None = None) -> None:
+    """A test's teardown: cancel ``tasks`` (monitors' follow loops), close ``monitors``
+    (None skipped), cancel ``rehearsal`` if still running; each awaited, errors kept
+    from masking the test's own."""
+    for task in tasks:
+        if task is not None:
+            task.cancel()
+            with suppress():
+                await task
+    for monitor in monitors:
+        if monitor is not None:
+            await monitor.close()
+    if rehearsal is not None:
+        if not rehearsal.done():
+            rehearsal.cancel()
+        with suppress():
+            await rehearsal
+
+
 # ----------------------------------------------------------------------------- a fleet's state
 
 HOME = (47.3977, 8.5456, 488.0)

@@ -21,13 +21,12 @@ from planner.mission.journal import JournalReader
 from planner.mission.stages import Stage
 from planner.service.rehearsal import RehearsalOptions, rehearse
 from planner.web.server import WebMonitor
-from tests.planner.bus.support import FakeClock, publish_round
-from tests.planner.web.support import HOME, http, read, suppress, until
+from tests.planner.bus.support import PASSWORDS, USERS_TOML, FakeClock, private, publish_round
+from tests.planner.web.support import HOME, http, read, stop_all, suppress, until
 from tests.waiting import wait_until_async
 
 ROOT = Path(__file__).resolve().parents[3]
 SC1 = ROOT / "missions" / "scenario1.toml"
-PASSWORDS = {"ops": "ops-pw: long enough", "viewer": "viewer-pw-123"}
 
 _CONTROLS = """
 const status = document.getElementById('control-status');
@@ -49,22 +48,7 @@ return {controls: document.querySelectorAll('#controls [data-control]').length,
 
 
 def _users(tmp_path: Path) -> BusAuth:
-    path = tmp_path / "users.toml"
-    path.write_text(f"""\
-[users.ops]
-password = "{PASSWORDS['ops']}"
-role = "operator"
-
-[users.viewer]
-password = "{PASSWORDS['viewer']}"
-role = "viewer"
-
-[planner]
-user = "planner"
-password = "planner-own-pw"
-""", encoding="utf-8")
-    path.chmod(0o600)
-    return BusAuth.load(path)
+    return BusAuth.load(private(tmp_path / "users.toml", USERS_TOML))
 
 
 def _monitor(mission: str, listen: tuple[str, ...], user: str) -> WebMonitor:
@@ -184,16 +168,7 @@ async def test_an_operator_pauses_and_resumes_a_rehearsal_from_the_page(browser,
         await until(browser, lambda p: all(b.endswith(":off") for b in p["buttons"]),
                     "the controls off after the end", timeout=60, script=_CONTROLS)
     finally:
-        for task in follows:
-            task.cancel()
-            with suppress():
-                await task
-        for monitor in monitors:
-            await monitor.close()
-        if not rehearsal.done():
-            rehearsal.cancel()
-        with suppress():
-            await rehearsal
+        await stop_all(follows, monitors, rehearsal)
 
     with JournalReader(journal) as reader:
         ops_events = [json.loads(e.body) for e in reader.events() if e.kind == "operator"]

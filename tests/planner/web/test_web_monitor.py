@@ -43,7 +43,7 @@ from tests.planner.bus.support import (
     publish_round,
     wait_for,
 )
-from tests.planner.web.support import get, http, local_only, suppress, until
+from tests.planner.web.support import get, http, local_only, stop_all, suppress, until
 from tests.processes import stop
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -133,16 +133,7 @@ async def test_the_live_map_follows_a_rehearsal_in_a_browser(browser, tmp_path):
         assert local_only(end["resources"], url) == []
         assert any(r.endswith("/static/app.js") for r in end["resources"])
     finally:
-        if follow is not None:
-            follow.cancel()
-            with suppress():
-                await follow
-        if monitor is not None:
-            await monitor.close()
-        if not rehearsal.done():
-            rehearsal.cancel()
-        with suppress():
-            await rehearsal
+        await stop_all([follow], [monitor], rehearsal)
 
 
 # ----------------------------------------------------------------------------- server alone

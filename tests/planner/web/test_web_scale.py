@@ -20,7 +20,7 @@ from planner.bus.messages import BeliefMessage, VehicleMessage
 from planner.bus.state import MissionState
 from planner.service.rehearsal import RehearsalOptions, rehearse
 from planner.web.server import WebMonitor
-from tests.planner.web.support import HOME, fleet_messages, local_only, read, suppress, until
+from tests.planner.web.support import HOME, fleet_messages, local_only, read, stop_all, until
 
 ROOT = Path(__file__).resolve().parents[3]
 SC500 = load_scenario(ROOT / "missions" / "scenario500.toml")
@@ -207,13 +207,4 @@ async def test_the_500_site_rehearsal_in_a_browser(browser):
         assert end == {"planner": "ended", "links": ["finished"]}
         assert _severe(browser) == []
     finally:
-        if follow is not None:
-            follow.cancel()
-            with suppress():
-                await follow
-        if monitor is not None:
-            await monitor.close()
-        if not rehearsal.done():
-            rehearsal.cancel()
-        with suppress():
-            await rehearsal
+        await stop_all([follow], [monitor], rehearsal)
