@@ -270,7 +270,9 @@ function drawForZoom(v) {
   drawGrid(v.area, box);
   drawScale(v.area, box);
   document.getElementById("map").classList.toggle("labels", Zoom.zoom() >= (v.label_zoom || 1));
-  const m = 5 * box.w / 1000;  // arrow heads keep their size on the screen
+  // arrow heads keep their size on the screen, smaller where sites are too dense for
+  // their numbers (they would pile up like them)
+  const m = 5 * box.w / 1000 / Math.max(1, (v.label_zoom || 1) / Zoom.zoom());
   for (const id of ["arrow-sensing", "arrow-cleaning"]) {
     setAttrs(document.getElementById(id), {markerWidth: m, markerHeight: m});
   }
