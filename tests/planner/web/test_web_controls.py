@@ -171,9 +171,15 @@ async def test_an_operator_pauses_and_resumes_a_rehearsal_from_the_page(browser,
         await stop_all(follows, monitors, rehearsal)
 
     with JournalReader(journal) as reader:
-        ops_events = [json.loads(e.body) for e in reader.events() if e.kind == "operator"]
-    assert [(o["action"], o["vehicle"], o["who"], o["refused"]) for o in ops_events] == [
+        ops_events = [(e.round, json.loads(e.body)) for e in reader.events()
+                      if e.kind == "operator"]
+        published = [(a.round, json.loads(a.body)) for a in reader.actions()
+                     if a.kind == "publish"]
+    assert [(o["action"], o["vehicle"], o["who"], o["refused"]) for _, o in ops_events] == [
         ("pause", None, "ops", ""), ("resume", None, "ops", "")]
+    paused = [r for r, b in published
+              if b["topic"] == "event" and b["fields"]["kind"] == "paused"]
+    assert paused == [ops_events[0][0]]  # held after the round the pause landed in
 
 
 @pytest.mark.asyncio
