@@ -6,6 +6,9 @@
   events (its state is then exactly the recorded one) -- ``hazfleet run --resume``.
 * :func:`replay` does the same and checks that every recorded action (beliefs,
   routes, missions, everything) comes out the same -- ``hazfleet replay``.
+
+Both first check the journal's evidence (:mod:`planner.mission.chain`): its hash chain,
+and its end against the head recorded outside the file.
 """
 
 from __future__ import annotations
@@ -19,13 +22,26 @@ import numpy as np
 
 from hazmodel.scenario import Scenario
 from planner.errors import MissionError
+from planner.mission.chain import Chainer, ChainKey, Evidence, head_path, read_head, verify
 from planner.mission.data import MissionConfig
-from planner.mission.journal import Journal, JournalError, JournalReader, dumps
+from planner.mission.journal import (
+    ActionRow,
+    EventRow,
+    Journal,
+    JournalError,
+    JournalEvidenceError,
+    JournalReader,
+    dumps,
+)
 from planner.mission.machine import MissionRun
 from planner.mission.records import RecordError, from_record, to_record
 
 __all__ = ["JournaledMission", "mission_meta", "machine_from_meta", "restore", "replay",
-           "ReplayResult", "Divergence", "rounds_summary"]
+           "Restored", "ReplayResult", "Divergence", "rounds_summary", "NO_CHAIN"]
+
+#: the note on a journal written before journals carried a hash chain
+NO_CHAIN = ("it has no hash chain (written before hazfleet journals had one): its rows are "
+            "not checked for edits or a lost tail")
 
 
 def mission_meta(scenario: Scenario, positions_km: np.ndarray, config: MissionConfig,
@@ -114,25 +130,74 @@ class ReplayResult:
     actions_checked: int
     divergence: Divergence | None = None
     unrecorded_tail: list[int] = field(default_factory=list)  # events whose actions are missing
+    evidence: Evidence = field(default_factory=lambda: Evidence(False, False))
 
     @property
     def ok(self) -> bool:
-        return self.divergence is None
+        return self.divergence is None and not self.evidence.error
+
+    def problem(self) -> str:
+        """The one line of what is wrong ("" when nothing): the evidence's error first,
+        then the divergence (an edited row gives both)."""
+        parts = [self.evidence.error] if self.evidence.error else []
+        if self.divergence is not None:
+            parts.append(f"diverges: {self.divergence.describe()}")
+        return "; ".join(parts)
+
+
+@dataclass(frozen=True)
+class Restored:
+    """A journal's machine in its recorded state, its meta, and what its evidence showed."""
+
+    machine: MissionRun
+    meta: dict[str, Any]
+    evidence: Evidence
 
 
 def _row_text(kind: str, body: str) -> str:
     return f"{kind} {body}"
 
 
-def _run(reader: JournalReader) -> ReplayResult:
+def _evidence(reader: JournalReader, events: list[EventRow], actions: list[ActionRow],
+              head_read: tuple[Any, str], key: ChainKey | None) -> Evidence:
+    """The journal's hash chain checked and its end compared with the recorded head."""
+    if not reader.chained:
+        return Evidence(False, False, note=NO_CHAIN)
+    head, problem = head_read
+    if problem:
+        return Evidence(True, False, error=problem)
+    try:
+        chainer = Chainer(reader.meta["chain"], key)
+    except ValueError as error:
+        raise JournalError(f"{reader.path}: {error}") from None
+    where = str(head_path(reader.path))
+    evidence = verify(reader.meta_texts, reader.session_rows(), events, actions, chainer,
+                      head, where)
+    if evidence.checked and evidence.head is None and not evidence.error:
+        return Evidence(True, True, evidence.algorithm, evidence.rows,
+                        note=f"no head file {where} (a copy?): a lost tail cannot be told")
+    return evidence
+
+
+def _read(path: str | Path, key: ChainKey | None) -> tuple[ReplayResult, dict[str, Any]]:
+    head = read_head(path)  # before the snapshot: the head is never newer than what it sees
+    with JournalReader(path) as reader:
+        reader.check()
+        events, actions = list(reader.events()), list(reader.actions())
+        evidence = _evidence(reader, events, actions, head, key)
+        result = _run(reader, events, actions)
+        result.evidence = evidence
+        return result, dict(reader.meta)
+
+
+def _run(reader: JournalReader, events: list[EventRow], actions: list[ActionRow]) -> ReplayResult:
     machine = machine_from_meta(reader.meta)
     recorded: dict[int, list] = {}
-    for row in reader.actions():
+    for row in actions:
         recorded.setdefault(row.event_seq, []).append(row)
     sessions = reader.sessions()
     last_of_session = set()
     firsts = [s[3] for s in sessions]
-    events = list(reader.events())
     seqs = [e.seq for e in events]
     for nxt in firsts[1:]:
         before = [s for s in seqs if s < nxt]
@@ -190,24 +255,29 @@ def _run(reader: JournalReader) -> ReplayResult:
     return result
 
 
-def restore(path: str | Path) -> tuple[MissionRun, dict[str, Any]]:
-    """The machine in the state the journal recorded (every event fed again), and the
-    journal's meta. Raises JournalError if the file is no journal or does not replay."""
-    with JournalReader(path) as reader:
-        reader.check()
-        result = _run(reader)
-        meta = dict(reader.meta)
+def restore(path: str | Path, *, key: ChainKey | None = None,
+            accept_lost_tail: bool = False) -> Restored:
+    """The machine in the state the journal recorded (every event fed again), its meta and
+    its evidence. Raises :class:`JournalEvidenceError` if the hash chain breaks or the
+    journal ends before its recorded head (unless ``accept_lost_tail``), JournalError if the
+    file is no journal or does not replay. ``key``: a keyed chain's."""
+    result, meta = _read(path, key)
+    evidence = result.evidence
+    if evidence.error and not (evidence.lost_tail and accept_lost_tail):
+        hint = "; resume what is left with --accept-lost-tail" if evidence.lost_tail else ""
+        more = f"; it also diverges: {result.divergence.describe()}" \
+            if result.divergence is not None else ""
+        raise JournalEvidenceError(f"{path}: {evidence.error}{hint}{more}")
     if result.divergence is not None:
         raise JournalError(f"{path}: the journal does not replay: "
                            f"{result.divergence.describe()}")
-    return result.machine, meta
+    return Restored(result.machine, meta, evidence)
 
 
-def replay(path: str | Path) -> ReplayResult:
-    """Feed the recorded events to a fresh machine and compare every action."""
-    with JournalReader(path) as reader:
-        reader.check()
-        return _run(reader)
+def replay(path: str | Path, *, key: ChainKey | None = None) -> ReplayResult:
+    """Check the journal's evidence, feed the recorded events to a fresh machine and
+    compare every action."""
+    return _read(path, key)[0]
 
 
 def rounds_summary(machine: MissionRun) -> dict[str, Any]:

@@ -348,7 +348,8 @@ def run_view_from_journal(path: str | Path, traces: Sequence[dict] | None = None
     before each round colours its map; a journal holds no truth)."""
     from planner.mission.replay import restore
 
-    machine, meta = restore(path)
+    restored = restore(path)
+    machine, meta = restored.machine, restored.meta
     scenario = machine.scenario
     positions = np.asarray(meta["positions_km"], dtype=float)
     config = meta.get("config", {})

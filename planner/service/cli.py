@@ -37,7 +37,7 @@ from planner.bus.errors import BusConfigError, BusError
 from planner.bus.options import add_zenoh_arguments, bus_config_from_args
 from planner.errors import PlannerError
 from planner.metrics import belief_row
-from planner.mission.journal import JournalError
+from planner.mission.journal import JournalError, JournalEvidenceError, journal_files, one_line
 from planner.service.config import REHEARSAL_SPEEDUP as DEFAULT_SPEEDUP
 from planner.strategies.registry import STRATEGIES, describe_strategies
 
@@ -48,7 +48,7 @@ EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
 
 def _fail(line: str, code: int) -> int:
-    sys.stderr.write(f"hazfleet: {line}\n")
+    sys.stderr.write(f"hazfleet: {one_line(line, 2000)}\n")
     sys.stderr.flush()
     return code
 
@@ -97,6 +97,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        help="where summary.json and rounds.csv go (default out/run)")
     run_p.add_argument("--resume", metavar="JOURNAL", default=None,
                        help="continue the mission this journal recorded (appends to it)")
+    run_p.add_argument("--accept-lost-tail", action="store_true",
+                       help="with --resume: go on from a journal that ends before the head "
+                       "recorded beside it (its lost rows are said, then gone)")
     _journal_args(run_p, "full")
     add_zenoh_arguments(run_p)
     add_signing_argument(run_p)
@@ -125,13 +128,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     rep = sub.add_parser(
         "replay", help="check a mission journal: replay its events, compare every action",
-        description="Feed the journal's recorded events to a fresh mission machine and check "
+        description="Check the journal's hash chain and its end against the head recorded "
+        "beside it (FILE-head), feed its recorded events to a fresh mission machine and check "
         "that every recorded action and belief comes out the same. Exit 0 when all match, 1 "
-        "at the first divergence, 2 when the file is not a journal, is corrupt or truncated. "
-        "Safe on a journal a running mission is still writing (a read-only snapshot).")
+        "when a row breaks the chain, rows recorded in the head are missing, or at the first "
+        "divergence, 2 when the file is not a journal, is corrupt or truncated. Safe on a "
+        "journal a running mission is still writing (a read-only snapshot).")
     rep.add_argument("journal", metavar="FILE", help="the journal (journal.sqlite)")
     rep.add_argument("--json", action="store_true",
                      help="print one JSON object: rounds, last_closed_round, finished")
+    add_signing_argument(rep)
     rep.set_defaults(func=replay_command)
 
 
@@ -199,10 +205,8 @@ def rehearse_command(args: argparse.Namespace) -> int:
         if command != "rehearse":
             return _fail(f"{journal}: exists and is not a rehearsal's journal; choose another "
                          "--journal or --out", EXIT_USAGE)
-    for stale in (journal, journal.with_name(journal.name + "-wal"),
-                  journal.with_name(journal.name + "-shm")):
-        if stale.exists():
-            stale.unlink()
+    for stale in journal_files(journal):
+        stale.unlink(missing_ok=True)
     monitor = args.monitor or ("tui" if sys.stdout.isatty() else "none")
     opts = RehearsalOptions(
         seed=args.seed, strategy=args.strategy, speedup=args.speedup, loss=args.loss,
@@ -276,17 +280,30 @@ def _print_round(kind: str, info: dict[str, Any]) -> None:
 def run_command(args: argparse.Namespace) -> int:
     from fleet_link.endpoint import parse_connection_string
     from planner.mission.data import MissionConfig
+    from planner.mission.journal import unused_journal
     from planner.mission.replay import restore
     from planner.service.config import ServiceConfig
+    from planner.service.wiring import chain_key
 
     machine = None
+    said: list[str] = []  # what the resume has to say of the journal, once it goes on
     try:
         for url in args.connect:
             parse_connection_string(url)
         if not args.time_scale >= 1.0:
             raise ScenarioError(f"--time-scale must be >= 1, got {args.time_scale:g}")
+        if args.accept_lost_tail and not args.resume:
+            raise ScenarioError("--accept-lost-tail goes with --resume JOURNAL")
+        signing = signing_config_from_args(args, wall_clock=time.time)
         if args.resume:
-            machine, meta = restore(args.resume)
+            restored = restore(args.resume, key=chain_key(signing),
+                               accept_lost_tail=args.accept_lost_tail)
+            machine, meta = restored.machine, restored.meta
+            if restored.evidence.error:  # a lost tail, accepted: say what is gone
+                said.append(f"{restored.evidence.error}; going on without them "
+                            "(--accept-lost-tail)")
+            if restored.evidence.note:
+                said.append(f"note: {restored.evidence.note}")
             if machine.config.stop_rule != "belief":
                 raise ScenarioError(f"{args.resume} is a {meta.get('command', 'rehearsal')}'s "
                                     "journal (its stop rule is the simulator's truth): "
@@ -311,17 +328,21 @@ def run_command(args: argparse.Namespace) -> int:
                                 discovery_timeout_s=args.discovery_timeout)
             journal_path = Path(args.journal) if args.journal else \
                 Path(args.out) / "journal.sqlite"
-            if journal_path.exists() and journal_path.stat().st_size > 0:
+            if journal_path.exists() and journal_path.stat().st_size > 0 \
+                    and not unused_journal(journal_path):
                 raise ScenarioError(f"{journal_path}: a journal is already there; resume it "
                                     "with --resume, or choose another --journal or --out")
         bus_cfg = bus_config_from_args(args, scenario.name, "peer")
-        signing = signing_config_from_args(args, wall_clock=time.time)
+    except JournalEvidenceError as error:  # the chain breaks, or the tail is lost
+        return _fail(str(error), EXIT_FAILED)
     except JournalError as error:
         return _fail(str(error), EXIT_USAGE)
     except (ScenarioError, BusConfigError, PlannerError, SigningKeyError) as error:
         return _fail(str(error), EXIT_USAGE)
     except Exception as error:  # fleet_link's ConnectionStringError
         return _fail(str(error), EXIT_USAGE)
+    for line in said:
+        print(f"hazfleet: {args.resume}: {line}", file=sys.stderr, flush=True)
     try:
         (outcome, wall, links), signum = _run_stoppable(
             lambda stop: _run(scenario, args, cfg, bus_cfg, journal_path, machine, stop,
@@ -360,7 +381,7 @@ async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
                signing: Any = None) -> tuple[Any, float, list[Any]]:
     from planner.mission.replay import mission_meta
     from planner.service.config import site_positions
-    from planner.service.wiring import JournalSpec, open_mission, run_until_stopped
+    from planner.service.wiring import JournalSpec, chain_key, open_mission, run_until_stopped
 
     wall0 = time.monotonic()
     if machine is not None:
@@ -369,7 +390,8 @@ async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
         positions = site_positions(scenario, cfg.mission.seed)
         meta = mission_meta(scenario, positions, cfg.mission_config(), command="run",
                             world_sysid=cfg.world_sysid)
-    journal = JournalSpec(journal_path, meta, args.journal_sync, " ".join(sys.argv[1:]))
+    journal = JournalSpec(journal_path, meta, args.journal_sync, " ".join(sys.argv[1:]),
+                          chain_key(signing))
     async with open_mission(scenario, positions, args.connect, cfg, bus_cfg, journal=journal,
                             machine=machine, signing=signing) as service:
         print(f"bus: {bus_cfg.describe()}", flush=True)
@@ -389,28 +411,43 @@ async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
 
 def replay_command(args: argparse.Namespace) -> int:
     from planner.mission.replay import replay, rounds_summary
+    from planner.service.wiring import chain_key
 
     try:
-        result = replay(args.journal)
+        signing = signing_config_from_args(args, wall_clock=time.time)
+        result = replay(args.journal, key=chain_key(signing))
+    except SigningKeyError as error:
+        return _fail(str(error), EXIT_USAGE)
     except JournalError as error:
         return _fail(str(error), EXIT_USAGE)
+    evidence = result.evidence
+    if evidence.note:
+        sys.stderr.write(f"hazfleet: {args.journal}: note: {evidence.note}\n")
+        sys.stderr.flush()
     if args.json:
         body = rounds_summary(result.machine)
         body.update(ok=result.ok, events=result.events, actions_checked=result.actions_checked,
-                    unrecorded_tail=result.unrecorded_tail)
+                    unrecorded_tail=result.unrecorded_tail,
+                    chain={"present": evidence.chained, "checked": evidence.checked,
+                           "algorithm": evidence.algorithm, "rows": evidence.rows,
+                           "head_event": evidence.head.events if evidence.head else None})
         if result.divergence is not None:
             body["divergence"] = result.divergence.describe()
+        if evidence.error:
+            body["evidence_error"] = evidence.error
         print(json.dumps(body))
-    if result.divergence is not None:
-        return _fail(f"{args.journal}: diverges: {result.divergence.describe()}", EXIT_FAILED)
+    if not result.ok:
+        return _fail(f"{args.journal}: {result.problem()}", EXIT_FAILED)
     if not args.json:
         m = result.machine
         state = ("finished" if m.ended.finished else m.ended.reason) if m.ended else \
             f"in progress (round {m.round}, {m.stage.value})"
         tail = (f"; the actions of events row(s) {', '.join(map(str, result.unrecorded_tail))} "
                 "were never written (the planner stopped first)") if result.unrecorded_tail else ""
+        chain = f"; {evidence.summary()}" if evidence.chained else ""
         print(f"{args.journal}: {result.events} events, {result.actions_checked} actions "
-              f"replayed identically; {len(m.records)} round(s) closed; mission {state}{tail}")
+              f"replayed identically; {len(m.records)} round(s) closed; mission {state}"
+              f"{chain}{tail}")
     return EXIT_OK
 
 

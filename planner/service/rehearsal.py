@@ -52,6 +52,7 @@ from planner.service.config import (
 from planner.service.shell import PlannerService
 from planner.service.wiring import (
     JournalSpec,
+    chain_key,
     link_signing_summary,
     open_mission,
     run_until_stopped,
@@ -186,7 +187,7 @@ async def rehearse(
         meta = mission_meta(scenario, positions, cfg.mission_config(stop_rule="external"),
                             command="rehearse", speedup=opts.speedup, loss=opts.loss)
         journal = JournalSpec(Path(opts.journal), meta, opts.journal_sync,
-                              " ".join(sys.argv[1:]))
+                              " ".join(sys.argv[1:]), chain_key(opts.signing))
     async with SimFleet(scenario, fleet_opts) as fleet:
         if not np.array_equal(fleet.world.world.positions_km, positions):
             raise ServiceError("the simulator's layout differs from the planner's")

@@ -34,31 +34,40 @@ from fleet_link.signing import KINDS, SigningConfig
 from hazmodel.scenario import Scenario
 from planner.bus.config import BusConfig
 from planner.bus.planner_side import PlannerBus
+from planner.mission.chain import ChainKey
 from planner.mission.journal import Journal
 from planner.mission.machine import MissionRun
 from planner.service.config import MissionOutcome, ServiceConfig
 from planner.service.shell import PlannerService
 
-__all__ = ["JournalSpec", "open_mission", "mission_fleet", "run_until_stopped",
+__all__ = ["JournalSpec", "chain_key", "open_mission", "mission_fleet", "run_until_stopped",
            "write_mission_files", "link_signing_summary"]
 
 
 @dataclass(frozen=True)
 class JournalSpec:
     """The mission's journal: a new one at ``path`` with ``meta``, or (``meta`` None) the
-    resumed one at ``path``, appended to. ``argv`` is the command line it records."""
+    resumed one at ``path``, appended to. ``argv`` is the command line it records; ``key``
+    the chain's key (None: SHA-256)."""
 
     path: Path
     meta: Mapping[str, Any] | None
     sync: str = "full"
     argv: str = ""
+    key: ChainKey | None = None  # the signing key's: the rows' chain is an HMAC under it
 
     def open(self) -> Journal:
         if self.meta is None:
             return Journal.append_to(self.path, argv=self.argv, started_at=time.time(),
-                                     sync=self.sync)
+                                     sync=self.sync, key=self.key)
         return Journal.create(self.path, self.meta, argv=self.argv, started_at=time.time(),
-                              sync=self.sync)
+                              sync=self.sync, key=self.key)
+
+
+def chain_key(signing: SigningConfig | None) -> ChainKey | None:
+    """The journal's chain key for a mission signed with ``signing`` (None: unsigned, the
+    chain is SHA-256)."""
+    return None if signing is None else ChainKey(signing.key, signing.fingerprint)
 
 
 def mission_fleet(scenario: Scenario, positions_km: np.ndarray, links: Sequence[MavlinkLink],
@@ -87,8 +96,11 @@ async def open_mission(
     """``async with open_mission(...) as service:`` -- the journal (if any), the links to
     ``connect``, the fleet, the bus and the service (``machine``: a resumed one;
     ``truth``/``verdict``: a rehearsal's), every one closed on exit. The service's
-    links stay readable after the exit (their counters)."""
+    links stay readable after the exit (their counters). A new journal that got no event
+    (discovery failed, or the run was stopped before it) is removed on the way out: it
+    would block the same command's rerun and holds nothing to resume."""
     opened = journal.open() if journal is not None else None
+    created = opened
     links: list[MavlinkLink] = []
     try:
         for url in connect:
@@ -106,6 +118,8 @@ async def open_mission(
     finally:
         if opened is not None:
             opened.close()
+        if created is not None:
+            created.discard_if_unused()
         for link in links:
             await link.close()
 

@@ -349,7 +349,7 @@ def test_resume_from_every_prefix_gives_the_uninterrupted_state(tmp_path):
         ref.handle(event, now)
         states.append(ref.state_summary())
     for k in range(1, n + 1):
-        machine, _meta = restore(_prefix(path, tmp_path / f"p{k}.sqlite", k))
+        machine = restore(_prefix(path, tmp_path / f"p{k}.sqlite", k)).machine
         assert machine.state_summary() == states[k - 1], f"prefix {k}"
         (tmp_path / f"p{k}.sqlite").unlink()
 

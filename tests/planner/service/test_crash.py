@@ -121,7 +121,7 @@ def _accepted_before(journal: Path) -> list[tuple[int, str, int, float]]:
     machine acts on it; the action that records its acceptance may not be written yet)."""
     from planner.mission.replay import restore
 
-    machine, _meta = restore(journal)
+    machine = restore(journal).machine
     out = [(rec.round, "sensing", r.site, r.value) for rec in machine.records
            for r in rec.readings]
     out += [(rec.round, "cleaning", r.site, float(r.hazard_remains)) for rec in machine.records
