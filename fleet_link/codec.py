@@ -12,7 +12,9 @@ carries a key) is counted and never returned.
 
 With a :class:`~fleet_link.signing.SigningSession` every parser checks signatures
 against it (one stream timestamp table for all peers); packets the checks refuse are
-counted there by kind, not as parse errors.
+counted there by kind, not as parse errors. Without one, signed packets are taken
+unverified (as pymavlink and MAVProxy do) and counted, by source sysid, in
+``signed_unverified``: their senders sign, and drop what this link sends unsigned.
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ from fleet_link.endpoint import LinkCounters, Peer
 from fleet_link.signing import REJECT_REASON, SETUP_SIGNING_ID, SigningSession
 
 __all__ = ["PeerDecoder"]
+
+_SIGNED = mavlink2.MAVLINK_IFLAG_SIGNED  # the header's incompat flag of a signed packet
 
 log = logging.getLogger(__name__)
 
@@ -80,9 +84,17 @@ class PeerDecoder:
                 self.counters.unknown_messages += 1
                 continue
             self.counters.messages_received += 1
+            if self.signing is None and msg.get_header().incompat_flags & _SIGNED:
+                self._count_unverified(msg.get_srcSystem())
             if msg.get_msgId() == SETUP_SIGNING_ID:
                 continue  # a key in the clear: never logged, never routed
             yield msg
+
+    def _count_unverified(self, sysid: int) -> None:
+        """A signed packet on a link without a key: taken, but verified by nobody."""
+        c = self.counters
+        c.signed_unverified += 1
+        c.signed_unverified_by_sysid[sysid] = c.signed_unverified_by_sysid.get(sysid, 0) + 1
 
     def _parser_for(self, peer: Peer) -> mavlink2.MAVLink:
         parser = self._parsers.get(peer)

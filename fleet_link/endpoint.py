@@ -116,6 +116,12 @@ class LinkCounters:
     bad_signature: int = 0
     replayed: int = 0
     signing_by_peer: dict[Peer, SigningCounters] = field(default_factory=dict)
+    #: the same counters by the source sysid the packets claim (a keyed link's)
+    signing_by_sysid: dict[int, SigningCounters] = field(default_factory=dict)
+    #: a link without a key: signed packets it took without being able to verify them,
+    #: in total and by source sysid (vehicles that sign, and drop what it sends unsigned)
+    signed_unverified: int = 0
+    signed_unverified_by_sysid: dict[int, int] = field(default_factory=dict)
 
     @property
     def signing_dropped(self) -> int:

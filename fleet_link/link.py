@@ -130,6 +130,7 @@ class MavlinkLink:
             self.signing = SigningSession(signing, self.counters, link_id=link_id,
                                           max_peers=self.config.max_peers)
             self.counters.signing_by_peer = self.signing.by_peer  # the same dict, kept live
+            self.counters.signing_by_sysid = self.signing.by_sysid
             self.signing.attach_encoder(self._encoder)
         self._decoder = PeerDecoder(self.counters, max_peers=self.config.max_peers,
                                     signing=self.signing)

@@ -190,6 +190,11 @@ class SigningConfig:
             raise SigningKeyError("a MAVLink 2 signing key is exactly 32 bytes")
         object.__setattr__(self, "key", bytes(self.key))
         object.__setattr__(self, "allow_unsigned", frozenset(int(m) for m in self.allow_unsigned))
+        if mavlink2.MAVLINK_MSG_ID_HEARTBEAT in self.allow_unsigned:
+            # a heartbeat makes its sender a peer (a vehicle of a link, a ground station of
+            # a simulated node): only a verified one may
+            raise SigningKeyError("HEARTBEAT cannot pass unsigned: with signing on only a "
+                                  "verified packet makes its sender a peer")
         if not callable(self.wall_clock):
             raise TypeError("wall_clock must be a callable returning Unix seconds")
 
@@ -264,6 +269,7 @@ class _SignedParser(mavlink2.MAVLink):
         self._session = session
         self._peer = peer
         self._pending: str | None = None
+        self._src = 0  # the source sysid of the packet being decoded
         s = self.signing
         # what pymavlink's mavfile.setup_signing does, receive side only
         s.secret_key = session.config.key
@@ -273,10 +279,16 @@ class _SignedParser(mavlink2.MAVLink):
         s.allow_unsigned_callback = self._allow_unsigned
         s.stream_timestamps = session.stream_timestamps  # one table per session
 
+    def decode(self, msgbuf: bytearray) -> Any:
+        # the header's source sysid, for the counters of a packet refused unsigned
+        # (MAVLink 2: byte 5, MAVLink 1: byte 3)
+        self._src = msgbuf[5 if msgbuf[0] == 0xFD else 3] if len(msgbuf) > 5 else 0
+        return super().decode(msgbuf)
+
     def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
         reason = self._session.verify(msgbuf, srcSystem, srcComponent)
         if reason is None:
-            self._session.count(self._peer, "signed_ok")
+            self._session.count(self._peer, "signed_ok", srcSystem)
             return True
         self._pending = reason
         return False
@@ -285,9 +297,9 @@ class _SignedParser(mavlink2.MAVLink):
         reason = self._pending or "unsigned_dropped"
         self._pending = None
         if msg_id in self._session.config.allow_unsigned:
-            self._session.count(self._peer, "unsigned_allowed")
+            self._session.count(self._peer, "unsigned_allowed", self._src)
             return True
-        self._session.count(self._peer, reason)
+        self._session.count(self._peer, reason, self._src)
         return False
 
 
@@ -298,7 +310,8 @@ class SigningSession:
     ``totals`` is any object with the :class:`SigningCounters` attributes
     (:class:`~fleet_link.link.LinkCounters`, the simulator's endpoint counters);
     ``by_peer`` keeps a :class:`SigningCounters` for each of the last ``max_peers``
-    source addresses. ``streams``: the stream timestamp table (default: the
+    source addresses, ``by_sysid`` one for each source sysid the packets' headers claim
+    (what says which vehicles sign with another key, or do not sign). ``streams``: the stream timestamp table (default: the
     config's, shared by every session of that config; a simulated vehicle gets
     its own, as each real vehicle has its own).
     """
@@ -314,6 +327,7 @@ class SigningSession:
         self.max_peers = max_peers
         self.stream_timestamps = config.streams if streams is None else streams
         self.by_peer: OrderedDict[Peer, SigningCounters] = OrderedDict()
+        self.by_sysid: dict[int, SigningCounters] = {}  # at most 256: a sysid is one byte
         self._timestamp = wall_timestamp(config.wall_clock)
         self._encoder: mavlink2.MAVLink | None = None
 
@@ -387,9 +401,14 @@ class SigningSession:
                 self._encoder.signing.timestamp = ts
         return None
 
-    def count(self, peer: Peer, kind: str) -> None:
-        """Count one packet of ``kind`` (a :class:`SigningCounters` field) from ``peer``."""
+    def count(self, peer: Peer, kind: str, sysid: int = 0) -> None:
+        """Count one packet of ``kind`` (a :class:`SigningCounters` field) from ``peer``,
+        whose header claims source ``sysid``."""
         setattr(self.totals, kind, getattr(self.totals, kind) + 1)
+        by_sysid = self.by_sysid.get(sysid)
+        if by_sysid is None:
+            by_sysid = self.by_sysid[sysid] = SigningCounters()
+        setattr(by_sysid, kind, getattr(by_sysid, kind) + 1)
         mine = self.by_peer.get(peer)
         if mine is None:
             mine = self.by_peer[peer] = SigningCounters()

@@ -143,6 +143,8 @@ class NodeEndpoint:
         else:
             self.signing.rekey(config)
         self.parsers.clear()  # made with the old key
+        if config is not None:
+            self.peers.clear()  # learnt unverified, or verified with the old key
 
     def setup_signing(self, msg: Any, peer: Peer, wall_clock: Callable[[], float]) -> None:
         """SETUP_SIGNING: honoured when addressed to the node and from a trusted ground

@@ -16,8 +16,9 @@ one process, each on its own UDP socket:
   :class:`~fleet_link.signing.SigningConfig` (``SimRuntime(signing=...)`` for every
   node, or ``add(..., signing=...)``) it signs what it sends and accepts only signed
   packets. SETUP_SIGNING never reaches the node. A node learns a ground station's
-  address from any datagram (a radio is heard by everyone in range), but only
-  authentic packets reach it.
+  address from the datagrams it sends; with a key, only from a datagram that carries a
+  verified packet, so a sender it cannot verify gets nothing back (no telemetry to
+  strangers, no traffic amplified), and only authentic packets reach it.
 * **Scheduling.** One timer on the :class:`~sitl_sim.clock.SimClock` for the
   whole fleet: a heap of the nodes' ``next_timer()`` values. Due nodes run in
   order of their due sim time (``handle_timer(due)``), and every incoming
@@ -293,7 +294,6 @@ class SimRuntime:
         if not data:  # a zero-length datagram carries no packet: junk, counted
             port.counters.parse_errors += 1
             return
-        port.peers[peer] = self._link_now()
         parser = port.parser_for(peer)
         try:
             messages = parser.parse_buffer(bytes(data)) or []
@@ -305,6 +305,10 @@ class SimRuntime:
         if parser.buf_len() > 0:  # a truncated packet at the end of the datagram
             port.counters.parse_errors += 1
             port.parsers.pop(peer, None)
+        # a ground station is learnt from what it sends; with a key, only from a datagram
+        # with a verified packet (a stranger's unsigned heartbeat gets nothing back)
+        if port.signing is None or any(m.get_signed() for m in messages):
+            port.peers[peer] = self._link_now()
         now = self.clock.now()
         self._run_due(now)
         for msg in messages:

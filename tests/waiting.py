@@ -8,6 +8,7 @@ deadline, and the deadline only turns a hang into a failure that says what is mi
 from __future__ import annotations
 
 import asyncio
+import socket
 import time
 from collections.abc import Callable
 
@@ -44,3 +45,13 @@ async def wait_until_async(predicate: Callable[[], bool], deadline_s: float, wha
             raise AssertionError(f"timed out after {deadline_s:g} s waiting for {_text(what)}")
         await asyncio.sleep(interval)
     return time.monotonic() - start
+
+
+def pending_datagrams(sock: socket.socket) -> list[bytes]:
+    """Every datagram waiting on the non-blocking ``sock`` now (to check that none came)."""
+    got = []
+    while True:
+        try:
+            got.append(sock.recv(65536))
+        except BlockingIOError:
+            return got

@@ -10,8 +10,9 @@ registries, one :class:`~fleet_link.readings.ReadingCollector`,
 :class:`~fleet_link.status.StatusTextAssembler` per member and, for the simulator
 world's round signal, a :class:`~fleet_link.commands.CommandTransaction`.
 
-Before :meth:`Fleet.adopt` it only answers :meth:`Fleet.vehicles` and
-:meth:`Fleet.world_present` (discovery); once the members are adopted it calls one
+Before :meth:`Fleet.adopt` it only answers :meth:`Fleet.vehicles`,
+:meth:`Fleet.world_present` and, when the fleet is not heard, :meth:`Fleet.link_trouble`
+and :meth:`Fleet.unverified_signers` (discovery); once the members are adopted it calls one
 listener, on the event loop and in arrival order, with the events of
 :mod:`fleet_link.fleet.events`:
 
@@ -80,6 +81,7 @@ from fleet_link.fleet.events import (
 )
 from fleet_link.geo import GeoPoint, Site
 from fleet_link.link import MavlinkLink, Subscription
+from fleet_link.link_report import link_trouble, unverified_signers
 from fleet_link.mission.items import MissionItem, missions_equal
 from fleet_link.readings import ReadingCollector, ReadingKind, mission_id_for_items
 from fleet_link.registry import (
@@ -177,6 +179,16 @@ class Fleet:
     def world_present(self) -> bool:
         """A live world component heartbeats (found once, then kept)."""
         return self._find_world() is not None
+
+    def link_trouble(self) -> str:
+        """Why the links may not hear the fleet, in one line ("" if nothing shows): a
+        signing mismatch, or links that heard nothing (:mod:`fleet_link.link_report`)."""
+        return link_trouble(self.links)
+
+    def unverified_signers(self, sysids: Iterable[int]) -> str:
+        """On links without a key: the line saying that vehicles ``sysids`` sign (and so
+        drop every command sent unsigned), or "" when none does."""
+        return unverified_signers(self.links, sysids)
 
     def _find_world(self) -> tuple[MavlinkLink, int] | None:
         if self.world_sysid is None:

@@ -27,7 +27,9 @@ async def find_roles(fleet: Fleet, config: ServiceConfig, scenario: Scenario,
     """The mission's roles once its fleet heartbeats (``resumed``: the journaled fleet's).
 
     Raises :class:`ServiceError` when no UAV or no rover (or no required world)
-    heartbeats within ``discovery_timeout_s``.
+    heartbeats within ``discovery_timeout_s`` (naming a signing mismatch or the links
+    that heard nothing, when that is why), and when the links have no key but the
+    vehicles sign (they would drop every command).
     """
     if resumed is not None:
         want_uav = sum(v.kind == "uav" for v in resumed.vehicles.values())
@@ -46,8 +48,14 @@ async def find_roles(fleet: Fleet, config: ServiceConfig, scenario: Scenario,
             break
         await asyncio.sleep(0.05)
     if not n_uav or not n_ugv:
+        why = fleet.link_trouble()
         raise ServiceError(f"found {n_uav} UAV(s) and {n_ugv} rover(s) within "
-                           f"{config.discovery_timeout_s:g} s; need at least one of each")
+                           f"{config.discovery_timeout_s:g} s; need at least one of each"
+                           + (f": {why}" if why else ""))
+    # heard without a key, vehicles that sign would drop every command: say so now
+    signers = fleet.unverified_signers(r.sysid for r in roles)
+    if signers:
+        raise ServiceError(signers)
     if config.world_sysid is not None and not fleet.world_present() and config.world_required:
         raise ServiceError(f"no simulator world component (sysid {config.world_sysid}) "
                            "heartbeats")

@@ -2,8 +2,8 @@
 
 * ``signing key PASS`` in MAVProxy and ``hazfleet sim --signing-key FILE`` holding
   ``PASS``: MAVProxy loads a mission (``wp load``) and lists it (``wp list``);
-  without the key MAVProxy hears the vehicle (signing is not encryption) but its
-  requests are dropped, so it gets no answer.
+  without the key its requests are dropped and it gets no answer (the vehicle sends
+  nothing to a station it cannot verify).
 * ``signing setup PASS`` provisions a keyless simulated vehicle (SETUP_SIGNING),
   after which MAVProxy's signed ``wp list`` is answered.
 
@@ -73,8 +73,8 @@ async def test_mavproxy_with_the_passphrase_loads_and_lists_and_without_it_gets_
                                 "Saved ")
         n_items = len(WAYPOINTS.read_text().splitlines()) - 1  # QGC WPL header, home + items
         assert any(f"Requesting {n_items} waypoints" in ln for ln in lines), lines[-20:]
-        # without the key: MAVProxy hears the (signed) heartbeats, but its requests are
-        # dropped; it is given the time of several heartbeats and re-requests
+        # without the key: its requests are dropped (and it is sent nothing); it is given
+        # the time of several heartbeats and re-requests
         lines = await _mavproxy(mavproxy_env, tmp_path, sim.connect, "wp list", None,
                                 timeout=8.0)
         assert not any("Requesting" in ln for ln in lines), lines[-20:]

@@ -19,6 +19,7 @@ from fleet_link.signing import SigningConfig, passphrase_key, wall_timestamp
 from sitl_sim.fleet import FleetOptions, SimFleet
 from tests.processes import stop
 from tests.sitl_sim.helpers import scenario, uav_mission
+from tests.waiting import pending_datagrams
 
 TWO = scenario("[fleet]\nuavs = 1\nugvs = 1\n")
 KEY = passphrase_key("PASS")
@@ -114,13 +115,24 @@ async def test_signed_fleet_uploads_and_refuses_unsigned_wrong_key_and_replayed(
 @pytest.mark.asyncio
 async def test_sim_signs_what_it_sends_and_radio_status_passes_unsigned():
     """The vehicle's heartbeats are signed with its key: a link with the key counts them
-    as signed_ok; a link with another key drops them all. RADIO_STATUS passes unsigned."""
+    as signed_ok. A link with another key is never answered (the vehicle cannot verify
+    its heartbeats, so it never becomes a peer), and the vehicle's packets, fed to it,
+    are all dropped as bad signatures. RADIO_STATUS passes unsigned."""
     async with SimFleet(TWO, FleetOptions(speedup=5.0, signing=cfg())) as fleet:
         good = await open_link(fleet.connect(1), signing=cfg())
         bad = await open_link(fleet.connect(1), signing=cfg(NEW))
+        heard: list[bytes] = []
+        feed = good.feed_datagram
+        good.feed_datagram = lambda data, peer: (heard.append(bytes(data)), feed(data, peer))[1]
         try:
             await good.wait_for_vehicle(1, 5.0)
-            await _until(lambda: bad.counters.bad_signature > 2, what="the wrong key's drops")
+            await _until(lambda: fleet.counters(1).bad_signature > 2,
+                         what="the wrong key's heartbeats dropped by the vehicle")
+            assert bad.counters.datagrams_received == 0 and not list(bad.vehicles())
+            await _until(lambda: len(heard) > 3, what="the vehicle's datagrams")
+            for data in list(heard):
+                bad.feed_datagram(data, fleet.address(1))
+            assert bad.counters.bad_signature >= len(heard) > 3
             assert not list(bad.vehicles()) and bad.counters.signed_ok == 0
             plain = m2.MAVLink(None, srcSystem=51, srcComponent=68)
             with _raw_socket() as sock:
@@ -243,7 +255,8 @@ async def _cli(capsys, *argv: str) -> tuple[int, list[str], list[str]]:
 async def test_mission_commands_with_signing_key(tmp_path, capsys, monkeypatch):
     """``hazfleet mission upload|download|clear|start --signing-key FILE`` work on a signed
     sim and say what signing counted; ``$HAZFLEET_SIGNING_KEY`` serves too; without the
-    key the vehicle's heartbeats are heard but it never answers (exit 1)."""
+    key the vehicle never answers, not even with its heartbeats (it sends nothing to a
+    station it cannot verify): exit 1."""
     from tests.sitl_sim.test_cli import EXAMPLES
 
     key = tmp_path / "fleet.key"
@@ -328,3 +341,43 @@ def test_sim_command_with_signing_key_answers_only_signed(tmp_path):
     fields = dict(kv.split("=") for kv in counts[0].split()[1:])
     assert int(fields["signed_ok"]) > 0 and int(fields["unsigned_dropped"]) > 0
     assert "PASS" not in err and KEY.hex() not in out + err
+
+
+@pytest.mark.asyncio
+async def test_a_signed_vehicle_answers_no_sender_it_cannot_verify():
+    """A signed simulated vehicle: an unsigned heartbeat from a stranger, and one signed with
+    another key, get no datagram back in 3 s (the vehicle counted them as dropped); a
+    heartbeat signed with its key gets the usual stream (heartbeats, telemetry), signed. An
+    unsigned vehicle answers the unsigned heartbeat (a ground station is learnt from what
+    it sends)."""
+    plain = m2.MAVLink(None, srcSystem=200, srcComponent=190)
+    hb = m2.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)  # a GCS
+    async with SimFleet(TWO, FleetOptions(speedup=5.0, signing=cfg())) as fleet:
+        c = fleet.counters(1)
+        with _raw_socket() as sock:
+            sock.setblocking(False)
+            sock.sendto(hb.pack(plain), fleet.address(1))
+            wrong = MavlinkLink("udpin:127.0.0.1:0", LinkConfig(source_system=201),
+                                signing=cfg(NEW))
+            sock.sendto(wrong.encode(hb), fleet.address(1))
+            await _until(lambda: c.unsigned_dropped == 1 and c.bad_signature == 1,
+                         what="the vehicle's drops")
+            await asyncio.sleep(3.0)  # the window the stranger listens
+            assert pending_datagrams(sock) == []
+            signed = MavlinkLink("udpin:127.0.0.1:0", LinkConfig(source_system=202),
+                                 signing=cfg())
+            sock.sendto(signed.encode(hb), fleet.address(1))
+            got: list[bytes] = []
+            await _until(lambda: bool(got.extend(pending_datagrams(sock))) or len(got) >= 10,
+                         what="the vehicle's stream")
+            for data in got:  # fed to a link with the key: all authentic, from sysid 1
+                signed.feed_datagram(data, fleet.address(1))
+            assert signed.counters.signed_ok >= len(got) and signed.counters.signing_dropped == 0
+            assert [v.sysid for v in signed.vehicles()] == [1]
+    async with SimFleet(TWO, FleetOptions(speedup=5.0)) as fleet:
+        with _raw_socket() as sock:
+            sock.setblocking(False)
+            sock.sendto(hb.pack(plain), fleet.address(1))
+            got = []
+            await _until(lambda: bool(got.extend(pending_datagrams(sock))) or len(got) >= 10,
+                         what="the unsigned vehicle's stream")

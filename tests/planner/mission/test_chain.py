@@ -1,0 +1,380 @@
+"""The journal's evidence: its hash chain and its head beside the file.
+
+Journals of real killed processes (SIGKILL mid-mission), edited with sqlite3, their WAL
+truncated or flipped: ``hazfleet replay`` and ``hazfleet run --resume`` name the row or
+say how many rows are missing, on one line (exit 1). Old journals (schema 1, from the
+baseline) replay as before, with a one-line note.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from planner.cli import main
+from planner.mission.chain import head_path, read_head
+from planner.mission.journal import Journal, JournalError, JournalEvidenceError, JournalReader
+from planner.mission.replay import replay, restore
+from tests.planner.mission.test_journal import _journal
+
+ROOT = Path(__file__).resolve().parents[3]
+OLD_JOURNALS = [Path("/work/base_out/reh1/journal.sqlite"),
+                Path("/work/base_out/reh2/journal.sqlite")]
+
+# a headless mission journaled by a process that SIGKILLs itself after its N-th event
+# (argv: path, N, "key" for an HMAC chain); the journal is checkpointed at every round's
+# end, as the service does
+_KILLED = """
+import os, signal, sys, time
+from pathlib import Path
+from fleet_link.signing import SigningConfig, passphrase_key
+from tests.planner.mission.test_journal import TINY
+from hazmodel.world_params import world_params
+from planner.experiment.headless import InstantFleet
+from planner.mission.chain import ChainKey
+from planner.mission.data import MissionConfig
+from planner.mission.journal import Journal
+from planner.mission.machine import MissionRun
+from planner.mission.replay import JournaledMission, mission_meta
+from sitl_sim.world import HazardWorld
+
+path, stop_at = Path(sys.argv[1]), int(sys.argv[2])
+signing = SigningConfig(passphrase_key("PASS"), time.time)  # a key file holding PASS
+key = ChainKey(signing.key, signing.fingerprint) if sys.argv[3:] else None
+world = HazardWorld.draw(TINY.sites.count, world_params(TINY), 2)
+cfg = MissionConfig(seed=2, world=True, stop_rule="external")
+journal = Journal.create(path, mission_meta(TINY, world.positions_km, cfg, command="run"),
+                         sync="normal", key=key)
+machine = MissionRun(TINY, world.positions_km, cfg)
+mission = JournaledMission(machine, journal)
+count = 0
+
+def step(event, now):
+    global count
+    actions = mission.step(event, now)
+    count += 1
+    if any(a.KIND == "round_ends" for a in actions):
+        journal.checkpoint()
+    if count == stop_at:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return actions
+
+InstantFleet(machine, world, step=step).run()
+"""
+
+
+def _killed(tmp: Path, after: int, *, key: bool = False) -> Path:
+    path = tmp / "journal.sqlite"
+    proc = subprocess.run([sys.executable, "-c", _KILLED, str(path), str(after),
+                           *(["key"] if key else [])], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == -9, proc.stderr[-2000:]
+    assert path.with_name(path.name + "-wal").exists()  # killed: the WAL is still there
+    return path
+
+
+def _copy(path: Path, dst: Path) -> Path:
+    """The journal with its -wal, -shm and -head, copied to ``dst`` (a folder)."""
+    dst.mkdir()
+    for f in path.parent.iterdir():
+        if f.name.startswith(path.name):
+            shutil.copy(f, dst / f.name)
+    return dst / path.name
+
+
+def _one(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    return lines[0]
+
+
+def _err_line(capsys) -> str:
+    return _one(capsys.readouterr().err)
+
+
+def _resume(journal: Path, *extra: str) -> subprocess.CompletedProcess:
+    """``hazfleet run --resume`` (it refuses or not before it opens a link)."""
+    return subprocess.run([sys.executable, "-m", "planner.cli", "run", "--resume", str(journal),
+                           "--connect", "udpout:127.0.0.1:9", "--discovery-timeout", "1",
+                           "--zenoh-listen", "tcp/127.0.0.1:0", *extra], cwd=ROOT,
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_every_row_is_chained_and_the_head_is_the_last_one(tmp_path, capsys):
+    """A new journal is schema 2: every sessions, events and actions row carries a chain
+    value (64 hex digits, all different); the head file names the last row written; replay
+    checks them and says so."""
+    path, _ = _journal(tmp_path / "j.sqlite")
+    with JournalReader(path) as reader:
+        assert reader.chained and reader.meta["chain"] == {"algorithm": "sha256"}
+        rows = [r.chain for r in reader.session_rows()] + \
+            [r.chain for r in reader.events()] + [r.chain for r in reader.actions()]
+        last = reader.last_chain_row()
+        sessions, events, actions = reader.last_seqs()
+    assert all(len(c) == 64 for c in rows) and len(set(rows)) == len(rows)
+    head, problem = read_head(path)
+    assert problem == "" and head is not None
+    assert (head.sessions, head.events, head.actions, head.chain) == (sessions, events,
+                                                                      actions, last)
+    assert main(["replay", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert f"chain verified (sha256, {len(rows)} rows; head at event {events})" in out
+
+
+def test_a_killed_sessions_last_event_altered_is_named_by_replay_and_refused_by_resume(
+        tmp_path, capsys):
+    """Killed after its 40th event, the journal replays (exit 0). Its last event, which has
+    no actions yet, edited with sqlite3 (a reading's value, or its time): replay exits 1
+    naming events row 40; ``run --resume`` refuses it (exit 1), one line each."""
+    path = _killed(tmp_path / "k", 40)
+    assert main(["replay", str(path)]) == 0
+    capsys.readouterr()
+    for i, edit in enumerate(("UPDATE events SET t = t + 1 WHERE seq = 40",
+                              "UPDATE events SET body = replace(body, '1', '2') "
+                              "WHERE seq = 40")):
+        copy = _copy(path, tmp_path / f"edit{i}")
+        with sqlite3.connect(copy) as db:
+            assert db.execute("SELECT count(*) FROM actions WHERE event_seq = 40").fetchone() \
+                == (0,)
+            db.execute(edit)
+            assert db.total_changes == 1
+        assert main(["replay", str(copy)]) == 1
+        assert "events row 40 breaks the hash chain" in _err_line(capsys)
+        proc = _resume(copy)
+        assert proc.returncode == 1, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and "events row 40 breaks the hash chain" in lines[0], lines
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip"])
+def test_a_damaged_wal_is_a_lost_tail_with_its_count(tmp_path, capsys, damage):
+    """A killed session's WAL cut in half or with one byte flipped in its middle: SQLite
+    drops every commit from there on without a word. Replay exits 1 saying where the
+    journal ends, where its head was, and how many events are missing (exactly those the
+    undamaged copy has more); ``--resume`` refuses it unless ``--accept-lost-tail``."""
+    path = _killed(tmp_path / "k", 60)
+    whole = replay(_copy(path, tmp_path / "whole")).events
+    assert whole == 60
+    wal = path.with_name(path.name + "-wal")
+    data = bytearray(wal.read_bytes())
+    start, end = _current_frames(data)
+    assert end - start > 2 * 4096  # the commits since the last round's checkpoint
+    middle = start + (end - start) // 2
+    if damage == "truncate":
+        data = data[:middle]
+    else:
+        data[middle] ^= 0xFF
+    wal.write_bytes(bytes(data))
+    assert main(["replay", str(path)]) == 1
+    line = _err_line(capsys)
+    with JournalReader(path) as reader:
+        left = reader.last_seqs()[1]
+    assert 0 < left < 60
+    assert f"the journal ends at event {left}, its head was recorded at event 60" in line
+    assert f"{60 - left} events and " in line
+    proc = _resume(path)
+    assert proc.returncode == 1 and "--accept-lost-tail" in proc.stderr, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    # accepted: restored from what is left, saying what was lost
+    restored = restore(path, accept_lost_tail=True)
+    assert restored.evidence.lost_tail and f"{60 - left} events" in restored.evidence.error
+    journal = Journal.append_to(path, argv="run --resume --accept-lost-tail")
+    journal.record_event(1e9, "timer", restored.machine.round, {})
+    journal.close()
+    result = replay(path)
+    assert result.evidence.error == "" and result.events == left + 1  # the head moved on
+
+
+def _current_frames(wal: bytes) -> tuple[int, int]:
+    """Where the WAL's current frames lie (after a checkpoint SQLite writes the WAL again
+    from its start, with new salts, so older frames may follow the current ones)."""
+    page_size = int.from_bytes(wal[8:12], "big")
+    salts = wal[16:24]
+    start = pos = 32
+    while pos + 24 + page_size <= len(wal) and wal[pos + 8:pos + 16] == salts:
+        pos += 24 + page_size
+    return start, pos
+
+
+def test_an_edit_rechained_without_the_key_is_found_and_the_key_is_checked(tmp_path, capsys):
+    """An HMAC chain (a mission started with a signing key): a reading edited and every
+    chain value after it recomputed with SHA-256 (all a forger without the key can do)
+    is found with the key (exit 1); without the key replay checks the rest and notes it
+    could not check the chain (exit 0); a wrong key is refused (exit 2)."""
+    path = _killed(tmp_path / "k", 50, key=True)
+    key_file = tmp_path / "fleet.key"
+    key_file.write_text("PASS\n")
+    assert main(["replay", str(path), "--signing-key", str(key_file)]) == 0
+    out = capsys.readouterr().out
+    assert "chain verified (hmac-sha256" in out
+    assert main(["replay", str(_copy(path, tmp_path / "c"))]) == 0  # no key: the rest checked
+    captured = capsys.readouterr()
+    assert "chain not checked" in captured.out
+    assert "pass --signing-key to check it" in _one(captured.err)
+    with sqlite3.connect(path) as db:
+        (seq,) = db.execute("SELECT seq FROM events WHERE kind = 'reading' ORDER BY seq DESC "
+                            "LIMIT 1").fetchone()
+        db.execute("UPDATE events SET body = replace(body, '\"value\":', '\"value\":1') "
+                   "WHERE seq = ?", (seq,))
+        _rechain_sha256(db)
+    assert main(["replay", str(path), "--signing-key", str(key_file)]) == 1
+    assert "sessions row 1 breaks the hash chain" in _err_line(capsys)
+    wrong = tmp_path / "wrong.key"
+    wrong.write_text("OTHER\n")
+    assert main(["replay", str(path), "--signing-key", str(wrong)]) == 2
+    assert "fingerprint" in _err_line(capsys)
+
+
+def _rechain_sha256(db: sqlite3.Connection) -> None:
+    """What a forger without the key can do: recompute every chain value with SHA-256."""
+    from planner.mission.chain import Chainer
+
+    meta = dict(db.execute("SELECT key, value FROM meta"))
+    chainer = Chainer({"algorithm": "sha256"}, None)
+    prev = chainer.genesis(meta)
+    for sid, kind, started, first, argv in db.execute(
+            "SELECT id, kind, started_at, first_event, argv FROM sessions ORDER BY id").fetchall():
+        prev = chainer.link(prev, "sessions", (sid, kind, started, first, argv))
+        db.execute("UPDATE sessions SET chain = ? WHERE id = ?", (prev.hex(), sid))
+        for ev in db.execute("SELECT seq, session, t, kind, round, body FROM events "
+                             "WHERE session = ? ORDER BY seq", (sid,)).fetchall():
+            prev = chainer.link(prev, "events", ev)
+            db.execute("UPDATE events SET chain = ? WHERE seq = ?", (prev.hex(), ev[0]))
+            for act in db.execute("SELECT seq, event_seq, idx, kind, round, body FROM actions "
+                                  "WHERE event_seq = ? ORDER BY idx", (ev[0],)).fetchall():
+                prev = chainer.link(prev, "actions", act)
+                db.execute("UPDATE actions SET chain = ? WHERE seq = ?", (prev.hex(), act[0]))
+
+
+def test_a_rechained_sha256_journal_differs_from_its_head(tmp_path, capsys):
+    """A SHA-256 chain can be recomputed by anyone; the head beside the file cannot be
+    matched unless it is rewritten too: a row edited (the command line a session
+    recorded) and every row re-chained is reported as not the recorded head (exit 1).
+    Without the head file (a copy), the same edit passes, and replay notes that it cannot
+    tell a lost tail."""
+    path = _killed(tmp_path / "k", 45)
+    with sqlite3.connect(path) as db:
+        db.execute("UPDATE sessions SET argv = 'run --forged' WHERE id = 1")
+        _rechain_sha256(db)
+    assert main(["replay", str(path)]) == 1
+    assert "is not the head" in _err_line(capsys)
+    head_path(path).unlink()
+    assert main(["replay", str(path)]) == 0
+    assert "no head file" in _err_line(capsys)
+
+
+def test_a_removed_row_is_named(tmp_path, capsys):
+    """An events row and an actions row deleted in the middle: replay names the gap."""
+    path, _ = _journal(tmp_path / "j.sqlite")
+    copy = tmp_path / "c.sqlite"
+    shutil.copy(path, copy)
+    with sqlite3.connect(copy) as db:
+        db.execute("DELETE FROM actions WHERE seq = 40")
+    assert main(["replay", str(copy)]) == 1
+    assert "actions row 40 missing" in _err_line(capsys)
+    with sqlite3.connect(path) as db:
+        db.execute("DELETE FROM actions WHERE event_seq = 12")
+        db.execute("DELETE FROM events WHERE seq = 12")
+    assert main(["replay", str(path)]) == 1
+    assert "events row 12 missing" in _err_line(capsys)
+
+
+@pytest.mark.parametrize("old", OLD_JOURNALS, ids=["reh1", "reh2"])
+def test_an_old_journal_replays_as_before_with_a_one_line_note(tmp_path, capsys, old):
+    """The baseline's journals (schema 1, no chain, copied first): replay exits 0 with the
+    same line as before, and one note on stderr that they carry no hash chain."""
+    if not old.exists():
+        pytest.skip(f"{old} is not on this machine")
+    copy = tmp_path / "old.sqlite"
+    shutil.copy(old, copy)
+    os.chmod(copy, 0o644)
+    assert main(["replay", str(copy)]) == 0
+    captured = capsys.readouterr()
+    assert "replayed identically" in captured.out and "chain" not in captured.out
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and "no hash chain" in lines[0], lines
+    assert not head_path(copy).exists()
+
+
+def test_sqlites_check_text_is_one_line(tmp_path, capsys):
+    """A page of the database overwritten: SQLite's quick check reports it in several
+    lines; replay (exit 2) and --resume (exit 2) give one."""
+    path, _ = _journal(tmp_path / "j.sqlite")
+    with sqlite3.connect(path) as db:
+        (page_size,) = db.execute("PRAGMA page_size").fetchone()
+        (pages,) = db.execute("PRAGMA page_count").fetchone()
+    data = bytearray(path.read_bytes())
+    for page in range(2, pages - 1, 3):  # every third b-tree page: bad headers
+        data[page * page_size: page * page_size + 8] = b"\x0d\xff\xff\xff\xff\xff\xff\xff"
+    path.write_bytes(bytes(data))
+    with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as db:
+        try:
+            text = "\n".join(r[0] for r in db.execute("PRAGMA quick_check"))
+        except sqlite3.DatabaseError as error:
+            text = str(error)
+    assert text != "ok"
+    assert main(["replay", str(path)]) == 2
+    assert "corrupt" in _err_line(capsys)
+    proc = _resume(path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_a_journal_without_events_is_replaced_and_one_with_events_is_not(tmp_path):
+    """A run that stopped before its fleet was found leaves a journal without events (if it
+    was killed; otherwise it removes it): a new journal replaces it. One with events stays."""
+    path = tmp_path / "j.sqlite"
+    Journal.create(path, {"command": "run"}).close()
+    journal = Journal.create(path, {"command": "run", "n": 2})
+    journal.record_event(1.0, "timer", 0, {})
+    journal.close()
+    with JournalReader(path) as reader:
+        assert reader.meta["n"] == 2
+    with pytest.raises(JournalError, match="already there"):
+        Journal.create(path, {"command": "run"})
+    unused = Journal.create(tmp_path / "u.sqlite", {"command": "run"})
+    assert unused.discard_if_unused()
+    assert not any(tmp_path.glob("u.sqlite*"))
+
+
+def test_a_journal_whose_head_belongs_to_another_is_refused(tmp_path):
+    """The head file of another journal next to this one: refused as evidence (exit 1)."""
+    a, _ = _journal(tmp_path / "a.sqlite", seed=2)
+    b, _ = _journal(tmp_path / "b.sqlite", seed=3)
+    shutil.copy(head_path(a), head_path(b))
+    with pytest.raises(JournalEvidenceError, match="head of another journal"):
+        restore(b)
+
+
+def test_the_chain_covers_any_kind_of_row(tmp_path):
+    """Rows of kinds the machine does not know (a later version's events) are chained as
+    any others: an edit of one is found."""
+    path = tmp_path / "j.sqlite"
+    journal = Journal.create(path, {"command": "test"})
+    for i in range(3):
+        seq = journal.record_event(float(i), "fence_uploaded", 0, {"vehicle": "uav1", "n": i})
+        journal.record_actions(seq, [("rally_sent", 0, {"points": [i, i + 1]})])
+    journal.close()
+    with JournalReader(path) as reader:
+        rows = (reader.meta_texts, reader.session_rows(), list(reader.events()),
+                list(reader.actions()))
+    from planner.mission.chain import Chainer, verify
+
+    chainer = Chainer({"algorithm": "sha256"}, None)
+    head, _ = read_head(path)
+    assert verify(*rows, chainer, head, "head").error == ""
+    with sqlite3.connect(path) as db:
+        db.execute("UPDATE actions SET body = ? WHERE seq = 2",
+                   (json.dumps({"points": [9, 9]}, separators=(",", ":")),))
+    with JournalReader(path) as reader:
+        rows = (reader.meta_texts, reader.session_rows(), list(reader.events()),
+                list(reader.actions()))
+    assert "actions row 2 breaks the hash chain" in verify(*rows, chainer, head, "head").error
