@@ -7,7 +7,7 @@ scenario model (a ``hazmodel.errors.ModelError``, not a PlannerError).
 from __future__ import annotations
 
 __all__ = ["PlannerError", "RoutingError", "BeliefError", "MissionError",
-           "FlightError"]
+           "FlightError", "one_line"]
 
 
 class PlannerError(Exception):
@@ -29,3 +29,10 @@ class MissionError(PlannerError):
 
 class FlightError(MissionError):
     """A flight asked to make a move its transition table does not have."""
+
+
+def one_line(text: object, limit: int = 400) -> str:
+    """``text`` (an error, SQLite's check text) as one line of at most ``limit`` characters:
+    what the planner's commands print when they refuse something."""
+    line = "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
+    return line if len(line) <= limit else line[: limit - 3] + "..."

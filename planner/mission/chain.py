@@ -27,18 +27,20 @@ or the gap where rows are missing, then compares the end with the head.
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import hmac
-import json
 import logging
 import os
+import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 __all__ = ["SHA256", "HMAC", "ChainKey", "Chainer", "chain_meta", "Head", "HeadWriter",
-           "ChainWriter", "head_path", "read_head", "Evidence", "verify"]
+           "HeadInUse", "ChainWriter", "head_path", "head_in_use", "journal_files",
+           "read_head", "Evidence", "verify"]
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +49,7 @@ HMAC = "hmac-sha256"
 _ZERO = bytes(32)
 _DERIVE = b"hazfleet journal chain v1"  # the HMAC key is derived, never the signing key itself
 _SLOT = 512
-_SLOT_TAG = "HZH1"
+_SLOT_TAG = b"HZH1"
 
 
 class ChainKey:
@@ -55,11 +57,14 @@ class ChainKey:
     shows the signing key's fingerprint, never a key."""
 
     def __init__(self, signing_key: bytes, fingerprint: str) -> None:
-        self._key = hmac.new(bytes(signing_key), _DERIVE, hashlib.sha256).digest()
+        key = hmac.new(bytes(signing_key), _DERIVE, hashlib.sha256).digest()
+        self._mac = hmac.new(key, digestmod=hashlib.sha256)  # keyed once, copied per row
         self.fingerprint = fingerprint
 
     def mac(self, data: bytes) -> bytes:
-        return hmac.new(self._key, data, hashlib.sha256).digest()
+        mac = self._mac.copy()
+        mac.update(data)
+        return mac.digest()
 
     def __repr__(self) -> str:
         return f"ChainKey(fingerprint={self.fingerprint!r})"
@@ -72,8 +77,17 @@ def chain_meta(key: ChainKey | None) -> dict[str, str]:
     return {"algorithm": HMAC, "key_fingerprint": key.fingerprint}
 
 
+_TAGS = {float: "f", int: "i", str: "s"}
+
+
 def _content(table: str, values: Sequence[Any]) -> bytes:
-    return json.dumps([table, *values], separators=(",", ":")).encode()
+    """A row's columns as bytes: each ``TYPE LENGTH:TEXT`` (float ``repr``, so it reads
+    back to the same value), so that no two rows (nor a REAL and a TEXT) share them."""
+    out = [f"s{len(table)}:{table}"]
+    for value in values:
+        text = repr(value) if type(value) is float else str(value)
+        out.append(f"{_TAGS.get(type(value), 'x')}{len(text)}:{text}")
+    return "".join(out).encode()
 
 
 class Chainer:
@@ -110,7 +124,8 @@ class Chainer:
 
     def genesis(self, meta_texts: Mapping[str, str]) -> bytes:
         """The value before the first row: the digest of every ``meta`` row as stored."""
-        return self._digest(_ZERO + _content("meta", sorted(meta_texts.items())))
+        rows = [x for item in sorted(meta_texts.items()) for x in item]
+        return self._digest(_ZERO + _content("meta", rows))
 
     def link(self, prev: bytes, table: str, values: Sequence[Any]) -> bytes:
         """The chain value of a row of ``table`` with ``values`` (its columns but chain)."""
@@ -133,9 +148,9 @@ class Head:
     seq: int
     chain: str
 
-    def as_json(self) -> str:
-        return json.dumps([self.n, self.genesis, self.sessions, self.events, self.actions,
-                           self.table, self.seq, self.chain], separators=(",", ":"))
+    def as_text(self) -> str:
+        return (f"{self.n} {self.genesis} {self.sessions} {self.events} {self.actions} "
+                f"{self.table} {self.seq} {self.chain}")
 
 
 def head_path(journal: str | Path) -> Path:
@@ -145,30 +160,41 @@ def head_path(journal: str | Path) -> Path:
 
 
 def _slot(head: Head) -> bytes:
-    body = head.as_json()
-    check = hashlib.sha256(body.encode()).hexdigest()[:16]
-    line = f"{_SLOT_TAG} {check} {body}"
-    return line.ljust(_SLOT - 1).encode() + b"\n"
+    body = head.as_text().encode()
+    line = b"%s %08x %s" % (_SLOT_TAG, zlib.crc32(body), body)
+    return line.ljust(_SLOT - 1) + b"\n"  # exactly one slot
 
 
 def _parse_slot(raw: bytes) -> Head | None:
     try:
-        tag, check, body = raw.decode("ascii").rstrip().split(" ", 2)
-        if tag != _SLOT_TAG or hashlib.sha256(body.encode()).hexdigest()[:16] != check:
+        tag, check, body = raw.split(b" ", 2)
+        body = body.rstrip(b" \n\0")
+        if tag != _SLOT_TAG or int(check, 16) != zlib.crc32(body):
             return None
-        n, genesis, sessions, events, actions, table, seq, chain = json.loads(body)
-        return Head(int(n), str(genesis), int(sessions), int(events), int(actions), str(table),
-                    int(seq), str(chain))
-    except (UnicodeDecodeError, ValueError, TypeError):
+        n, genesis, sessions, events, actions, table, seq, chain = body.decode().split(" ")
+        return Head(int(n), genesis, int(sessions), int(events), int(actions), table, int(seq),
+                    chain)
+    except (UnicodeDecodeError, ValueError):
         return None
 
 
+class HeadInUse(OSError):
+    """Another process holds the head file: it is writing the journal."""
+
+
 class HeadWriter:
-    """Writes the head file: record ``n`` goes to slot ``n % 2`` in one ``pwrite``."""
+    """Writes the head file: record ``n`` goes to slot ``n % 2`` in one ``pwrite``. It holds
+    an exclusive lock on the file while it is open (one writer per journal; the lock goes
+    with the process, so a killed writer leaves none): :class:`HeadInUse` if another has it."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self._fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(self._fd)
+            raise HeadInUse(f"{path}: another process is writing this journal") from None
 
     def write(self, head: Head) -> None:
         os.pwrite(self._fd, _slot(head), (head.n % 2) * _SLOT)
@@ -183,6 +209,27 @@ class HeadWriter:
             finally:
                 os.close(self._fd)
                 self._fd = -1
+
+
+def journal_files(journal: str | Path) -> list[Path]:
+    """The journal and the files that go with it: ``-wal``, ``-shm`` and ``-head``."""
+    journal = Path(journal)
+    return [journal.with_name(journal.name + s) for s in ("", "-wal", "-shm", "-head")]
+
+
+def head_in_use(journal: str | Path) -> bool:
+    """A live process writes ``journal`` (it holds the lock on its head file)."""
+    try:
+        fd = os.open(head_path(journal), os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)  # (and with it a lock it took)
+    return False
 
 
 def read_head(journal: str | Path) -> tuple[Head | None, str]:

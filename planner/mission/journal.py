@@ -23,14 +23,21 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from planner.errors import PlannerError
-from planner.mission.chain import Chainer, ChainKey, ChainWriter, chain_meta, head_path
+from planner.errors import PlannerError, one_line
+from planner.mission.chain import (
+    Chainer,
+    ChainKey,
+    ChainWriter,
+    HeadInUse,
+    chain_meta,
+    head_in_use,
+    journal_files,
+)
 
 log = logging.getLogger(__name__)
 
 __all__ = ["SCHEMA_VERSION", "JournalError", "JournalEvidenceError", "Journal",
-           "JournalReader", "EventRow", "ActionRow", "SessionRow", "dumps", "one_line",
-           "journal_files"]
+           "JournalReader", "EventRow", "ActionRow", "SessionRow", "dumps", "unused_journal"]
 
 #: 2: every sessions, events and actions row carries ``chain``; 1: no chain (still read)
 SCHEMA_VERSION = 2
@@ -64,18 +71,6 @@ class JournalError(PlannerError):
 class JournalEvidenceError(JournalError):
     """The journal's rows are not what was written: its hash chain breaks, or it ends
     before the head recorded outside it (a lost tail)."""
-
-
-def one_line(text: str, limit: int = 400) -> str:
-    """``text`` (SQLite's check text, say) as one line of at most ``limit`` characters."""
-    line = "; ".join(part.strip() for part in str(text).splitlines() if part.strip())
-    return line if len(line) <= limit else line[: limit - 3] + "..."
-
-
-def journal_files(path: str | Path) -> list[Path]:
-    """The journal and the files that go with it: ``-wal``, ``-shm`` and ``-head``."""
-    path = Path(path)
-    return [path] + [path.with_name(path.name + s) for s in ("-wal", "-shm")] + [head_path(path)]
 
 
 def dumps(body: Any) -> str:
@@ -180,14 +175,25 @@ class Journal:
         for stale in journal_files(path):  # an unused journal's, or a deleted one's head
             stale.unlink(missing_ok=True)
         path.parent.mkdir(parents=True, exist_ok=True)
-        conn = cls._connect(path, sync)
         rows = {"schema_version": SCHEMA_VERSION, **meta, "chain": chain_meta(key)}
         try:
             texts = {k: dumps(v) for k, v in rows.items()}
-            chainer = Chainer(rows["chain"], key)
-            genesis = chainer.genesis(texts)
-            session = (1, "start", float(started_at), 1, argv)
-            value = chainer.link(genesis, "sessions", session)
+        except (TypeError, ValueError) as error:
+            raise JournalError(f"{path}: cannot create the journal: {one_line(error)}") from None
+        chainer = Chainer(rows["chain"], key)
+        genesis = chainer.genesis(texts)
+        session = (1, "start", float(started_at), 1, argv)
+        value = chainer.link(genesis, "sessions", session)
+        try:
+            chain = ChainWriter(chainer, genesis, genesis.hex(), path)  # locks the head
+        except OSError as error:
+            raise JournalError(f"{path}: cannot create the journal: {one_line(error)}") from None
+        try:
+            conn = cls._connect(path, sync)
+        except JournalError:
+            chain.close()
+            raise
+        try:
             conn.execute("BEGIN IMMEDIATE")
             for stmt in filter(None, (s.strip() for s in _SCHEMA.split(";"))):
                 conn.execute(stmt)
@@ -196,9 +202,9 @@ class Journal:
             conn.execute("INSERT INTO sessions(id, kind, started_at, first_event, argv, chain) "
                          "VALUES (?, ?, ?, ?, ?, ?)", (*session, value.hex()))
             conn.execute("COMMIT")
-            chain = ChainWriter(chainer, genesis, genesis.hex(), path)
-        except (sqlite3.Error, TypeError, ValueError, OSError) as error:
+        except sqlite3.Error as error:
             conn.close()
+            chain.close()
             raise JournalError(f"{path}: cannot create the journal: {one_line(error)}") from None
         chain.advance([("sessions", 1, value)])
         return cls(conn, path, 1, chain, created=True)
@@ -213,9 +219,12 @@ class Journal:
             chain = None
             if reader.chained:
                 try:
-                    chain = ChainWriter.resume(Chainer(reader.meta["chain"], key), reader.meta_texts,
-                                                reader.last_chain_row(), reader.last_seqs(), path)
-                except ValueError as error:
+                    chainer = Chainer(reader.meta["chain"], key)
+                    chain = ChainWriter.resume(chainer, reader.meta_texts,
+                                               reader.last_chain_row(), reader.last_seqs(), path)
+                except HeadInUse as error:
+                    raise JournalError(str(error)) from None
+                except (ValueError, OSError) as error:
                     raise JournalError(f"{path}: {one_line(error)}") from None
         conn = cls._connect(path, sync)
         try:
@@ -373,7 +382,10 @@ class Journal:
 
 
 def unused_journal(path: str | Path) -> bool:
-    """``path`` is a hazfleet journal that holds no event (nothing to resume)."""
+    """``path`` is a hazfleet journal that holds no event (nothing to resume) and that no
+    live process is writing."""
+    if head_in_use(path):
+        return False
     try:
         with JournalReader(path) as reader:
             return reader.last_seqs()[1:] == (0, 0)

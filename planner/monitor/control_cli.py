@@ -1,18 +1,8 @@
 """``hazfleet control ACTION [VEHICLE]``: an operator's command to a running mission over Zenoh.
 
-``pause`` (hold after the current round), ``resume`` (go on; with a VEHICLE: plan a
-recalled vehicle again), ``abort`` (recall every vehicle home and end the mission),
-``recall VEHICLE`` (send one vehicle home; it is not planned until resumed). The
-planner acknowledges on the control queryable's reply; the command itself is
-journaled and shown on the events topic. Exit 0 accepted, 1 refused or no answer,
-2 bad usage.
-
-A planner started with ``--zenoh-auth FILE`` lets in only the users of that file and
-takes control only from operators: give ``--zenoh-user NAME`` and the password in
-``--zenoh-password-file FILE`` or ``$HAZFLEET_ZENOH_PASSWORD`` (never on the command
-line). A wrong password is reported as ``authentication failed`` (exit 1); a viewer's
-request is dropped by Zenoh's access control before it reaches the planner and is
-reported as ``refused: no permission`` (exit 1); the mission is not touched.
+:data:`DESCRIPTION` and :data:`EXIT_CODES` are what ``hazfleet control --help`` says: the
+actions, what is journaled, authentication, and the exit codes (0 accepted, 1 refused or
+no answer, 2 bad usage).
 """
 
 from __future__ import annotations
@@ -29,10 +19,27 @@ from planner.bus.keys import check_name
 from planner.bus.monitor_side import CONTROL_ACTIONS, send_control
 from planner.bus.options import add_zenoh_arguments, bus_config_from_args
 
+DESCRIPTION = (
+    "Send an operator's command to a running mission over Zenoh: pause (hold after the "
+    "current round), resume (go on; with a VEHICLE: plan a recalled vehicle again), abort "
+    "(recall every vehicle home and end the mission), recall VEHICLE (send one vehicle home; "
+    "it is not planned until resumed). The planner answers on the control queryable's reply. "
+    "Every request that reaches the planner, accepted or refused, is journaled (an operator "
+    "event with the reason of a refusal) and shown on the events topic. A planner started "
+    "with --zenoh-auth FILE lets in only the users of that file and takes control only from "
+    "operators: give --zenoh-user NAME and the password in --zenoh-password-file FILE or "
+    "$HAZFLEET_ZENOH_PASSWORD (never on the command line). A request that the bus's access "
+    "control drops (a viewer's) never reaches the planner, so it is not journaled: this "
+    "command reports it as 'refused: no permission', and the mission is not touched.")
+EXIT_CODES = (
+    "Exit codes: 0 accepted; 1 refused by the planner (the reason on stderr), refused by "
+    "access control (no permission), authentication failed, or no answer within --timeout; "
+    "2 bad usage.")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("control", help="pause, resume, abort or recall in a running mission",
-                       description=__doc__.splitlines()[2].strip() if __doc__ else None)
+                       description=DESCRIPTION, epilog=EXIT_CODES)
     p.add_argument("action", choices=CONTROL_ACTIONS, metavar="ACTION",
                    help=f"one of {', '.join(CONTROL_ACTIONS)}")
     p.add_argument("vehicle", nargs="?", default=None, metavar="VEHICLE",

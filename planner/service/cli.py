@@ -35,9 +35,10 @@ from hazmodel.scenario import load_scenario
 from planner.bus.endpoints import DEFAULT_ENDPOINT, default_or_free_endpoint
 from planner.bus.errors import BusConfigError, BusError
 from planner.bus.options import add_zenoh_arguments, bus_config_from_args
-from planner.errors import PlannerError
+from planner.errors import PlannerError, one_line
 from planner.metrics import belief_row
-from planner.mission.journal import JournalError, JournalEvidenceError, journal_files, one_line
+from planner.mission.chain import journal_files
+from planner.mission.journal import JournalError, JournalEvidenceError
 from planner.service.config import REHEARSAL_SPEEDUP as DEFAULT_SPEEDUP
 from planner.strategies.registry import STRATEGIES, describe_strategies
 

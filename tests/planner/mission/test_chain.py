@@ -304,28 +304,39 @@ def test_an_old_journal_replays_as_before_with_a_one_line_note(tmp_path, capsys,
     assert not head_path(copy).exists()
 
 
+def _check_text(path: Path) -> str:
+    try:
+        with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as db:
+            return "\n".join(r[0] for r in db.execute("PRAGMA quick_check"))
+    except sqlite3.DatabaseError as error:
+        return f"raises {error}"
+
+
 def test_sqlites_check_text_is_one_line(tmp_path, capsys):
-    """A page of the database overwritten: SQLite's quick check reports it in several
-    lines; replay (exit 2) and --resume (exit 2) give one."""
+    """A b-tree page's header damaged (its cell content offset): SQLite's quick check
+    reports it in several lines (``*** in database main ***``, the page, the pages never
+    used); replay (exit 2) and --resume (exit 2) give one line that holds them."""
     path, _ = _journal(tmp_path / "j.sqlite")
     with sqlite3.connect(path) as db:
         (page_size,) = db.execute("PRAGMA page_size").fetchone()
         (pages,) = db.execute("PRAGMA page_count").fetchone()
-    data = bytearray(path.read_bytes())
-    for page in range(2, pages - 1, 3):  # every third b-tree page: bad headers
-        data[page * page_size: page * page_size + 8] = b"\x0d\xff\xff\xff\xff\xff\xff\xff"
-    path.write_bytes(bytes(data))
-    with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as db:
-        try:
-            text = "\n".join(r[0] for r in db.execute("PRAGMA quick_check"))
-        except sqlite3.DatabaseError as error:
-            text = str(error)
-    assert text != "ok"
+    whole = path.read_bytes()
+    for page in range(1, pages):
+        data = bytearray(whole)
+        data[page * page_size + 5] ^= 0x55
+        path.write_bytes(bytes(data))
+        text = _check_text(path)
+        if text.count("\n") >= 2 and not text.startswith("raises"):
+            break
+    else:
+        pytest.fail("no page gave a check text of several lines")
     assert main(["replay", str(path)]) == 2
-    assert "corrupt" in _err_line(capsys)
+    line = _err_line(capsys)
+    assert "corrupt journal (*** in database main ***; Page" in line
+    assert "is never used" in line
     proc = _resume(path)
-    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
-    assert "Traceback" not in proc.stderr
+    assert proc.returncode == 2, proc.stderr
+    assert "*** in database main ***; Page" in _one(proc.stderr)
 
 
 def test_a_journal_without_events_is_replaced_and_one_with_events_is_not(tmp_path):
@@ -378,3 +389,76 @@ def test_the_chain_covers_any_kind_of_row(tmp_path):
         rows = (reader.meta_texts, reader.session_rows(), list(reader.events()),
                 list(reader.actions()))
     assert "actions row 2 breaks the hash chain" in verify(*rows, chainer, head, "head").error
+
+
+def test_the_head_file_keeps_the_newest_complete_record(tmp_path):
+    """Records go to two slots in turn: the newest complete one is read; a torn slot (a
+    write cut short) falls back to the other; a file of garbage is unreadable, said."""
+    from planner.mission.chain import Head, HeadWriter
+
+    path = tmp_path / "j.sqlite"
+    writer = HeadWriter(head_path(path))
+    heads = [Head(n, "0" * 64, 1, n, 0, "events", n, f"{n:064x}") for n in (1, 2, 3)]
+    for head in heads:
+        writer.write(head)
+    writer.close()
+    assert read_head(path) == (heads[2], "")
+    data = bytearray(head_path(path).read_bytes())
+    assert len(data) == 1024
+    data[512 + 40] ^= 1  # record 3 is in slot 1
+    head_path(path).write_bytes(bytes(data))
+    assert read_head(path) == (heads[1], "")
+    head_path(path).write_bytes(b"garbage " * 128)
+    head, problem = read_head(path)
+    assert head is None and "unreadable" in problem
+
+
+def test_a_journal_being_written_is_never_taken_for_a_lost_tail(tmp_path):
+    """Replays while another thread commits events to the same journal: the head is read
+    before the snapshot, so no snapshot is ever older than the head it is checked with."""
+    import threading
+
+    path, _ = _journal(tmp_path / "j.sqlite")
+    journal = Journal.append_to(path, argv="run --resume")
+    done = threading.Event()
+
+    def write() -> None:
+        i = 0
+        while not done.is_set():
+            journal.record_event(1e9 + i, "timer", 9, {})
+            i += 1
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    try:
+        seen = set()
+        for _ in range(15):
+            result = replay(path)
+            assert result.evidence.error == "" and result.evidence.checked
+            seen.add(result.events)
+        assert len(seen) > 1  # the writer went on meanwhile
+    finally:
+        done.set()
+        writer.join()
+        journal.close()
+
+
+def test_one_writer_per_journal(tmp_path):
+    """While a journal is open for writing (a running ``run``, even one still finding its
+    fleet), a second writer is refused and the journal is not taken for an unused one; a
+    killed writer's lock goes with it (the kill test's journal resumes)."""
+    from planner.mission.journal import unused_journal
+
+    path = tmp_path / "j.sqlite"
+    first = Journal.create(path, {"command": "run"})
+    try:
+        assert not unused_journal(path)
+        with pytest.raises(JournalError, match="another process is writing this journal"):
+            Journal.append_to(path)
+        with pytest.raises(JournalError, match="already there"):
+            Journal.create(path, {"command": "run"})
+    finally:
+        first.close()
+    assert unused_journal(path)
+    killed = _killed(tmp_path / "k", 10)
+    Journal.append_to(killed).close()
