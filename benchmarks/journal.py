@@ -27,6 +27,13 @@ For each scenario (default: 2, the issue's target, and 1) it measures
 4. **size**: journal file (plus any ``-wal``) after close, per round and per event;
 5. **replay speed**: events per second of :func:`planner.mission.replay.replay`.
 
+1.-3. and 5. are measured for each ``--chains`` (default ``none,sha256,hmac``), side by
+side in the same run: ``none`` is the previous default, a journal without a hash chain
+(schema 1: written through the same :class:`~planner.mission.journal.Journal`, whose rows
+then carry no chain and which keeps no head file); ``sha256`` today's default, and
+``hmac`` the chain of a mission with a signing key (HMAC-SHA-256). Replay of a chained
+journal includes checking its chain and head.
+
 The target (the issue): the journal costs under 5 ms per round for scenario 2.
 Journals are written in a temporary directory under the repo's ``out/``.
 
@@ -34,6 +41,7 @@ Usage::
 
     .venv/bin/python benchmarks/journal.py [--seeds 3] [--scenarios 2,1]
         [--rehearsal 1|none|1,2] [--max-rounds 3] [--micro-events 2000]
+        [--chains none,sha256,hmac]
 """
 
 from __future__ import annotations
@@ -45,6 +53,7 @@ import logging
 import sqlite3
 import sys
 import tempfile
+import textwrap
 import time
 from collections import defaultdict
 from dataclasses import dataclass
@@ -53,12 +62,14 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from fleet_link.signing import SigningConfig, passphrase_key
 from hazmodel.scenario import Scenario, load_scenario
 from hazmodel.world_params import world_params
 from planner.experiment.headless import InstantFleet
+from planner.mission.chain import ChainKey, journal_files
 from planner.mission.data import MissionConfig
 from planner.mission.events import RoundEnds
-from planner.mission.journal import Journal, JournalReader
+from planner.mission.journal import Journal, JournalReader, dumps
 from planner.mission.machine import MissionRun
 from planner.mission.replay import JournaledMission, mission_meta, replay
 from planner.service.rehearsal import RehearsalOptions, rehearse
@@ -67,6 +78,48 @@ from sitl_sim.world import HazardWorld
 ROOT = Path(__file__).resolve().parents[1]
 SYNCS = ("normal", "full")
 TARGET_MS = 5.0
+#: the journal's hash chain: ``none`` (the previous default: schema 1, no chain, no head
+#: file), ``sha256`` (the default), ``hmac`` (a mission with a signing key)
+CHAINS = ("none", "sha256", "hmac")
+_BENCH_KEY = SigningConfig(passphrase_key("journal benchmark"), time.time)
+
+# the journal's tables before the hash chain (schema 1)
+_SCHEMA_1 = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE sessions (
+    id INTEGER PRIMARY KEY, kind TEXT NOT NULL, started_at REAL NOT NULL,
+    first_event INTEGER NOT NULL, argv TEXT NOT NULL DEFAULT '');
+CREATE TABLE events (
+    seq INTEGER PRIMARY KEY, session INTEGER NOT NULL REFERENCES sessions(id),
+    t REAL NOT NULL, kind TEXT NOT NULL, round INTEGER NOT NULL, body TEXT NOT NULL);
+CREATE TABLE actions (
+    seq INTEGER PRIMARY KEY, event_seq INTEGER NOT NULL REFERENCES events(seq),
+    idx INTEGER NOT NULL, kind TEXT NOT NULL, round INTEGER NOT NULL, body TEXT NOT NULL,
+    UNIQUE (event_seq, idx));
+"""
+
+
+def open_journal(path: Path, meta: dict, sync: str, chain: str) -> Journal:
+    """A new journal at ``path`` written with ``chain`` (:data:`CHAINS`). ``none``: a
+    schema-1 file (as hazfleet wrote them before the chain) opened with
+    :meth:`Journal.append_to`, which writes its rows without a chain, as before."""
+    meta = {k: v for k, v in meta.items() if k not in ("schema_version", "chain")}
+    if chain == "none":
+        with sqlite3.connect(path) as db:
+            db.executescript(_SCHEMA_1)
+            db.execute("PRAGMA application_id=1213875788")
+            db.executemany("INSERT INTO meta(key, value) VALUES (?, ?)",
+                           [(k, dumps(v)) for k, v in {"schema_version": 1, **meta}.items()])
+            db.execute("INSERT INTO sessions(id, kind, started_at, first_event, argv) "
+                       "VALUES (1, 'start', 0, 1, 'benchmark')")
+        db.close()
+        return Journal.append_to(path, sync=sync)
+    key = ChainKey(_BENCH_KEY.key, _BENCH_KEY.fingerprint) if chain == "hmac" else None
+    return Journal.create(path, meta, sync=sync, key=key)
+
+
+def replay_key(chain: str) -> ChainKey | None:
+    return ChainKey(_BENCH_KEY.key, _BENCH_KEY.fingerprint) if chain == "hmac" else None
 
 
 # ----------------------------------------------------------------------------- timing
@@ -130,7 +183,9 @@ class JournalTimer:
 
 
 def journal_size(path: Path) -> int:
-    return sum(p.stat().st_size for p in (path, Path(f"{path}-wal")) if p.exists())
+    """The journal's bytes: the file, its ``-wal`` and its ``-head`` (if any)."""
+    return sum(p.stat().st_size for p in journal_files(path) if p.exists()
+               and not p.name.endswith("-shm"))
 
 
 # ----------------------------------------------------------------------------- headless
@@ -158,8 +213,9 @@ def _machine(scenario: Scenario, seed: int) -> tuple[MissionRun, HazardWorld, Mi
     return MissionRun(scenario, world.positions_km, cfg), world, cfg
 
 
-def headless(scenario: Scenario, seed: int, sync: str | None, path: Path | None) -> HeadlessRun:
-    """One headless mission: plain (``sync`` None) or journaled to ``path``."""
+def headless(scenario: Scenario, seed: int, sync: str | None, path: Path | None,
+             chain: str = "sha256") -> HeadlessRun:
+    """One headless mission: plain (``sync`` None) or journaled to ``path`` (``chain``)."""
     machine, world, cfg = _machine(scenario, seed)
     if sync is None:
         fleet = InstantFleet(machine, world, step=machine.handle)
@@ -167,7 +223,7 @@ def headless(scenario: Scenario, seed: int, sync: str | None, path: Path | None)
         fleet.run()
         return HeadlessRun(time.perf_counter() - t0, len(machine.records))
     assert path is not None
-    journal = Journal.create(path, mission_meta(scenario, world.positions_km, cfg), sync=sync)
+    journal = open_journal(path, mission_meta(scenario, world.positions_km, cfg), sync, chain)
     timer = JournalTimer(journal, machine)
     jm = JournaledMission(machine, journal)
     handle_s = step_s = 0.0
@@ -207,7 +263,7 @@ def headless(scenario: Scenario, seed: int, sync: str | None, path: Path | None)
 def event_mix(path: Path) -> tuple[dict, list[tuple[float, str, int, Any, list]]]:
     """A journal's meta and its events, each with the actions it caused (parsed bodies)."""
     with JournalReader(path) as reader:
-        meta = {k: v for k, v in reader.meta.items() if k != "schema_version"}
+        meta = {k: v for k, v in reader.meta.items() if k not in ("schema_version", "chain")}
         acts: dict[int, list] = defaultdict(list)
         for a in reader.actions():
             acts[a.event_seq].append((a.kind, a.round, json.loads(a.body)))
@@ -216,9 +272,10 @@ def event_mix(path: Path) -> tuple[dict, list[tuple[float, str, int, Any, list]]
     return meta, mix
 
 
-def write_speed(meta: dict, mix: list, sync: str, n: int, path: Path) -> float:
+def write_speed(meta: dict, mix: list, sync: str, n: int, path: Path,
+                chain: str = "sha256") -> float:
     """Seconds per event (record_event + record_actions, the mix cycled ``n`` times)."""
-    journal = Journal.create(path, meta, sync=sync)
+    journal = open_journal(path, meta, sync, chain)
     spent = 0.0
     try:
         for i in range(n):
@@ -287,6 +344,18 @@ def table(title: str, head: list[str], rows: list[list[str]]) -> None:
         print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
 
 
+MICRO_BLOCKS = 4  # write-speed blocks: each chain in each block, so drift hits all alike
+
+
+def _versus(values: dict[tuple[str, str], float], key: tuple[str, str], scale: float,
+            fmt: str) -> str:
+    """``key``'s value minus that of the previous default (no chain) at the same sync."""
+    base = values.get((key[0], "none"))
+    if base is None or key[1] == "none":
+        return "-"
+    return f"{(values[key] - base) * scale:+{fmt}}"
+
+
 def meets(ms: float) -> str:
     return "yes" if ms < TARGET_MS else "NO"
 
@@ -310,11 +379,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-rounds", type=int, default=3, help="rounds per rehearsal (default 3)")
     ap.add_argument("--micro-events", type=int, default=2000,
                     help="events per write-speed measurement (default 2000)")
+    ap.add_argument("--chains", default=",".join(CHAINS),
+                    help="the journal's hash chains to measure side by side (default "
+                    f"{','.join(CHAINS)}; none = the previous default, no chain)")
     ap.add_argument("--dir", type=Path, default=ROOT / "out",
                     help="where the temporary journals go (default out/)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     names = [s for s in args.scenarios.split(",") if s.strip()]
+    chains = [c.strip() for c in args.chains.split(",") if c.strip()]
+    if not chains or any(c not in CHAINS for c in chains):
+        ap.error(f"--chains: a comma-separated list of {', '.join(CHAINS)}")
     rehearse_names = ({scenario_file(s) for s in args.rehearsal.split(",") if s.strip()}
                       if args.rehearsal.lower() != "none" else set())
     args.dir.mkdir(parents=True, exist_ok=True)
@@ -329,44 +404,63 @@ def main(argv: list[str] | None = None) -> int:
             file = scenario_file(name)
             sc = load_scenario(file)
             label = f"{sc.name} ({sc.sites.count} sites)"
-            runs: dict[str | None, list[HeadlessRun]] = {None: [], "normal": [], "full": []}
+            keys = [(sync, chain) for sync in SYNCS for chain in chains]
+            runs: dict[tuple[str, str] | None, list[HeadlessRun]] = {None: []}
+            runs.update({k: [] for k in keys})
+            headless(sc, 0, None, None)  # warm-up (imports, compiled solvers): not counted
             for seed in range(args.seeds):
-                for sync in (None, *SYNCS):  # interleaved, so drift hits all three alike
-                    path = tmpdir / f"{sc.name}-{seed}-{sync}.sqlite" if sync else None
-                    runs[sync].append(headless(sc, seed, sync, path))
+                for key in (None, *keys):  # interleaved, so drift hits all of them alike
+                    if key is None:
+                        runs[None].append(headless(sc, seed, None, None))
+                        continue
+                    sync, chain = key
+                    path = tmpdir / f"{sc.name}-{seed}-{sync}-{chain}.sqlite"
+                    runs[key].append(headless(sc, seed, sync, path, chain))
             plain_rounds = [r.rounds for r in runs[None]]
-            for sync in SYNCS:
-                if [r.rounds for r in runs[sync]] != plain_rounds:
-                    print(f"warning: {sc.name} {sync}: rounds differ from the plain runs "
-                          f"({[r.rounds for r in runs[sync]]} vs {plain_rounds})")
-            meta, mix = event_mix(runs["normal"][0].path)
+            for key in keys:
+                if [r.rounds for r in runs[key]] != plain_rounds:
+                    print(f"warning: {sc.name} {key}: rounds differ from the plain runs "
+                          f"({[r.rounds for r in runs[key]]} vs {plain_rounds})")
+            meta, mix = event_mix(runs[keys[0]][0].path)
             acts_per_event = sum(len(m[4]) for m in mix) / len(mix)
-            per_event: dict[str, float] = {}
+            per_event: dict[tuple[str, str], float] = {}
             for sync in SYNCS:
                 n = args.micro_events if sync == "normal" else max(200, args.micro_events // 4)
-                per_event[sync] = write_speed(meta, mix, sync, n,
-                                              tmpdir / f"micro-{sc.name}-{sync}.sqlite")
-                micro_rows.append([label, sync, str(n), f"{acts_per_event:.2f}",
-                                   f"{1 / per_event[sync]:,.0f}",
-                                   f"{per_event[sync] * 1e3:.3f}"])
+                spent = dict.fromkeys(chains, 0.0)
+                for block in range(MICRO_BLOCKS):  # the chains interleaved, block by block
+                    for chain in chains:
+                        spent[chain] += write_speed(
+                            meta, mix, sync, n // MICRO_BLOCKS,
+                            tmpdir / f"micro-{sc.name}-{sync}-{chain}-{block}.sqlite", chain)
+                for chain in chains:
+                    per_event[(sync, chain)] = spent[chain] / MICRO_BLOCKS
+                    micro_rows.append([label, sync, chain, str(n), f"{acts_per_event:.2f}",
+                                       f"{1 / per_event[(sync, chain)]:,.0f}",
+                                       f"{per_event[(sync, chain)] * 1e6:.1f}",
+                                       _versus(per_event, (sync, chain), 1e6, ".1f")])
             rounds = sum(plain_rounds)
             plain_s = sum(r.seconds for r in runs[None])
-            for sync in SYNCS:
-                rs = runs[sync]
+            direct: dict[tuple[str, str], float] = {}
+            for key in keys:
+                direct[key] = sum(r.journal_s for r in runs[key]) / rounds
+            for key in keys:
+                sync, chain = key
+                rs = runs[key]
                 events = sum(r.events for r in rs)
                 diff_ms = (sum(r.seconds for r in rs) - plain_s) / rounds * 1e3
-                direct_ms = sum(r.journal_s for r in rs) / rounds * 1e3
+                direct_ms = direct[key] * 1e3
                 worst_ms = max(r.worst_round_s for r in rs) * 1e3
                 over_ms = sum(r.overhead_s for r in rs) / rounds * 1e3
                 close_ms = sum(r.close_s for r in rs) / len(rs) * 1e3
                 ckpt_ms = sum(r.checkpoint_s for r in rs) / max(sum(r.checkpoints for r in rs),
                                                                1) * 1e3
                 ckpt_worst_ms = max(r.worst_checkpoint_s for r in rs) * 1e3
-                est_ms = events / rounds * per_event[sync] * 1e3
+                est_ms = events / rounds * per_event[key] * 1e3
                 cost_rows.append([
-                    label, sync, str(rounds), f"{events / rounds:.1f}",
+                    label, sync, chain, str(rounds), f"{events / rounds:.1f}",
                     f"{plain_s:.2f}", f"{sum(r.seconds for r in rs):.2f}",
-                    f"{diff_ms:.2f}", f"{direct_ms:.2f}", f"{worst_ms:.2f}", f"{over_ms:.2f}",
+                    f"{diff_ms:.2f}", f"{direct_ms:.2f}", _versus(direct, key, 1e3, ".2f"),
+                    f"{worst_ms:.2f}", f"{over_ms:.2f}",
                     f"{ckpt_ms:.2f}", f"{ckpt_worst_ms:.2f}", f"{close_ms:.1f}",
                     f"{est_ms:.2f}",
                     f"{meets(diff_ms)}/{meets(direct_ms)}/{meets(worst_ms)}"])
@@ -374,14 +468,15 @@ def main(argv: list[str] | None = None) -> int:
                 t0 = time.perf_counter()
                 replayed = checked = 0
                 for r in rs:
-                    res = replay(r.path)
+                    res = replay(r.path, key=replay_key(chain))
                     if not res.ok:
-                        print(f"warning: {r.path.name} does not replay: "
-                              f"{res.divergence.describe()}")
+                        print(f"warning: {r.path.name} does not replay: {res.problem()}")
+                    if chain != "none" and not res.evidence.checked:
+                        print(f"warning: {r.path.name}: its chain was not checked")
                     replayed += res.events
                     checked += res.actions_checked
                 replay_s = time.perf_counter() - t0
-                size_rows.append([label, sync, f"{size / len(rs) / 1024:.0f}",
+                size_rows.append([label, sync, chain, f"{size / len(rs) / 1024:.0f}",
                                   f"{size / rounds / 1024:.1f}", f"{size / events:.0f}",
                                   f"{replayed / replay_s:,.0f}",
                                   f"{replay_s / rounds * 1e3:.2f}", str(checked)])
@@ -390,13 +485,15 @@ def main(argv: list[str] | None = None) -> int:
                     rr = rehearsal(sc, 0, sync, args.max_rounds,
                                    tmpdir / f"rehearsal-{sc.name}-{sync}.sqlite")
                     epr = rr.events / max(rr.rounds, 1)
-                    est_ms = epr * per_event[sync] * 1e3
+                    reh_per_event = per_event.get((sync, "sha256"),
+                                                  per_event[(sync, chains[0])])
+                    est_ms = epr * reh_per_event * 1e3
                     cpr = rr.commits / max(rr.rounds, 1)
                     direct_ms = rr.journal_s / max(rr.rounds, 1) * 1e3
                     reh_rows.append([
                         label, sync, str(rr.rounds), f"{rr.wall_s:.1f}", f"{epr:.1f}",
                         str(rr.worst_round_events), f"{cpr:.1f}", f"{est_ms:.2f}",
-                        f"{cpr * per_event[sync] * 1e3:.2f}", f"{direct_ms:.2f}",
+                        f"{cpr * reh_per_event * 1e3:.2f}", f"{direct_ms:.2f}",
                         f"{rr.worst_round_s * 1e3:.2f}",
                         f"{rr.checkpoint_s / max(rr.checkpoints, 1) * 1e3:.2f}",
                         f"{rr.worst_checkpoint_s * 1e3:.2f}",
@@ -407,24 +504,26 @@ def main(argv: list[str] | None = None) -> int:
 
     table("1. write speed: record_event + record_actions, one commit per event, "
           "the event/action mix of the scenario's headless mission (seed 0)",
-          ["scenario", "sync", "events", "actions/event", "events/s", "ms/event"], micro_rows)
+          ["scenario", "sync", "chain", "events", "actions/event", "events/s", "us/event",
+           "us vs none"], micro_rows)
     table(f"2. cost per round, headless mission (InstantFleet), {args.seeds} seed(s) summed; "
           "ms per round",
-          ["scenario", "sync", "rounds", "events/round", "plain s", "journaled s",
-           "diff ms", "journal ms", "worst round ms", "step overhead ms", "ckpt ms/round",
-           "worst ckpt ms", "close ms/mission",
-           "est ms",
+          ["scenario", "sync", "chain", "rounds", "events/round", "plain s", "journaled s",
+           "diff ms", "journal ms", "vs none ms", "worst round ms", "step overhead ms",
+           "ckpt ms/round", "worst ckpt ms", "close ms/mission", "est ms",
            f"< {TARGET_MS:g} ms (diff/journal/worst)"], cost_rows)
-    print("   diff = (journaled - plain wall time) / rounds (solver noise included); "
-          "journal = time inside record_event,\n   record_actions and flush / rounds; worst round = "
-          "the most journal time in one round; step overhead =\n   journal + records "
-          "(JournaledMission.step - machine.handle); ckpt = Journal.checkpoint() after each "
-          "round's end,\n   as the service calls it (the WAL checkpoint only: its flush is in "
-          "journal), mean and worst; close = the\n   final close (flush + WAL checkpoint), once "
-          "per mission; ckpt and close are not in journal, worst round\n   or step overhead, "
-          "only in diff; est = events/round x ms/event of 1.")
+    print(textwrap.indent(textwrap.fill(
+        "diff = (journaled - plain wall time) / rounds (solver noise included); journal = "
+        "time inside record_event, record_actions and flush / rounds; vs none = journal "
+        "minus that of the previous default (no chain) at the same sync; worst round = the "
+        "most journal time in one round; step overhead = journal + records "
+        "(JournaledMission.step - machine.handle); ckpt = Journal.checkpoint() after each "
+        "round's end, as the service calls it (the WAL checkpoint only: its flush is in "
+        "journal), mean and worst; close = the final close (flush + WAL checkpoint), once "
+        "per mission; ckpt and close are not in journal, worst round or step overhead, only "
+        "in diff; est = events/round x the time per event of 1.", 100), "   "))
     table("3. size and replay (headless journals)",
-          ["scenario", "sync", "KB/mission", "KB/round", "B/event", "replay events/s",
+          ["scenario", "sync", "chain", "KB/mission", "KB/round", "B/event", "replay events/s",
            "replay ms/round", "actions checked"], size_rows)
     if reh_rows:
         table(f"4. rehearsal over MAVLink (SimFleet, loopback UDP, 1000x, seed 0, "
@@ -433,13 +532,15 @@ def main(argv: list[str] | None = None) -> int:
                "commits/round", "est ms", "est commits ms", "journal ms", "worst round ms",
                "ckpt ms/round", "worst ckpt ms", "service steps ms", "KB/round",
                f"< {TARGET_MS:g} ms (est/journal)"], reh_rows)
-        print("   est = events/round (counted in the journal file) x ms/event of 1.; commits = "
-              "record_event calls plus\n   the service's idle flushes that wrote actions; est "
-              "commits = commits/round x ms/event of 1.;\n   journal = the Journal calls timed "
-              "inside the service (its executor thread, so GIL waits count) / rounds;\n   "
-              "ckpt = the service's Journal.checkpoint() after each round's end (the WAL "
-              "checkpoint only), mean and\n   worst, not in journal; service steps = the "
-              "service's step_seconds (machine + journal) / rounds.")
+        print(textwrap.indent(textwrap.fill(
+            "The rehearsal's journal has the default chain (sha256). est = events/round "
+            "(counted in the journal file) x the time per event of 1.; commits = record_event "
+            "calls plus the service's idle flushes that wrote actions; est commits = "
+            "commits/round x the time per event of 1.; journal = the Journal calls timed "
+            "inside the service (its executor thread, so GIL waits count) / rounds; ckpt = "
+            "the service's Journal.checkpoint() after each round's end (the WAL checkpoint "
+            "only), mean and worst, not in journal; service steps = the service's "
+            "step_seconds (machine + journal) / rounds.", 100), "   "))
     return 0
 
 

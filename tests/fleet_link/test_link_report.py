@@ -83,13 +83,20 @@ def test_a_link_without_a_key_counts_the_signed_packets_it_cannot_verify():
 
 @pytest.mark.asyncio
 async def test_a_silent_link_is_named_with_the_signing_hint():
+    """A link that heard nothing: without a key the hint is to pass the vehicles' key; with
+    one (the vehicles may sign with another, and so answer nothing), to give theirs."""
     link = await open_link("udpout:127.0.0.1:9")
+    keyed = await open_link("udpout:127.0.0.1:9", signing=cfg())
     try:
         line = link_trouble([link])
         assert line.startswith("nothing heard on udpout:127.0.0.1:9")
         assert "if they sign, pass the vehicles' --signing-key" in line
+        line = link_trouble([keyed])
+        assert line.startswith("nothing heard on udpout:127.0.0.1:9")
+        assert line.endswith("(if they sign with another key, give --signing-key theirs)")
     finally:
         await link.close()
+        await keyed.close()
 
 
 def test_heartbeat_can_never_pass_unsigned():

@@ -21,7 +21,7 @@ import pytest
 from planner.cli import main
 from planner.mission.chain import head_path, read_head
 from planner.mission.journal import Journal, JournalError, JournalEvidenceError, JournalReader
-from planner.mission.replay import replay, restore
+from planner.mission.replay import NO_CHAIN, replay, restore
 from tests.planner.mission.test_journal import _journal
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -302,6 +302,32 @@ def test_an_old_journal_replays_as_before_with_a_one_line_note(tmp_path, capsys,
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and "no hash chain" in lines[0], lines
     assert not head_path(copy).exists()
+
+
+@pytest.mark.parametrize("old", OLD_JOURNALS, ids=["reh1", "reh2"])
+def test_an_old_journal_resumes_and_stays_without_a_chain(tmp_path, old):
+    """A baseline journal (schema 1, copied first) is restored with the note, appended to as
+    before (its new rows carry no chain, no head file is made) and still replays."""
+    if not old.exists():
+        pytest.skip(f"{old} is not on this machine")
+    copy = tmp_path / "old.sqlite"
+    shutil.copy(old, copy)
+    os.chmod(copy, 0o644)
+    before = replay(copy)
+    assert before.ok
+    restored = restore(copy)
+    assert restored.evidence.note == NO_CHAIN and not restored.evidence.chained
+    assert restored.machine.state_summary() == before.machine.state_summary()
+    journal = Journal.append_to(copy, argv="run --resume")
+    seq = journal.record_event(1e9, "timer", restored.machine.round, {})
+    journal.close()
+    assert seq == before.events + 1
+    with JournalReader(copy) as reader:
+        assert reader.version == 1 and not reader.chained
+        assert [s[1] for s in reader.sessions()][-1] == "resume"
+    after = replay(copy)
+    assert after.ok and after.events == before.events + 1
+    assert after.evidence.note == NO_CHAIN and not head_path(copy).exists()
 
 
 def _check_text(path: Path) -> str:
