@@ -272,6 +272,48 @@ def event_mix(path: Path) -> tuple[dict, list[tuple[float, str, int, Any, list]]
     return meta, mix
 
 
+def chain_parts(mix: list, path: Path, n: int = 20000) -> list[list[str]]:
+    """The chain's own costs, apart from SQLite: one row's link (its content hashed after
+    the value before it) for each digest, over the mix's event rows, and one record of the
+    head file (a ``pwrite``, once per commit); best of 5 runs of ``n``."""
+    from planner.mission.chain import Chainer, Head, HeadWriter
+
+    rows = [(i + 1, 1, t, kind, rnd, dumps(body)) for i, (t, kind, rnd, body, _a)
+            in enumerate(mix[:500])]
+
+    def best(fn) -> float:
+        out = float("inf")
+        for _ in range(5):
+            t0 = time.perf_counter()
+            fn()
+            out = min(out, (time.perf_counter() - t0) / n)
+        return out
+
+    out = []
+    for chain in ("sha256", "hmac"):
+        key = replay_key(chain)
+        spec = {"algorithm": "hmac-sha256" if key else "sha256",
+                "key_fingerprint": key.fingerprint if key else ""}
+        chainer = Chainer(spec, key)
+
+        def links(chainer: Chainer = chainer) -> None:
+            prev = bytes(32)
+            for i in range(n):
+                prev = chainer.link(prev, "events", rows[i % len(rows)])
+
+        out.append([f"link a row ({chain})", f"{best(links) * 1e6:.2f}"])
+    writer = HeadWriter(path)
+    try:
+        def heads() -> None:
+            for i in range(n):
+                writer.write(Head(i, "0" * 64, 1, i, i, "events", i, "f" * 64))
+
+        out.append(["record the head (one pwrite)", f"{best(heads) * 1e6:.2f}"])
+    finally:
+        writer.close()
+    return out
+
+
 def write_speed(meta: dict, mix: list, sync: str, n: int, path: Path,
                 chain: str = "sha256") -> float:
     """Seconds per event (record_event + record_actions, the mix cycled ``n`` times)."""
@@ -394,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
                       if args.rehearsal.lower() != "none" else set())
     args.dir.mkdir(parents=True, exist_ok=True)
 
-    micro_rows, cost_rows, size_rows, reh_rows = [], [], [], []
+    micro_rows, cost_rows, size_rows, reh_rows, part_rows = [], [], [], [], []
     with tempfile.TemporaryDirectory(dir=args.dir, prefix="journal-bench-") as tmp:
         tmpdir = Path(tmp)
         print(f"journal benchmark: SQLite {sqlite3.sqlite_version}, journals in {tmpdir}, "
@@ -424,6 +466,8 @@ def main(argv: list[str] | None = None) -> int:
             meta, mix = event_mix(runs[keys[0]][0].path)
             acts_per_event = sum(len(m[4]) for m in mix) / len(mix)
             per_event: dict[tuple[str, str], float] = {}
+            if not part_rows:
+                part_rows = chain_parts(mix, tmpdir / "parts.sqlite-head")
             for sync in SYNCS:
                 n = args.micro_events if sync == "normal" else max(200, args.micro_events // 4)
                 spent = dict.fromkeys(chains, 0.0)
@@ -506,6 +550,9 @@ def main(argv: list[str] | None = None) -> int:
           "the event/action mix of the scenario's headless mission (seed 0)",
           ["scenario", "sync", "chain", "events", "actions/event", "events/s", "us/event",
            "us vs none"], micro_rows)
+    if part_rows:
+        table("   the chain's parts (best of 5; an event commits itself and the previous "
+              "event's actions)", ["part", "us"], part_rows)
     table(f"2. cost per round, headless mission (InstantFleet), {args.seeds} seed(s) summed; "
           "ms per round",
           ["scenario", "sync", "chain", "rounds", "events/round", "plain s", "journaled s",
