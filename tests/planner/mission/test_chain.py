@@ -29,8 +29,8 @@ OLD_JOURNALS = [Path("/work/base_out/reh1/journal.sqlite"),
                 Path("/work/base_out/reh2/journal.sqlite")]
 
 # a headless mission journaled by a process that SIGKILLs itself after its N-th event
-# (argv: path, N, "key" for an HMAC chain); the journal is checkpointed at every round's
-# end, as the service does
+# (argv: path, N, then "key" for an HMAC chain, "belief" for run's stop rule); the journal
+# is checkpointed at every round's end, as the service does
 _KILLED = """
 import os, signal, sys, time
 from pathlib import Path
@@ -47,9 +47,10 @@ from sitl_sim.world import HazardWorld
 
 path, stop_at = Path(sys.argv[1]), int(sys.argv[2])
 signing = SigningConfig(passphrase_key("PASS"), time.time)  # a key file holding PASS
-key = ChainKey(signing.key, signing.fingerprint) if sys.argv[3:] else None
+key = ChainKey(signing.key, signing.fingerprint) if "key" in sys.argv[3:] else None
 world = HazardWorld.draw(TINY.sites.count, world_params(TINY), 2)
-cfg = MissionConfig(seed=2, world=True, stop_rule="external")
+cfg = MissionConfig(seed=2, world=True,
+                    stop_rule="belief" if "belief" in sys.argv[3:] else "external")
 journal = Journal.create(path, mission_meta(TINY, world.positions_km, cfg, command="run"),
                          sync="normal", key=key)
 machine = MissionRun(TINY, world.positions_km, cfg)
@@ -70,11 +71,11 @@ InstantFleet(machine, world, step=step).run()
 """
 
 
-def _killed(tmp: Path, after: int, *, key: bool = False) -> Path:
+def _killed(tmp: Path, after: int, *, key: bool = False, belief: bool = False) -> Path:
     path = tmp / "journal.sqlite"
-    proc = subprocess.run([sys.executable, "-c", _KILLED, str(path), str(after),
-                           *(["key"] if key else [])], cwd=ROOT, capture_output=True,
-                          text=True, timeout=300)
+    flags = (["key"] if key else []) + (["belief"] if belief else [])
+    proc = subprocess.run([sys.executable, "-c", _KILLED, str(path), str(after), *flags],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == -9, proc.stderr[-2000:]
     assert path.with_name(path.name + "-wal").exists()  # killed: the WAL is still there
     return path
@@ -163,16 +164,7 @@ def test_a_damaged_wal_is_a_lost_tail_with_its_count(tmp_path, capsys, damage):
     path = _killed(tmp_path / "k", 60)
     whole = replay(_copy(path, tmp_path / "whole")).events
     assert whole == 60
-    wal = path.with_name(path.name + "-wal")
-    data = bytearray(wal.read_bytes())
-    start, end = _current_frames(data)
-    assert end - start > 2 * 4096  # the commits since the last round's checkpoint
-    middle = start + (end - start) // 2
-    if damage == "truncate":
-        data = data[:middle]
-    else:
-        data[middle] ^= 0xFF
-    wal.write_bytes(bytes(data))
+    _damage_wal(path, damage)
     assert main(["replay", str(path)]) == 1
     line = _err_line(capsys)
     with JournalReader(path) as reader:
@@ -191,6 +183,48 @@ def test_a_damaged_wal_is_a_lost_tail_with_its_count(tmp_path, capsys, damage):
     journal.close()
     result = replay(path)
     assert result.evidence.error == "" and result.events == left + 1  # the head moved on
+
+
+def _damage_wal(path: Path, damage: str) -> None:
+    """Cut the journal's WAL in the middle of its current frames, or flip a byte there."""
+    wal = path.with_name(path.name + "-wal")
+    data = bytearray(wal.read_bytes())
+    start, end = _current_frames(data)
+    assert end - start > 2 * 4096  # the commits since the last round's checkpoint
+    middle = start + (end - start) // 2
+    if damage == "truncate":
+        data = data[:middle]
+    else:
+        data[middle] ^= 0xFF
+    wal.write_bytes(bytes(data))
+
+
+def test_run_resume_accept_lost_tail_says_what_is_lost_and_goes_on(tmp_path):
+    """``hazfleet run --resume`` of a journal whose WAL was cut (a run's, stop rule
+    ``belief``): refused in one line naming --accept-lost-tail (exit 1); with it, the first
+    line says how many events are gone and that it goes on, its session is journaled (the
+    argv has the flag) and moves the head on, so the journal then replays clean. (No fleet
+    answers here: the resumed run then stops at discovery, exit 1.)"""
+    path = _killed(tmp_path / "k", 60, belief=True)
+    _damage_wal(path, "truncate")
+    with JournalReader(path) as reader:
+        left = reader.last_seqs()[1]
+    refused = _resume(path)
+    assert refused.returncode == 1
+    assert "--accept-lost-tail" in _one(refused.stderr)
+    proc = _resume(path, "--accept-lost-tail")
+    assert proc.returncode == 1, proc.stderr
+    first = proc.stderr.splitlines()[0]
+    assert f"the journal ends at event {left}, its head was recorded at event 60" in first
+    assert f"{60 - left} events and " in first
+    assert first.endswith("missing; going on without them (--accept-lost-tail)")
+    assert "Traceback" not in proc.stderr
+    with JournalReader(path) as reader:
+        last = reader.session_rows()[-1]
+    assert last.kind == "resume" and "--accept-lost-tail" in last.argv
+    result = replay(path)
+    assert result.evidence.checked and result.evidence.error == ""
+    assert result.evidence.head is not None and result.evidence.head.sessions == last.id
 
 
 def _current_frames(wal: bytes) -> tuple[int, int]:
