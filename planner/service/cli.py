@@ -364,8 +364,10 @@ def run_command(args: argparse.Namespace) -> int:
         summary.update(interrupted=True, stopped_in=outcome.stopped_in)
     write_mission_files(out, summary, [belief_row(rec) for rec in outcome.rounds])
     if signum is not None:
+        kept = f"journal {journal_path}; continue with --resume" if journal_path.exists() \
+            else "no journal: the mission never began"
         print(f"interrupted in {outcome.stopped_in}: {len(outcome.rounds)} round(s) closed; "
-              f"wrote {out} (journal {journal_path}; continue with --resume)", flush=True)
+              f"wrote {out} ({kept})", flush=True)
         return EXIT_SIGNAL[signum]
     if signing is not None:
         print(signing_line(_Totals(summary["signing"])), flush=True)
@@ -382,7 +384,13 @@ async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
                signing: Any = None) -> tuple[Any, float, list[Any]]:
     from planner.mission.replay import mission_meta
     from planner.service.config import site_positions
-    from planner.service.wiring import JournalSpec, chain_key, open_mission, run_until_stopped
+    from planner.service.wiring import (
+        JournalSpec,
+        chain_key,
+        open_mission,
+        run_until_stopped,
+        unless_stopped,
+    )
 
     wall0 = time.monotonic()
     if machine is not None:
@@ -396,7 +404,11 @@ async def _run(scenario: Any, args: argparse.Namespace, cfg: Any, bus_cfg: Any,
     async with open_mission(scenario, positions, args.connect, cfg, bus_cfg, journal=journal,
                             machine=machine, signing=signing) as service:
         print(f"bus: {bus_cfg.describe()}", flush=True)
-        roles = await service.discover()
+        roles = await unless_stopped(service.discover(), stop)
+        if roles is None:  # stopped while finding the fleet (a new journal is then removed)
+            m = service.machine
+            outcome = service.outcome(stopped_in=f"round {m.round}, finding the fleet")
+            return outcome, time.monotonic() - wall0, service.links
         print("fleet: " + ", ".join(f"{r.name}=sysid {r.sysid}" for r in roles), flush=True)
         if service.resuming:
             m = service.machine

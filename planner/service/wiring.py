@@ -18,10 +18,10 @@ import csv
 import io
 import json
 import time
-from collections.abc import AsyncIterator, Callable, Mapping, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -40,8 +40,10 @@ from planner.mission.machine import MissionRun
 from planner.service.config import MissionOutcome, ServiceConfig
 from planner.service.shell import PlannerService
 
-__all__ = ["JournalSpec", "chain_key", "open_mission", "mission_fleet", "run_until_stopped",
-           "write_mission_files", "link_signing_summary"]
+__all__ = ["JournalSpec", "chain_key", "open_mission", "mission_fleet", "unless_stopped",
+           "run_until_stopped", "write_mission_files", "link_signing_summary"]
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -122,6 +124,26 @@ async def open_mission(
             created.discard_if_unused()
         for link in links:
             await link.close()
+
+
+async def unless_stopped(work: Awaitable[T], stop: asyncio.Event | None) -> T | None:
+    """``await work``, or None as soon as ``stop`` is set (Ctrl-C, SIGTERM): ``work`` is
+    then cancelled (finding the fleet, which may wait its whole discovery timeout)."""
+    if stop is None:
+        return await work
+    loop = asyncio.get_running_loop()
+    task = loop.create_task(work, name="hazfleet stoppable")  # type: ignore[arg-type]
+    waiter = loop.create_task(stop.wait(), name="hazfleet stop")
+    try:
+        await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        waiter.cancel()
+    if task.done():
+        return task.result()
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+    return None
 
 
 async def run_until_stopped(service: PlannerService,

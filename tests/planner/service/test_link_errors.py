@@ -10,6 +10,7 @@ too, naming their sysids (in process, with a simulated fleet that sends to it).
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import time
@@ -25,6 +26,7 @@ from planner.service.discovery import find_roles
 from planner.service.wiring import mission_fleet
 from sitl_sim.fleet import FleetOptions, SimFleet
 from tests.processes import stop
+from tests.waiting import wait_until
 
 ROOT = Path(__file__).resolve().parents[3]
 TINY = """name = "tiny"
@@ -152,3 +154,28 @@ async def test_a_planner_without_a_key_that_hears_signing_vehicles_is_refused(tm
             assert "\n" not in line
     finally:
         await link.close()
+
+
+@pytest.mark.timeout(200)
+def test_a_run_stopped_while_finding_its_fleet_leaves_no_journal(tmp_path, files):
+    """Ctrl-C while ``hazfleet run`` still waits for its fleet (its journal created, no
+    event in it; a discovery timeout of 120 s): it stops at once, exit 130, says where, and
+    the journal and its -wal, -shm and -head are gone, so the same command can be run
+    again."""
+    scenario, _key = files
+    out = tmp_path / "out"
+    proc = _hazfleet("run", str(scenario), "--connect", "udpout:127.0.0.1:9",
+                     "--discovery-timeout", "120", "--zenoh-listen", "tcp/127.0.0.1:0",
+                     "--out", str(out))
+    try:
+        wait_until(lambda: (out / "journal.sqlite-head").exists(), 60.0, "the journal",
+                   alive=lambda: None if proc.poll() is None else f"exit {proc.returncode}")
+        proc.send_signal(signal.SIGINT)
+        text, err = proc.communicate(timeout=60)
+    finally:
+        stop(proc)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err and "SIGINT: stopping" in err
+    assert "interrupted in round 0, finding the fleet" in text
+    assert "no journal: the mission never began" in text
+    assert not list(out.glob("journal.sqlite*")), list(out.iterdir())
