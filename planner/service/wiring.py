@@ -126,19 +126,23 @@ async def open_mission(
             await link.close()
 
 
+async def _done_first(task: asyncio.Task, stop: asyncio.Event) -> bool:
+    """Wait until ``task`` is done or ``stop`` is set; whether ``task`` is done."""
+    waiter = asyncio.get_running_loop().create_task(stop.wait(), name="hazfleet stop")
+    try:
+        await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        waiter.cancel()
+    return task.done()
+
+
 async def unless_stopped(work: Awaitable[T], stop: asyncio.Event | None) -> T | None:
     """``await work``, or None as soon as ``stop`` is set (Ctrl-C, SIGTERM): ``work`` is
     then cancelled (finding the fleet, which may wait its whole discovery timeout)."""
     if stop is None:
         return await work
-    loop = asyncio.get_running_loop()
-    task = loop.create_task(work, name="hazfleet stoppable")  # type: ignore[arg-type]
-    waiter = loop.create_task(stop.wait(), name="hazfleet stop")
-    try:
-        await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        waiter.cancel()
-    if task.done():
+    task = asyncio.ensure_future(work)
+    if await _done_first(task, stop):
         return task.result()
     task.cancel()
     with contextlib.suppress(asyncio.CancelledError):
@@ -152,14 +156,8 @@ async def run_until_stopped(service: PlannerService,
     the rounds closed, the counters and where the mission stood (the journal keeps the rest)."""
     if stop is None:
         return await service.run()
-    loop = asyncio.get_running_loop()
-    run = loop.create_task(service.run(), name="hazfleet mission")
-    waiter = loop.create_task(stop.wait(), name="hazfleet stop")
-    try:
-        await asyncio.wait({run, waiter}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        waiter.cancel()
-    if run.done():
+    run = asyncio.get_running_loop().create_task(service.run(), name="hazfleet mission")
+    if await _done_first(run, stop):
         return run.result()
     m = service.machine
     where = f"round {m.round}, {m.stage.value}" + (f" ({m.phase})" if m.stage.value in
