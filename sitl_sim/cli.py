@@ -6,6 +6,7 @@ Registered into the ``hazfleet`` command line by :func:`register` (called by
     hazfleet sim SCENARIO [--flavor px4|ardupilot] [--base-port P] [--speedup X]
                           [--loss P] [--latency S] [--seed N] [--record FILE]
                           [--fence-action N] [--signing-key FILE]
+                          [--gcs udpout:HOST:PORT ...]
 
 Prints one line per vehicle, then one for the world component, and flushes::
 
@@ -17,6 +18,15 @@ Vehicle ``sysid`` binds ``127.0.0.1:base_port + sysid`` and the world binds
 ``base_port`` (``--base-port 0``: OS-chosen ports, as printed); each waits for
 a ground station. Runs until SIGINT/SIGTERM, then closes every socket and
 exits 0. A bad scenario or option: one line on stderr, exit 2.
+
+``--gcs udpout:HOST:PORT`` (repeatable): the whole fleet's traffic also goes to a ground
+station listening there (QGroundControl's 14550), from one socket, and what it sends back
+is routed to the vehicles by target system (:mod:`sitl_sim.gcs`). One more line per
+ground station after the world's, and its counters on exit::
+
+    gcs=udpout:127.0.0.1:14550 from=127.0.0.1:40219
+    ...
+    gcs=udpout:127.0.0.1:14550 datagrams_in=40 packets_in=40 routed=38 broadcast=2 unroutable=0 ...
 
 ``--signing-key FILE`` (or ``$HAZFLEET_SIGNING_KEY``): every vehicle and the
 world component sign what they send and accept only packets signed with that
@@ -45,8 +55,9 @@ from fleet_link.errors import SigningKeyError
 from fleet_link.signing import KINDS, add_signing_argument, signing_config_from_args
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
-from sitl_sim.errors import SimConfigError, SimError
+from sitl_sim.errors import GcsLinkError, SimConfigError, SimError
 from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates, vehicle_configs
+from sitl_sim.gcs import GcsSpec
 from sitl_sim.record import FleetRecord
 
 __all__ = ["register", "run", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
@@ -89,6 +100,10 @@ def register(sub: Any) -> None:
                    "value: PX4's GF_ACTION (0 none, 1 warning, 2 hold, 3 return, 5 land), "
                    "ArduPilot's FENCE_ACTION (0 report, 1 return, 2 land / rover: hold); "
                    "default: the firmware's, return")
+    p.add_argument("--gcs", action="append", default=[], metavar="udpout:HOST:PORT",
+                   help="also send the whole fleet's traffic to a ground station listening "
+                   "there, from one socket, and route its replies by target system "
+                   "(repeatable; QGroundControl listens on udpout:127.0.0.1:14550)")
     add_signing_argument(p)
     p.set_defaults(func=run)
 
@@ -113,18 +128,24 @@ def _options(args: argparse.Namespace) -> FleetOptions:
         if not args.telemetry_hz > 0:
             raise SimError(f"--telemetry-hz must be > 0, got {args.telemetry_hz:g}")
         rates = telemetry_rates(args.speedup, args.telemetry_hz)
+    gcs = tuple(GcsSpec.parse(text) for text in args.gcs)
+    if len(set(gcs)) < len(gcs):
+        raise SimError("--gcs: the same ground station twice")
     return FleetOptions(flavor=args.flavor, host=args.host, base_port=args.base_port,
                         speedup=args.speedup, loss=args.loss, latency_s=args.latency,
-                        seed=args.seed, fence_action=args.fence_action, **rates)
+                        seed=args.seed, fence_action=args.fence_action, gcs=gcs,
+                        **rates)
 
 
 async def _serve(fleet: SimFleet, stop: asyncio.Event, log: FleetRecord | None = None) -> None:
+    await fleet.start()
     try:
-        await fleet.start()
         if log is not None:
             log.attach(fleet)
         for info in fleet.endpoints():
             sys.stdout.write(info.line() + "\n")
+        for gcs in fleet.gcs_links():
+            sys.stdout.write(gcs.line() + "\n")
         sys.stdout.flush()
         await stop.wait()
     finally:
@@ -132,6 +153,16 @@ async def _serve(fleet: SimFleet, stop: asyncio.Event, log: FleetRecord | None =
         if log is not None:
             log.close(fleet)
         write_signing_counters(fleet)
+        write_gcs_counters(fleet)
+
+
+def write_gcs_counters(fleet: SimFleet) -> None:
+    """One ``gcs=udpout:H:P datagrams_in=.. routed=.. ...`` line per ground station."""
+    if fleet.runtime is None or not fleet.gcs_links():
+        return
+    sys.stdout.write("".join(f"gcs={g.spec.url} {g.counters.line()}\n"
+                             for g in fleet.gcs_links()))
+    sys.stdout.flush()
 
 
 def write_signing_counters(fleet: SimFleet) -> None:
@@ -193,6 +224,8 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.flush()
     try:
         asyncio.run(_main(fleet, record))
+    except GcsLinkError as exc:
+        return _fail(f"failed: {exc}", EXIT_FAILED)
     except OSError as exc:
         return _fail(f"failed: cannot bind the fleet's sockets: {exc}", EXIT_FAILED)
     except KeyboardInterrupt:  # a SIGINT before the handlers were installed

@@ -74,8 +74,9 @@ def test_each_action_goes_to_its_bus_method():
             "sensing": {"objective": 12.5, "feasible": True, "vehicles": ["uav1"],
                         "solve_seconds": 0.25}}),
         ("publish_belief", (2, [1.0, 2.0], [0.5, 0.0], [False, True]), {}),
-        ("publish_route", ("ugv1", 2, "cleaning", [3, 1], 1.75), {"loads": [10.0, 5.0]}),
-        ("publish_route", ("uav1", 2, "sensing", [4], 0.5), {"loads": None}),
+        ("publish_route", ("ugv1", 2, "cleaning", [3, 1], 1.75), {"loads": [10.0, 5.0],
+                                                                      "path": None}),
+        ("publish_route", ("uav1", 2, "sensing", [4], 0.5), {"loads": None, "path": None}),
         ("publish_event", ("vehicle_lost", "gone"), {"level": "warning", "vehicle": "uav1",
                                                      "round_index": 2}),
         ("link_alive", ("uav1",), {}),
@@ -113,7 +114,8 @@ def test_the_area_goes_on_the_bus_once_asked():
     positions = np.array([[0.5, -0.25], [1.0, 1.0]])
     _publisher(bus).publish_area(1.5, positions, (47.0, 8.0, 400.0))
     ((name, args, kw),) = bus.calls
-    assert (name, args[0], kw) == ("publish_area", 1.5, {"home": (47.0, 8.0, 400.0)})
+    assert (name, args[0], kw) == ("publish_area", 1.5, {"home": (47.0, 8.0, 400.0),
+                                                            "names": None, "ground": None})
     assert args[1] is positions
 
 
