@@ -4,7 +4,8 @@ Registered into the ``hazfleet`` command line by :func:`register` (called by
 ``planner.cli``)::
 
     hazfleet sim SCENARIO [--flavor px4|ardupilot] [--base-port P] [--speedup X]
-                          [--loss P] [--latency S] [--seed N] [--signing-key FILE]
+                          [--loss P] [--latency S] [--seed N] [--record FILE]
+                          [--fence-action N] [--signing-key FILE]
                           [--gcs udpout:HOST:PORT ...]
 
 Prints one line per vehicle, then one for the world component, and flushes::
@@ -54,9 +55,10 @@ from fleet_link.errors import SigningKeyError
 from fleet_link.signing import KINDS, add_signing_argument, signing_config_from_args
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
-from sitl_sim.errors import GcsLinkError, SimError
-from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
+from sitl_sim.errors import GcsLinkError, SimConfigError, SimError
+from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates, vehicle_configs
 from sitl_sim.gcs import GcsSpec
+from sitl_sim.record import FleetRecord
 
 __all__ = ["register", "run", "EXIT_OK", "EXIT_FAILED", "EXIT_USAGE"]
 
@@ -89,8 +91,15 @@ def register(sub: Any) -> None:
                    "messages per vehicle and real second (default: the autopilots' rates in "
                    "sim time, which a high speedup multiplies)")
     p.add_argument("--record", metavar="FILE", default=None,
-                   help="on exit, write every reading and cleaning the world produced to FILE "
-                   "(JSON lines: kind, time, sysid, site, round, ...)")
+                   help="log to FILE every vehicle's position (each turning point and at least "
+                   "once per simulated second) and every fence breach as they happen, and on "
+                   "exit every reading and cleaning the world produced (JSON lines: kind, "
+                   "time, sysid, ...)")
+    p.add_argument("--fence-action", type=int, default=None, metavar="N",
+                   help="every vehicle's geofence breach action, the firmware's parameter "
+                   "value: PX4's GF_ACTION (0 none, 1 warning, 2 hold, 3 return, 5 land), "
+                   "ArduPilot's FENCE_ACTION (0 report, 1 return, 2 land / rover: hold); "
+                   "default: the firmware's, return")
     p.add_argument("--gcs", action="append", default=[], metavar="udpout:HOST:PORT",
                    help="also send the whole fleet's traffic to a ground station listening "
                    "there, from one socket, and route its replies by target system "
@@ -124,12 +133,15 @@ def _options(args: argparse.Namespace) -> FleetOptions:
         raise SimError("--gcs: the same ground station twice")
     return FleetOptions(flavor=args.flavor, host=args.host, base_port=args.base_port,
                         speedup=args.speedup, loss=args.loss, latency_s=args.latency,
-                        seed=args.seed, gcs=gcs, **rates)
+                        seed=args.seed, fence_action=args.fence_action, gcs=gcs,
+                        **rates)
 
 
-async def _serve(fleet: SimFleet, stop: asyncio.Event, record: str | None = None) -> None:
+async def _serve(fleet: SimFleet, stop: asyncio.Event, log: FleetRecord | None = None) -> None:
     await fleet.start()
     try:
+        if log is not None:
+            log.attach(fleet)
         for info in fleet.endpoints():
             sys.stdout.write(info.line() + "\n")
         for gcs in fleet.gcs_links():
@@ -138,8 +150,8 @@ async def _serve(fleet: SimFleet, stop: asyncio.Event, record: str | None = None
         await stop.wait()
     finally:
         await fleet.stop()
-        if record is not None:
-            write_record(fleet, record)
+        if log is not None:
+            log.close(fleet)
         write_signing_counters(fleet)
         write_gcs_counters(fleet)
 
@@ -169,19 +181,7 @@ def write_signing_counters(fleet: SimFleet) -> None:
         sys.stdout.flush()
 
 
-def write_record(fleet: SimFleet, path: str) -> None:
-    """The world's log: one JSON object a line, ``kind`` "reading" or "cleaning"."""
-    import json
-    from dataclasses import asdict
-
-    with open(path, "w", encoding="utf-8") as fh:
-        for rec in fleet.world.readings:
-            fh.write(json.dumps({"kind": "reading", **asdict(rec)}) + "\n")
-        for rec in fleet.world.cleanings:
-            fh.write(json.dumps({"kind": "cleaning", **asdict(rec)}) + "\n")
-
-
-async def _main(fleet: SimFleet, record: str | None = None) -> None:
+async def _main(fleet: SimFleet, record: FleetRecord | None = None) -> None:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     installed = []
@@ -204,14 +204,26 @@ def run(args: argparse.Namespace) -> int:
         signing = signing_config_from_args(args, wall_clock=time.time)
         if signing is not None:
             options = dataclasses.replace(options, signing=signing)
+        if options.fence_action is not None:  # a value each vehicle's firmware has
+            try:
+                vehicle_configs(scenario, options)
+            except SimConfigError as exc:
+                raise SimConfigError(f"--fence-action {options.fence_action}: {exc}") from None
         fleet = SimFleet(scenario, options)
     except (ScenarioError, SimError, SigningKeyError) as exc:
         return _fail(f"error: {exc}", EXIT_USAGE)
+    record = None
+    if args.record is not None:
+        try:
+            record = FleetRecord(args.record)
+        except OSError as exc:
+            return _fail(f"error: --record {args.record}: cannot write: {exc.strerror or exc}",
+                         EXIT_USAGE)
     if signing is not None:
         sys.stderr.write(f"signing: {signing.describe()}\n")
         sys.stderr.flush()
     try:
-        asyncio.run(_main(fleet, args.record))
+        asyncio.run(_main(fleet, record))
     except GcsLinkError as exc:
         return _fail(f"failed: {exc}", EXIT_FAILED)
     except OSError as exc:

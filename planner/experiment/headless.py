@@ -34,6 +34,7 @@ from planner.mission.events import (
     Arm,
     Command,
     CommandDone,
+    FenceDone,
     FleetFound,
     MissionEnded,
     NeedTruth,
@@ -50,6 +51,7 @@ from planner.mission.events import (
     TruthIs,
     Upload,
     UploadDone,
+    UploadFence,
     VerdictIs,
     WorldStepped,
 )
@@ -135,6 +137,8 @@ class InstantFleet:
                                          site_seqs=tuple((s, k + 1)
                                                          for k, s in enumerate(action.sites)),
                                          items=len(action.sites) + 1))
+            elif isinstance(action, UploadFence):  # every vehicle holds what it is given
+                events.append(FenceDone(action.vehicle, True, uploaded=not action.check))
             elif isinstance(action, Arm):
                 events.append(CommandDone(action.vehicle, action.flight, Command.ARM, True))
             elif isinstance(action, Start):
@@ -170,8 +174,9 @@ class InstantFleet:
         self._removed_by = dict.fromkeys(tank, 0.0)
         by_vehicle = {up.vehicle: up for up in flights}
         routes = [(up.vehicle, up.sites, up.loads) for up in flights]
+        travel = self.machine.planner.travel if self.machine.planner is not None else None
         for visit in cleaning_visit_order(self.machine.positions_km, routes,
-                                          dwell_km(self.machine.scenario)):
+                                          dwell_km(self.machine.scenario), travel):
             vehicle, site = visit.vehicle, visit.site
             outcome = self.world.clean(site, tank[vehicle], visit.planned)
             tank[vehicle] -= outcome.removed

@@ -16,6 +16,11 @@ still in progress, the routes' colours and dash (:mod:`planner.report.route_styl
 report's), the scale bars the page may pick from when zoomed, and the zoom at which site
 numbers have room.
 
+On the team's ground the area message also carries the operating area's outline, the
+no-go zones and the rally points, drawn under the routes, and each route its path as
+flown (with the detour corners around the zones) instead of straight legs; sites carry
+the names of the team's file.
+
 An optional basemap (``--tiles URL_TEMPLATE``, ``{z}/{x}/{y}`` web-mercator tiles of
 the team's own tile server) is laid out here too: each tile's corners go from lat/lon
 to km around home (:func:`fleet_link.geo.geodetic_to_enu_km`) and then through the
@@ -144,12 +149,13 @@ def _tile_xy(lat: float, lon: float, z: int) -> tuple[float, float]:
             (1.0 - math.asinh(math.tan(lat_r)) / math.pi) / 2.0 * n)
 
 
-def tile_layout(template: str, home: GeoPoint, projection: AreaProjection,
-                size: float = CANVAS) -> list[dict[str, Any]]:
-    """The web-mercator tiles that cover the drawn area: ``{"url", "x", "y", "w", "h",
-    "z"}`` in view-box pixels (the page clips them to the area). The zoom puts about
-    :data:`TILES_ACROSS` tiles across the area."""
-    x_min, x_max, y_min, y_max = projection.extent_km
+def tile_cover(template: str, home: GeoPoint,
+               extent_km: tuple[float, float, float, float]) -> list[dict[str, Any]]:
+    """The web-mercator tiles that cover ``extent_km`` (x_min, x_max, y_min, y_max, km
+    around ``home``): ``{"url", "z", "x", "y", "west", "north", "east", "south"}``, the
+    tile's edges in km east and north of home. The zoom puts about :data:`TILES_ACROSS`
+    tiles across the extent."""
+    x_min, x_max, y_min, y_max = extent_km
     width_m = (x_max - x_min) * 1000.0
     # a tile at zoom z spans EARTH * cos(lat) / 2^z metres
     z = int(min(20, max(0, math.floor(math.log2(
@@ -166,16 +172,45 @@ def tile_layout(template: str, home: GeoPoint, projection: AreaProjection,
                 e, n, _u = geodetic_to_enu_km(
                     GeoPoint(_tile_lat(cy, z), _tile_lon(cx, z), home.alt), home)
                 corners.append((e, n))
-            (sx0, sy0), (sx1, sy1) = projection.to_screen(corners, size, size)
             url = (template.replace("{z}", str(z)).replace("{x}", str(tx))
                    .replace("{y}", str(ty)))
-            tiles.append({"url": url, "x": float(sx0), "y": float(sy0),
-                          "w": float(sx1 - sx0), "h": float(sy1 - sy0), "z": z})
+            tiles.append({"url": url, "z": z, "x": tx, "y": ty,
+                          "west": corners[0][0], "north": corners[0][1],
+                          "east": corners[1][0], "south": corners[1][1]})
+    return tiles
+
+
+def tile_layout(template: str, home: GeoPoint, projection: AreaProjection,
+                size: float = CANVAS) -> list[dict[str, Any]]:
+    """The web-mercator tiles that cover the drawn area (:func:`tile_cover`): ``{"url",
+    "x", "y", "w", "h", "z"}`` in view-box pixels (the page clips them to the area)."""
+    tiles = []
+    for t in tile_cover(template, home, projection.extent_km):
+        (sx0, sy0), (sx1, sy1) = projection.to_screen(
+            [(t["west"], t["north"]), (t["east"], t["south"])], size, size)
+        tiles.append({"url": t["url"], "x": float(sx0), "y": float(sy0),
+                      "w": float(sx1 - sx0), "h": float(sy1 - sy0), "z": t["z"]})
     return tiles
 
 
 def _r(v: float) -> float:
     return round(float(v), 3)
+
+
+def _outline(projection: AreaProjection, points, size: float) -> list[list[float]]:
+    return [[_r(x), _r(y)] for x, y in projection.to_screen(list(points), size, size)]
+
+
+def _ground(projection: AreaProjection, area: Any, size: float) -> dict[str, Any]:
+    """The operating area's outline, the zones and the rally points in view-box pixels."""
+    return {
+        "boundary": None if area.boundary is None
+        else _outline(projection, area.boundary, size),
+        "zones": [{"name": z.name, "points": _outline(projection, z.outline, size)}
+                  for z in area.zones],
+        "rally": [{"x": p[0], "y": p[1]} for p in _outline(projection, area.rally, size)]
+        if area.rally else [],
+    }
 
 
 def view_model(state: MissionState, *, tiles: str | None = None,
@@ -233,17 +268,20 @@ def view_model(state: MissionState, *, tiles: str | None = None,
             "scale_steps": scale_steps(projection, size),
             "tiles": tile_layout(tiles, home, projection, size)
             if tiles and home is not None else [],
+            **_ground(projection, state.area, size),
         }
         # markers and rings keep clear of each other at fleet scale: the rings' largest
         # size follows the sites' typical spacing (at most SIGMA_RING_MAX)
         spacing = (x1 - x0) / math.sqrt(len(ids)) if ids else size
         ring_max = max(0.0, min(SIGMA_RING_MAX, 0.5 * spacing - SITE_R))
         view["label_zoom"] = _r(max(1.0, LABEL_SPACING_PX / spacing)) if ids else 1.0
+        names = {s.id: s.name for s in state.area.sites}
         for i in ids:
             b = beliefs.get(i)
             sx, sy = screen[i]
             site: dict[str, Any] = {"id": i, "x_km": positions[i][0], "y_km": positions[i][1],
-                                    "x": _r(sx), "y": _r(sy), "r": SITE_R}
+                                    "x": _r(sx), "y": _r(sy), "r": SITE_R,
+                                    "name": names.get(i, "")}
             if b is not None:
                 ring = 0.0 if state.sigma_scale <= 0 else \
                     min(1.0, b.sigma / state.sigma_scale) * ring_max
@@ -275,11 +313,15 @@ def view_model(state: MissionState, *, tiles: str | None = None,
         view["vehicles"].append(entry)
         route = state.routes.get(name)
         if route is not None:
-            points = [home_xy, *(screen[s] for s in route.sites if s in screen), home_xy]
+            if route.path is not None and projection is not None:  # as flown, around zones
+                points = [tuple(p) for p in projection.to_screen(list(route.path), size, size)]
+            else:
+                points = [home_xy, *(screen[s] for s in route.sites if s in screen), home_xy]
             view["routes"].append({
                 "vehicle": name, "phase": route.phase, "round": route.round,
                 "current": r is not None and route.round == r.round,
                 "sites": list(route.sites), "distance_km": route.distance_km,
+                "detour": route.path is not None and len(route.path) > len(route.sites) + 2,
                 "colour": route_colour(route.phase, name),
                 "dasharray": ROUTE_STYLES[route.phase].dasharray(ROUTE_WIDTH),
                 "points": [[_r(x), _r(y)] for x, y in points] if screen else []})

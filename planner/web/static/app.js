@@ -136,6 +136,28 @@ function drawGrid(area, box) {
   for (let y = y0; y <= box.y + box.w; y += step) el("line", {x1: box.x, y1: y, x2: box.x + box.w, y2: y}, grid);
 }
 
+// the team's ground: the operating area, its no-go zones, the rally points (redrawn
+// only when they change, which is once a mission)
+function drawGround(area) {
+  const ground = document.getElementById("ground");
+  const key = JSON.stringify([area.boundary || null, area.zones || [], area.rally || []]);
+  if (ground._sig === key) return;
+  ground._sig = key;
+  clear(ground);
+  const poly = (pts) => pts.map((p) => p.join(",")).join(" ");
+  if (area.boundary) el("polygon", {points: poly(area.boundary), class: "boundary", "data-boundary": "area"}, ground);
+  for (const z of area.zones || []) {
+    const g = el("polygon", {points: poly(z.points), class: "zone", "data-zone": z.name}, ground);
+    el("title", {}, g).textContent = "no-go " + z.name;
+  }
+  for (const [i, p] of (area.rally || []).entries()) {
+    const g = el("g", {class: "rally", "data-rally": i, transform: `translate(${p.x},${p.y})`}, ground);
+    el("path", {d: "M0,-11 L10,0 L0,11 L-10,0 Z"}, g);
+    el("text", {x: 0, y: 4, "text-anchor": "middle"}, g).textContent = "R";
+    el("title", {}, g).textContent = "rally point " + (i + 1);
+  }
+}
+
 function drawRoutes(routes) {
   patchChildren(document.getElementById("routes"), routes.filter((r) => r.points.length >= 2),
     (r) => r.vehicle, () => el("polyline", {}),
@@ -144,6 +166,7 @@ function drawRoutes(routes) {
       class: "route " + r.phase + (r.current ? "" : " old"),
       stroke: r.colour, "stroke-dasharray": r.dasharray,
       "data-route": r.vehicle, "data-phase": r.phase,
+      "data-detour": r.detour ? "true" : "false",
       "marker-mid": "url(#arrow-" + r.phase + ")"}));
 }
 
@@ -160,14 +183,15 @@ function makeSite() {
 function updateSite(g, s) {
   setAttrs(g, {class: "site" + (s.resolved ? " resolved" : ""), "data-site": s.id,
                "data-mu": s.mu === null ? "" : s.mu, "data-sigma": s.sigma === null ? "" : s.sigma,
-               "data-resolved": s.resolved ? "true" : "false", "data-x": s.x, "data-y": s.y});
+               "data-resolved": s.resolved ? "true" : "false", "data-x": s.x, "data-y": s.y,
+               "data-name": s.name || null});
   const [ring, dot, tick, label, title] = g.children;
   setAttrs(ring, {cx: s.x, cy: s.y, r: s.ring});
   setAttrs(dot, {cx: s.x, cy: s.y, r: s.r, fill: s.colour});
   setAttrs(tick, {d: s.resolved ? `M${s.x - 6},${s.y} l4,5 l8,-11` : null});
   setAttrs(label, {x: s.x, y: s.y});
-  setText(label, s.id);
-  setText(title, `site ${s.id}: mean ${num(s.mu, 3)}, sigma ${num(s.sigma, 3)}` +
+  setText(label, s.name ? s.name : s.id);
+  setText(title, `site ${s.id}${s.name ? " (" + s.name + ")" : ""}: mean ${num(s.mu, 3)}, sigma ${num(s.sigma, 3)}` +
     (s.resolved ? " (resolved)" : ""));
 }
 
@@ -290,7 +314,7 @@ function drawMap(v) {
   const area = v.area;
   document.getElementById("waiting").style.display = area ? "none" : "";
   if (!area) {
-    for (const id of ["tiles", "grid", "routes", "sites", "home", "vehicles", "scale"]) {
+    for (const id of ["tiles", "grid", "ground", "routes", "sites", "home", "vehicles", "scale"]) {
       const layer = document.getElementById(id);
       clear(layer);
       layer._sig = undefined;
@@ -299,6 +323,7 @@ function drawMap(v) {
   }
   Zoom.setCanvas(v.canvas);
   drawArea(area);
+  drawGround(area);
   drawRoutes(v.routes);
   drawSites(v.sites);
   drawVehicleMarkers(v.vehicles, area);
