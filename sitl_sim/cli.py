@@ -4,7 +4,8 @@ Registered into the ``hazfleet`` command line by :func:`register` (called by
 ``planner.cli``)::
 
     hazfleet sim SCENARIO [--flavor px4|ardupilot] [--base-port P] [--speedup X]
-                          [--loss P] [--latency S] [--seed N] [--signing-key FILE]
+                          [--loss P] [--latency S] [--seed N] [--record FILE]
+                          [--fence-action N] [--signing-key FILE]
                           [--gcs udpout:HOST:PORT ...]
 
 Prints one line per vehicle, then one for the world component, and flushes::
@@ -56,7 +57,7 @@ from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario
 from sitl_sim.config import VehicleFaults
 from sitl_sim.errors import GcsLinkError, SimConfigError, SimError
-from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
+from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates, vehicle_configs
 from sitl_sim.gcs import GcsSpec
 from sitl_sim.record import FleetRecord
 
@@ -99,6 +100,11 @@ def register(sub: Any) -> None:
                    help="inject a fault into vehicle SYSID (repeatable): no-gps-fix (never a 3D "
                    "fix: its pre-arm check fails), pack=PCT (it starts on a pack at PCT %%), "
                    "battery-fails-at=T (a cell fails at sim time T s: its failsafe returns it)")
+    p.add_argument("--fence-action", type=int, default=None, metavar="N",
+                   help="every vehicle's geofence breach action, the firmware's parameter "
+                   "value: PX4's GF_ACTION (0 none, 1 warning, 2 hold, 3 return, 5 land), "
+                   "ArduPilot's FENCE_ACTION (0 report, 1 return, 2 land / rover: hold); "
+                   "default: the firmware's, return")
     p.add_argument("--gcs", action="append", default=[], metavar="udpout:HOST:PORT",
                    help="also send the whole fleet's traffic to a ground station listening "
                    "there, from one socket, and route its replies by target system "
@@ -158,13 +164,14 @@ def _options(args: argparse.Namespace) -> FleetOptions:
         raise SimError("--gcs: the same ground station twice")
     return FleetOptions(flavor=args.flavor, host=args.host, base_port=args.base_port,
                         speedup=args.speedup, loss=args.loss, latency_s=args.latency,
-                        seed=args.seed, gcs=gcs, vehicle_faults=parse_faults(args.fault),
+                        seed=args.seed, fence_action=args.fence_action, gcs=gcs,
+                        vehicle_faults=parse_faults(args.fault),
                         **rates)
 
 
 async def _serve(fleet: SimFleet, stop: asyncio.Event, log: FleetRecord | None = None) -> None:
+    await fleet.start()
     try:
-        await fleet.start()
         if log is not None:
             log.attach(fleet)
         for info in fleet.endpoints():
@@ -229,6 +236,11 @@ def run(args: argparse.Namespace) -> int:
         signing = signing_config_from_args(args, wall_clock=time.time)
         if signing is not None:
             options = dataclasses.replace(options, signing=signing)
+        if options.fence_action is not None:  # a value each vehicle's firmware has
+            try:
+                vehicle_configs(scenario, options)
+            except SimConfigError as exc:
+                raise SimConfigError(f"--fence-action {options.fence_action}: {exc}") from None
         fleet = SimFleet(scenario, options)
     except (ScenarioError, SimError, SigningKeyError) as exc:
         return _fail(f"error: {exc}", EXIT_USAGE)

@@ -73,18 +73,25 @@ class Readiness:
 
 async def read_preflight(link: MavlinkLink, readiness: Readiness, heard: bool, home: GeoPoint,
                          *, wait_s: float, timeout: float, retries: int) -> PreflightReport:
-    """The member's preflight report: its home position asked for (REQUEST_MESSAGE), then
-    up to ``wait_s`` for its fix, pre-arm check, pack and home."""
+    """The member's preflight report: its home position asked for (REQUEST_MESSAGE, again
+    each ``timeout`` while it has not come), up to ``wait_s`` for its fix, pre-arm check,
+    pack and home."""
     if not heard:
         return PreflightReport(False)
     sysid = readiness.sysid
-    await run_machine(link, sysid, CommandTransaction(
-        sysid, 1, _M.MAV_CMD_REQUEST_MESSAGE, (float(_M.MAVLINK_MSG_ID_HOME_POSITION),),
-        timeout=timeout, retries=retries))
     loop = asyncio.get_running_loop()
     deadline = loop.time() + wait_s
-    while not readiness.complete() and loop.time() < deadline:
-        await asyncio.sleep(0.05)
+    while True:
+        if readiness.home is None:  # asked again while it is missing: on a lossy link the
+            # HOME_POSITION the command's ACK promises can be lost as any message can
+            await run_machine(link, sysid, CommandTransaction(
+                sysid, 1, _M.MAV_CMD_REQUEST_MESSAGE,
+                (float(_M.MAVLINK_MSG_ID_HOME_POSITION),), timeout=timeout, retries=retries))
+        until = min(deadline, loop.time() + timeout)
+        while not readiness.complete() and loop.time() < until:
+            await asyncio.sleep(0.05)
+        if readiness.complete() or loop.time() >= deadline:
+            break
     offset = None
     if readiness.home is not None:
         east, north, _ = geodetic_to_enu_km(readiness.home, home)

@@ -192,7 +192,7 @@ def test_a_journal_with_packs_replays_and_resumes(tmp_path):
     assert fleet.of(SwapPack) and fleet.of(BatteryIs)
     result = replay(path)
     assert result.ok and result.machine.ended is not None
-    restored, _meta = restore(path)
+    restored = restore(path).machine
     assert restored.state_summary() == fleet.machine.state_summary()
     assert restored.packs.summary() == fleet.machine.packs.summary()
 

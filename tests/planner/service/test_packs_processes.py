@@ -111,7 +111,7 @@ def test_killed_while_a_pack_is_swapped_the_resumed_mission_carries_on(tmp_path)
 
         _wait("a swap under way", swapping, 180.0, first)
         _kill(first)
-        machine, _meta = restore(journal)
+        machine = restore(journal).machine
         waiting = set(machine.packs.swapping)
         assert waiting and machine.ended is None
         second = _hazfleet("run", "--resume", str(journal), *connects, "--time-scale",
@@ -127,7 +127,7 @@ def test_killed_while_a_pack_is_swapped_the_resumed_mission_carries_on(tmp_path)
     assert waiting <= fresh  # the swaps under way finished after the resume
     later = {b["vehicle"] for w, k, b, s in resumed if k == "upload"}
     assert waiting <= later  # and those vehicles flew again
-    final, _ = restore(journal)
+    final = restore(journal).machine
     assert final.ended is not None and not final.ended.error
     assert check_uploads_within_packs(journal, final.scenario, final.positions_km) > 0
     assert final.counters.battery_failsafes == 0
