@@ -53,7 +53,8 @@ class Autopilot:
         self.auto_armed = False  # MISSION_START received (ArduCopter needs it on the ground)
         self.fence_breached = False  # outside the fence since the last breach (not re-armed)
         self.breaches = 0
-        self.gps_ok = True  # False from an injected GPS loss until the fix is regained
+        # False from an injected GPS loss until the fix is regained, or never a fix at all
+        self.gps_ok = not vehicle.config.faults.no_gps_fix
 
     # ----------------------------------------------------------------- modes
     def set_mode_quiet(self, mode: SimMode) -> None:
@@ -117,6 +118,7 @@ class Autopilot:
             self._stop_without_position()
             return
         v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: battery low, returning to launch")
+        v.emit_status()
         if motion.in_air or (not self.is_copter and self.armed):
             v.executor.leave_mission()
             self.set_mode_quiet(SimMode.RTL)
@@ -260,6 +262,7 @@ class Autopilot:
             v.record("disarmed", "landed")
             self._fence_clear()
             motion.swap_battery_at_home()
+            v.emit_status()  # the pack as it landed, before the mission's end is said
 
     # -------------------------------------------------------------- messages
     def _addressed(self, msg: Any) -> bool:

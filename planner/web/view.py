@@ -304,7 +304,7 @@ def view_model(state: MissionState, *, tiles: str | None = None,
             "link_label": "-" if link is None else "up" if link else
             "finished" if ended else "lost",
             "heading": state.vehicle_heading_deg(name), "x": None, "y": None,
-            "at_home": True}
+            "at_home": True, "pack": "" if v is None else v.pack}
         if xy is not None and projection is not None:
             sx, sy = projection.to_screen(xy, size, size)
             entry.update(x=_r(sx), y=_r(sy), x_km=xy[0], y_km=xy[1],

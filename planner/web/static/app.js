@@ -401,7 +401,7 @@ function updateVehicleRow(tr, veh) {
   setText(task, veh.task || "");
   progress.firstChild.firstChild.style.width = Math.round(100 * (veh.progress || 0)) + "%";
   progress.lastChild.textContent = veh.total ? veh.reached + "/" + veh.total : "";
-  setText(batt, battery(veh.battery));
+  setText(batt, battery(veh.battery) + (veh.pack ? " " + veh.pack : ""));
 }
 
 const KIND_NAMES = {uav: "UAVs", ugv: "UGVs"};

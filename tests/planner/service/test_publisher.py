@@ -97,7 +97,7 @@ def test_a_vehicle_state_joins_the_missions_word_with_its_telemetry():
     pub.publish(PublishVehicle("uav9", "active", "", 1, 0, 0))
     uav1 = {"sysid": 4, "kind": "uav", "status": "active", "flavor": "px4",
             "task": "sensing round 1: 3 site(s)", "round_index": 1, "reached": 4, "total": 4,
-            "lat": 47.1, "lon": 8.2, "battery": 100.0}
+            "lat": 47.1, "lon": 8.2, "battery": 100.0, "pack": ""}
     assert bus.calls == [("publish_vehicle", ("uav1",), uav1)]
     bus.calls.clear()
     pub.publish_vehicles()
@@ -106,7 +106,7 @@ def test_a_vehicle_state_joins_the_missions_word_with_its_telemetry():
         ("publish_vehicle", ("ugv1",), {"sysid": 7, "kind": "ugv", "status": "idle",
                                         "flavor": "ardupilot", "task": "", "round_index": None,
                                         "reached": 0, "total": 0, "lat": None, "lon": None,
-                                        "battery": None})]
+                                        "battery": None, "pack": ""})]
 
 
 def test_the_area_goes_on_the_bus_once_asked():
