@@ -44,7 +44,15 @@ import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_serializer,
+)
 
 from hazmodel.area import AreaSpec
 from hazmodel.battery import check_packs
@@ -56,7 +64,7 @@ from hazmodel.sites_file import SitePoint
 __all__ = [
     "MAX_SCENARIO_BYTES", "READING_NOISE_MARGIN", "AreaConfig", "BeliefConfig", "CleaningConfig",
     "FleetConfig", "HazardConfig", "HomeConfig", "NonNegativeFloat", "PositiveFloat",
-    "RunConfig", "Scenario", "ScoringConfig", "SitesConfig",
+    "RunConfig", "Scenario", "ScoringConfig", "SitesConfig", "TruthConfig",
     "load_scenario", "parse_scenario", "reading_bounds", "scenario_from_stored",
 ]
 
@@ -141,6 +149,21 @@ class HazardConfig(_Section):
     removal: Literal["available", "planned"] = "available"  # UGV removes min(H, Q_unit, tank)
 
 
+def _optional(info: Any) -> tuple[Any, None]:
+    """A field of :class:`HazardConfig` as an optional one (absent: ``None``), its range kept."""
+    kind = Annotated[(info.annotation, *info.metadata)] if info.metadata else info.annotation
+    return (kind | None, None)
+
+
+#: ``[truth]``: the simulated world's own values of some keys of ``[hazard]`` (any key of it,
+#: each with its range). The world runs on ``[hazard]`` overridden by them
+#: (:attr:`Scenario.world_hazard`); the planner plans with ``[hazard]`` and never sees them
+#: (:meth:`Scenario.assumed`). Absent (the default): the world is what the planner assumes.
+TruthConfig = create_model(  # type: ignore[call-overload]
+    "TruthConfig", __base__=_Section, __doc__="The world's own values of keys of [hazard].",
+    **{name: _optional(info) for name, info in HazardConfig.model_fields.items()})
+
+
 class BeliefConfig(_Section):
     """The time-weighted Bayesian belief (Algorithm 1 and propagation, Table 2)."""
 
@@ -192,6 +215,44 @@ class Scenario(_Section):
     routing: RoutingConfig = RoutingConfig()
     run: RunConfig = RunConfig()
     area: AreaConfig = AreaConfig()
+    truth: TruthConfig | None = None  # type: ignore[valid-type]
+
+    @field_validator("truth")
+    @classmethod
+    def _no_empty_truth(cls, truth: Any) -> Any:
+        """A ``[truth]`` that names no key is no truth (so it stores and compares as none)."""
+        if truth is not None and not any(v is not None for v in truth.model_dump().values()):
+            return None
+        return truth
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: Any) -> dict[str, Any]:
+        """``[truth]`` as its named keys only, and no ``truth`` at all when it names none
+        (a scenario without one dumps as before it existed: journals, stored runs)."""
+        data = handler(self)
+        truth = data.pop("truth", None)
+        named = {k: v for k, v in (truth or {}).items() if v is not None}
+        if named:
+            data["truth"] = named
+        return data
+
+    def truth_keys(self) -> dict[str, Any]:
+        """The keys of ``[hazard]`` that ``[truth]`` sets, with the world's values (``{}``:
+        none; the world is what the planner assumes)."""
+        if self.truth is None:
+            return {}
+        return {k: v for k, v in self.truth.model_dump().items() if v is not None}
+
+    @property
+    def world_hazard(self) -> HazardConfig:
+        """The simulated world's hazard: ``[hazard]`` overridden by ``[truth]``."""
+        named = self.truth_keys()
+        return self.hazard.model_copy(update=named) if named else self.hazard
+
+    def assumed(self) -> Scenario:
+        """The scenario as the planner sees it: without ``[truth]`` (the planner plans with
+        ``[hazard]``, never with the world's own values)."""
+        return self.model_copy(update={"truth": None}) if self.truth is not None else self
 
     @property
     def has_ground(self) -> bool:
@@ -216,6 +277,8 @@ class Scenario(_Section):
         issue 23 is refused with its new spelling.
         """
         data = self.model_dump()
+        if "truth" in sections:
+            data.setdefault("truth", {})
         for section, values in sections.items():
             if section not in data or not isinstance(data[section], dict):
                 raise ScenarioError(f"{self.name}: no section {section!r} to override")

@@ -3,6 +3,8 @@
 :class:`WorldParams` is what the simulated world (``sitl_sim.world.HazardWorld``)
 runs on; :func:`world_params` reads them off a scenario, so the headless engine,
 ``hazfleet sim`` and ``hazfleet rehearse`` build the same world from the same file.
+The world's hazard is the scenario's ``[hazard]`` overridden by its ``[truth]`` (the
+values the planner is not told); the planner reads ``[hazard]`` alone.
 """
 
 from __future__ import annotations
@@ -36,8 +38,10 @@ class WorldParams:
 
 
 def world_params(scenario: Scenario, rho_max: float | None = None) -> WorldParams:
-    """The simulator's ground-truth parameters from a scenario file."""
-    h = scenario.hazard
+    """The simulator's ground-truth parameters from a scenario file: its ``[hazard]``
+    overridden by its ``[truth]`` (:attr:`~hazmodel.scenario.Scenario.world_hazard`), the
+    growth-rate maximum by ``rho_max`` when given."""
+    h = scenario.world_hazard
     return WorldParams(
         carrying_capacity=h.carrying_capacity, spread_coefficient=h.spread_coefficient,
         spread_distance_unit=h.spread_distance_unit, initial_max=h.initial_max,

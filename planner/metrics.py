@@ -16,12 +16,14 @@ from typing import Any
 
 import numpy as np
 
+from hazmodel.scenario import Scenario
 from planner.beliefs import CleanReport
 from planner.mission.data import RoundRecord
 from planner.routing.problems import Plan
 
 __all__ = ["RoundTrace", "EpisodeMetrics", "TruthSpan", "final_mae", "final_mae_belief",
-           "routes_text", "round_trace", "episode_metrics", "belief_row"]
+           "routes_text", "round_trace", "episode_metrics", "belief_row", "truth_of",
+           "truth_columns"]
 
 
 @dataclass(frozen=True)
@@ -178,3 +180,20 @@ def belief_row(record: RoundRecord) -> dict:
         "cleaning_routes": routes_text(record.cleaning_plan),
         "readings": len(record.readings), "reports": len(record.reports),
     }
+
+
+def truth_of(scenario: Scenario) -> tuple[tuple[str, Any, Any], ...]:
+    """Each key of ``[hazard]`` that ``scenario``'s ``[truth]`` sets, as ``(key, the world's
+    value, the planner's)``; ``()`` without a ``[truth]`` (the world is as assumed)."""
+    return tuple((key, value, getattr(scenario.hazard, key))
+                 for key, value in scenario.truth_keys().items())
+
+
+def truth_columns(truth: Iterable[Sequence[Any]]) -> dict[str, Any]:
+    """A run's truth (:func:`truth_of`) as columns: ``truth_KEY`` (the world's value) and
+    ``assumed_KEY`` (the planner's) per key; none without a ``[truth]``."""
+    out: dict[str, Any] = {}
+    for key, world, assumed in truth:
+        out[f"truth_{key}"] = world
+        out[f"assumed_{key}"] = assumed
+    return out

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import logging
 import os
 import signal
 import sys
 import time
+import tomllib
 from collections.abc import Callable, Collection, Mapping
 from pathlib import Path
+from typing import Any
 
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import load_scenario, parse_overrides
@@ -95,6 +98,39 @@ def _number(kind: type, minimum: float, inclusive: bool = True):
     return parse
 
 
+def _truth_set(text: str) -> tuple[str, list[Any]]:
+    """``--truth-set KEY=VALUE[,VALUE...]``: a key of ``[hazard]`` and the world's values of
+    it (each read as TOML, a bare word as a string); the key is checked when applied."""
+    key, sep, values = text.partition("=")
+    items = [v.strip() for v in values.split(",")]
+    if not sep or not key.strip() or "." in key or not all(items):
+        raise argparse.ArgumentTypeError(
+            f"want KEY=VALUE[,VALUE...] with KEY a key of [hazard] (e.g. growth_rate_max=0.15,0.2)"
+            f", got {text!r}")
+
+    def value(item: str) -> Any:
+        try:
+            return tomllib.loads(f"v = {item}")["v"]
+        except tomllib.TOMLDecodeError:
+            return item
+
+    parsed = [value(v) for v in items]
+    if len(set(map(repr, parsed))) != len(parsed):
+        raise argparse.ArgumentTypeError(f"a value is named twice in {text!r}")
+    return key.strip(), parsed
+
+
+def truth_sweep(sets: list[tuple[str, list[Any]]]) -> list[dict[str, Any] | None]:
+    """The truths of ``--truth-set`` options: every combination of their values, in the
+    order given (``[None]``: no truth sweep)."""
+    if not sets:
+        return [None]
+    keys = [k for k, _ in sets]
+    if len(set(keys)) != len(keys):
+        raise ScenarioError(f"--truth-set: a key is given twice ({', '.join(keys)})")
+    return [dict(zip(keys, combo)) for combo in itertools.product(*(v for _, v in sets))]
+
+
 _positive_int = _number(int, 1)
 _non_negative_int = _number(int, 0)
 
@@ -139,6 +175,12 @@ def add_arguments(p: argparse.ArgumentParser, policies: Mapping[str, PolicyParam
                    "the sensing solver (the keys it lacks are dropped, the keys given with "
                    "it must be its own); runs are stored with the scenario they ran, so "
                    "--resume needs the same --set")
+    p.add_argument("--truth-set", type=_truth_set, action="append", default=[],
+                   dest="truth_sets", metavar="KEY=VALUE[,VALUE...]",
+                   help="the simulated world's own value of a key of [hazard] (the scenario's "
+                   "[truth]; the planner still plans with [hazard]); repeatable, several "
+                   "values sweep it (every combination of the options' values), e.g. "
+                   "growth_rate_max=0.15,0.2")
     p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
                    help="worker processes (default: one per core)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
@@ -171,6 +213,12 @@ def run(args: argparse.Namespace) -> int:
             for sc in scenarios:  # each scale is a valid scenario (checked before any run)
                 for scale in given:
                     sc.with_overrides(scoring={"baseline_score_scale": scale})
+        truths = truth_sweep(args.truth_sets)
+        for sc in scenarios:  # each truth is a valid [truth] (checked before any run)
+            worlds = [sc if t is None else sc.with_overrides(truth=t) for t in truths]
+            if args.rho_max and any("growth_rate_max" in w.truth_keys() for w in worlds):
+                raise ScenarioError(f"{sc.name}: --rho-max and [truth] growth_rate_max both "
+                                    "set the world's growth rate: give one")
     except ScenarioError as error:
         print(f"hazfleet experiment: error: {error}", file=sys.stderr)
         return 2
@@ -200,7 +248,7 @@ def run(args: argparse.Namespace) -> int:
     site_names = {s.name: s.site_names() for s in scenarios}
     seeds = range(args.seed_start, args.seed_start + args.seeds)
     tasks = make_tasks(scenarios, args.strategies, seeds, args.rho_max or [None], scales,
-                       args.policies)
+                       args.policies, truths)
     started = time.perf_counter()
     store = RunStore(args.out)
     if args.resume is None:

@@ -32,6 +32,8 @@ from planner.metrics import (
     TruthSpan,
     episode_metrics,
     round_trace,
+    truth_columns,
+    truth_of,
 )
 from planner.mission.data import MissionConfig
 from planner.mission.events import (
@@ -79,15 +81,22 @@ class EpisodeResult:
     rho_max: float
     metrics: EpisodeMetrics
     rounds: tuple[RoundTrace, ...]
+    # the keys of [hazard] the scenario's [truth] sets: (key, the world's value, the
+    # planner's); () without a [truth] (the world is what the planner assumes)
+    truth: tuple[tuple[str, Any, Any], ...] = ()
+
+    def truth_columns(self) -> dict[str, Any]:
+        return truth_columns(self.truth)
 
     def run_row(self) -> dict:
         return {"scenario": self.scenario, "strategy": self.strategy, "seed": self.seed,
-                "rho_max": self.rho_max, **asdict(self.metrics)}
+                "rho_max": self.rho_max, **asdict(self.metrics), **self.truth_columns()}
 
     def round_rows(self) -> list[dict]:
         keys = {"scenario": self.scenario, "strategy": self.strategy, "seed": self.seed,
                 "rho_max": self.rho_max}
-        return [{**keys, **asdict(r)} for r in self.rounds]
+        truth = self.truth_columns()
+        return [{**keys, **asdict(r), **truth} for r in self.rounds]
 
 
 class InstantFleet:
@@ -257,7 +266,8 @@ def run_episode_detail(
     policy: PolicyParams | None = None,
 ) -> EpisodeDetail:
     """:func:`run_episode`, keeping the layout, the records and the truths (the same run:
-    the same seed gives the same result)."""
+    the same seed gives the same result). The world is drawn from ``[hazard]`` overridden
+    by ``[truth]``; the machine (the planner) is given ``[hazard]`` alone."""
     params = world_params(scenario, rho_max)
     world = HazardWorld.draw(scenario.sites.count, params, seed)
     initial = world.hazard
@@ -271,7 +281,8 @@ def run_episode_detail(
     metrics = episode_metrics(machine.records, fleet.truths, ended.termination_round)
     result = EpisodeResult(scenario=scenario.name, strategy=strategy, seed=int(seed),
                            rho_max=float(params.growth_rate_max), metrics=metrics,
-                           rounds=traces)
+                           rounds=traces,
+                           truth=tuple((k, getattr(params, k), a) for k, _, a in truth_of(scenario)))
     return EpisodeDetail(result, np.asarray(world.positions_km, dtype=float), initial,
                          tuple(machine.records), tuple(fleet.truths))
 

@@ -24,12 +24,13 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
+from typing import Any
 
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import Scenario, scenario_from_stored
 from planner.errors import PlannerError
 from planner.experiment.headless import EpisodeResult, run_episode
-from planner.metrics import EpisodeMetrics, RoundTrace, name_columns
+from planner.metrics import EpisodeMetrics, RoundTrace, name_columns, truth_columns
 from planner.report.paper import paper_termination
 from planner.routing.starts import solver_threads
 from planner.strategies.model import PolicyParams
@@ -61,6 +62,9 @@ class Task:
     # the model policy's parameters, run under the name ``strategy`` (an ablation's
     # parameter set, benchmarks/ablation.py); None: the registered strategy of that name
     policy: PolicyParams | None = None
+    # the world's values of a truth sweep (--truth-set; the scenario already carries them
+    # in its [truth]) as (key, value) pairs; None: the scenario's own, unnamed in the key
+    truth: tuple[tuple[str, Any], ...] | None = None
 
 
 #: strategies whose scores the baseline score scale does not touch (a scale sweep runs
@@ -73,39 +77,54 @@ def make_tasks(
     rho_max: Sequence[float | None] = (None,),
     score_scales: Sequence[float | None] = (None,),
     policies: Mapping[str, PolicyParams] | None = None,
+    truths: Sequence[Mapping[str, Any] | None] = (None,),
 ) -> list[Task]:
-    """Every run of a sweep, in the order the files list them: scenario, rho_max, score
-    scale, strategy, seed. With ``score_scales`` (a scale sweep), each baseline runs at
+    """Every run of a sweep, in the order the files list them: scenario, truth, rho_max,
+    score scale, strategy, seed. With ``truths`` (a truth sweep), each scenario runs once
+    per truth, its ``[truth]`` overridden with it (the planner's ``[hazard]`` unchanged). With ``score_scales`` (a scale sweep), each baseline runs at
     every scale, each scenario overridden with ``scoring.baseline_score_scale``; BUCB and
     the Oracle (:data:`SCALE_FREE`) run once, at the scenario's own scale. A strategy
     named in ``policies`` is the model policy with those parameters (:attr:`Task.policy`)."""
     policies = policies or {}
     tasks: list[Task] = []
     scaled = list(score_scales) != [None]
-    for sc in scenarios:
-        variants = {s: sc if s is None else sc.with_overrides(
-            scoring={"baseline_score_scale": float(s)}) for s in score_scales}
-        for rho in rho_max:
-            if scaled:
-                for strategy in strategies:
-                    if strategy in SCALE_FREE:
-                        tasks.extend(Task(sc, strategy, seed, rho, policy=policies.get(strategy))
-                                     for seed in seeds)
-            for scale in score_scales:
-                for strategy in strategies:
-                    if scaled and strategy in SCALE_FREE:
-                        continue
-                    tasks.extend(Task(variants[scale], strategy, seed, rho, scale,
-                                      policies.get(strategy)) for seed in seeds)
+    for base in scenarios:
+        for truth in truths:
+            sc = base if truth is None else base.with_overrides(truth=dict(truth))
+            named = None if truth is None else tuple(truth.items())
+            variants = {s: sc if s is None else sc.with_overrides(
+                scoring={"baseline_score_scale": float(s)}) for s in score_scales}
+            for rho in rho_max:
+                if scaled:
+                    for strategy in strategies:
+                        if strategy in SCALE_FREE:
+                            tasks.extend(Task(sc, strategy, seed, rho,
+                                              policy=policies.get(strategy), truth=named)
+                                         for seed in seeds)
+                for scale in score_scales:
+                    for strategy in strategies:
+                        if scaled and strategy in SCALE_FREE:
+                            continue
+                        tasks.extend(Task(variants[scale], strategy, seed, rho, scale,
+                                          policies.get(strategy), named) for seed in seeds)
     return tasks
+
+
+def _key_value(value: Any) -> str:
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return repr(float(value))
+    return str(value).lower()
 
 
 def task_key(task: Task) -> str:
     """A file-safe name of one run: ``scenario1__bucb__rho-default__seed7`` (in a score-scale
-    sweep ``scenario1__random__rho-default__scale-10.0__seed7``)."""
+    sweep ``scenario1__random__rho-default__scale-10.0__seed7``, in a truth sweep
+    ``scenario1__bucb__truth-noise_std-10.0__rho-default__seed7``)."""
     rho = "default" if task.rho_max is None else repr(float(task.rho_max))
     scale = "" if task.score_scale is None else f"__scale-{float(task.score_scale)!r}"
-    return f"{task.scenario.name}__{task.strategy}__rho-{rho}{scale}__seed{task.seed}"
+    truth = "" if task.truth is None else "__truth-" + "-".join(
+        f"{k}-{_key_value(v)}" for k, v in task.truth)
+    return f"{task.scenario.name}__{task.strategy}{truth}__rho-{rho}{scale}__seed{task.seed}"
 
 
 @dataclass(frozen=True)
@@ -127,7 +146,7 @@ def _sweep_result(task: Task, result: EpisodeResult) -> SweepResult:
         return result
     return SweepResult(scenario=result.scenario, strategy=result.strategy, seed=result.seed,
                        rho_max=result.rho_max, metrics=result.metrics, rounds=result.rounds,
-                       baseline_score_scale=float(task.scenario.scoring.baseline_score_scale))
+                       truth=result.truth, baseline_score_scale=float(task.scenario.scoring.baseline_score_scale))
 
 
 class StoreError(PlannerError):
@@ -153,7 +172,10 @@ class RunStore:
 
     def save(self, task: Task, result: EpisodeResult) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
-        body = {"scenario": task.scenario.model_dump(mode="json"), "result": asdict(result)}
+        stored = asdict(result)
+        if not stored.get("truth"):  # a run without a [truth] is stored as before it existed
+            stored.pop("truth", None)
+        body = {"scenario": task.scenario.model_dump(mode="json"), "result": stored}
         if task.policy is not None:
             body["policy"] = asdict(task.policy)
         path = self.dir / f"{task_key(task)}.json"
@@ -179,7 +201,8 @@ class RunStore:
             return _sweep_result(task, EpisodeResult(
                 scenario=r["scenario"], strategy=r["strategy"], seed=r["seed"],
                 rho_max=r["rho_max"], metrics=EpisodeMetrics(**r["metrics"]),
-                rounds=tuple(RoundTrace(**t) for t in r["rounds"])))
+                rounds=tuple(RoundTrace(**t) for t in r["rounds"]),
+                truth=tuple(tuple(t) for t in r.get("truth", ()))))
         except StoreError:
             raise
         except (ValueError, KeyError, TypeError) as error:
@@ -378,15 +401,15 @@ def _scale(result: EpisodeResult) -> float:
 
 
 def summarise(results: Sequence[EpisodeResult]) -> list[dict]:
-    """One entry per (scenario, strategy, rho_max, baseline score scale), in first-seen
-    order."""
-    groups: dict[tuple[str, str, float, float], list[EpisodeResult]] = {}
+    """One entry per (scenario, strategy, rho_max, baseline score scale, truth), in
+    first-seen order; a run with a ``[truth]`` has its ``truth_KEY`` and ``assumed_KEY``."""
+    groups: dict[tuple, list[EpisodeResult]] = {}
     for r in results:
-        groups.setdefault((r.scenario, r.strategy, r.rho_max, _scale(r)), []).append(r)
+        groups.setdefault((r.scenario, r.strategy, r.rho_max, _scale(r), r.truth), []).append(r)
     summary = []
-    for (scenario, strategy, rho, scale), runs in groups.items():
+    for (scenario, strategy, rho, scale, truth), runs in groups.items():
         entry = {"scenario": scenario, "strategy": strategy, "rho_max": rho,
-                 "baseline_score_scale": scale, "n": len(runs),
+                 "baseline_score_scale": scale, **truth_columns(truth), "n": len(runs),
                  "cleared_fraction": sum(r.metrics.cleared for r in runs) / len(runs)}
         for name in METRICS:
             entry[name] = _stats([float(getattr(r.metrics, name)) for r in runs])
@@ -408,14 +431,17 @@ def write_outputs(out: Path, results: Sequence[EpisodeResult],
     ``names``: each scenario's site names (:meth:`Scenario.site_names`); when a scenario
     has named sites, rounds.csv also has the routes by name."""
     named = {k: v for k, v in (names or {}).items() if any(v)}
+    # a sweep with a [truth]: its keys' columns, the world's and the planner's, at the end
+    truth = list(dict.fromkeys(k for r in results for k in r.truth_columns()))
     out.mkdir(parents=True, exist_ok=True)
     with (out / "runs.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, RUN_COLUMNS)
+        w = csv.DictWriter(fh, RUN_COLUMNS + truth, restval="")
         w.writeheader()
         for r in results:
             w.writerow({k: _csv_value(v) for k, v in r.run_row().items()})
     with (out / "rounds.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, ROUND_COLUMNS + (NAME_COLUMNS if named else []))
+        w = csv.DictWriter(fh, ROUND_COLUMNS + (NAME_COLUMNS if named else []) + truth,
+                           restval="")
         w.writeheader()
         for r in results:
             for row in r.round_rows():
@@ -437,10 +463,15 @@ def format_summary(summary: Sequence[dict]) -> str:
     def row(values) -> str:
         return "  ".join(f"{v:<{w}}" for v, (_, w) in zip(values, cols)).rstrip()
 
+    truth = any(k.startswith("truth_") for e in summary for k in e)
+    if truth:  # the world's values beside the planner's (in brackets)
+        cols.append(("truth (assumed)", 15))
     lines = [row(name for name, _ in cols)]
     lines.append("-" * len(lines[0]))
     for e in summary:
         t = e["termination_round"]
+        told = [" ".join(f"{k[6:]}={e[k]!s} ({e['assumed_' + k[6:]]!s})" for k in e
+                         if k.startswith("truth_"))] if truth else []
         lines.append(row([
             e["scenario"], e["strategy"], f"{e['rho_max']:g}",
             f"{e.get('baseline_score_scale', 1.0):g}", e["n"],
@@ -448,6 +479,6 @@ def format_summary(summary: Sequence[dict]) -> str:
             f"{t['median']:g} ({t['mean']:.2f} +- {t['std']:.2f})",
             paper_termination(e["scenario"], e["strategy"], e["rho_max"]),
             f"{e['cumulative_hazard']['mean']:.0f}", f"{e['cleaning_rate']['mean']:.2f}",
-            f"{e['final_mae']['mean']:.3f}",
+            f"{e['final_mae']['mean']:.3f}", *told,
         ]))
     return "\n".join(lines)

@@ -95,7 +95,7 @@ class MissionRun(Checks):
 
     def __init__(self, scenario: Scenario, positions_km: np.ndarray,
                  config: MissionConfig | None = None, strategy: Strategy | None = None) -> None:
-        self.scenario = scenario
+        self.scenario = scenario = scenario.assumed()  # the world's [truth] never reaches it
         self.config = config or MissionConfig()
         self.positions_km = np.asarray(positions_km, dtype=float)
         if self.positions_km.shape != (scenario.sites.count, 2):

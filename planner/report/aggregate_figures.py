@@ -47,7 +47,15 @@ def _label(strategy: str) -> str:
 def _bottom_legend(fig: Figure, handles: list) -> None:
     """One legend for all panels, below them."""
     fig.legend(handles=handles, loc="outside lower center", fontsize=9, frameon=False,
-               ncol=min(len(handles), max(2, int(fig.get_figwidth() / 2.4))))
+               ncol=_ncol(fig, handles))
+
+
+def _ncol(fig: Figure, handles: list) -> int:
+    """A legend's columns: about 2.4 inches each, fewer when labels are long (a strategy
+    named with its run's [truth]), so that the legend fits the figure's width."""
+    longest = max((len(str(h.get_label())) for h in handles), default=10)
+    fit = int(fig.get_figwidth() * 13 / (longest + 4))
+    return max(1, min(len(handles), max(2, int(fig.get_figwidth() / 2.4)), fit))
 
 
 def _panels(fig: Figure, n: int, sharey: bool = False) -> list:
@@ -111,7 +119,7 @@ def fig_termination_boxplots(exp: Experiment) -> Figure:
         handles.append(Line2D([], [], color="grey", linestyle=":",
                               label=f"T = {max(stalled)}: runs never cleared"))
     fig.legend(handles=handles, loc="outside lower center", fontsize=9, frameon=False,
-               ncol=min(len(handles), max(2, int(fig.get_figwidth() / 2.4))))
+               ncol=_ncol(fig, handles))
     ax.grid(axis="y", alpha=0.3)
     return fig
 

@@ -206,10 +206,11 @@ def experiment_report(folder: str | Path, out: str | Path | None = None,
     """Every figure of an experiment's folder, the chosen run's figures and report.md
     (``tiles``: a tile server's URL template for the maps' basemap)."""
     exp = load_experiment(folder)
+    shown = exp.labelled()  # each world's [truth] beside the planner's values, if any
     out = Path(out) if out is not None else Path(folder) / "report"
     out.mkdir(parents=True, exist_ok=True)
     report = Report(out)
-    for stem, fig in experiment_figures(exp).items():
+    for stem, fig in experiment_figures(shown).items():
         report.figures.append(_save(fig, out / f"{stem}.png"))
     chosen = choose_run(exp, run)
     try:
@@ -229,24 +230,25 @@ def experiment_report(folder: str | Path, out: str | Path | None = None,
     md = [f"# Report: {Path(folder).name}", "",
           f"From `{folder}`: {len(exp.runs)} runs; scenarios {', '.join(exp.scenarios)}; "
           f"strategies {', '.join(exp.strategies)}; rho_max {', '.join(f'{r:g}' for r in exp.rhos)}; "
-          f"baseline score scale {', '.join(f'{s:g}' for s in exp.scales)}.", "",
+          f"baseline score scale {', '.join(f'{s:g}' for s in exp.scales)}."
+          + _worlds(exp), "",
           f"The main table and figures are at rho_max {exp.main_rho:g}"
           + (f" and baseline score scale {exp.main_scale:g}" if len(exp.scales) > 1 else "")
           + ". Paper: Choi and Li, Table 5 (100 seeds per cell). Termination rounds as "
           "median (mean ± std); the other metrics mean ± std.", "",
-          "## Summary beside the paper's Table 5", "", summary_table(exp), ""]
-    if len(exp.rhos) > 1:
+          "## Summary beside the paper's Table 5", "", summary_table(shown), ""]
+    if len(shown.rhos) > 1:
         md += ["## Sensitivity to rho_max beside the paper's Table 6", "",
                "Termination rounds, median (mean ± std) [runs]; the paper's row is BUCB with "
-               "100 seeds.", "", rho_table(exp), ""]
+               "100 seeds.", "", rho_table(shown), ""]
     if len(exp.scales) > 1:
-        lines, _ = scale_verdict(scale_table(exp))
-        seeds = sorted({r["n"] for r in scale_table(exp)})
+        lines, _ = scale_verdict(scale_table(shown))
+        seeds = sorted({r["n"] for r in scale_table(shown)})
         md += ["## Baselines against their score scale", "",
                f"Mean termination round ± one standard error ({'/'.join(map(str, seeds))} "
                f"seeds per cell, rho_max {exp.main_rho:g}); a cell that did not clear every "
                "run says how many did (a stalled run counts with T). BUCB and the Oracle do "
-               "not use the scale and were run once.", "", scale_markdown(exp), "",
+               "not use the scale and were run once.", "", scale_markdown(shown), "",
                *lines, ""]
     md += ["## Figures", "", *_figure_list(
         Report(out, report.figures[:agg]), AGGREGATE_FIGURES)]
@@ -267,6 +269,18 @@ def experiment_report(folder: str | Path, out: str | Path | None = None,
     report.markdown = out / "report.md"
     report.markdown.write_text("\n".join(md) + "\n", encoding="utf-8")
     return report
+
+
+def _worlds(exp: Experiment) -> str:
+    """The worlds the runs ran in, when some had a [truth] (each strategy's name then
+    says its truth, the world's values beside the planner's)."""
+    truths = exp.truths
+    if truths == [()]:
+        return ""
+    labels = [next(r.truth_label for r in exp.runs if r.truth == t) or "as the planner assumes"
+              for t in truths]
+    return (" Worlds (the simulator's [truth] beside the planner's [hazard]): "
+            + "; ".join(labels) + ".")
 
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"

@@ -29,7 +29,7 @@ import csv
 import json
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +69,18 @@ def _num(text: str | None, default: float = math.nan) -> float:
         return float(text)
     except ValueError:
         return default
+
+
+def _short(text: str) -> str:
+    value = _num(text)
+    return text if math.isnan(value) else f"{value:g}"
+
+
+def _truth_of_row(row: dict) -> tuple[tuple[str, str, str], ...]:
+    """A runs.csv/rounds.csv row's truth: its non-empty ``truth_KEY`` columns, each with
+    its ``assumed_KEY``."""
+    return tuple((k[6:], v, row.get(f"assumed_{k[6:]}", "")) for k, v in row.items()
+                 if k.startswith("truth_") and v not in (None, ""))
 
 
 def _bool(text: str | None) -> bool:
@@ -113,10 +125,24 @@ class RunRow:
     cleaning_rate: float
     final_mae: float
     rounds: list[dict] = field(default_factory=list)
+    # the world's [truth]: (key, the world's value, the planner's) as runs.csv writes them
+    # (its truth_KEY and assumed_KEY columns); () without one
+    truth: tuple[tuple[str, str, str], ...] = ()
 
     @property
-    def key(self) -> tuple[str, str, float, float]:
-        return (self.scenario, self.strategy, self.rho_max, self.scale)
+    def key(self) -> tuple:
+        return (self.scenario, self.strategy, self.rho_max, self.scale, self.truth)
+
+    @property
+    def truth_label(self) -> str:
+        """``"truth growth_rate_max 0.2 (planner 0.1)"``; ``""`` without a [truth]."""
+        return ("truth " + ", ".join(f"{k} {_short(w)} (planner {_short(a)})"
+                                     for k, w, a in self.truth)) if self.truth else ""
+
+    @property
+    def world_growth(self) -> bool:
+        """Whether the world's growth rate (rho_max) is the run's [truth]'s."""
+        return any(k == "growth_rate_max" for k, _, _ in self.truth)
 
     def series(self, column: str) -> np.ndarray:
         """One rounds.csv column as floats, round 1 first."""
@@ -140,7 +166,23 @@ class Experiment:
 
     @property
     def rhos(self) -> list[float]:
-        return sorted({r.rho_max for r in self.runs})
+        """The rho_max swept (a [truth]'s growth rate is shown with its truth instead)."""
+        return sorted({r.rho_max for r in self.runs if not r.world_growth}) or sorted(
+            {float(a) for r in self.runs for k, _, a in r.truth if k == "growth_rate_max"})
+
+    @property
+    def truths(self) -> list[tuple]:
+        """The worlds' [truth]s of the runs, first-seen order (``[()]``: none)."""
+        return list(dict.fromkeys(r.truth for r in self.runs))
+
+    def labelled(self) -> Experiment:
+        """The experiment with each strategy named with its run's [truth] beside the
+        planner's values (``"bucb, truth noise_std 10 (planner 5)"``), so that tables and
+        figures keep each truth apart and say it; the experiment itself without truths."""
+        if self.truths == [()]:
+            return self
+        return Experiment(self.folder, [replace(r, strategy=f"{r.strategy}, {r.truth_label}")
+                                        if r.truth else r for r in self.runs])
 
     @property
     def scales(self) -> list[float]:
@@ -161,8 +203,9 @@ class Experiment:
         """The runs of the main tables and figures: at :attr:`main_rho`, with BUCB and the
         Oracle (scale-free) at any scale and the baselines at :attr:`main_scale`."""
         rho, scale = self.main_rho, self.main_scale
-        return [r for r in self.runs if math.isclose(r.rho_max, rho)
-                and (r.strategy in ("bucb", "oracle") or math.isclose(r.scale, scale))]
+        return [r for r in self.runs if (math.isclose(r.rho_max, rho) or r.world_growth)
+                and (r.strategy.split(", ")[0] in ("bucb", "oracle")
+                     or math.isclose(r.scale, scale))]
 
     def cells(self, runs: Iterable[RunRow] | None = None) -> dict[tuple, list[RunRow]]:
         """Runs grouped by (scenario, strategy, rho_max, scale), first-seen order."""
@@ -213,17 +256,19 @@ def load_experiment(folder: str | Path) -> Experiment:
                 rho_max=float(row["rho_max"]), scale=_num(row.get("baseline_score_scale"), 1.0),
                 termination_round=int(row["termination_round"]), cleared=_bool(row["cleared"]),
                 cumulative_hazard=_num(row["cumulative_hazard"]),
-                cleaning_rate=_num(row["cleaning_rate"]), final_mae=_num(row["final_mae"]))
+                cleaning_rate=_num(row["cleaning_rate"]), final_mae=_num(row["final_mae"]),
+                truth=_truth_of_row(row))
         except (KeyError, ValueError) as error:
             raise ReportError(f"{runs_path}: unreadable row ({error})") from None
         runs.append(run)
-        index[(run.scenario, run.strategy, run.seed, run.rho_max, run.scale)] = run
+        index[(run.scenario, run.strategy, run.seed, run.rho_max, run.scale, run.truth)] = run
     rounds_path = folder / "rounds.csv"
     if rounds_path.is_file():
         for row in read_rounds_csv(rounds_path):
             try:
                 key = (row["scenario"], row["strategy"], int(row["seed"]),
-                       float(row["rho_max"]), _num(row.get("baseline_score_scale"), 1.0))
+                       float(row["rho_max"]), _num(row.get("baseline_score_scale"), 1.0),
+                       _truth_of_row(row))
             except (KeyError, ValueError):
                 continue
             run = index.get(key)
@@ -330,12 +375,17 @@ def _stored_key(folder: Path, run: RunRow) -> str:
     or without a scale (only a score-scale sweep names it)."""
     rho_names = [repr(float(run.rho_max)), "default"]
     scales = [f"__scale-{float(run.scale)!r}", ""]
-    for rho in rho_names:
-        for scale in scales:
-            key = f"{run.scenario}__{run.strategy}__rho-{rho}{scale}__seed{run.seed}"
-            if (Path(folder) / "runs" / f"{key}.json").is_file():
-                return key
-    return f"{run.scenario}__{run.strategy}__rho-default__seed{run.seed}"
+    # a truth sweep names its values (the CSV writes them as the key does); a file's own
+    # [truth] is not in the key
+    truths = ["__truth-" + "-".join(f"{k}-{w}" for k, w, _ in run.truth), ""] if run.truth \
+        else [""]
+    for truth in truths:
+        for rho in rho_names:
+            for scale in scales:
+                key = f"{run.scenario}__{run.strategy}{truth}__rho-{rho}{scale}__seed{run.seed}"
+                if (Path(folder) / "runs" / f"{key}.json").is_file():
+                    return key
+    return f"{run.scenario}__{run.strategy}{truths[0]}__rho-default__seed{run.seed}"
 
 
 def run_view_from_experiment(exp: Experiment, run: RunRow) -> RunView:
@@ -393,7 +443,8 @@ def run_view_from_journal(path: str | Path, traces: Sequence[dict] | None = None
         traces = [belief_row(rec) for rec in machine.records]
     strategy = config.get("strategy", "?")
     seed = config.get("seed", "?")
-    initial = simulated_initial_hazard(scenario, seed, positions) \
+    world = Scenario.model_validate(meta["scenario"])  # with the world's [truth], if any
+    initial = simulated_initial_hazard(world, seed, positions) \
         if meta.get("command") == "rehearse" else None
     truth = initial is not None
     if truth:
@@ -438,7 +489,7 @@ def simulated_initial_hazard(scenario: Scenario, seed, positions_km: np.ndarray)
         drawn = scenario_positions(scenario, int(seed))
     if not np.array_equal(drawn, np.asarray(positions_km, dtype=float)):
         return None
-    return rng.uniform(0.0, scenario.hazard.initial_max, size=n)
+    return rng.uniform(0.0, scenario.world_hazard.initial_max, size=n)  # the world's
 
 
 def run_view_from_rounds_csv(path: str | Path, scenario: Scenario | None = None,

@@ -46,7 +46,7 @@ def summary_table(exp: Experiment) -> str:
              "cumulative hazard (ours) | (paper) | cleaning rate (ours) | (paper) | "
              "final MAE (ours) | (paper) |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for (scenario, strategy, _rho, _scale), cell in exp.cells(exp.main_runs()).items():
+    for (scenario, strategy, *_), cell in exp.cells(exp.main_runs()).items():
         t = _stat([r.termination_round for r in cell])
         ch = _stat([r.cumulative_hazard for r in cell])
         cr = _stat([r.cleaning_rate for r in cell])

@@ -38,7 +38,14 @@ from planner.bus.auth import LOCAL_VIEWER, BusAuth
 from planner.bus.config import BusConfig
 from planner.bus.endpoints import free_local_endpoint
 from planner.bus.tls import BusTls
-from planner.metrics import TruthSpan, episode_metrics, name_columns, round_trace
+from planner.metrics import (
+    TruthSpan,
+    episode_metrics,
+    name_columns,
+    round_trace,
+    truth_columns,
+    truth_of,
+)
 from planner.mission.data import MissionConfig, RoundRecord
 from planner.mission.replay import mission_meta
 from planner.service.config import (
@@ -280,7 +287,8 @@ def summarise(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutcom
         metrics = asdict(episode_metrics(outcome.rounds[:n], spans[:n], t_end))
     else:
         metrics = {"termination_round": 0, "cleared": False}
-    body = {**head, **metrics, "rounds": len(outcome.rounds), **outcome.counters}
+    body = {**head, **metrics, "rounds": len(outcome.rounds), **outcome.counters,
+            **truth_columns(truth_of(scenario))}
     if outcome.ended is None:
         body["interrupted"] = True
         body["stopped_in"] = outcome.stopped_in
@@ -292,8 +300,9 @@ def rounds_rows(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutc
     """rounds.csv rows: the run's keys plus the columns of :class:`planner.metrics.RoundTrace`
     (and, with the team's named sites, the routes by name)."""
     keys = {"scenario": scenario.name, "strategy": opts.strategy, "seed": opts.seed,
-            "rho_max": float(scenario.hazard.growth_rate_max)}
-    rows = [{**keys, **asdict(round_trace(rec, span))}
+            "rho_max": float(scenario.world_hazard.growth_rate_max)}  # the world's
+    truth = truth_columns(truth_of(scenario))  # the world's [truth] beside the planner's
+    rows = [{**keys, **asdict(round_trace(rec, span)), **truth}
             for rec, span in zip(outcome.rounds, spans)]
     names = scenario.site_names()
     return [{**row, **name_columns(row, names)} for row in rows] if any(names) else rows

@@ -91,6 +91,7 @@ class PlannerService:
         verdict: Callable[[], bool] | None = None,
         now: Callable[[], float] = time.time,
     ) -> None:
+        scenario = scenario.assumed()  # the planner's side never sees the world's [truth]
         self.scenario = scenario
         self.config = config or ServiceConfig()
         self.positions_km = np.asarray(positions_km, dtype=float)

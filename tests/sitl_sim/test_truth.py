@@ -24,6 +24,8 @@ iterations = 50
 [routing.cleaning]
 iterations = 10
 """
+#: a world of its own: faster growth, noisier readings, higher initial hazards
+TRUTH = "[truth]\ngrowth_rate_max = 0.2\nnoise_std = 10.0\ninitial_max = 150.0\n"
 
 
 def test_world_from_scenario_is_the_planners_layout():
@@ -34,6 +36,16 @@ def test_world_from_scenario_is_the_planners_layout():
     assert np.array_equal(world.world.positions_km, layout.positions_km)
     assert np.array_equal(world.truth().hazard, np.clip(layout.initial_hazard, 0, 200))
     assert world.round == 1
+
+
+def test_world_from_scenario_runs_on_the_truth():
+    """A scenario's [truth] overrides [hazard] in the simulated world: the same layout,
+    the truth's initial hazards (half again as high here) and sensor noise."""
+    plain, told = scenario(SMALL), scenario(SMALL + TRUTH)
+    a, b = SimWorld.from_scenario(plain, seed=11), SimWorld.from_scenario(told, seed=11)
+    assert np.array_equal(a.world.positions_km, b.world.positions_km)
+    assert np.allclose(b.truth().hazard, 1.5 * a.truth().hazard)
+    assert b.world.params.noise_std == 10.0 and a.world.params.noise_std == 5.0
 
 
 def test_site_lookup_by_position_within_tolerance():
@@ -111,7 +123,7 @@ def _rehearse(sc, strategy, seed):
     """planner/headless.py's loop, but with SimWorld and the round signal instead of evolve()."""
     world = SimWorld.from_scenario(sc, seed)
     comp = WorldComponent(world)
-    planner = RoundPlanner(world.world.positions_km, sc, make_strategy(strategy), seed)
+    planner = RoundPlanner(world.world.positions_km, sc.assumed(), make_strategy(strategy), seed)
     cap = sc.fleet.ugv_capacity
     hazards, removed, t_end = [], [], sc.run.max_rounds
     for t in range(1, sc.run.max_rounds + 1):
@@ -145,12 +157,14 @@ def _packed(msg):
     return m2.MAVLink(None).parse_buffer(msg.pack(enc))[0]
 
 
-@pytest.mark.parametrize("strategy,seed", [("bucb", 3), ("point_estimate", 5)])
-def test_rehearsal_through_simworld_reproduces_the_headless_engine(strategy, seed):
+@pytest.mark.parametrize("strategy,seed,truth", [("bucb", 3, ""), ("point_estimate", 5, ""),
+                                                 ("bucb", 3, TRUTH)])
+def test_rehearsal_through_simworld_reproduces_the_headless_engine(strategy, seed, truth):
     """Driving SimWorld with the round signal (round starts at 1, readings of the current
     round with visit 0, cleaning in arrival order) gives the headless engine's numbers
-    exactly: per-round hazard, removal and termination round."""
-    sc = scenario(SMALL)
+    exactly: per-round hazard, removal and termination round; also in a world with its
+    own [truth] (the planner told [hazard] alone)."""
+    sc = scenario(SMALL + truth)
     ref = run_episode(sc, strategy, seed)
     hazards, removed, t_end = _rehearse(sc, strategy, seed)
     assert t_end == ref.metrics.termination_round

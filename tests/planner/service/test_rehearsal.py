@@ -128,6 +128,33 @@ async def test_rehearsal_matches_headless_for_seeds_0_to_4(seed, strategy):
 
 @pytest.mark.asyncio
 @pytest.mark.timeout(120)
+async def test_a_rehearsal_in_a_world_of_its_own_matches_headless_and_journals_its_truth(
+        tmp_path):
+    """Scenario 1 with a [truth] (faster growth and spread, noisier sensors, higher
+    starts), seed 1, BUCB: the simulated fleet runs on the truth while the planner plans
+    with [hazard], as headless; the rows say the truth beside the planner's values, and
+    the journal's meta keeps the truth the world ran on."""
+    from planner.mission.replay import restore
+
+    truth = {"growth_rate_max": 0.15, "spread_coefficient": 0.02, "noise_std": 10.0,
+             "initial_max": 150.0}
+    sc = load_scenario(SC1).with_overrides(truth=truth)
+    ref = run_episode(sc, "bucb", 1)
+    assert ref.rounds[0].hazard_start != run_episode(load_scenario(SC1), "bucb", 1) \
+        .rounds[0].hazard_start  # the truth is another world
+    journal = tmp_path / "journal.sqlite"
+    result = await rehearse(sc, RehearsalOptions(seed=1, speedup=FAST, journal=journal))
+    _assert_equivalent(result, ref)
+    assert result.rows[0]["rho_max"] == 0.15
+    assert (result.rows[0]["truth_noise_std"], result.rows[0]["assumed_noise_std"]) == (10.0, 5.0)
+    assert result.summary["truth_initial_max"] == 150.0
+    restored = restore(journal)
+    assert restored.meta["scenario"]["truth"] == truth
+    assert restored.machine.scenario.truth is None
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
 async def test_killed_uav_is_dropped_the_mission_goes_on_and_its_readings_are_kept():
     """uav1 is killed in round 2 after two readings: the events topic says vehicle_lost
     for uav1, round 3 senses with uav2 only, and every reading uav1 made before dying
