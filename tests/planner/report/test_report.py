@@ -283,3 +283,30 @@ def test_an_experiment_without_its_stored_runs_still_gets_the_aggregate_figures(
     assert {p.stem for p in report.figures} == set(AGGREGATE_FIGURES)
     assert any("no stored run" in n for n in report.notes)
     assert "no stored run" in report.markdown.read_text()
+
+
+def test_a_truth_sweep_shows_each_worlds_truth_beside_the_planners_values(tmp_path):
+    """An experiment over two worlds (--truth-set noise_std=2.5,10): the summary table and
+    every aggregate figure's legend name each strategy with its world's truth beside the
+    planner's value, the cells are kept apart, and a run of it is drawn again from its
+    stored key (the same termination round, no note)."""
+    out = tmp_path / "out"
+    tasks = make_tasks(SCENARIOS[:1], ["bucb"], [0, 1],
+                       truths=[{"noise_std": 2.5}, {"noise_std": 10.0}])
+    write_outputs(out, run_tasks(tasks, workers=1, store=RunStore(out)))
+    exp = load_experiment(out)
+    assert exp.truths == [(("noise_std", "2.5", "5.0"),), (("noise_std", "10.0", "5.0"),)]
+    shown = exp.labelled()
+    labels = ["bucb, truth noise_std 2.5 (planner 5)", "bucb, truth noise_std 10 (planner 5)"]
+    assert shown.strategies == labels
+    assert [len(c) for c in shown.cells(shown.main_runs()).values()] == [2, 2]
+    for name, fig in experiment_figures(shown).items():
+        texts = {t.get_text() for lg in fig.legends + [a.get_legend() for a in fig.axes
+                                                       if a.get_legend() is not None]
+                 for t in lg.get_texts()}
+        assert all(any(t.startswith(label) for t in texts) for label in labels), name
+    report = experiment_report(out, out / "report", run="scenario1:bucb:1")
+    md = report.markdown.read_text()
+    assert all(f"| scenario1 | {label} | 2 |" in md for label in labels)
+    assert "Worlds (the simulator's [truth] beside the planner's [hazard])" in md
+    assert "run again" not in md and "## One run: scenario1 bucb seed 1" in md
