@@ -279,10 +279,10 @@ def run_episode_detail(
     ended = fleet.run()
     traces = tuple(round_trace(rec, span) for rec, span in zip(machine.records, fleet.truths))
     metrics = episode_metrics(machine.records, fleet.truths, ended.termination_round)
+    truth = tuple((k, getattr(params, k), a) for k, _, a in truth_of(scenario))  # as run
     result = EpisodeResult(scenario=scenario.name, strategy=strategy, seed=int(seed),
                            rho_max=float(params.growth_rate_max), metrics=metrics,
-                           rounds=traces,
-                           truth=tuple((k, getattr(params, k), a) for k, _, a in truth_of(scenario)))
+                           rounds=traces, truth=truth)
     return EpisodeDetail(result, np.asarray(world.positions_km, dtype=float), initial,
                          tuple(machine.records), tuple(fleet.truths))
 

@@ -81,9 +81,10 @@ def make_tasks(
 ) -> list[Task]:
     """Every run of a sweep, in the order the files list them: scenario, truth, rho_max,
     score scale, strategy, seed. With ``truths`` (a truth sweep), each scenario runs once
-    per truth, its ``[truth]`` overridden with it (the planner's ``[hazard]`` unchanged). With ``score_scales`` (a scale sweep), each baseline runs at
-    every scale, each scenario overridden with ``scoring.baseline_score_scale``; BUCB and
-    the Oracle (:data:`SCALE_FREE`) run once, at the scenario's own scale. A strategy
+    per truth, its ``[truth]`` overridden with it (the planner's ``[hazard]`` unchanged).
+    With ``score_scales`` (a scale sweep), each baseline runs at every scale, each
+    scenario overridden with ``scoring.baseline_score_scale``; BUCB and the Oracle
+    (:data:`SCALE_FREE`) run once, at the scenario's own scale. A strategy
     named in ``policies`` is the model policy with those parameters (:attr:`Task.policy`)."""
     policies = policies or {}
     tasks: list[Task] = []
@@ -146,7 +147,8 @@ def _sweep_result(task: Task, result: EpisodeResult) -> SweepResult:
         return result
     return SweepResult(scenario=result.scenario, strategy=result.strategy, seed=result.seed,
                        rho_max=result.rho_max, metrics=result.metrics, rounds=result.rounds,
-                       truth=result.truth, baseline_score_scale=float(task.scenario.scoring.baseline_score_scale))
+                       truth=result.truth,
+                       baseline_score_scale=float(task.scenario.scoring.baseline_score_scale))
 
 
 class StoreError(PlannerError):
