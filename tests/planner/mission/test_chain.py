@@ -25,8 +25,9 @@ from planner.mission.replay import NO_CHAIN, replay, restore
 from tests.planner.mission.test_journal import _journal
 
 ROOT = Path(__file__).resolve().parents[3]
-OLD_JOURNALS = [Path("/work/base_out/reh1/journal.sqlite"),
-                Path("/work/base_out/reh2/journal.sqlite")]
+# a journal written before the chain (schema 1), by hazfleet at e2b8d00: ``hazfleet
+# rehearse`` of scenario 1 cut to two rounds (``[run] max_rounds = 2``), seed 3, 200x
+OLD_JOURNALS = [Path(__file__).with_name("data") / "journal_schema1.sqlite"]
 
 # a headless mission journaled by a process that SIGKILLs itself after its N-th event
 # (argv: path, N, then "key" for an HMAC chain, "belief" for run's stop rule); the journal
@@ -321,12 +322,10 @@ def test_a_removed_row_is_named(tmp_path, capsys):
     assert "events row 12 missing" in _err_line(capsys)
 
 
-@pytest.mark.parametrize("old", OLD_JOURNALS, ids=["reh1", "reh2"])
+@pytest.mark.parametrize("old", OLD_JOURNALS, ids=["scenario1_two_rounds"])
 def test_an_old_journal_replays_as_before_with_a_one_line_note(tmp_path, capsys, old):
-    """The baseline's journals (schema 1, no chain, copied first): replay exits 0 with the
+    """A journal of before the chain (schema 1, no chain, copied first): replay exits 0 with the
     same line as before, and one note on stderr that they carry no hash chain."""
-    if not old.exists():
-        pytest.skip(f"{old} is not on this machine")
     copy = tmp_path / "old.sqlite"
     shutil.copy(old, copy)
     os.chmod(copy, 0o644)
@@ -338,12 +337,10 @@ def test_an_old_journal_replays_as_before_with_a_one_line_note(tmp_path, capsys,
     assert not head_path(copy).exists()
 
 
-@pytest.mark.parametrize("old", OLD_JOURNALS, ids=["reh1", "reh2"])
+@pytest.mark.parametrize("old", OLD_JOURNALS, ids=["scenario1_two_rounds"])
 def test_an_old_journal_resumes_and_stays_without_a_chain(tmp_path, old):
-    """A baseline journal (schema 1, copied first) is restored with the note, appended to as
+    """A journal of before the chain (schema 1, copied first) is restored with the note, appended to as
     before (its new rows carry no chain, no head file is made) and still replays."""
-    if not old.exists():
-        pytest.skip(f"{old} is not on this machine")
     copy = tmp_path / "old.sqlite"
     shutil.copy(old, copy)
     os.chmod(copy, 0o644)
