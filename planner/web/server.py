@@ -52,6 +52,7 @@ _STATIC = {
     "app.js": "text/javascript",
     "zoom.js": "text/javascript",
     "controls.js": "text/javascript",
+    "chart.js": "text/javascript",
     "style.css": "text/css",
     "favicon.svg": "image/svg+xml",
 }

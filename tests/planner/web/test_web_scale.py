@@ -208,3 +208,25 @@ async def test_the_500_site_rehearsal_in_a_browser(browser):
         assert _severe(browser) == []
     finally:
         await stop_all([follow], [monitor], rehearsal)
+
+
+_CHART = """
+const pts = [...document.querySelectorAll('#chart circle[data-round]')];
+return {closed: pts.filter(c => !c.hasAttribute('data-open')).map(c => +c.getAttribute('data-round')),
+        open: pts.filter(c => c.hasAttribute('data-open')).map(c => +c.getAttribute('data-round')),
+        label: [...document.querySelectorAll('#chart text.open')].map(t => t.textContent)};
+"""
+
+
+@pytest.mark.asyncio
+@pytest.mark.timeout(120)
+async def test_the_chart_draws_the_closed_rounds_and_the_one_in_progress_apart(browser):
+    """Three rounds, the third in sensing: the chart (chart.js) draws rounds 1 and 2 as
+    closed points and round 3 as the open one, labelled in progress."""
+    state = MissionState(SC500.name)
+    for m in fleet_messages(SC500, rounds=3):
+        state.apply(m)
+    async with WebMonitor(None, state=state) as monitor:
+        await asyncio.to_thread(browser.get, monitor.url)
+        page = await until(browser, lambda p: p["open"], "the chart", script=_CHART)
+    assert page == {"closed": [1, 2], "open": [3], "label": ["round 3 in progress"]}
