@@ -62,9 +62,11 @@ def _fail(message: str, code: int) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
+    try:  # matplotlib is the report extra (the figures' modules import it when drawn)
+        import matplotlib  # noqa: F401
+
         from planner.report import build as report
-    except ImportError as error:  # matplotlib is the report extra
+    except ImportError as error:
         return _fail(f"the report needs matplotlib ({error}): pip install -e '.[report]'", 1)
     tiles = args.tiles
     if tiles is not None:

@@ -283,3 +283,15 @@ def test_an_experiment_without_its_stored_runs_still_gets_the_aggregate_figures(
     assert {p.stem for p in report.figures} == set(AGGREGATE_FIGURES)
     assert any("no stored run" in n for n in report.notes)
     assert "no stored run" in report.markdown.read_text()
+
+
+def test_without_matplotlib_the_report_is_one_line_naming_the_extra(experiment, tmp_path,
+                                                                     capsys, monkeypatch):
+    """A checkout installed without the report extra: ``hazfleet report`` says so in one
+    line (exit 1) and writes nothing, instead of a traceback from the first figure."""
+    monkeypatch.setitem(__import__("sys").modules, "matplotlib", None)
+    out = tmp_path / "report"
+    assert main(["report", str(experiment), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "needs matplotlib" in err[0] and ".[report]" in err[0]
+    assert not out.exists()
