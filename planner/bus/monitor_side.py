@@ -411,7 +411,8 @@ async def control_request(session: zenoh.Session, cfg: BusConfig, action: str,
         # a query access control drops gets no reply, like one nobody serves: the
         # planner's token (which viewers may see) tells the two apart
         as_user = f" for user {cfg.credentials.user!r}" if cfg.credentials else ""
-        if await _planner_alive(session, cfg.keys, min(timeout_s, 2.0)):
+        # (as long as the request had: on a loaded machine 2 s was once too little)
+        if await _planner_alive(session, cfg.keys, timeout_s):
             if cfg.credentials is None:  # an open bus: no access control to blame
                 raise BusError(f"the planner of mission {cfg.mission} is alive but did "
                                "not answer the control request (it does not take control "
