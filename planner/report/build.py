@@ -24,12 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
-from planner.report.data import (
-    Experiment,
-    ReportError,
-    RunRow,
+from planner.report.data import Experiment, ReportError, RunRow, load_experiment
+from planner.report.run_view import (
     RunView,
-    load_experiment,
     run_view_from_experiment,
     run_view_from_journal,
     run_view_from_rounds_csv,

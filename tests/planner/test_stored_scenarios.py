@@ -1,7 +1,7 @@
 """Scenarios stored before issue 23 (flat routing keys) still load where they are read:
 a journal's meta (planner/mission/replay.py), an experiment's stored runs for
 ``--resume`` (planner/experiment/runner.py) and for ``hazfleet report``
-(planner/report/data.py)."""
+(planner/report/run_view.py)."""
 
 import json
 from pathlib import Path
@@ -14,7 +14,7 @@ from hazmodel.scenario import load_scenario
 from planner.experiment.runner import RunStore, StoreError, make_tasks, run_tasks, task_key
 from planner.mission.machine import MissionConfig
 from planner.mission.replay import machine_from_meta, mission_meta
-from planner.report.data import stored_run
+from planner.report.run_view import stored_run
 from tests.hazmodel.test_routing import FLAT_DEFAULTS
 
 ROOT = Path(__file__).resolve().parents[2]

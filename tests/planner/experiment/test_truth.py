@@ -214,7 +214,7 @@ def test_a_journal_records_the_worlds_truth_and_the_planner_restored_has_none(tm
     from planner.mission.journal import Journal
     from planner.mission.machine import MissionRun
     from planner.mission.replay import JournaledMission, mission_meta, restore
-    from planner.report.data import run_view_from_journal
+    from planner.report.run_view import run_view_from_journal
 
     scenario = _small().with_overrides(truth=HARD)
     world = HazardWorld.draw(scenario.sites.count, world_params(scenario), 3)

@@ -26,9 +26,8 @@ from planner.report.build import (
     run_figures,
     run_report,
 )
-from planner.report.data import (
-    load_experiment,
-    parse_routes,
+from planner.report.data import load_experiment, parse_routes
+from planner.report.run_view import (
     run_view_from_experiment,
     run_view_from_journal,
     run_view_from_rounds_csv,
@@ -310,3 +309,15 @@ def test_a_truth_sweep_shows_each_worlds_truth_beside_the_planners_values(tmp_pa
     assert all(f"| scenario1 | {label} | 2 |" in md for label in labels)
     assert "Worlds (the simulator's [truth] beside the planner's [hazard])" in md
     assert "run again" not in md and "## One run: scenario1 bucb seed 1" in md
+
+
+def test_without_matplotlib_the_report_is_one_line_naming_the_extra(experiment, tmp_path,
+                                                                     capsys, monkeypatch):
+    """A checkout installed without the report extra: ``hazfleet report`` says so in one
+    line (exit 1) and writes nothing, instead of a traceback from the first figure."""
+    monkeypatch.setitem(__import__("sys").modules, "matplotlib", None)
+    out = tmp_path / "report"
+    assert main(["report", str(experiment), "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "needs matplotlib" in err[0] and ".[report]" in err[0]
+    assert not out.exists()
