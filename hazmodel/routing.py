@@ -1,21 +1,23 @@
 """The scenario's ``[routing]`` section: the cost of travel and one settings model per solver.
 
-Layout (``missions/scenario200.toml``)::
+Layout::
 
     [routing]
     cost_per_km = 1.0            # c, both VRPPs
 
-    [routing.sensing]            # the sensing search: ILSSettings or PyVRPSettings
-    solver = "pyvrp"             # "ils" (the default) or "pyvrp"; only that solver's keys
+    [routing.sensing]            # the sensing search: SISRSettings, ILSSettings or PyVRPSettings
+    solver = "pyvrp"             # "sisr" (the default), "ils" or "pyvrp"; only its keys
     iterations = 1500
 
     [routing.cleaning]           # the cleaning VRPP: CleaningSettings
     iterations = 50
 
-``[routing.sensing]`` is a union told apart by ``solver`` (``"ils"`` when it is left
-out): each model holds only the keys its solver reads (``planner/routing/sensing_ils.py``,
-``planner/routing/sensing_pyvrp.py``; ``exact_max_sites`` is read before either, by
-``planner/routing/sensing_exact.py``). Every model is frozen and refuses unknown keys;
+``[routing.sensing]`` is a union told apart by ``solver`` (``"sisr"`` when it is left
+out): each model holds only the keys its solver reads (``planner/routing/sensing_sisr.py``,
+``planner/routing/sensing_ils.py``, ``planner/routing/sensing_pyvrp.py``;
+``exact_max_sites`` is read before any, by ``planner/routing/sensing_exact.py``). The
+team-orienteering search ``"ils"`` was the default until issue 28: scenarios stored with
+it (journals, experiment runs) name it and plan as they did. Every model is frozen and refuses unknown keys;
 stops are counted in iterations, so a run repeats exactly on any machine. Where a key
 says "0 = never", 0 turns the step off.
 
@@ -23,7 +25,8 @@ Compatibility: until issue 23 these were 18 flat keys of ``[routing]``
 (``sensing_iterations``, ``history_length``, ``cleaning_split_from_ugvs``, ...:
 :data:`FLAT_KEYS`). Journals and experiment runs store ``Scenario.model_dump()``, so a
 stored scenario may hold them: :class:`RoutingConfig` migrates them when it is
-validated (:func:`migrate_flat_keys`; the keys the chosen solver never read are dropped).
+validated (:func:`migrate_flat_keys`; the keys the chosen solver never read are dropped;
+no ``sensing_solver``: ``"ils"``, the default of that layout).
 A scenario file or an override that spells a flat key is refused by
 :mod:`hazmodel.scenario` with the new spelling (:func:`new_spelling`).
 """
@@ -36,7 +39,8 @@ from pydantic import BaseModel, ConfigDict, Discriminator, Field, Tag, model_val
 
 __all__ = [
     "FLAT_KEYS", "SENSING_SOLVERS", "CleaningSettings", "ILSSettings", "PyVRPSettings",
-    "RoutingConfig", "SensingSettings", "merge_sensing", "migrate_flat_keys", "new_spelling",
+    "RoutingConfig", "SISRSettings", "SensingSettings", "merge_sensing", "migrate_flat_keys",
+    "new_spelling",
 ]
 
 Iterations = Annotated[int, Field(ge=1)]
@@ -53,10 +57,36 @@ class _Settings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+class SISRSettings(_Settings):
+    """Ruin and recreate by string removals (``planner/routing/sisr.py``), the sensing
+    default at every size: ``iterations_per_site`` iterations per site offered, at most
+    ``max_iterations``, unless ``iterations`` fixes them (an iteration costs about the
+    same at 50 sites as at 1,000; the figures that chose them: docs/routing.md and
+    docs/scale.md)."""
+
+    solver: Literal["sisr"] = "sisr"
+    iterations: Annotated[int, Field(ge=0)] = 0  # a fixed count (0 = by the sites)
+    iterations_per_site: Iterations = 60
+    max_iterations: Iterations = 10000
+    starts: Starts = 1
+    # the nearest sites each site's insertions and ruins look at (granular neighbourhood)
+    candidates: Annotated[int, Field(ge=1)] = 20
+    # the sites one ruin takes out on average, and at most in one string of a route
+    mean_removed: Annotated[int, Field(ge=1)] = 15
+    max_string: Annotated[int, Field(ge=1)] = 15
+    empty_patience: EmptyPatience = 20
+    exact_max_sites: ExactMaxSites = 13
+
+    def iterations_for(self, sites: int) -> int:
+        """The iterations of one search over ``sites`` sites offered."""
+        if self.iterations:
+            return self.iterations
+        return min(self.max_iterations, self.iterations_per_site * max(sites, 1))
+
+
 class ILSSettings(_Settings):
-    """The team-orienteering search (``planner/routing/ils.py``), the sensing default:
-    measured by ``benchmarks/routing.py`` against 30-s PyVRP runs, 800 iterations have a
-    third less gap than PyVRP's 400 at a third of its CPU."""
+    """The team-orienteering search (``planner/routing/ils.py``), the sensing default until
+    issue 28 (it does not scale: its local search grows with the square of the sites)."""
 
     solver: Literal["ils"] = "ils"
     iterations: Iterations = 800
@@ -89,19 +119,22 @@ class PyVRPSettings(_Settings):
 
 
 #: the sensing solvers by the name ``[routing.sensing] solver`` gives them
-SENSING_SOLVERS: dict[str, type[_Settings]] = {"ils": ILSSettings, "pyvrp": PyVRPSettings}
-_DEFAULT_SOLVER = "ils"
+SENSING_SOLVERS: dict[str, type[_Settings]] = {
+    "sisr": SISRSettings, "ils": ILSSettings, "pyvrp": PyVRPSettings}
+_DEFAULT_SOLVER = "sisr"
+_FLAT_DEFAULT_SOLVER = "ils"  # the default when the flat keys were written
 
 
 def _solver_of(value: Any) -> Any:
-    """The tag of a ``[routing.sensing]`` table: its ``solver``, ``"ils"`` when left out."""
+    """The tag of a ``[routing.sensing]`` table: its ``solver``, ``"sisr"`` when left out."""
     if isinstance(value, dict):
         return value.get("solver", _DEFAULT_SOLVER)
     return getattr(value, "solver", None)
 
 
 SensingSettings = Annotated[
-    Annotated[ILSSettings, Tag("ils")] | Annotated[PyVRPSettings, Tag("pyvrp")],
+    Annotated[SISRSettings, Tag("sisr")] | Annotated[ILSSettings, Tag("ils")]
+    | Annotated[PyVRPSettings, Tag("pyvrp")],
     Discriminator(_solver_of),
 ]
 
@@ -168,7 +201,8 @@ def migrate_flat_keys(data: Any) -> Any:
     for flat, (table, key) in FLAT_KEYS.items():
         if flat in data:
             tables[table][key] = data[flat]
-    keep = _keys_of(tables["sensing"].get("solver", _DEFAULT_SOLVER))
+    tables["sensing"].setdefault("solver", _FLAT_DEFAULT_SOLVER)
+    keep = _keys_of(tables["sensing"]["solver"])
     if keep is not None:
         tables["sensing"] = {k: v for k, v in tables["sensing"].items() if k in keep}
     return {**out, **tables}
@@ -176,12 +210,18 @@ def migrate_flat_keys(data: Any) -> Any:
 
 def merge_sensing(current: dict[str, Any], given: dict[str, Any]) -> dict[str, Any]:
     """``[routing.sensing]`` with the keys ``given`` replaced. A ``solver`` other than the
-    current one switches solver: the current keys the new solver lacks are dropped, the
-    others kept; the keys given with it are validated as its own."""
-    solver = given.get("solver", current.get("solver", _DEFAULT_SOLVER))
-    if solver != current.get("solver", _DEFAULT_SOLVER):
+    current one switches solver: the current keys the new solver lacks are dropped, and
+    so are those at the current solver's default (``"sisr"``'s ``iterations = 0``, by
+    the sites, is no count for another solver); the others are kept; the keys given with
+    it are validated as its own."""
+    was = current.get("solver", _DEFAULT_SOLVER)
+    solver = given.get("solver", was)
+    if solver != was:
         keep = _keys_of(solver) or {"solver"}
-        current = {k: v for k, v in current.items() if k in keep}
+        model = SENSING_SOLVERS.get(was) if isinstance(was, str) else None
+        defaults = model().model_dump() if model is not None else {}
+        current = {k: v for k, v in current.items()
+                   if k in keep and (k == "solver" or k not in defaults or v != defaults[k])}
     return {**current, **given}
 
 
@@ -189,7 +229,7 @@ class RoutingConfig(_Settings):
     """Both VRPPs: the travel cost, the sensing solver's settings, the cleaning solver's."""
 
     cost_per_km: Annotated[float, Field(gt=0)] = 1.0  # c
-    sensing: SensingSettings = ILSSettings()
+    sensing: SensingSettings = SISRSettings()
     cleaning: CleaningSettings = CleaningSettings()
 
     @model_validator(mode="before")

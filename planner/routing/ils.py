@@ -38,27 +38,12 @@ import numpy as np
 from numba import njit
 
 from planner.errors import RoutingError
+from planner.routing.granular import checked_instance, randint, seed_state, two_opt
 
 _BIG = np.int64(1) << np.int64(60)  # above any detour
 _FLAGS_CHAIN = 0  # the iterations' local search: insert, 2-opt, relocate, drop
 _SWAP, _REPLACE, _PAIR = 1, 2, 4  # added on a new best
 _FLAGS_BEST = _SWAP | _REPLACE | _PAIR
-
-
-@njit(cache=True, nogil=True)
-def _next(state):
-    """xorshift64 (13, 7, 17): the next state, which is also the draw."""
-    x = state[0]
-    x ^= x << np.uint64(13)
-    x ^= x >> np.uint64(7)
-    x ^= x << np.uint64(17)
-    state[0] = x
-    return x
-
-
-@njit(cache=True, nogil=True)
-def _randint(state, n):
-    return np.int64(_next(state) % np.uint64(n))
 
 
 @njit(cache=True, nogil=True)
@@ -126,30 +111,9 @@ def _take(route, rlen, where, k, p):
 @njit(cache=True, nogil=True)
 def _two_opt(D, route, k, rlen, length):
     """2-opt within route ``k`` (first improvement) until none shortens it."""
-    m = rlen[k]
-    changed = False
-    again = True
-    while again:
-        again = False
-        for a in range(-1, m - 1):
-            na = 0 if a < 0 else route[k, a]
-            nb = route[k, a + 1]
-            for c in range(a + 1, m):
-                nc = route[k, c]
-                nd = 0 if c + 1 >= m else route[k, c + 1]
-                delta = D[na, nc] + D[nb, nd] - D[na, nb] - D[nc, nd]
-                if delta < 0:
-                    lo, hi = a + 1, c
-                    while lo < hi:
-                        route[k, lo], route[k, hi] = route[k, hi], route[k, lo]
-                        lo += 1
-                        hi -= 1
-                    length[k] += delta
-                    again = changed = True
-                    break
-            if again:
-                break
-    return changed
+    delta = two_opt(D, route, k, rlen[k])
+    length[k] += delta
+    return delta < 0
 
 
 @njit(cache=True, nogil=True)
@@ -349,7 +313,7 @@ def _fresh_start(D, L, route, rlen, length, where, state):
     where[:] = -1
     for k in range(route.shape[0]):
         for _ in range(20):  # a few draws: sites beyond the range are dropped by the check
-            j = 1 + _randint(state, n - 1)
+            j = 1 + randint(state, n - 1)
             if where[j] < 0 and D[0, j] + D[j, 0] <= L:
                 _put(route, rlen, where, k, 0, j)
                 length[k] = D[0, j] + D[j, 0]
@@ -364,12 +328,7 @@ def _search(D, P, K, L, iterations, seed, restart_after, empty_patience):
     length = np.zeros(K, dtype=np.int64)
     where = np.full(n, -1, dtype=np.int64)
     held = np.zeros(n, dtype=np.bool_)
-    state = np.zeros(1, dtype=np.uint64)
-    # splitmix64 of the seed: a non-zero, well-mixed start for xorshift
-    z = np.uint64(seed) + np.uint64(0x9E3779B97F4A7C15)
-    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    state[0] = (z ^ (z >> np.uint64(31))) | np.uint64(1)
+    state = seed_state(seed)
     _local_search(D, P, L, route, rlen, length, where, held, _FLAGS_BEST)
     best_route, best_rlen = route.copy(), rlen.copy()
     best = _profit(P, route, rlen, length)
@@ -382,7 +341,7 @@ def _search(D, P, K, L, iterations, seed, restart_after, empty_patience):
             m = rlen[k]
             if m == 0:
                 continue
-            start = _randint(state, m)
+            start = randint(state, m)
             for _ in range(min(size, m)):
                 held[_take(route, rlen, where, k, start if start < rlen[k] else 0)] = True
             length[k] = _route_length(D, route, k, rlen)
@@ -419,23 +378,11 @@ def solve_orienteering(dist, prizes, vehicles: int, max_distance: int, iteration
     ``empty_patience``: stop once the best plan has visited nothing for that many
     iterations (None: never). Raises :class:`~planner.errors.RoutingError` on bad input.
     """
-    D = np.asarray(dist)
-    p = np.asarray(prizes)
-    n = p.shape[0] if p.ndim == 1 else -1
-    if n < 0 or D.shape != (n + 1, n + 1):
-        raise RoutingError(f"dist must be (n + 1) x (n + 1) for n = len(prizes) clients "
-                           f"(got {D.shape} and {p.shape})")
-    if not (np.issubdtype(D.dtype, np.integer) and np.issubdtype(p.dtype, np.integer)):
-        raise RoutingError("dist and prizes must be integers (PyVRP's units)")
-    if (D < 0).any() or (p < 0).any():
-        raise RoutingError("dist and prizes must be >= 0")
-    if vehicles < 1:
-        raise RoutingError(f"vehicles must be >= 1 (got {vehicles})")
-    if iterations < 0 or restart_after < 0 or max_distance < 0:
+    D, p = checked_instance(dist, prizes, vehicles, max_distance, empty_patience)
+    n = p.shape[0]
+    if iterations < 0 or restart_after < 0:
         raise RoutingError("iterations, restart_after and max_distance must be >= 0 (got "
                            f"{iterations}, {restart_after}, {max_distance})")
-    if empty_patience is not None and empty_patience < 1:
-        raise RoutingError(f"empty_patience must be >= 1 (got {empty_patience})")
     if n == 0:
         return [[] for _ in range(vehicles)]
     route, rlen = _search(np.ascontiguousarray(D, dtype=np.int64),

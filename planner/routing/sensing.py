@@ -16,10 +16,12 @@ from planner.routing.sensing_exact import ExactSensing, exact_applies
 from planner.routing.sensing_ils import TeamOrienteering
 from planner.routing.sensing_instance import SensingInstance, SensingSolver, sensing_instance
 from planner.routing.sensing_pyvrp import PyVRPSearch
+from planner.routing.sensing_sisr import StringRemovals
 from planner.routing.starts import Seeded
 
 #: the sensing solvers by the name the scenario gives them
-SOLVERS: dict[str, SensingSolver] = {"ils": TeamOrienteering(), "pyvrp": PyVRPSearch()}
+SOLVERS: dict[str, SensingSolver] = {
+    "sisr": StringRemovals(), "ils": TeamOrienteering(), "pyvrp": PyVRPSearch()}
 EXACT: SensingSolver = ExactSensing()
 
 if set(SOLVERS) != set(SENSING_SOLVERS):
@@ -42,3 +44,15 @@ def solve_sensing(problem: SensingProblem, solve: Seeded[SensingSettings],
         empty = tuple(Route(v, (), 0.0) for v in problem.vehicles)
         return Plan("sensing", empty, 0.0, True, round_index)
     return choose_solver(instance, solve.settings).solve(instance, solve.settings, solve.seed)
+
+
+def warm_up(settings: SensingSettings) -> None:
+    """Compile the chosen solver's numba search now (or load it from numba's cache), so
+    that round 1 does not wait for the compiler; PyVRP's search needs nothing."""
+    if settings.solver == "sisr":
+        from planner.routing.sisr import warm_up as compile_search
+    elif settings.solver == "ils":
+        from planner.routing.ils import warm_up as compile_search
+    else:
+        return
+    compile_search()

@@ -10,6 +10,8 @@ most profitable plan is kept (ties: the first start).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from pyvrp import Solution as PyVRPSolution
 
@@ -29,6 +31,17 @@ def plan_profit(dist: np.ndarray, prizes: np.ndarray, routes: list[list[int]]) -
     return total
 
 
+def best_of_starts(search: Callable[[int], list[list[int]]], starts: int, dist: np.ndarray,
+                   prizes: np.ndarray) -> list[list[int]]:
+    """``search(0)``, or with several starts the most profitable of ``search(j)`` for
+    ``j < starts`` (on threads, ``planner/routing/starts.py``; ties: the first)."""
+    if starts == 1:
+        return search(0)
+    found = map_starts(search, starts)
+    profits = [plan_profit(dist, prizes, r) for r in found]
+    return found[profits.index(max(profits))]
+
+
 class TeamOrienteering:
     """:func:`planner.routing.ils.solve_orienteering` on the sensing instance."""
 
@@ -45,10 +58,5 @@ class TeamOrienteering:
                                       start_seed(seed, start), settings.restart_after,
                                       settings.empty_patience or None)
 
-        if settings.starts == 1:
-            routes = search(0)
-        else:
-            found = map_starts(search, settings.starts)
-            profits = [plan_profit(dist, prizes, r) for r in found]
-            routes = found[profits.index(max(profits))]  # the first of ties
+        routes = best_of_starts(search, settings.starts, dist, prizes)
         return instance.decode(PyVRPSolution(instance.data, [r for r in routes if r]))

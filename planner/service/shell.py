@@ -54,6 +54,7 @@ from planner.mission.data import RoundRecord
 from planner.mission.journal import Journal
 from planner.mission.machine import MissionRun
 from planner.mission.replay import JournaledMission
+from planner.routing.sensing import warm_up
 from planner.service.actions import ActionRunner
 from planner.service.config import MissionOutcome, Role, ServiceConfig, ServiceError
 from planner.service.discovery import find_roles
@@ -196,12 +197,10 @@ class PlannerService:
         """Run the mission to its end; :meth:`discover` first (done here if not yet)."""
         if not self.slots:
             await self.discover()
-        if self.scenario.routing.sensing.solver == "ils":
-            # compiled (or loaded from numba's cache) before the first round, in the
-            # machine's thread, not in round 1's plan while the vehicles wait
-            from planner.routing.ils import warm_up
-
-            await asyncio.get_running_loop().run_in_executor(self._executor, warm_up)
+        # the sensing search compiled (or loaded from numba's cache) before the first
+        # round, in the machine's thread, not in round 1's plan while the vehicles wait
+        await asyncio.get_running_loop().run_in_executor(
+            self._executor, warm_up, self.scenario.routing.sensing)
         state_loop = self.actions.begin()
         fleet = ev.FleetFound(tuple((r.name, r.sysid, r.kind) for r in self.roles))
         await self._step(fleet)

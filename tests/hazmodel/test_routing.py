@@ -14,6 +14,7 @@ from hazmodel.routing import (
     ILSSettings,
     PyVRPSettings,
     RoutingConfig,
+    SISRSettings,
     migrate_flat_keys,
 )
 from hazmodel.scenario import Scenario, load_scenario, parse_scenario
@@ -34,8 +35,12 @@ FLAT_DEFAULTS = {
 
 
 def test_each_solver_has_its_own_keys_with_the_defaults_of_the_flat_keys():
-    """``[routing.sensing]`` holds only its solver's keys; every default is the flat key's
-    it replaces (``FLAT_DEFAULTS``), and every flat key has a home in one model."""
+    """``[routing.sensing]`` holds only its solver's keys; every default of the solvers of
+    before issue 23 is the flat key's it replaces (``FLAT_DEFAULTS``), and every flat key
+    has a home in one of their models; the default is ruin and recreate (issue 28)."""
+    assert set(SISRSettings.model_fields) == {
+        "solver", "iterations", "iterations_per_site", "max_iterations", "starts",
+        "candidates", "mean_removed", "max_string", "empty_patience", "exact_max_sites"}
     assert set(ILSSettings.model_fields) == {
         "solver", "iterations", "starts", "restart_after", "empty_patience",
         "exact_max_sites"}
@@ -53,8 +58,25 @@ def test_each_solver_has_its_own_keys_with_the_defaults_of_the_flat_keys():
         if key != "solver":
             assert all(getattr(m, key) == FLAT_DEFAULTS[flat] for m in holders), flat
     routing = RoutingConfig()
-    assert routing.sensing == ILSSettings() and routing.cleaning == CleaningSettings()
-    assert set(SENSING_SOLVERS) == {"ils", "pyvrp"}
+    assert routing.sensing == SISRSettings() and routing.cleaning == CleaningSettings()
+    assert set(SENSING_SOLVERS) == {"sisr", "ils", "pyvrp"}
+
+
+def test_the_default_search_scales_its_iterations_with_the_sites():
+    """``iterations_per_site`` per site offered, at most ``max_iterations``; a fixed
+    ``iterations`` overrides both; a solver switch from the default does not carry its
+    ``iterations = 0`` (by the sites) to a solver that counts them."""
+    s = SISRSettings()
+    assert [s.iterations_for(n) for n in (0, 20, 50, 200, 1000)] == [
+        60, 1200, 3000, 10000, 10000]
+    assert SISRSettings(iterations_per_site=7, max_iterations=100).iterations_for(30) == 100
+    assert SISRSettings(iterations=123).iterations_for(1000) == 123
+    switched = parse_scenario('name = "x"').with_overrides(
+        routing={"sensing": {"solver": "ils"}})
+    assert switched.routing.sensing == ILSSettings()
+    kept = parse_scenario('name = "x"\n[routing.sensing]\nstarts = 2\n').with_overrides(
+        routing={"sensing": {"solver": "pyvrp"}})
+    assert kept.routing.sensing == PyVRPSettings(starts=2)
 
 
 def test_the_models_are_frozen_refuse_unknown_keys_and_keep_the_bounds():
@@ -62,10 +84,13 @@ def test_the_models_are_frozen_refuse_unknown_keys_and_keep_the_bounds():
     exact_max_sites 0..16, the rest >= 0 or >= 1 as before)."""
     with pytest.raises(ValidationError):
         ILSSettings().iterations = 5
-    for model in (ILSSettings, PyVRPSettings, CleaningSettings, RoutingConfig):
+    for model in (SISRSettings, ILSSettings, PyVRPSettings, CleaningSettings, RoutingConfig):
         with pytest.raises(ValidationError, match="extra"):
             model(nope=1)
-    bad = {ILSSettings: {"iterations": 0, "starts": 65, "restart_after": -1,
+    bad = {SISRSettings: {"iterations": -1, "iterations_per_site": 0, "max_iterations": 0,
+                          "starts": 65, "candidates": 0, "mean_removed": 0, "max_string": 0,
+                          "empty_patience": -1, "exact_max_sites": 17},
+           ILSSettings: {"iterations": 0, "starts": 65, "restart_after": -1,
                          "empty_patience": -1, "exact_max_sites": 17},
            PyVRPSettings: {"iterations": 0, "starts": 0, "neighbours": 0,
                            "max_perturbations": 0, "history_length": 0,
@@ -83,22 +108,26 @@ def test_the_models_are_frozen_refuse_unknown_keys_and_keep_the_bounds():
     assert PyVRPSettings(exact_max_sites=16, penalty_scale=0.0).exact_max_sites == 16
 
 
-def test_a_file_nests_the_solver_settings_and_the_solver_is_ils_unless_named():
-    """``[routing.sensing]`` without ``solver`` is the team-orienteering search; with
-    ``solver = "pyvrp"`` PyVRP's search with its own keys; ``[routing.cleaning]`` the
-    cleaning search's; the 200- and 500-site scenarios pin PyVRP's measured settings."""
+def test_a_file_nests_the_solver_settings_and_the_solver_is_sisr_unless_named():
+    """``[routing.sensing]`` without ``solver`` is ruin and recreate (issue 28); with
+    ``solver = "ils"`` the team-orienteering search, ``"pyvrp"`` PyVRP's, each with its
+    own keys; ``[routing.cleaning]`` the cleaning search's; every scenario file, the 200-,
+    500- and 1,000-site ones too, senses with the default's settings (no pins)."""
     s = parse_scenario('name = "x"\n[routing]\ncost_per_km = 2.0\n[routing.sensing]\n'
                        'iterations = 400\n[routing.cleaning]\nsplit_from_ugvs = 6\n')
     assert s.routing.cost_per_km == 2.0
-    assert s.routing.sensing == ILSSettings(iterations=400)
+    assert s.routing.sensing == SISRSettings(iterations=400)
     assert s.routing.cleaning == CleaningSettings(split_from_ugvs=6)
     p = parse_scenario('name = "x"\n[routing.sensing]\nsolver = "pyvrp"\nneighbours = 20\n')
     assert p.routing.sensing == PyVRPSettings(neighbours=20)
-    large = load_scenario(ROOT / "missions" / "scenario200.toml").routing.sensing
-    assert large == PyVRPSettings(iterations=1500, starts=1, drop_add=False,
-                                  penalty_scale=0.0, history_length=100, penalty_updates=500)
+    i = parse_scenario('name = "x"\n[routing.sensing]\nsolver = "ils"\nrestart_after = 9\n')
+    assert i.routing.sensing == ILSSettings(restart_after=9)
+    for name in ("scenario1", "scenario2", "scenario3", "scenario200", "scenario500",
+                 "scenario1000"):
+        sensing = load_scenario(ROOT / "missions" / f"{name}.toml").routing.sensing
+        assert sensing == SISRSettings(), name
     assert Scenario.model_validate(s.model_dump(mode="json")) == s  # the dump round-trips
-    assert s.model_dump()["routing"]["sensing"]["solver"] == "ils"
+    assert s.model_dump()["routing"]["sensing"]["solver"] == "sisr"
 
 
 def test_a_key_of_another_solver_or_an_unknown_solver_is_one_line_naming_it(tmp_path):
@@ -106,13 +135,19 @@ def test_a_key_of_another_solver_or_an_unknown_solver_is_one_line_naming_it(tmp_
     unknown solver named with the known ones; a table given as a value."""
     cases = {
         '[routing.sensing]\nneighbours = 20\n':
+            'routing.sensing.neighbours: not a key of solver "sisr" (its keys: solver, '
+            'iterations, iterations_per_site, max_iterations, starts, candidates, '
+            'mean_removed, max_string, empty_patience, exact_max_sites)',
+        '[routing.sensing]\nsolver = "ils"\nneighbours = 20\n':
             'routing.sensing.neighbours: not a key of solver "ils" (its keys: solver, '
             'iterations, starts, restart_after, empty_patience, exact_max_sites)',
         '[routing.sensing]\nsolver = "pyvrp"\nrestart_after = 5\n':
             'routing.sensing.restart_after: not a key of solver "pyvrp"',
         '[routing.sensing]\nsolver = "greedy"\n':
-            "routing.sensing.solver: unknown solver 'greedy' (the solvers: ils, pyvrp)",
-        '[routing.sensing]\niterations = 0\n': "routing.sensing.iterations: Input should be",
+            "routing.sensing.solver: unknown solver 'greedy' (the solvers: sisr, ils, pyvrp)",
+        '[routing.sensing]\niterations = -1\n': "routing.sensing.iterations: Input should be",
+        '[routing.sensing]\nsolver = "ils"\niterations = 0\n':
+            "routing.sensing.iterations: Input should be",
         '[routing]\nsensing = 3\n': "routing.sensing: want a table",
     }
     for i, (text, wanted) in enumerate(cases.items()):
@@ -152,7 +187,11 @@ def test_stored_flat_keys_are_migrated_to_the_nested_layout():
     dropped; flat and nested keys together are refused."""
     scenario1 = load_scenario(ROOT / "missions" / "scenario1.toml")
     stored = {**scenario1.model_dump(mode="json"), "routing": dict(FLAT_DEFAULTS)}
-    assert Scenario.model_validate(stored) == scenario1
+    # the search it planned with then, not today's default: it replays as it ran
+    then = scenario1.model_copy(update={"routing": RoutingConfig(sensing=ILSSettings())})
+    assert Scenario.model_validate(stored) == then
+    no_solver = {k: v for k, v in FLAT_DEFAULTS.items() if k != "sensing_solver"}
+    assert RoutingConfig.model_validate(no_solver).sensing == ILSSettings()
     pyvrp = {**FLAT_DEFAULTS, "sensing_solver": "pyvrp", "sensing_iterations": 1500,
              "sensing_history_length": 100, "sensing_penalty_scale": 0.0,
              "sensing_drop_add": False, "cleaning_split_from_ugvs": 6}
@@ -162,7 +201,7 @@ def test_stored_flat_keys_are_migrated_to_the_nested_layout():
     assert routing.cleaning == CleaningSettings(split_from_ugvs=6)
     assert migrate_flat_keys({"cost_per_km": 2.0, "sensing_restart_after": 5,
                               "sensing_neighbours": 3}) == {
-        "cost_per_km": 2.0, "sensing": {"restart_after": 5}, "cleaning": {}}
+        "cost_per_km": 2.0, "sensing": {"restart_after": 5, "solver": "ils"}, "cleaning": {}}
     nested = RoutingConfig().model_dump()
     assert migrate_flat_keys(nested) is nested
     with pytest.raises(ValidationError, match="mixes the flat keys"):
@@ -173,7 +212,8 @@ def test_overrides_merge_tables_and_a_solver_switch_keeps_only_the_new_solvers_k
     """``with_overrides(routing={"sensing": {...}})`` changes the keys given; a new
     ``solver`` drops the keys it lacks and keeps the shared ones; keys given with it must
     be its own; a flat key is refused with its ``--set`` spelling."""
-    base = parse_scenario('name = "x"\n[routing.sensing]\niterations = 300\nrestart_after = 7\n')
+    base = parse_scenario('name = "x"\n[routing.sensing]\nsolver = "ils"\niterations = 300\n'
+                          'restart_after = 7\n')
     more = base.with_overrides(routing={"sensing": {"starts": 2}, "cleaning": {"iterations": 9}})
     assert more.routing.sensing == ILSSettings(iterations=300, restart_after=7, starts=2)
     assert more.routing.cleaning == CleaningSettings(iterations=9)

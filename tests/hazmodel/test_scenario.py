@@ -103,7 +103,7 @@ def test_command_line_overrides_are_read_as_toml_and_checked_when_applied():
     for item, needle in (("routing.nope=1", "routing.nope: unknown key"),
                          ("nosuch.key=1", "no section 'nosuch'"),
                          ("a.b.c=1", "no section 'a'"),
-                         ("routing.sensing.iterations=0", "routing.sensing.iterations"),
+                         ("routing.sensing.iterations=-1", "routing.sensing.iterations"),
                          ("routing.sensing.restart_after=-1", "restart_after"),
                          ("routing.sensing_iterations=400",
                           "routing.sensing_iterations: now routing.sensing.iterations")):

@@ -15,6 +15,7 @@ from planner.routing.sensing_exact import exact_sensing_solution
 from planner.routing.sensing_ils import plan_profit
 from planner.routing.sensing_instance import sensing_arrays, sensing_instance
 from planner.routing.starts import Seeded
+from tests.planner.routing.orienteering import check_plan, random_instance
 
 
 def ils(iterations: int, seed: int, **keys) -> Seeded[ILSSettings]:
@@ -27,36 +28,16 @@ def ils(iterations: int, seed: int, **keys) -> Seeded[ILSSettings]:
 ILS = ils(800, 3)
 
 
-def _instance(n: int, seed: int, vehicles: int = 2, range_km: float = 1.5):
-    """A random sensing instance in scenario 2's area, in PyVRP's integer units."""
-    rng = np.random.default_rng(seed)
-    problem = SensingProblem(rng.uniform(-0.5, 0.5, (n, 2)), rng.uniform(0.05, 1.0, n),
-                             tuple(f"uav{k}" for k in range(vehicles)), range_km)
-    inst = sensing_instance(problem)
-    return (problem, inst, *sensing_arrays(inst.data))
-
-
-def _check_plan(routes, dist, prizes, vehicles, max_dist):
-    """One route per vehicle, each within the range, no client twice; the plan's profit."""
-    assert len(routes) == vehicles
-    seen = [c for r in routes for c in r]
-    assert len(seen) == len(set(seen)) and all(0 <= c < len(prizes) for c in seen)
-    for r in routes:
-        seq = [0, *(c + 1 for c in r), 0]
-        assert sum(int(dist[a, b]) for a, b in zip(seq, seq[1:])) <= max_dist
-    return plan_profit(dist, prizes, routes)
-
-
 @pytest.mark.parametrize("seed", range(6))
 def test_the_search_finds_the_optimum_of_small_instances(seed):
     """On 10-12 random sites with one and two UAVs the search's plan is worth exactly the
     optimum by enumeration (Held-Karp over every subset, PyVRP's integer units)."""
     for vehicles in (1, 2):
-        _, inst, dist, prizes, max_dist = _instance(10 + seed % 3, seed, vehicles)
+        _, inst, dist, prizes, max_dist = random_instance(10 + seed % 3, seed, vehicles)
         routes = solve_orienteering(dist, prizes, vehicles, max_dist, 300, seed)
         exact = exact_sensing_solution(inst.data, dist, vehicles, max_dist)
         best = [[v.idx for v in r if v.is_client()] for r in exact.routes()]
-        assert (_check_plan(routes, dist, prizes, vehicles, max_dist)
+        assert (check_plan(routes, dist, prizes, vehicles, max_dist)
                 == plan_profit(dist, prizes, best))
 
 
@@ -64,9 +45,9 @@ def test_the_search_finds_the_optimum_of_small_instances(seed):
 def test_plans_stay_within_the_range_and_repeat_for_a_seed(vehicles):
     """50 sites: every route within the range, no site twice, something sensed; the same
     seed gives the same routes, call after call."""
-    _, _, dist, prizes, max_dist = _instance(50, 11 + vehicles, vehicles)
+    _, _, dist, prizes, max_dist = random_instance(50, 11 + vehicles, vehicles)
     routes = solve_orienteering(dist, prizes, vehicles, max_dist, 400, 5)
-    assert _check_plan(routes, dist, prizes, vehicles, max_dist) > 0
+    assert check_plan(routes, dist, prizes, vehicles, max_dist) > 0
     assert routes == solve_orienteering(dist, prizes, vehicles, max_dist, 400, 5)
 
 
@@ -75,7 +56,7 @@ def test_more_iterations_and_fresh_starts_never_lose_value_here():
     after 100 (the same seed runs the same first 100), and the start alone (0 iterations)
     is a feasible plan worth no more."""
     for seed in range(3):
-        _, _, dist, prizes, max_dist = _instance(40, 100 + seed)
+        _, _, dist, prizes, max_dist = random_instance(40, 100 + seed)
         start = plan_profit(dist, prizes, solve_orienteering(dist, prizes, 2, max_dist, 0))
         short = plan_profit(dist, prizes, solve_orienteering(dist, prizes, 2, max_dist, 100))
         long = plan_profit(dist, prizes, solve_orienteering(dist, prizes, 2, max_dist, 800))
@@ -108,7 +89,7 @@ def test_a_far_rich_cluster_is_found_by_a_fresh_start():
 def test_nothing_worth_a_trip_gives_empty_routes_and_stops_early():
     """Prizes below any round trip: every route empty, with or without empty_patience; no
     clients at all: empty routes."""
-    _, _, dist, prizes, max_dist = _instance(20, 7)
+    _, _, dist, prizes, max_dist = random_instance(20, 7)
     tiny = np.ones_like(prizes)
     for patience in (None, 5):
         routes = solve_orienteering(dist, tiny, 2, max_dist, 200, 0, empty_patience=patience)
@@ -119,7 +100,7 @@ def test_nothing_worth_a_trip_gives_empty_routes_and_stops_early():
 
 def test_bad_input_is_refused_with_a_precise_error():
     """Shapes that do not match, floats, negatives, no vehicle, negative budgets."""
-    _, _, dist, prizes, max_dist = _instance(8, 1)
+    _, _, dist, prizes, max_dist = random_instance(8, 1)
     cases = [
         ((dist[:-1], prizes, 2, max_dist, 10), "must be \\(n \\+ 1\\) x \\(n \\+ 1\\)"),
         ((dist.astype(float), prizes, 2, max_dist, 10), "must be integers"),
@@ -143,10 +124,10 @@ def test_bad_input_is_refused_with_a_precise_error():
 
 
 def test_solve_sensing_with_the_search_gives_a_checked_plan(monkeypatch):
-    """``solver="ils"`` through solve_sensing: a feasible plan whose objective is its value
+    """``solver="ils"`` (the default until issue 28) through solve_sensing: a feasible plan whose objective is its value
     less its length; several starts give the same plan on one thread as on two, and no
     worse than their first start alone."""
-    problem, _, _, _, _ = _instance(45, 21)
+    problem, _, _, _, _ = random_instance(45, 21)
     plan = solve_sensing(problem, ILS)
     assert plan.feasible and all(r.distance_km <= 1.5 + 1e-9 for r in plan.routes)
     km = sum(r.distance_km for r in plan.routes)
@@ -158,19 +139,3 @@ def test_solve_sensing_with_the_search_gives_a_checked_plan(monkeypatch):
     assert solve_sensing(problem, three) == one_thread
     first = solve_sensing(problem, ils(300, 3))
     assert one_thread.objective >= first.objective - 1e-9
-
-
-def test_the_scenarios_default_to_the_search_and_the_large_ones_keep_pyvrp():
-    """Scenarios 1-3 sense with the search (800 iterations, fresh starts after 25); the
-    200- and 500-site scenarios keep PyVRP's search, whose settings were measured there."""
-    from pathlib import Path
-
-    from hazmodel.scenario import load_scenario
-
-    root = Path(__file__).resolve().parents[3]
-    for name in ("scenario1", "scenario2", "scenario3"):
-        s = load_scenario(root / "missions" / f"{name}.toml").routing.sensing
-        assert (s.solver, s.iterations, s.restart_after) == ("ils", 800, 25)
-    for name in ("scenario200", "scenario500"):
-        s = load_scenario(root / "missions" / f"{name}.toml").routing.sensing
-        assert s.solver == "pyvrp"

@@ -476,13 +476,12 @@ def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(
     largest prize per unit of the range (PyVRP's midpoint for load and duration), so it
     moves with the prizes where PyVRP's fixed midpoint does not; the penalty manager starts
     from it, the midpoint passed explicitly is the default exactly, and the plans stay
-    feasible and reproducible. The scenario key sets it (default 60, as the scenarios 1-3
-    run; 0: PyVRP's midpoint, as the 200- and 500-site scenarios keep)."""
+    feasible and reproducible. The scenario key sets it (default 60; 0: PyVRP's midpoint,
+    as the 200- and 500-site scenarios ran until issue 28)."""
     from pyvrp.PenaltyManager import PenaltyParams
     from pyvrp.stop import MaxIterations
 
     import planner.routing.pyvrp_search as pyvrp_search
-    from hazmodel.scenario import load_scenario
     from planner.routing.pyvrp_search import iterated_local_search
     from planner.routing.sensing_instance import sensing_instance
     from planner.routing.sensing_pyvrp import initial_penalties, sensing_params
@@ -531,14 +530,8 @@ def test_the_sensing_penalty_start_is_tied_to_the_prizes_and_reaches_the_search(
     with pytest.raises(ValidationError, match="penalty_scale"):
         PyVRPSettings(penalty_scale=-1.0)
 
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[3]
     default = PyVRPSettings()  # PyVRP's, if chosen: from scale 60
     assert (default.penalty_scale, default.starts, default.iterations) == (60.0, 1, 800)
-    for name in ("scenario200", "scenario500"):  # measured from PyVRP's start: kept there
-        large = load_scenario(root / "missions" / f"{name}.toml")
-        assert large.routing.sensing.penalty_scale == 0.0
 
 
 def _brute_force_sensing(problem: SensingProblem) -> float:
@@ -644,9 +637,9 @@ def test_drop_add_trades_a_site_for_a_better_one_elsewhere_on_a_route_at_its_ran
 
 
 def test_pyvrps_sensing_default_finishes_each_search_with_drop_add(monkeypatch):
-    """PyVRP's search, chosen with its defaults, runs ``drop_add`` after the search (the
-    200- and 500-site scenarios keep their measured settings without it); the plan is
-    never worse than the search's alone, and with it off the plan is the search's."""
+    """PyVRP's search, chosen with its defaults, runs ``drop_add`` after the search; the
+    plan is never worse than the search's alone, and with it off the plan is the
+    search's."""
     from pathlib import Path
 
     import planner.routing.sensing_pyvrp as sensing_pyvrp
@@ -656,9 +649,6 @@ def test_pyvrps_sensing_default_finishes_each_search_with_drop_add(monkeypatch):
     scenario2 = load_scenario(root / "missions" / "scenario2.toml")
     pyvrp = scenario2.with_overrides(routing={"sensing": {"solver": "pyvrp"}})
     assert pyvrp.routing.sensing.drop_add
-    for name in ("scenario200", "scenario500"):
-        large = load_scenario(root / "missions" / f"{name}.toml")
-        assert not large.routing.sensing.drop_add
     calls = []
     real = sensing_pyvrp.drop_add
 

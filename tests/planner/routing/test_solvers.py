@@ -8,13 +8,20 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from hazmodel.routing import SENSING_SOLVERS, CleaningSettings, ILSSettings, PyVRPSettings
+from hazmodel.routing import (
+    SENSING_SOLVERS,
+    CleaningSettings,
+    ILSSettings,
+    PyVRPSettings,
+    SISRSettings,
+)
 from planner.routing.problems import SensingProblem
 from planner.routing.sensing import EXACT, SOLVERS, choose_solver, solve_sensing
 from planner.routing.sensing_exact import ExactSensing
 from planner.routing.sensing_ils import TeamOrienteering
 from planner.routing.sensing_instance import sensing_instance
 from planner.routing.sensing_pyvrp import PyVRPSearch
+from planner.routing.sensing_sisr import StringRemovals
 from planner.routing.starts import Seeded
 
 
@@ -26,7 +33,8 @@ def _problem(n: int, vehicles: int = 2, seed: int = 0) -> SensingProblem:
 
 def test_the_table_holds_one_solver_per_scenario_name_each_with_the_protocols_method():
     """The names of the table are the scenario's solver names; each solver has ``solve``."""
-    assert set(SOLVERS) == set(SENSING_SOLVERS) == {"ils", "pyvrp"}
+    assert set(SOLVERS) == set(SENSING_SOLVERS) == {"sisr", "ils", "pyvrp"}
+    assert isinstance(SOLVERS["sisr"], StringRemovals)
     assert isinstance(SOLVERS["ils"], TeamOrienteering)
     assert isinstance(SOLVERS["pyvrp"], PyVRPSearch)
     assert isinstance(EXACT, ExactSensing)
@@ -43,8 +51,8 @@ def test_a_name_the_table_lacks_stops_the_import_in_one_line():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
     assert done.returncode != 0
-    assert "RoutingError: the sensing solvers ['ils', 'pyvrp'] are not the scenario's " \
-           "['greedy', 'ils', 'pyvrp']" in done.stderr
+    assert "RoutingError: the sensing solvers ['ils', 'pyvrp', 'sisr'] are not the " \
+           "scenario's ['greedy', 'ils', 'pyvrp', 'sisr']" in done.stderr
 
 
 def test_the_exact_solve_takes_small_instances_and_the_named_solver_the_rest():
@@ -52,7 +60,7 @@ def test_the_exact_solve_takes_small_instances_and_the_named_solver_the_rest():
     solver; otherwise the solver the settings name."""
     small, large = sensing_instance(_problem(8)), sensing_instance(_problem(30))
     three = sensing_instance(_problem(8, vehicles=3))
-    for settings in (ILSSettings(), PyVRPSettings()):
+    for settings in (SISRSettings(), ILSSettings(), PyVRPSettings()):
         assert choose_solver(small, settings) is EXACT
         assert choose_solver(large, settings) is SOLVERS[settings.solver]
         assert choose_solver(three, settings) is SOLVERS[settings.solver]
@@ -66,10 +74,16 @@ def test_each_solver_searches_from_the_solves_seed_and_repeats_its_plan(monkeypa
     the same plan, and the exact solve gives the same plan whatever the solver."""
     import planner.routing.ils as ils
     import planner.routing.sensing_pyvrp as sensing_pyvrp
+    import planner.routing.sisr as sisr
     from planner.routing.starts import start_seed
 
     seeds = []
     real_ils, real_pyvrp = ils.solve_orienteering, sensing_pyvrp.iterated_local_search
+    real_sisr = sisr.solve_strings
+
+    def spy_sisr(*args):
+        seeds.append(args[5])
+        return real_sisr(*args)
 
     def spy_ils(*args):
         seeds.append(args[5])
@@ -79,18 +93,19 @@ def test_each_solver_searches_from_the_solves_seed_and_repeats_its_plan(monkeypa
         seeds.append(args[2])
         return real_pyvrp(*args)
 
+    monkeypatch.setattr(sisr, "solve_strings", spy_sisr)
     monkeypatch.setattr(ils, "solve_orienteering", spy_ils)
     monkeypatch.setattr(sensing_pyvrp, "iterated_local_search", spy_pyvrp)
     problem = _problem(30, seed=4)
-    for settings in (ILSSettings(iterations=60, starts=2), PyVRPSettings(iterations=60,
-                                                                         starts=2)):
+    for settings in (SISRSettings(iterations=60, starts=2), ILSSettings(iterations=60, starts=2),
+                     PyVRPSettings(iterations=60, starts=2)):
         seeds.clear()
         plans = [solve_sensing(problem, Seeded(settings, 11)) for _ in range(2)]
         assert plans[0] == plans[1] and plans[0].feasible
         assert sorted(seeds) == sorted([11, start_seed(11, 1)] * 2), settings.solver
     small = _problem(8, seed=4)
     assert solve_sensing(small, Seeded(ILSSettings(), 1)) == solve_sensing(
-        small, Seeded(PyVRPSettings(), 2))
+        small, Seeded(PyVRPSettings(), 2)) == solve_sensing(small, Seeded(SISRSettings(), 3))
 
 
 def test_a_seeded_solve_changes_its_solvers_keys_validated_again():

@@ -1,0 +1,132 @@
+"""The sensing VRPP's ruin and recreate search (planner/routing/sisr.py), the default, and
+its use by solve_sensing (planner/routing/sensing_sisr.py): plans within the range, the
+optimum where it can be enumerated, the same routes for the same seed, the iterations by
+the sites offered, every scenario file on it, bad input refused."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hazmodel.routing import SISRSettings
+from hazmodel.scenario import load_scenario
+from planner.errors import RoutingError
+from planner.routing.sensing import solve_sensing
+from planner.routing.sensing_exact import exact_sensing_solution
+from planner.routing.sensing_ils import plan_profit
+from planner.routing.sisr import solve_strings
+from planner.routing.starts import Seeded
+from tests.planner.routing.orienteering import check_plan, random_instance
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_search_finds_the_optimum_of_small_instances(seed):
+    """On 10-12 random sites with one and two UAVs the search's plan is worth exactly the
+    optimum by enumeration (Held-Karp over every subset, PyVRP's integer units)."""
+    for vehicles in (1, 2):
+        _, inst, dist, prizes, max_dist = random_instance(10 + seed % 3, seed, vehicles)
+        routes = solve_strings(dist, prizes, vehicles, max_dist, 1000, seed)
+        exact = exact_sensing_solution(inst.data, dist, vehicles, max_dist)
+        best = [[v.idx for v in r if v.is_client()] for r in exact.routes()]
+        assert (check_plan(routes, dist, prizes, vehicles, max_dist)
+                == plan_profit(dist, prizes, best))
+
+
+@pytest.mark.parametrize("vehicles", [1, 2, 3])
+def test_plans_stay_within_the_range_and_repeat_for_a_seed(vehicles):
+    """50 sites: every route within the range, no site twice, something sensed; the same
+    seed gives the same routes, call after call; the start alone (0 iterations) is a
+    feasible plan worth no more than the search's."""
+    _, _, dist, prizes, max_dist = random_instance(50, 11 + vehicles, vehicles)
+    routes = solve_strings(dist, prizes, vehicles, max_dist, 2000, 5)
+    value = check_plan(routes, dist, prizes, vehicles, max_dist)
+    assert value > 0
+    assert routes == solve_strings(dist, prizes, vehicles, max_dist, 2000, 5)
+    start = solve_strings(dist, prizes, vehicles, max_dist, 0, 5)
+    assert check_plan(start, dist, prizes, vehicles, max_dist) <= value
+
+
+def test_a_thousand_sites_and_forty_uavs_plan_within_the_range():
+    """The 1,000-site scenario's shape (40 UAVs, 4.47 km square, 6.708 km range): every
+    route within the range, no site twice, and the plan worth more than its start."""
+    _, _, dist, prizes, max_dist = random_instance(1000, 3, 40, 6.708, 2.236)
+    start = solve_strings(dist, prizes, 40, max_dist, 0, 1)
+    routes = solve_strings(dist, prizes, 40, max_dist, 3000, 1)
+    assert (check_plan(routes, dist, prizes, 40, max_dist)
+            > check_plan(start, dist, prizes, 40, max_dist))
+
+
+def test_nothing_worth_a_trip_gives_empty_routes_and_stops_early():
+    """Prizes below any round trip: every route empty, with or without empty_patience; no
+    clients at all, or one: empty routes, or the one site if it pays."""
+    _, _, dist, prizes, max_dist = random_instance(20, 7)
+    tiny = np.ones_like(prizes)
+    for patience in (None, 5):
+        routes = solve_strings(dist, tiny, 2, max_dist, 200, 0, empty_patience=patience)
+        assert routes == [[], []]
+    assert solve_strings(np.zeros((1, 1), dtype=np.int64), np.zeros(0, dtype=np.int64),
+                         3, 100, 10) == [[], [], []]
+    one = np.array([[0, 10], [10, 0]], dtype=np.int64)
+    assert solve_strings(one, np.array([50], dtype=np.int64), 2, 100, 10) == [[0], []]
+    assert solve_strings(one, np.array([15], dtype=np.int64), 2, 100, 10) == [[], []]
+
+
+def test_bad_input_is_refused_with_a_precise_error():
+    """Shapes that do not match, floats, negatives, no vehicle, negative budgets, empty
+    neighbourhoods."""
+    _, _, dist, prizes, max_dist = random_instance(8, 1)
+    cases = [
+        ((dist[:-1], prizes, 2, max_dist, 10), {}, "must be \\(n \\+ 1\\) x \\(n \\+ 1\\)"),
+        ((dist.astype(float), prizes, 2, max_dist, 10), {}, "must be integers"),
+        ((dist, -prizes, 2, max_dist, 10), {}, "must be >= 0"),
+        ((dist, prizes, 0, max_dist, 10), {}, "vehicles must be >= 1"),
+        ((dist, prizes, 2, max_dist, -1), {}, "must be >= 0"),
+        ((dist, prizes, 2, max_dist, 10), {"neighbours": 0}, "neighbours, max_string"),
+        ((dist, prizes, 2, max_dist, 10), {"empty_patience": 0}, "empty_patience must be"),
+    ]
+    for args, keys, message in cases:
+        with pytest.raises(RoutingError, match=message):
+            solve_strings(*args, **keys)
+
+
+def test_solve_sensing_runs_the_iterations_of_the_sites_offered(monkeypatch):
+    """Through solve_sensing the search gets ``iterations_per_site`` iterations per site
+    offered (at most ``max_iterations``, or a fixed ``iterations``) and the settings'
+    neighbourhood; the plan is feasible, its objective its value less its length, and
+    several starts give the same plan on one thread as on two."""
+    import planner.routing.sisr as sisr
+
+    problem, inst, _, _, _ = random_instance(45, 21)
+    offered = inst.data.num_clients
+    calls = []
+    real = sisr.solve_strings
+
+    def spy(*args):
+        calls.append((args[4], args[6]))
+        return real(*args)
+
+    monkeypatch.setattr(sisr, "solve_strings", spy)
+    plan = solve_sensing(problem, Seeded(SISRSettings(), 3))
+    solve_sensing(problem, Seeded(SISRSettings(iterations_per_site=7, candidates=9), 3))
+    solve_sensing(problem, Seeded(SISRSettings(max_iterations=100), 3))
+    solve_sensing(problem, Seeded(SISRSettings(iterations=77), 3))
+    assert calls == [(60 * offered, 20), (7 * offered, 9), (100, 20), (77, 20)]
+    assert plan.feasible and all(r.distance_km <= 1.5 + 1e-9 for r in plan.routes)
+    km = sum(r.distance_km for r in plan.routes)
+    assert plan.objective == pytest.approx(problem.values[list(plan.visited)].sum() - km)
+    three = Seeded(SISRSettings(iterations=300, starts=3), 3)
+    monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "1")
+    one_thread = solve_sensing(problem, three)
+    monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "2")
+    assert solve_sensing(problem, three) == one_thread
+
+
+def test_every_scenario_file_senses_with_the_default_search():
+    """Scenarios 1-3 and the 200-, 500- and 1,000-site ones: ruin and recreate with its
+    defaults, no per-scenario pins."""
+    for name in ("scenario1", "scenario2", "scenario3", "scenario200", "scenario500",
+                 "scenario1000"):
+        sensing = load_scenario(ROOT / "missions" / f"{name}.toml").routing.sensing
+        assert sensing == SISRSettings(), name
