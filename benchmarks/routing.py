@@ -1,37 +1,31 @@
-"""Routing benchmark: round time, solve time and objective gap of the sensing and cleaning VRPPs.
+"""Routing benchmark: the default sensing search beside the previous one, against long PyVRP runs.
 
-Instances are drawn as in the paper: the sensing and cleaning problems that
-BUCB actually meets, captured from headless runs of scenario 1 (20 sites) and
-scenario 2 (50 sites) at every round, each with what the planner passed with
-it (its settings and its warm start, if any: the instance is solved exactly as
-the planner solved it). The same runs time the planner's whole round (the four
-:class:`~planner.core.RoundPlanner` steps: scoring and the sensing solve, the
-belief update, the cleaning solve, the cleaning reports). For each sampled
-instance the benchmark solves again with the planner's call, then with PyVRP
-run for ``--reference-seconds`` (the paper's 30 s), and reports
+For each size (``--sizes``: 20 = scenario 1, 50 = scenario 2, 200, 500, 1000 = the
+``missions/scenario*.toml`` of that many sites), at once:
 
-* the median round time and the median solve time of our setting,
-* the mean and worst objective gap to the reference, plain PyVRP with its
-  default parameters and no warm start (gap = (ref - ours) / ref, with the
-  better of the two as the reference, so a gap is never negative),
-* on instances small enough (``--exact-max-sites``), the gap to the proven
-  optimum from a brute-force subset enumeration with Held-Karp tours.
-
-Our solves are timed first, one at a time; the reference solves run after
-them, ``--jobs`` at a time (each a process; under load a MaxRuntime reference
-does fewer iterations, which can only shrink the gaps: say so with the
-figures). References are cached in ``--cache`` (default ``out/bench-cache``)
-by instance, seconds and seed, so a rerun on the same instances costs nothing.
+* **instances**: the sensing and cleaning problems BUCB meets in headless runs of the
+  previous default (``BASELINES``: the search the scenario had before issue 28), seeds
+  ``--seed-start`` on (``--seeds``), every round (``--max-rounds``); cached in
+  ``--cache`` by scenario and seeds. Of those the search takes (more sites offered than
+  the exact solve's 13), ``--instances`` spread over the runs' rounds, early to late
+  (sorted by round, the middle one of each equal stretch); of the cleaning ones,
+  ``--cleaning-instances``;
+* **solves**: every sensing instance by the default (the scenario as it is, with
+  ``--set``) and by the previous default, from the seed the planner gave it, one at a
+  time on one solver thread: wall and CPU time, and the gap to the reference
+  (ref - ours) / ref with the better of the two as the reference (never negative); with
+  ``--exact-max-sites``, the gap to the optimum of sub-instances of that many sites;
+* **the reference**: plain PyVRP (default parameters, no warm start) for
+  ``--reference-seconds`` of CPU (not of wall clock: the machine is shared), seed 1,
+  ``--jobs`` at a time, cached in ``--cache``;
+* **the round**: the planner's four RoundPlanner steps in BUCB runs of each setting,
+  ``--round-seeds`` seeds of ``--round-rounds`` rounds, the two settings interleaved:
+  the median wall and CPU time.
 
 Usage::
 
-    python benchmarks/routing.py [--instances 30] [--seeds 10] [--seed-start 0] [--reference-seconds 30]
-        [--sizes 20,50] [--phases sensing,cleaning] [--jobs 2]
-        [--set routing.sensing.solver=pyvrp --set routing.sensing.iterations=400 ...]
-
-``--set SECTION[.TABLE].KEY=VALUE`` (repeatable, as ``hazfleet experiment --set``) changes a key
-of the scenarios before the runs: the instances are then those the planner meets with
-that setting, solved with it (new instances: new references, unless cached).
+    python benchmarks/routing.py [--sizes 50] [--instances 60] [--seeds 10]
+        [--reference-seconds 10] [--jobs 2] [--set SECTION[.TABLE].KEY=VALUE ...]
 """
 
 from __future__ import annotations
@@ -57,7 +51,6 @@ sys.path.insert(0, str(ROOT))
 
 import machine_speed  # noqa: E402  (benchmarks/, on the path as this script's folder)
 import pyvrp  # noqa: E402
-from pyvrp.stop import MaxRuntime  # noqa: E402
 
 import planner.core as core  # noqa: E402
 from hazmodel.errors import ScenarioError  # noqa: E402
@@ -65,9 +58,10 @@ from hazmodel.routing import CleaningSettings  # noqa: E402
 from hazmodel.scenario import load_scenario, parse_overrides  # noqa: E402
 from planner.experiment.headless import run_episode  # noqa: E402
 from planner.routing.cleaning import cleaning_instance, solve_cleaning  # noqa: E402
-from planner.routing.problems import CleaningProblem, SensingProblem  # noqa: E402
+from planner.routing.problems import SensingProblem  # noqa: E402
 from planner.routing.sensing import solve_sensing  # noqa: E402
 from planner.routing.sensing_instance import sensing_instance  # noqa: E402
+from planner.routing.starts import Seeded  # noqa: E402
 
 MISSIONS = ROOT / "missions"
 ROUND_STEPS = ("sensing_plan", "ingest_readings", "cleaning_plan", "ingest_reports")
@@ -86,13 +80,15 @@ class Captured:
     round: int
 
 
-def capture(scenario, seeds, strategy: str = "bucb") -> tuple[list, list, list[float]]:
-    """Every sensing and cleaning solve of these runs, and every round's planner time (s)."""
+def capture(scenario, seeds, strategy: str = "bucb", cpu: list[float] | None = None,
+            ) -> tuple[list, list, list[float]]:
+    """Every sensing and cleaning solve of these runs, and every round's planner time (s,
+    wall clock; its CPU time appended to ``cpu`` if given)."""
     sensing: list[Captured] = []
     cleaning: list[Captured] = []
     real_s, real_c = core.solve_sensing, core.solve_cleaning
     rounds: list[float] = []
-    state = {"seed": 0, "round": {}}
+    state = {"seed": 0, "round": {}, "cpu": {}}
 
     def grab(store, real):
         def solve(problem, *args, **kwargs):
@@ -107,10 +103,12 @@ def capture(scenario, seeds, strategy: str = "bucb") -> tuple[list, list, list[f
         real = originals[name]
 
         def step(self, round_index, *args, **kwargs):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = real(self, round_index, *args, **kwargs)
-            per = state["round"]
-            per[round_index] = per.get(round_index, 0.0) + time.perf_counter() - t0
+            for key, now, then in (("round", time.perf_counter(), t0),
+                                   ("cpu", time.process_time(), c0)):
+                per = state[key]
+                per[round_index] = per.get(round_index, 0.0) + now - then
             return out
         return step
 
@@ -119,9 +117,11 @@ def capture(scenario, seeds, strategy: str = "bucb") -> tuple[list, list, list[f
         setattr(core.RoundPlanner, name, timed(name))
     try:
         for seed in seeds:
-            state["seed"], state["round"] = seed, {}
+            state["seed"], state["round"], state["cpu"] = seed, {}, {}
             run_episode(scenario, strategy, seed)
             rounds.extend(state["round"].values())
+            if cpu is not None:
+                cpu.extend(state["cpu"].values())
     finally:
         core.solve_sensing, core.solve_cleaning = real_s, real_c
         for name, fn in originals.items():
@@ -195,60 +195,12 @@ def exact_sensing(problem: SensingProblem) -> float:
     return float(best)
 
 
-def exact_cleaning(problem: CleaningProblem) -> float:
-    """Optimum of our cleaning model: each UGV picks copies it may take (own or shared)."""
-    copies = problem.copies
-    sites = sorted({c.site for c in copies})
-    col = {s: j for j, s in enumerate(sites)}
-    tours = _held_karp(_points(problem, np.array(sites)))
-    n_veh = len(problem.vehicles)
-    if n_veh != 2:
-        raise ValueError("exact cleaning is written for two UGVs")
-    # per vehicle: the copy it would take at each site (at most one), its demand and value
-    nets, shared_bits = [], 0
-    for c in copies:
-        if c.owner is None:
-            shared_bits |= 1 << col[c.site]
-    for v in range(n_veh):
-        demand = np.zeros(len(sites))
-        value = np.zeros(len(sites))
-        for c in copies:
-            if c.owner in (None, v):
-                demand[col[c.site]], value[col[c.site]] = c.demand, c.value
-        net = np.full(len(tours), -np.inf)
-        for m in range(len(tours)):
-            idx = [j for j in range(len(sites)) if m >> j & 1]
-            if demand[idx].sum() <= problem.capacity + 1e-9:
-                net[m] = value[idx].sum() - problem.cost_per_km * tours[m]
-        net[0] = 0.0
-        nets.append(net)
-    best = 0.0
-    order_a = [m for m in np.argsort(-nets[0]) if np.isfinite(nets[0][m])]
-    order_b = [m for m in np.argsort(-nets[1]) if np.isfinite(nets[1][m])]
-    top_b = nets[1][order_b[0]]
-    for a in order_a:
-        if nets[0][a] + top_b <= best:
-            break
-        for b in order_b:
-            if nets[0][a] + nets[1][b] <= best:
-                break
-            if a & b & shared_bits == 0:
-                best = max(best, nets[0][a] + nets[1][b])
-                break
-    return float(best)
-
-
-def shrink(problem, n_sites: int, rng: random.Random):
+def shrink(problem: SensingProblem, n_sites: int, rng: random.Random) -> SensingProblem:
     """The same instance restricted to ``n_sites`` of its offered sites (for exact solves)."""
-    live = np.flatnonzero(problem.values > 0 if isinstance(problem, SensingProblem)
-                          else problem.mu > 0)
+    live = np.flatnonzero(problem.values > 0)
     keep = sorted(rng.sample(list(live), min(n_sites, len(live))))
-    pos = problem.positions_km[keep]
-    if isinstance(problem, SensingProblem):
-        return SensingProblem(pos, problem.values[keep], problem.vehicles,
-                              problem.max_distance_km, problem.cost_per_km)
-    return CleaningProblem(pos, problem.mu[keep], problem.vehicles, problem.capacity,
-                           problem.unit_removal, problem.cost_per_km, problem.copy_prize)
+    return SensingProblem(problem.positions_km[keep], problem.values[keep], problem.vehicles,
+                          problem.max_distance_km, problem.cost_per_km)
 
 
 def gap(ours: float, ref: float) -> float:
@@ -275,8 +227,20 @@ def problem_key(problem, seconds: float, seed: int) -> str:
     return h.hexdigest()[:32]
 
 
-def reference(problem, seconds: float, seed: int) -> tuple[float, bool, int]:
-    """The paper's setting: plain PyVRP (default parameters, no warm start) for ``seconds``.
+class MaxCPU:
+    """A PyVRP stop after ``seconds`` of this process's CPU time from its first call."""
+
+    def __init__(self, seconds: float):
+        self.seconds, self.t0 = seconds, None
+
+    def __call__(self, best_cost) -> bool:
+        if self.t0 is None:
+            self.t0 = time.process_time()
+        return time.process_time() - self.t0 > self.seconds
+
+
+def reference(problem, seconds: float, seed: int = 1) -> tuple[float, bool, int]:
+    """Plain PyVRP (default parameters, no warm start) for ``seconds`` of CPU.
 
     Returns the objective, feasibility and the iterations PyVRP made."""
     if isinstance(problem, SensingProblem):
@@ -285,36 +249,41 @@ def reference(problem, seconds: float, seed: int) -> tuple[float, bool, int]:
         instance = cleaning_instance(problem, CleaningSettings(), warm_start=False)
     if instance is None:
         return 0.0, True, 0
-    result = pyvrp.solve(instance.data, MaxRuntime(seconds), seed=seed, collect_stats=False)
+    result = pyvrp.solve(instance.data, MaxCPU(seconds), seed=seed, collect_stats=False)
     plan = instance.decode(result.best)
     return float(plan.objective), bool(plan.feasible), int(result.num_iterations)
 
 
+def reference_key(problem, seconds: float) -> str:
+    return problem_key(problem, seconds, 1) + "-cpu"
+
+
 def _reference_job(job: tuple) -> tuple[str, dict]:
-    key, problem, seconds, seed = job
-    objective, feasible, iters = reference(problem, seconds, seed)
+    key, problem, seconds = job
+    t0 = time.process_time()
+    objective, feasible, iters = reference(problem, seconds)
     return key, {"objective": objective, "feasible": feasible, "iterations": iters,
-                 "seconds": seconds, "load": os.getloadavg()[0]}
+                 "cpu": time.process_time() - t0, "load": os.getloadavg()[0]}
 
 
-def references(jobs: list[tuple], cache: Path, workers: int) -> dict[str, dict]:
-    """Reference results for (key, problem, seconds, seed) jobs, from the cache or solved."""
+def references(problems: list, seconds: float, cache: Path, workers: int) -> dict[str, dict]:
+    """The reference of each problem, from the cache or solved (``workers`` at a time)."""
     cache.mkdir(parents=True, exist_ok=True)
     out: dict[str, dict] = {}
-    todo = []
-    for job in jobs:
-        path = cache / f"{job[0]}.json"
+    todo: dict[str, Any] = {}
+    for problem in problems:
+        key = reference_key(problem, seconds)
+        path = cache / f"{key}.json"
         if path.exists():
-            out[job[0]] = json.loads(path.read_text())
-        elif job[0] not in {j[0] for j in todo}:
-            todo.append(job)
+            out[key] = json.loads(path.read_text())
+        else:
+            todo[key] = problem
     if todo:
-        total = sum(j[2] for j in todo)
-        print(f"reference solves: {len(todo)} to run ({len(out)} cached), "
-              f"about {total / max(workers, 1) / 60:.1f} min with {workers} at a time",
+        print(f"reference solves: {len(todo)} to run ({len(out)} cached), about "
+              f"{len(todo) * seconds / max(workers, 1) / 60:.1f} min of CPU each of {workers}",
               flush=True)
         with ProcessPoolExecutor(max_workers=max(workers, 1)) as pool:
-            for key, res in pool.map(_reference_job, todo):
+            for key, res in pool.map(_reference_job, [(k, p, seconds) for k, p in todo.items()]):
                 tmp = cache / f"{key}.json.tmp"
                 tmp.write_text(json.dumps(res))
                 tmp.replace(cache / f"{key}.json")
@@ -327,104 +296,204 @@ def ours(item: Captured):
     return solve(item.problem, *item.args, **item.kwargs)
 
 
-def time_ours(label: str, items: list[Captured], exact=None, exact_sites: int = 0) -> dict:
-    times, objectives, exact_gaps = [], [], []
+# --- sizes, previous defaults, instances ----------------------------------------------
+
+FILES = {20: "scenario1.toml", 50: "scenario2.toml", 200: "scenario200.toml",
+         500: "scenario500.toml", 1000: "scenario1000.toml"}
+_PYVRP_LARGE = {"solver": "pyvrp", "starts": 1, "drop_add": False, "penalty_scale": 0.0,
+                "history_length": 100, "penalty_updates": 500}
+#: the sensing search each size had before issue 28 (1,000 sites: 500's, as the issue
+#: tried it; the team-orienteering search did not finish a run there)
+BASELINES: dict[int, dict] = {
+    20: {"solver": "ils"}, 50: {"solver": "ils"},
+    200: {**_PYVRP_LARGE, "iterations": 1500}, 500: {**_PYVRP_LARGE, "iterations": 750},
+    1000: {**_PYVRP_LARGE, "iterations": 750}}
+
+
+def scenarios(n: int, overrides: dict) -> tuple[Any, Any]:
+    """(the default, the previous default) at ``n`` sites."""
+    base = load_scenario(MISSIONS / FILES[n])
+    default = base.with_overrides(**overrides) if overrides else base
+    previous = base.with_overrides(routing={"sensing": BASELINES[n]})
+    return default, previous
+
+
+def cached_capture(scenario, seeds: range, cache: Path) -> tuple[list, list]:
+    """The sensing and cleaning solves of BUCB's runs of ``scenario`` from ``seeds``."""
+    digest = hashlib.sha256(
+        (scenario.model_dump_json() + repr((seeds.start, seeds.stop))).encode()).hexdigest()
+    path = cache / f"capture-{digest[:24]}.pkl"
+    if path.exists():
+        return pickle.loads(path.read_bytes())
+    sensing, cleaning, _ = capture(scenario, seeds)
+    cache.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(pickle.dumps((sensing, cleaning)))
+    return sensing, cleaning
+
+
+def spread(pool: list, k: int) -> list:
+    """``k`` of ``pool`` sorted by (round, seed): the middle one of each equal stretch."""
+    pool = sorted(pool, key=lambda c: (c.round, c.seed))
+    if len(pool) <= k:
+        return pool
+    edges = np.linspace(0, len(pool), k + 1).astype(int)
+    return [pool[(a + b) // 2] for a, b in zip(edges[:-1], edges[1:])]
+
+
+def searched(item: Captured) -> bool:
+    """Whether the search (not the exact solve, not nothing) takes this sensing instance."""
+    inst = sensing_instance(item.problem)
+    return inst is not None and inst.data.num_clients > 13
+
+
+def with_settings(item: Captured, settings) -> Captured:
+    """The same solve with another solver's settings, from the seed the planner gave it."""
+    solve = item.args[0]
+    return Captured(item.problem, (Seeded(settings, solve.seed), *item.args[1:]),
+                    item.kwargs, item.seed, item.round)
+
+
+def timed(items: list[Captured]) -> dict:
+    """Each item solved once: wall and CPU seconds, objectives (every plan feasible)."""
+    wall, cpu, objectives = [], [], []
+    with machine_speed.one_solver_thread():
+        for item in items:
+            t0, c0 = time.perf_counter(), time.process_time()
+            plan = ours(item)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+            assert plan.feasible, f"infeasible plan (seed {item.seed}, round {item.round})"
+            objectives.append(plan.objective)
+    return {"wall": wall, "cpu": cpu, "objectives": objectives}
+
+
+def gaps(objectives: list[float], problems: list, refs: dict, seconds: float) -> list[float]:
+    out = []
+    for o, p in zip(objectives, problems):
+        ref = refs[reference_key(p, seconds)]
+        out.append(gap(o, ref["objective"] if ref["feasible"] else -np.inf))
+    return out
+
+
+def exact_gaps(items: list[Captured], settings, sites: int) -> list[float]:
+    """The gap of ``settings``' search to the optimum on a sub-instance of ``sites``."""
+    out = []
     for i, item in enumerate(items):
-        t0 = time.perf_counter()
-        plan = ours(item)
-        times.append(time.perf_counter() - t0)
-        assert plan.feasible, f"{label}: infeasible plan on instance {i}"
-        objectives.append(plan.objective)
-        if exact is not None and exact_sites:
-            small = shrink(item.problem, exact_sites, random.Random(i))
-            settings = item.args[0] if item.args else item.kwargs["solve"]
-            solve = solve_sensing if isinstance(small, SensingProblem) else solve_cleaning
-            exact_gaps.append(gap(solve(small, settings).objective, exact(small)))
-    return {"times": times, "objectives": objectives, "exact_gaps": exact_gaps}
+        small = shrink(item.problem, sites, random.Random(i))
+        solve = Seeded(settings.model_copy(update={"exact_max_sites": 0}), 1)
+        out.append(gap(solve_sensing(small, solve).objective, exact_sensing(small)))
+    return out
 
 
-def main(argv=None) -> int:
+def round_times(default, previous, seeds: int, rounds: int) -> dict[str, tuple[list, list]]:
+    """The planner's round in BUCB runs of each setting, interleaved: (wall, CPU) lists."""
+    out: dict[str, tuple[list, list]] = {"default": ([], []), "previous": ([], [])}
+    for seed in range(seeds):
+        for name, sc in (("default", default), ("previous", previous)):
+            cpu: list[float] = []
+            _, _, wall = capture(sc.with_overrides(run={"max_rounds": rounds}), [seed],
+                                 cpu=cpu)
+            out[name][0].extend(wall)
+            out[name][1].extend(cpu)
+    return out
+
+
+def ms(values: list[float]) -> str:
+    return f"{1000 * statistics.median(values):.0f}" if values else "-"
+def pct(values: list[float]) -> str:
+    return f"{100 * np.mean(values):.3f}% ({100 * max(values):.3f}%)" if values else "-"
+
+
+def measure(n: int, args, overrides: dict) -> dict:
+    """One size: instances, both searches' solves, the cleaning solves, the rounds."""
+    default, previous = scenarios(n, overrides)
+    t0 = time.perf_counter()
+    sensing, cleaning = cached_capture(previous, range(args.seed_start,
+                                                       args.seed_start + args.seeds),
+                                       args.cache)
+    sens = spread([c for c in sensing if searched(c)], args.instances)
+    clean = spread([c for c in cleaning if c.problem.copies], args.cleaning_instances)
+    row: dict[str, Any] = {"n": n, "sens": sens, "clean": clean, "runs": args.seeds,
+                           "seeds": len({c.seed for c in sens}),
+                           "rounds_span": (sens[0].round, sens[-1].round) if sens else (0, 0)}
+    for name, sc in (("default", default), ("previous", previous)):
+        row[name] = timed([with_settings(c, sc.routing.sensing) for c in sens])
+        if args.exact_max_sites:
+            row[name]["exact"] = exact_gaps(sens, sc.routing.sensing, args.exact_max_sites)
+    row["cleaning"] = timed(clean)
+    row["rounds"] = round_times(default, previous, args.round_seeds, args.round_rounds)
+    row["load"] = os.getloadavg()[0]
+    print(f"{n} sites: {len(sens)} sensing instances ({row['seeds']} seeds, rounds "
+          f"{row['rounds_span'][0]}-{row['rounds_span'][1]}), {len(clean)} cleaning, in "
+          f"{time.perf_counter() - t0:.0f} s (load {row['load']:.1f})", flush=True)
+    return row
+
+
+def report(rows: list[dict], refs: dict, args) -> None:
+    s = args.reference_seconds
+    print(f"\n| sites | sensing search | round median, ms (CPU) | sensing solve, ms (CPU) | "
+          f"sensing gap mean (worst) | exact {args.exact_max_sites}-site gap | cleaning solve, "
+          f"ms (CPU) | cleaning gap mean (worst) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        problems = [c.problem for c in row["sens"]]
+        cg = gaps(row["cleaning"]["objectives"], [c.problem for c in row["clean"]], refs, s)
+        for name in ("default", "previous"):
+            r, (wall, cpu) = row[name], row["rounds"][name]
+            label = "sisr (default)" if name == "default" else BASELINES[row["n"]]["solver"]
+            print(f"| {row['n']} | {label} | {ms(wall)} ({ms(cpu)}) | {ms(r['wall'])} "
+                  f"({ms(r['cpu'])}) | {pct(gaps(r['objectives'], problems, refs, s))} | "
+                  f"{pct(r.get('exact', []))} | {ms(row['cleaning']['wall'])} "
+                  f"({ms(row['cleaning']['cpu'])}) | {pct(cg)} |")
+    runs = ", ".join(f"{row['n']}: {row['runs']}" for row in rows)
+    print(f"\nreference: plain PyVRP for {s:g} s of CPU (seed 1); instances from the previous "
+          f"default's BUCB runs from seed {args.seed_start} ({runs} runs); rounds from "
+          f"{args.round_seeds} seeds x {args.round_rounds} rounds of each; load "
+          f"{os.getloadavg()[0]:.1f}", flush=True)
+
+
+def parser(sizes: str, instances: int) -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--instances", type=int, default=30, help="instances per size and phase")
-    ap.add_argument("--reference-seconds", type=float, default=30.0)
-    ap.add_argument("--exact-max-sites", type=int, default=10)
-    ap.add_argument("--seeds", type=int, default=10, help="BUCB runs to capture instances from")
-    ap.add_argument("--seed-start", type=int, default=0,
-                    help="first BUCB seed (another sample: a check on seeds not tuned on)")
-    ap.add_argument("--sizes", default="20,50", help="site counts: 20 (scenario 1), 50 (2)")
-    ap.add_argument("--phases", default="sensing,cleaning")
+    ap.add_argument("--sizes", default=sizes, help="site counts: " + ", ".join(map(str, FILES)))
+    ap.add_argument("--instances", default=str(instances),
+                    help="sensing instances per size (one number, or one per size)")
+    ap.add_argument("--cleaning-instances", type=int, default=5)
+    ap.add_argument("--seeds", default="10", help="BUCB runs per size (one, or one per size)")
+    ap.add_argument("--seed-start", type=int, default=0)
+    ap.add_argument("--reference-seconds", type=float, default=10.0, help="of CPU")
+    ap.add_argument("--exact-max-sites", type=int, default=0)
+    ap.add_argument("--round-seeds", type=int, default=2)
+    ap.add_argument("--round-rounds", type=int, default=8)
     ap.add_argument("--jobs", type=int, default=1, help="reference solves at a time")
     ap.add_argument("--cache", type=Path, default=ROOT / "out" / "bench-cache")
-    ap.add_argument("--dump", type=Path, help="pickle the sampled instances here")
     ap.add_argument("--set", action="append", default=[], dest="overrides",
-                    metavar="SECTION[.TABLE].KEY=VALUE",
-                    help="change a key of the scenarios (repeatable)")
+                    metavar="SECTION[.TABLE].KEY=VALUE", help="change a key of the default")
+    return ap
+
+
+def run(ap: argparse.ArgumentParser, argv=None) -> int:
     args = ap.parse_args(argv)
     try:
         overrides = parse_overrides(args.overrides)
     except ScenarioError as exc:
         ap.error(str(exc))
-    files = {20: "scenario1.toml", 50: "scenario2.toml"}
     sizes = [int(s) for s in args.sizes.split(",")]
-    phases = args.phases.split(",")
-    print(f"load average {os.getloadavg()[0]:.2f} at the start; "
-          f"{args.instances} instances per row from {args.seeds} BUCB seeds "
-          f"({args.seed_start}-{args.seed_start + args.seeds - 1})"
-          + (f"; with {' '.join(args.overrides)}" if overrides else ""), flush=True)
-    print(machine_speed.describe(), "(at the start)", flush=True)
-    rng = random.Random(0)
-    rows, jobs, dump = [], [], {}
-    for n in sizes:
-        scenario = load_scenario(MISSIONS / files[n])
-        if overrides:
-            try:
-                scenario = scenario.with_overrides(**overrides)
-            except ScenarioError as exc:
-                ap.error(str(exc))
-        t0 = time.perf_counter()
-        sensing, cleaning, rounds = capture(scenario, range(args.seed_start, args.seed_start + args.seeds))
-        load = os.getloadavg()[0]
-        print(f"round, {n} sites: median {1000 * statistics.median(rounds):.1f} ms, mean "
-              f"{1000 * statistics.fmean(rounds):.1f} ms over {len(rounds)} rounds "
-              f"({args.seeds} BUCB runs in {time.perf_counter() - t0:.1f} s; "
-              f"load {load:.2f})", flush=True)
-        pools = {
-            "sensing": [c for c in sensing
-                        if (c.problem.values > 0).sum() >= min(n, 20) * 0.5],
-            "cleaning": [c for c in cleaning if c.problem.copies],
-        }
-        for phase in phases:
-            items = rng.sample(pools[phase], min(args.instances, len(pools[phase])))
-            dump[f"{phase}{n}"] = items
-            exact = exact_sensing if phase == "sensing" else exact_cleaning
-            res = time_ours(f"{phase} {n}", items, exact, args.exact_max_sites)
-            res["load"] = os.getloadavg()[0]
-            res["keys"] = [problem_key(c.problem, args.reference_seconds, i + 1)
-                           for i, c in enumerate(items)]
-            jobs += [(k, c.problem, args.reference_seconds, i + 1)
-                     for i, (k, c) in enumerate(zip(res["keys"], items))]
-            rows.append((f"{phase} {n} sites", res, len({c.seed for c in items})))
-    if args.dump:
-        args.dump.write_bytes(pickle.dumps(dump))
-    refs = references(jobs, args.cache, args.jobs)
-    for label, res, n_seeds in rows:
-        gaps = []
-        for k, obj in zip(res["keys"], res["objectives"]):
-            ref = refs[k]
-            gaps.append(gap(obj, ref["objective"] if ref["feasible"] else -np.inf))
-        ref_load = statistics.fmean(refs[k]["load"] for k in res["keys"])
-        line = (f"{label:<20} n={len(gaps):>3} ({n_seeds} seeds)  median "
-                f"{1000 * statistics.median(res['times']):6.1f} ms (load {res['load']:.2f})  "
-                f"mean gap {100 * np.mean(gaps):6.3f}%  worst {100 * max(gaps):6.3f}%  "
-                f"(vs PyVRP {args.reference_seconds:g} s, load {ref_load:.2f})")
-        if res["exact_gaps"]:
-            line += (f"  | exact {args.exact_max_sites} sites: mean gap "
-                     f"{100 * np.mean(res['exact_gaps']):.3f}% "
-                     f"worst {100 * max(res['exact_gaps']):.3f}%")
-        print(line, flush=True)
-    print(machine_speed.describe(), "(at the end)", flush=True)
+    if any(n not in FILES for n in sizes):
+        ap.error(f"--sizes: each one of {', '.join(map(str, FILES))}")
+    per = {k: [int(x) for x in getattr(args, k).split(",")] for k in ("instances", "seeds")}
+    print(f"load average {os.getloadavg()[0]:.2f} at the start", flush=True)
+    print(machine_speed.describe(1), "(at the start)", flush=True)
+    rows = []
+    for i, n in enumerate(sizes):
+        one = argparse.Namespace(**{**vars(args), **{k: v[min(i, len(v) - 1)]
+                                                      for k, v in per.items()}})
+        rows.append(measure(n, one, overrides))
+    problems = [c.problem for row in rows for c in row["sens"] + row["clean"]]
+    refs = references(problems, args.reference_seconds, args.cache, args.jobs)
+    report(rows, refs, args)
+    print(machine_speed.describe(1), "(at the end)", flush=True)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run(parser("50", 60)))

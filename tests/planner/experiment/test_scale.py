@@ -1,10 +1,11 @@
-"""Fleets ten times larger (issue 12, item 3): the 200- and 500-site scenarios.
+"""Fleets ten and twenty times larger (issues 12 and 28): the 200-, 500- and 1,000-site
+scenarios.
 
-Default suite: both files load with every site reachable, and one headless round of
-the 500-site scenario plans feasible routes for all 40 vehicles (the cleaning solve
-split per UGV). ``HAZFLEET_SLOW=1`` adds the 200-site scenario rehearsed end to end
-(SimFleet over UDP, the service, Zenoh) against the headless engine: the same rounds,
-the same routes.
+Default suite: the files load with every site reachable, and one headless round of the
+500- and of the 1,000-site scenario plans feasible routes for the whole fleet (the
+cleaning solve split per UGV). ``HAZFLEET_SLOW=1`` adds the 200- and 1,000-site
+scenarios rehearsed end to end (SimFleet over UDP, the service, Zenoh) against the
+headless engine.
 """
 
 from __future__ import annotations
@@ -25,7 +26,8 @@ SLOW = pytest.mark.skipif(not os.environ.get("HAZFLEET_SLOW"),
 
 
 @pytest.mark.parametrize("name, sites, vehicles", [("scenario200", 200, 8),
-                                                     ("scenario500", 500, 20)])
+                                                     ("scenario500", 500, 20),
+                                                     ("scenario1000", 1000, 40)])
 def test_the_scale_scenarios_keep_scenario_2s_density_and_reach(name, sites, vehicles):
     sc = load_scenario(ROOT / "missions" / f"{name}.toml")
     assert sc.sites.count == sites and sc.fleet.uavs == sc.fleet.ugvs == vehicles
@@ -34,22 +36,24 @@ def test_the_scale_scenarios_keep_scenario_2s_density_and_reach(name, sites, veh
     assert 2 * sc.sites.half_width_km * math.sqrt(2) <= sc.fleet.uav_max_distance_km
 
 
-@pytest.mark.timeout(120)
-def test_a_500_site_round_plans_feasible_routes_for_the_whole_fleet():
-    """One round of the 500-site scenario: 20 UAV routes within D_m, 20 UGV routes within
-    Q_m, no site on two UAVs, every UGV loaded (the area holds far more hazard than the
-    fleet's 2,000)."""
-    sc = load_scenario(ROOT / "missions" / "scenario500.toml").with_overrides(
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize("name, vehicles", [("scenario500", 20), ("scenario1000", 40)])
+def test_a_large_round_plans_feasible_routes_for_the_whole_fleet(name, vehicles):
+    """One round of the 500- and 1,000-site scenarios: a UAV route within D_m for each
+    UAV, a UGV route within Q_m for each UGV, no site on two UAVs, more than 40% of the
+    sites sensed, every UGV loaded (the area holds far more hazard than the fleet's
+    tanks)."""
+    sc = load_scenario(ROOT / "missions" / f"{name}.toml").with_overrides(
         run={"max_rounds": 1})
     result = run_episode(sc, "bucb", 0)
     trace = result.rounds[0]
     assert trace.sensing_feasible and trace.cleaning_feasible
     routes = [r.split(":", 1)[1] for r in trace.sensing_routes.split("|")]
-    assert len(routes) == 20
+    assert len(routes) == vehicles
     sensed = [s for r in routes for s in r.split("-") if s]
-    assert len(sensed) == len(set(sensed)) > 200
+    assert len(sensed) == len(set(sensed)) > 0.4 * sc.sites.count
     per_ugv = [float(x) for x in trace.removed_per_ugv.split(";")]
-    assert len(per_ugv) == 20 and all(0 < x <= 100 + 1e-9 for x in per_ugv)
+    assert len(per_ugv) == vehicles and all(0 < x <= 100 + 1e-9 for x in per_ugv)
     assert np.isfinite(result.metrics.cumulative_hazard)
 
 
