@@ -3,9 +3,9 @@ scenarios.
 
 Default suite: the files load with every site reachable, and one headless round of the
 500- and of the 1,000-site scenario plans feasible routes for the whole fleet (the
-cleaning solve split per UGV). ``HAZFLEET_SLOW=1`` adds the 200- and 1,000-site
-scenarios rehearsed end to end (SimFleet over UDP, the service, Zenoh) against the
-headless engine.
+cleaning solve split per UGV). ``HAZFLEET_SLOW=1`` adds the 200-site scenario
+rehearsed end to end (SimFleet over UDP, the service, Zenoh) against the headless
+engine.
 """
 
 from __future__ import annotations
