@@ -1,10 +1,10 @@
-"""Scenario files: every parameter of METHOD.md, with the paper's values as defaults.
+"""Scenario files: every parameter of docs/method.md, with the paper's values as defaults.
 
 A scenario is a TOML file validated by pydantic. Unknown keys, out-of-range
 values and missing files raise :class:`~hazmodel.errors.ScenarioError` with one
 line naming the file, the field and the problem. The paper's Tables 2-4 give
-the defaults; the places METHOD.md settles are named options whose default is
-METHOD.md's choice.
+the defaults; the places docs/method.md settles are named options whose default is
+the choice of docs/method.md.
 
 Example (``missions/scenario1.toml``)::
 
@@ -33,7 +33,7 @@ Limits (each a one-line :class:`ScenarioError`, never a hang or a traceback):
   so the mission could never end). Sites exactly at the range limit are allowed.
 
 :func:`reading_bounds` is the range a hazard reading of a scenario can take
-(``y = max(H + eps, 0)`` with ``H`` in ``[0, K]``, METHOD.md "Sensing"); the
+(``y = max(H + eps, 0)`` with ``H`` in ``[0, K]``, docs/method.md "Sensing"); the
 planner refuses and counts readings outside it.
 """
 
@@ -46,11 +46,15 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from hazmodel.area import AreaSpec
+from hazmodel.battery import check_packs
 from hazmodel.errors import ScenarioError
+from hazmodel.ground_files import check_ground, load_ground_files
 from hazmodel.routing import FLAT_KEYS, SENSING_SOLVERS, RoutingConfig, merge_sensing, new_spelling
+from hazmodel.sites_file import SitePoint
 
 __all__ = [
-    "MAX_SCENARIO_BYTES", "READING_NOISE_MARGIN", "BeliefConfig", "CleaningConfig",
+    "MAX_SCENARIO_BYTES", "READING_NOISE_MARGIN", "AreaConfig", "BeliefConfig", "CleaningConfig",
     "FleetConfig", "HazardConfig", "HomeConfig", "NonNegativeFloat", "PositiveFloat",
     "RunConfig", "Scenario", "ScoringConfig", "SitesConfig",
     "load_scenario", "parse_scenario", "reading_bounds", "scenario_from_stored",
@@ -72,10 +76,25 @@ class _Section(BaseModel):
 
 
 class SitesConfig(_Section):
-    """Where the sites are. Random layouts are drawn per seed (paper: uniform in the square)."""
+    """Where the sites are. Random layouts are drawn per seed (paper: uniform in the square),
+    unless ``file`` names the team's own (:mod:`hazmodel.sites_file`): ``points`` are then
+    its points as loaded (written by the loader, never by hand), ``count`` their number."""
 
     count: Annotated[int, Field(ge=1, le=1000)] = 20
     half_width_km: PositiveFloat = 0.5  # map [-0.5, 0.5]^2 km, depot at the origin
+    file: str | None = None  # relative to the scenario file
+    points: tuple[SitePoint, ...] = ()
+
+
+class AreaConfig(_Section):
+    """The operating area, the no-go zones and the rally points (:mod:`hazmodel.area`):
+    ``plan`` names a QGroundControl ``.plan`` (relative to the scenario file), ``fence`` is
+    what it holds as loaded (written by the loader); routes keep ``margin_m`` from every
+    zone and from the area's edge (:mod:`hazmodel.ground`)."""
+
+    plan: str | None = None
+    margin_m: Annotated[float, Field(gt=0, le=1000)] = 10.0
+    fence: AreaSpec | None = None
 
 
 class HomeConfig(_Section):
@@ -100,6 +119,12 @@ class FleetConfig(_Section):
     cleaning_dwell_s: NonNegativeFloat = 30.0
     uav_flavor: Literal["px4", "ardupilot"] = "px4"
     ugv_flavor: Literal["px4", "ardupilot"] = "ardupilot"
+    # packs (hazmodel/battery.py): a full pack's minutes at cruise (absent: D_m alone),
+    # the reserve the planner keeps, the minutes a swap takes at home (absent: no swap)
+    uav_endurance_min: PositiveFloat | None = None
+    ugv_endurance_min: PositiveFloat | None = None
+    battery_reserve_pct: Annotated[float, Field(ge=0, lt=100)] = 20.0
+    battery_swap_min: NonNegativeFloat | None = None
 
 
 class HazardConfig(_Section):
@@ -107,7 +132,7 @@ class HazardConfig(_Section):
 
     carrying_capacity: PositiveFloat = 200.0  # K
     spread_coefficient: NonNegativeFloat = 0.01  # phi
-    spread_distance_unit: Literal["m", "km"] = "m"  # METHOD.md: metres
+    spread_distance_unit: Literal["m", "km"] = "m"  # docs/method.md: metres
     initial_max: PositiveFloat = 100.0  # H_i(0) ~ U(0, initial_max)
     growth_rate_max: NonNegativeFloat = 0.1  # rho_max; rho_i ~ U(0, rho_max)
     safe_level: PositiveFloat = 1.0  # h_safe
@@ -135,7 +160,7 @@ class ScoringConfig(_Section):
 
     beta: NonNegativeFloat = 20.0  # exploration weight of BUCB
     distance_penalty_per_km: NonNegativeFloat = 0.1  # kappa
-    baseline_score_scale: PositiveFloat = 1.0  # METHOD.md: paper's 0-1 scores; 200 = BUCB range
+    baseline_score_scale: PositiveFloat = 1.0  # docs/method.md: paper's 0-1 scores; 200 = BUCB range
     # Point-Estimate's "unvisited sites are prioritized": sites never observed
     # (literal), or also sites whose latest reading is 0 (a clipped reading)
     point_estimate_top: Literal["never_observed", "zero_reading"] = "never_observed"
@@ -166,6 +191,19 @@ class Scenario(_Section):
     cleaning: CleaningConfig = CleaningConfig()
     routing: RoutingConfig = RoutingConfig()
     run: RunConfig = RunConfig()
+    area: AreaConfig = AreaConfig()
+
+    @property
+    def has_ground(self) -> bool:
+        """Whether the scenario has an operating area (routes then go around its zones)."""
+        return self.area.fence is not None
+
+    def site_names(self) -> tuple[str, ...]:
+        """Each site's label as the team's file gives it (``""`` where it gives none;
+        every one ``""`` for a drawn layout)."""
+        if self.sites.points:
+            return tuple(p.name for p in self.sites.points)
+        return ("",) * self.sites.count
 
     def with_overrides(self, **sections: dict[str, Any]) -> Scenario:
         """A copy with some keys of some sections replaced, validated again.
@@ -296,7 +334,16 @@ def _validate(data: dict[str, Any], source: str) -> Scenario:
         scenario = Scenario.model_validate(data)
     except ValidationError as error:
         raise ScenarioError(_format_error(error, source)) from None
-    _check_reach(scenario, source)
+    if scenario.sites.points:
+        check_ground(scenario, source)
+    else:
+        if scenario.area.fence is not None:
+            raise ScenarioError(f"{source}: area: needs the team's sites (sites.file): sites "
+                                "drawn at random would fall into the no-go zones")
+        _check_reach(scenario, source)
+    packs = check_packs(scenario)
+    if packs is not None:
+        raise ScenarioError(f"{source}: {packs}")
     return scenario
 
 
@@ -304,7 +351,7 @@ def reading_bounds(scenario: Scenario) -> tuple[float, float]:
     """``(low, high)``: the values a hazard reading of ``scenario`` can plausibly take.
 
     A reading is ``y = max(H + eps, 0)`` with the true hazard ``H`` in ``[0, K]``
-    (``hazard.carrying_capacity``) and ``eps ~ N(0, sigma^2)`` (METHOD.md, "Sensing"),
+    (``hazard.carrying_capacity``) and ``eps ~ N(0, sigma^2)`` (docs/method.md, "Sensing"),
     so ``high = K + READING_NOISE_MARGIN * sigma`` with ``sigma`` the larger of the
     sensors' and the planner's noise (``hazard.noise_std``, ``belief.noise_std``), and
     ``low = 0`` (``-READING_NOISE_MARGIN * sigma`` when ``hazard.clip_readings`` is off).
@@ -315,8 +362,10 @@ def reading_bounds(scenario: Scenario) -> tuple[float, float]:
     return low, scenario.hazard.carrying_capacity + margin
 
 
-def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
-    """Parse and validate scenario TOML text (at most :data:`MAX_SCENARIO_BYTES` of UTF-8)."""
+def parse_scenario(text: str, source: str = "<scenario>", base: Path | None = None) -> Scenario:
+    """Parse and validate scenario TOML text (at most :data:`MAX_SCENARIO_BYTES` of UTF-8);
+    ``[sites] file`` and ``[area] plan`` are read relative to ``base`` (default: the
+    current folder) by :func:`hazmodel.ground_files.load_ground_files`."""
     if len(text) > MAX_SCENARIO_BYTES or len(text.encode("utf-8")) > MAX_SCENARIO_BYTES:
         raise ScenarioError(f"{source}: scenario text is larger than {MAX_SCENARIO_BYTES} "
                             "bytes; a scenario file is a few hundred bytes")
@@ -325,6 +374,7 @@ def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(f"{source}: not valid TOML: {error}") from None
     _refuse_flat_keys(data.get("routing"), source, dotted=False)
+    load_ground_files(data, Path(".") if base is None else base, source)
     return _validate(data, source)
 
 
@@ -357,4 +407,4 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: is a directory, not a scenario file") from None
     except (OSError, UnicodeDecodeError) as error:
         raise ScenarioError(f"{path}: cannot read scenario file: {error}") from None
-    return parse_scenario(text, source=str(path))
+    return parse_scenario(text, source=str(path), base=path.parent)

@@ -16,18 +16,23 @@ may be asked for a subset of the fleet (the vehicles still alive).
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from hazmodel.battery import pack_model
+from hazmodel.ground_files import scenario_network
 from hazmodel.scenario import Scenario
 from planner.beliefs import BeliefParams, BeliefState, CleanReport, Reading
 from planner.errors import PlannerError
+from planner.packs import sensing_within, trim_within
 from planner.routing.cleaning import solve_cleaning
 from planner.routing.problems import CleaningProblem, Plan, SensingProblem
+from planner.routing.pyvrp_data import route_km
 from planner.routing.sensing import solve_sensing
 from planner.routing.starts import Seeded
+from planner.routing.travel import Travel, mission_travel
 from planner.strategies.base import PlannerView, ScoreContext, Strategy, read_only
 from planner.strategies.paper import distance_adjusted_score
 
@@ -73,19 +78,24 @@ class CleaningVisit:
 
 def cleaning_visit_order(
     positions_km: np.ndarray, routes: Sequence[tuple[str, Sequence[int], Sequence[float]]],
-    dwell_km: float = 0.0,
+    dwell_km: float = 0.0, travel: Travel | None = None,
 ) -> list[CleaningVisit]:
     """Every visit of ``routes`` (vehicle, sites, loads) in the order vehicles of equal
-    speed reach them: by distance along the route from the depot plus ``dwell_km`` for
-    each visit before (the way a rover would have covered while it dwelt at a site:
-    ``cleaning_dwell_s * ugv_speed_mps``), ties by route order. That is the order in
-    which the ground truth sees the visits when several UGVs serve one site."""
+    speed reach them: by distance along the route from the depot (around the no-go zones
+    with a ``travel``) plus ``dwell_km`` for each visit before (the way a rover would
+    have covered while it dwelt at a site: ``cleaning_dwell_s * ugv_speed_mps``), ties by
+    route order. That is the order in which the ground truth sees the visits when several
+    UGVs serve one site."""
     visits = []
     for v_index, (vehicle, sites, loads) in enumerate(routes):
         here, km = np.zeros(2), 0.0
+        legs = travel.legs_km(sites) if travel is not None else None
         for k, (site, load) in enumerate(zip(sites, loads)):
-            km += float(np.linalg.norm(positions_km[site] - here))
-            here = positions_km[site]
+            if legs is None:
+                km += float(np.linalg.norm(positions_km[site] - here))
+                here = positions_km[site]
+            else:
+                km += float(legs[k])
             visits.append((km + k * dwell_km, v_index, CleaningVisit(vehicle, site, load, km)))
     visits.sort(key=lambda item: (item[0], item[1]))
     return [v for _, _, v in visits]
@@ -123,7 +133,13 @@ class RoundPlanner:
         n = len(self.positions_km)
         self.belief = BeliefState(n, belief_params(scenario))
         self.sensing_counts = np.zeros(n, dtype=int)
-        self.depot_km = np.sqrt((self.positions_km**2).sum(axis=1))  # d_i, depot at origin
+        # the mission's paths around the no-go zones (None: straight lines), built once
+        self.travel: Travel | None = mission_travel(scenario_network(scenario,
+                                                                     self.positions_km))
+        if self.travel is None:
+            self.depot_km = np.sqrt((self.positions_km**2).sum(axis=1))  # d_i, depot at origin
+        else:  # the way there around the zones
+            self.depot_km = np.array(self.travel.depot_km())
         self.strategy.bind(self.view())
 
     def view(self) -> PlannerView:
@@ -132,7 +148,8 @@ class RoundPlanner:
             scenario=self.scenario, positions_km=read_only(self.positions_km), seed=self.seed,
             uavs=self.uavs, ugvs=self.ugvs, belief=self.belief,
             sensing_counts=read_only(self.sensing_counts),
-            cleaning_visits=self.cleaning_visits, solve_settings=self.solve_settings)
+            cleaning_visits=self.cleaning_visits, solve_settings=self.solve_settings,
+            travel=lambda: self.travel)
 
     @property
     def n_sites(self) -> int:
@@ -174,18 +191,36 @@ class RoundPlanner:
 
     def sensing_plan(
         self, round_index: int, truth: np.ndarray | None = None,
-        vehicles: Sequence[str] | None = None,
+        vehicles: Sequence[str] | None = None, packs: Mapping[str, float] | None = None,
     ) -> Plan:
-        """Steps 1-3: score the sites and solve the sensing VRPP for ``vehicles``."""
+        """Steps 1-3: score the sites and solve the sensing VRPP for ``vehicles``; with
+        ``packs`` (each vehicle's reported percent), within each one's pack
+        (:func:`planner.packs.sensing_within`)."""
         vehicles = self.uavs if vehicles is None else tuple(vehicles)
         values = self.sensing_scores(round_index, truth)
         if not vehicles:
             return Plan("sensing", (), 0.0, True, round_index)
-        problem = SensingProblem(
-            self.positions_km, values, vehicles, self.scenario.fleet.uav_max_distance_km,
-            self.scenario.routing.cost_per_km,
-        )
+        model = pack_model(self.scenario, "uav")
+        if packs is not None and model is not None:
+            return sensing_within(model, packs, vehicles, values,
+                                  lambda v, group, km: self._solve_sensing(round_index, v, group,
+                                                                           km),
+                                  self.route_km, self.scenario.routing.cost_per_km, round_index)
+        return self._solve_sensing(round_index, values, vehicles,
+                                   self.scenario.fleet.uav_max_distance_km)
+
+    def _solve_sensing(self, round_index: int, values: np.ndarray, vehicles: Sequence[str],
+                       max_km: float) -> Plan:
+        problem = SensingProblem(self.positions_km, values, tuple(vehicles), max_km,
+                                 self.scenario.routing.cost_per_km, travel=self.travel)
         return solve_sensing(problem, self.solve_settings(round_index, SENSING), round_index)
+
+    def route_km(self, sites: Sequence[int]) -> float:
+        """The length (km) of a route through ``sites`` from the depot and back, as flown
+        (around the no-go zones with a travel matrix)."""
+        if self.travel is not None:
+            return float(self.travel.route_km(sites))
+        return route_km(self.positions_km, list(sites), np.zeros(2))
 
     # -- step 4-6 ------------------------------------------------------------------------
     def ingest_readings(self, round_index: int, readings: Iterable[Reading]) -> np.ndarray:
@@ -204,9 +239,21 @@ class RoundPlanner:
     # -- step 7-8 ------------------------------------------------------------------------
     def cleaning_plan(
         self, round_index: int, truth: np.ndarray | None = None,
-        vehicles: Sequence[str] | None = None,
+        vehicles: Sequence[str] | None = None, packs: Mapping[str, float] | None = None,
     ) -> Plan:
-        """Steps 7-8: cleaning values from the belief and the cleaning VRPP for ``vehicles``."""
+        """Steps 7-8: cleaning values from the belief and the cleaning VRPP for
+        ``vehicles``; with ``packs``, each route cut to its rover's pack
+        (:func:`planner.packs.trim_within`)."""
+        plan = self._cleaning_plan(round_index, truth, vehicles)
+        model = pack_model(self.scenario, "ugv")
+        if packs is None or model is None:
+            return plan
+        mu = np.where(self.belief.resolved, 0.0, self.belief.mu)
+        return trim_within(model, packs, plan, mu, self.route_km,
+                           self.scenario.routing.cost_per_km)
+
+    def _cleaning_plan(self, round_index: int, truth: np.ndarray | None,
+                       vehicles: Sequence[str] | None) -> Plan:
         self._truth(truth)
         vehicles = self.ugvs if vehicles is None else tuple(vehicles)
         if not vehicles:
@@ -214,11 +261,11 @@ class RoundPlanner:
         custom = self.strategy.cleaning_plan(round_index, vehicles)  # a policy's own prizes
         if custom is not None:
             return custom
-        mu = np.where(self.belief.resolved, 0.0, self.belief.mu)
+        mu = np.where(self.belief.resolved, 0.0, np.maximum(self.belief.mu, 0.0))
         sc = self.scenario
         problem = CleaningProblem(
             self.positions_km, mu, vehicles, sc.fleet.ugv_capacity, sc.cleaning.unit_removal,
-            sc.routing.cost_per_km, copy_prize=sc.cleaning.copy_prize,
+            sc.routing.cost_per_km, copy_prize=sc.cleaning.copy_prize, travel=self.travel,
         )
         return solve_cleaning(problem, self.solve_settings(round_index, CLEANING), round_index)
 
@@ -227,7 +274,17 @@ class RoundPlanner:
         (:func:`cleaning_visit_order`)."""
         return cleaning_visit_order(self.positions_km,
                                     [(r.vehicle, r.sites, r.loads) for r in plan.routes],
-                                    dwell_km(self.scenario))
+                                    dwell_km(self.scenario), self.travel)
+
+    def ban_leg(self, a: int | None, b: int | None) -> bool:
+        """Plan no route through the leg between sites ``a`` and ``b`` (None: the depot)
+        from now on (a fence breach on it); False when there is nothing to ban (no area,
+        or already banned)."""
+        if self.travel is None:
+            return False
+        before = self.travel
+        self.travel = before.without(0 if a is None else a + 1, 0 if b is None else b + 1)
+        return self.travel is not before
 
     # -- step 9-10 -----------------------------------------------------------------------
     def ingest_reports(self, round_index: int, reports: Iterable[CleanReport]) -> None:

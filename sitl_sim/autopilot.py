@@ -5,9 +5,18 @@ MAV_CMD in :attr:`Autopilot.COMMANDS`) and SET_MODE messages, holds the armed
 flag and the :class:`~sitl_sim.modes.SimMode`, and starts the behaviour of a
 mode (hold, takeoff, RTL, land) on the vehicle's
 :class:`~sitl_sim.kinematics.Kinematics`; the mission itself is the
-:class:`~sitl_sim.executor.MissionExecutor`'s. Where the firmwares differ
+:class:`~sitl_sim.executor.MissionExecutor`'s. With a geofence held it takes the
+firmware's fence action on a breach (:meth:`Autopilot.fence_breach`), and RTL goes to
+the nearest rally point or home. Where the firmwares differ
 (refusal results, the SET_MODE ack, takeoff altitude and modes) it asks the
 vehicle's :class:`~sitl_sim.flavors.SimFlavor`.
+
+GPS loss (:meth:`Autopilot.lose_gps`, an injected fault): no position fix until
+:meth:`Autopilot.regain_gps`. A copter in the air lands where it is (LAND, as PX4's
+failsafe and ArduCopter's EKF failsafe do), an armed rover holds; arming, takeoff, a
+mission start and the modes that need a position (mission, RTL, guided, takeoff, and a
+copter's hold/loiter) are refused; SYS_STATUS reports the GPS unhealthy. The vehicle's
+own position stays exact (a simulator's dead reckoning that never drifts).
 """
 
 from __future__ import annotations
@@ -28,6 +37,7 @@ __all__ = ["Autopilot"]
 
 _M = mavlink2
 _FORCE_MAGIC = 21196.0  # param2 of a forced (dis)arm
+_NEED_POSITION = frozenset({SimMode.MISSION, SimMode.RTL, SimMode.GUIDED, SimMode.TAKEOFF})
 
 
 class Autopilot:
@@ -41,6 +51,10 @@ class Autopilot:
         self.armed = False
         self.mode = SimMode.MANUAL
         self.auto_armed = False  # MISSION_START received (ArduCopter needs it on the ground)
+        self.fence_breached = False  # outside the fence since the last breach (not re-armed)
+        self.breaches = 0
+        # False from an injected GPS loss until the fix is regained, or never a fix at all
+        self.gps_ok = not vehicle.config.faults.no_gps_fix
 
     # ----------------------------------------------------------------- modes
     def set_mode_quiet(self, mode: SimMode) -> None:
@@ -54,6 +68,9 @@ class Autopilot:
         v = self.v
         ex = v.executor
         motion = v.motion
+        if not self.gps_ok and self._needs_position(mode):
+            v.statustext(_M.MAV_SEVERITY_WARNING, "Mode change refused: no GPS fix")
+            return self.flavor.refusal
         if mode is SimMode.MISSION:
             if not ex.executable():
                 return self.flavor.refusal
@@ -87,16 +104,109 @@ class Autopilot:
             motion.set_proc(self.b_hold())
         return _M.MAV_RESULT_ACCEPTED
 
+    def _needs_position(self, mode: SimMode) -> bool:
+        return mode in _NEED_POSITION or (self.is_copter and mode is SimMode.HOLD)
+
     def battery_failsafe(self) -> None:
         v = self.v
         motion = v.motion
         motion.failsafe = True
         v.record("battery_failsafe", round(motion.battery_pct, 2))
+        if not self.gps_ok:  # no way home: land (copter) or stop (rover) where it is
+            v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: battery low, no GPS, "
+                         + ("landing" if self.is_copter else "holding"))
+            self._stop_without_position()
+            return
         v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: battery low, returning to launch")
+        v.emit_status()
         if motion.in_air or (not self.is_copter and self.armed):
             v.executor.leave_mission()
             self.set_mode_quiet(SimMode.RTL)
             motion.set_proc(self.b_rtl())
+
+    # ----------------------------------------------------------------- fence
+    def fence_watch(self, here: tuple[float, float, float]) -> bool:
+        """Whether a segment starting ``here`` is to be checked against the fence: armed,
+        a fence held, and not already breached (a breach ends once the vehicle is back
+        inside at the start of a segment)."""
+        v = self.v
+        if not self.armed or not v.fence.active:
+            return False
+        if self.fence_breached:
+            if v.fence.outside(here[0], here[1]):
+                return False
+            self._fence_clear()
+        return True
+
+    def _fence_clear(self) -> None:
+        if self.fence_breached:
+            self.fence_breached = False
+            self.v.record("fence_clear")
+            if self.flavor.sends_fence_status:
+                self.v.emit(self._fence_status(0))
+
+    def _fence_status(self, status: int) -> Any:
+        return _M.MAVLink_fence_status_message(status, self.breaches, _M.FENCE_BREACH_BOUNDARY,
+                                               int(self.v.motion.t * 1000) & 0xFFFFFFFF)
+
+    def fence_breach(self) -> None:
+        """The vehicle left its fence: report it and take the firmware's fence action."""
+        v = self.v
+        motion = v.motion
+        action = self.flavor.fence_response(self.config.fence_action)
+        self.fence_breached = True
+        self.breaches += 1
+        v.record("fence_breach", (round(motion.pos[0], 3), round(motion.pos[1], 3), action))
+        if action == "none":
+            return
+        v.statustext(_M.MAV_SEVERITY_CRITICAL, self.flavor.breach_texts[action])
+        if self.flavor.sends_fence_status:
+            v.emit(self._fence_status(1))
+        if action == "report":
+            return
+        v.executor.leave_mission()
+        if action == "return" and (motion.in_air or not self.is_copter):
+            self.set_mode_quiet(SimMode.RTL)
+            motion.set_proc(self.b_rtl())
+        elif action == "land" and self.is_copter and motion.in_air:
+            self.set_mode_quiet(SimMode.LAND)
+            motion.set_proc(self.b_land())
+        else:
+            self.set_mode_quiet(SimMode.HOLD)
+            motion.set_proc(self.b_hold())
+
+    def lose_gps(self) -> None:
+        """The GPS fix is lost (see the module docstring)."""
+        if not self.gps_ok:
+            return
+        v = self.v
+        self.gps_ok = False
+        v.record("gps_lost")
+        airborne = v.motion.in_air or (not self.is_copter and self.armed)
+        v.statustext(_M.MAV_SEVERITY_CRITICAL, "Failsafe: GPS lost, landing" if airborne
+                     and self.is_copter else "Failsafe: GPS lost, holding" if airborne
+                     else "GPS lost")
+        if airborne:
+            self._stop_without_position()
+
+    def regain_gps(self) -> None:
+        """The GPS has a fix again; the vehicle stays in the mode it is in."""
+        if self.gps_ok:
+            return
+        self.gps_ok = True
+        self.v.record("gps_regained")
+        self.v.statustext(_M.MAV_SEVERITY_INFO, "GPS fix regained")
+
+    def _stop_without_position(self) -> None:
+        v = self.v
+        motion = v.motion
+        v.executor.leave_mission()
+        if self.is_copter and motion.in_air:
+            self.set_mode_quiet(SimMode.LAND)
+            motion.set_proc(self.b_land())
+        elif not self.is_copter and self.armed:
+            self.set_mode_quiet(SimMode.HOLD)
+            motion.set_proc(self.b_hold())
 
     # ------------------------------------------------------------ behaviours
     def b_hold(self) -> Behaviour:
@@ -112,12 +222,19 @@ class Autopilot:
         yield Wait(None)
 
     def fly_home(self) -> Behaviour:
-        """Go home at the current altitude, then land (copter) and disarm."""
+        """Go home (or to the nearest rally point, when one is nearer) at the current
+        altitude, then land (copter) and disarm."""
         motion = self.v.motion
         lat, lon, _ = self.config.home
-        yield Move((0.0, 0.0, motion.pos[2]), (lat, lon))
+        e, n = 0.0, 0.0
+        rally = self.v.fence.return_point(motion.pos[0], motion.pos[1])
+        if rally is not None:
+            e, n = rally
+            lat, lon = motion.enu_to_geo((e, n, 0.0))
+            self.v.record("rtl_rally", (round(e, 3), round(n, 3)))
+        yield Move((e, n, motion.pos[2]), (lat, lon))
         if self.is_copter and motion.in_air:
-            yield Move((0.0, 0.0, 0.0), (lat, lon))
+            yield Move((e, n, 0.0), (lat, lon))
         self.landed_disarm()
 
     def b_rtl(self) -> Behaviour:
@@ -143,7 +260,9 @@ class Autopilot:
             self.armed = False
             self.auto_armed = False
             v.record("disarmed", "landed")
+            self._fence_clear()
             motion.swap_battery_at_home()
+            v.emit_status()  # the pack as it landed, before the mission's end is said
 
     # -------------------------------------------------------------- messages
     def _addressed(self, msg: Any) -> bool:
@@ -195,6 +314,9 @@ class Autopilot:
                 if not force:
                     v.statustext(_M.MAV_SEVERITY_CRITICAL, "Arming denied: battery low")
                     return self.flavor.refusal
+            if not self.gps_ok and not force:
+                v.statustext(_M.MAV_SEVERITY_CRITICAL, "Arming denied: no GPS fix")
+                return self.flavor.refusal
             self.armed = True
             motion.odometer_m = 0.0
             v.record("armed")
@@ -214,6 +336,7 @@ class Autopilot:
         self.armed = False
         self.auto_armed = False
         v.record("disarmed", "command")
+        self._fence_clear()
         motion.swap_battery_at_home()
         return _M.MAV_RESULT_ACCEPTED
 
@@ -227,7 +350,7 @@ class Autopilot:
     def _cmd_mission_start(self, msg: Any, *_: float) -> int:
         v = self.v
         ex = v.executor
-        if not ex.executable():
+        if not ex.executable() or not self.gps_ok:
             return self.flavor.refusal
         first = int(msg.param1) if math.isfinite(msg.param1) and msg.param1 > 0 else None
         previous = self.mode
@@ -262,7 +385,7 @@ class Autopilot:
         motion = self.v.motion
         if not self.is_copter:
             return _M.MAV_RESULT_UNSUPPORTED
-        if not self.armed or motion.in_air:
+        if not self.armed or motion.in_air or not self.gps_ok:
             return self.flavor.refusal
         if not math.isfinite(alt):
             target = self.config.takeoff_alt_m

@@ -60,14 +60,21 @@ class VehicleFaults:
       the vehicle keeps flying; ``silent_until=None`` means for good.
     * ``battery_fails_at``: the battery drops to just below the failsafe level
       at this time (a failing cell), which triggers the battery failsafe.
+    * ``no_gps_fix``: the GPS never gets a 3D fix (GPS_RAW_INT fix_type 1): the
+      pre-arm check fails and arming is refused.
+    * ``pack_pct``: the vehicle starts on a pack at this percent (not charged).
     """
 
     dies_at: float | None = None
     silent_from: float | None = None
     silent_until: float | None = None
     battery_fails_at: float | None = None
+    no_gps_fix: bool = False
+    pack_pct: float | None = None
 
     def __post_init__(self) -> None:
+        if self.pack_pct is not None and not 0 <= self.pack_pct <= 100:
+            raise SimConfigError(f"pack_pct must be in 0..100, got {self.pack_pct!r}")
         for name in ("dies_at", "silent_from", "silent_until", "battery_fails_at"):
             _opt_time(name, getattr(self, name))
         if self.silent_until is not None and (
@@ -95,13 +102,20 @@ class VehicleConfig:
     ``battery_swap_at_home`` the pack is swapped for a full one whenever the
     vehicle disarms on the ground within 5 m of home, as a field team does
     between sorties (a pack that failed by an injected fault is not: the
-    vehicle stays grounded).
+    vehicle stays grounded). ``battery_work_only`` (a scenario with packs,
+    ``hazmodel/battery.py``): the pack drains only while the vehicle works (moving,
+    in the air, or holding at a mission item), never armed and idle on the ground.
 
     Telemetry rates are in Hz of sim time. ``reached_repeats`` copies of each
     MISSION_ITEM_REACHED are sent ``reached_repeat_interval_s`` apart (``None``:
     the flavour's habit, 3 for PX4, 1 for ArduPilot). ``link_time_scale`` is
     the sim seconds per link second (the speedup), used for the mission
     protocol's retry timers.
+
+    Fence: ``fence_action`` is the firmware's breach action parameter (PX4's
+    GF_ACTION, ArduPilot's FENCE_ACTION; ``None``: its default, return), enforced
+    once a fence is uploaded (:mod:`sitl_sim.fence`). ``track_period_s``: with a
+    track listener, the vehicle's position at least this often (sim seconds).
     """
 
     sysid: int
@@ -122,6 +136,7 @@ class VehicleConfig:
     battery_idle_fraction: float = 0.05
     battery_failsafe_pct: float = 20.0
     battery_start_pct: float = 100.0
+    battery_work_only: bool = False
     heartbeat_hz: float = 1.0
     position_hz: float = 10.0
     status_hz: float = 1.0
@@ -130,6 +145,8 @@ class VehicleConfig:
     reached_repeat_interval_s: float = 0.1
     reading_repeats: int = 1
     link_time_scale: float = 1.0
+    fence_action: int | None = None
+    track_period_s: float = 1.0
     faults: VehicleFaults = field(default_factory=VehicleFaults)
 
     def __post_init__(self) -> None:
@@ -165,6 +182,14 @@ class VehicleConfig:
             raise SimConfigError("reached_repeats must be >= 1")
         if self.reading_repeats < 1:
             raise SimConfigError("reading_repeats must be >= 1")
+        if not (math.isfinite(self.track_period_s) and self.track_period_s > 0):
+            raise SimConfigError(f"track_period_s must be positive, got {self.track_period_s!r}")
+        if self.fence_action is not None:
+            flavor = self.sim_flavor()
+            if self.fence_action not in flavor.fence_actions:
+                values = ", ".join(f"{k} {v}" for k, v in flavor.fence_actions.items())
+                raise SimConfigError(f"{flavor.fence_parameter} {self.fence_action} is not a "
+                                     f"{self.flavor} fence action ({values})")
 
     @property
     def repeats_of_reached(self) -> int:

@@ -9,15 +9,18 @@ change, failsafe) simply replaces the running generator.
 
 :class:`Kinematics` owns the vehicle's place, speed, battery and running
 behaviour, and :meth:`Kinematics.advance` is the event loop that moves it
-through sim time: ends of segments and waits, the seeded faults, and the
-moment the battery reaches the failsafe level.
+through sim time: ends of segments and waits, the seeded faults, the
+moment the battery reaches the failsafe level, and the moment a segment leaves
+the vehicle's geofence (:mod:`sitl_sim.fence`: computed when the segment starts).
+Every turning point of the track (a segment's start and end, a stop, a push) goes to
+``on_track(t, pos, geo)`` when one listens, so the recorded track is exact.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Generator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -89,10 +92,14 @@ class Kinematics:
         self.action: Action | None = None
         self.proc: Behaviour | None = None
         self.speed = cfg.cruise_speed_mps
-        self.battery_pct = float(cfg.battery_start_pct)
+        start_pct = cfg.faults.pack_pct
+        self.battery_pct = float(cfg.battery_start_pct if start_pct is None else start_pct)
         self.odometer_m = 0.0
         self.failsafe = False  # the battery failsafe has tripped
         self.battery_fault_done = False
+        self.swap_at: float | None = None  # when the field team's pack swap is done
+        self.breach_at: float | None = None  # when the current segment leaves the fence
+        self.on_track: Callable[[float, tuple, tuple], None] | None = None
 
     # ------------------------------------------------------------ geometry
     def geo_now(self, t: float) -> tuple[float, float]:
@@ -127,6 +134,8 @@ class Kinematics:
         full = 100.0 / self.config.battery_endurance_s
         if self.in_air or self.seg is not None:
             return full
+        if self.config.battery_work_only:  # holding at a mission item works; idling does not
+            return full if self.v.executor.working() else 0.0
         return full * self.config.battery_idle_fraction
 
     def drop_battery(self) -> None:
@@ -138,9 +147,23 @@ class Kinematics:
         if (not self.config.battery_swap_at_home or self.battery_fault_done or self.in_air
                 or math.hypot(self.pos[0], self.pos[1]) > HOME_SWAP_RADIUS_M):
             return
+        self.fresh_pack()
+
+    def fresh_pack(self) -> None:
         self.battery_pct = float(self.config.battery_start_pct)
         self.failsafe = False
         self.v.record("battery_swapped")
+
+    def begin_swap(self, after_s: float) -> bool:
+        """The field team starts swapping the pack (done ``after_s`` sim seconds from now):
+        only a vehicle disarmed on the ground within 5 m of home; a swap under way goes on."""
+        if (self.v.autopilot.armed or self.in_air
+                or math.hypot(self.pos[0], self.pos[1]) > HOME_SWAP_RADIUS_M):
+            return False
+        if self.swap_at is None:
+            self.swap_at = self.t + max(0.0, after_s)
+            self.v.record("battery_swap_begins", self.swap_at)
+        return True
 
     # ----------------------------------------------------------- event loop
     def advance(self, now: float) -> None:
@@ -193,7 +216,16 @@ class Kinematics:
         if rate > 0 and not self.failsafe:
             margin = self.battery_pct - self.config.battery_failsafe_pct
             cands.append(self.t + max(0.0, margin) / rate)
+        if self.breach_at is not None:
+            cands.append(self.breach_at)
+        if self.swap_at is not None:
+            cands.append(self.swap_at)
         return min(cands) if cands else None
+
+    def track(self) -> None:
+        """Tell the track listener where the vehicle is now."""
+        if self.on_track is not None:
+            self.on_track(self.t, self.pos, self.geo_now(self.t))
 
     def on_due_event(self, t: float) -> None:
         v = self.v
@@ -204,14 +236,24 @@ class Kinematics:
         if f.battery_fails_at is not None and not self.battery_fault_done and t >= f.battery_fails_at:
             self.battery_fault_done = True
             self.drop_battery()
+        if self.swap_at is not None and t >= self.swap_at:
+            self.swap_at = None
+            self.fresh_pack()
+            v.emit_status()
         if (not self.failsafe and v.autopilot.armed
                 and self.battery_pct <= self.config.battery_failsafe_pct + 1e-9):
             v.autopilot.battery_failsafe()
+            return
+        if self.breach_at is not None and t >= self.breach_at:
+            self.breach_at = None
+            self.track()
+            v.autopilot.fence_breach()
             return
         if self.seg is not None and t >= self.seg.t1:
             self.pos = self.seg.p1
             self.geo = self.seg.g1
             self.seg = None
+            self.track()
             self.resume()
         elif self.seg is None and self.wait_until is not None and t >= self.wait_until:
             self.wait_until = None
@@ -221,8 +263,26 @@ class Kinematics:
         """Freeze where the vehicle is at ``t`` and drop its behaviour (it died)."""
         self.geo = self.geo_now(t)
         self.seg = None
+        self.breach_at = None
         self.wait_until = None
         self.proc = None
+
+    def push(self, de: float, dn: float) -> None:
+        """Move the vehicle ``de``/``dn`` metres east/north at once (a gust, a bad fix): it
+        goes on to where it was going from there; a fence it is now outside is breached."""
+        target = self.seg.p1 if self.seg is not None else None
+        target_geo = self.seg.g1 if self.seg is not None else None
+        self.seg = None
+        self.breach_at = None
+        self.pos = (self.pos[0] + de, self.pos[1] + dn, self.pos[2])
+        self.geo = self.enu_to_geo(self.pos)
+        self.track()
+        self.v.record("pushed", (round(de, 3), round(dn, 3)))
+        if target is not None:
+            self.start_move(Move(target, target_geo))
+        if (self.breach_at is None and self.v.autopilot.fence_watch(self.pos)
+                and self.v.fence.outside(self.pos[0], self.pos[1])):
+            self.breach_at = self.t
 
     # ----------------------------------------------------------- behaviours
     def set_proc(self, proc: Behaviour | None) -> None:
@@ -230,6 +290,8 @@ class Kinematics:
         if self.seg is not None:
             self.geo = self.geo_now(self.t)
             self.seg = None
+            self.track()
+        self.breach_at = None
         self.wait_until = None
         old = self.proc
         self.proc = None
@@ -286,4 +348,10 @@ class Kinematics:
             return False
         self.seg = Segment(self.t, self.t + duration, p0, p1, g0, g1)
         self.action = move
+        self.track()
+        self.breach_at = None
+        if self.v.autopilot.fence_watch(p0):
+            frac = self.v.fence.first_exit(p0, p1)
+            if frac is not None:
+                self.breach_at = self.t + frac * duration
         return True

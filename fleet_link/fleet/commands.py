@@ -9,16 +9,39 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["UploadRoute", "ArmVehicle", "StartMission", "ReturnHome", "StepWorld",
-           "ReadHolding", "FleetCommand", "UploadResult", "CommandOutcome", "WorldStep",
-           "Holding"]
+from fleet_link.fleet.fence import Geofence
+
+__all__ = ["UploadRoute", "UploadGeofence", "ArmVehicle", "StartMission", "ReturnHome",
+           "StepWorld", "ReadHolding", "SwapPack", "ReadPreflight", "FleetCommand",
+           "UploadResult", "GeofenceResult", "CommandOutcome", "WorldStep", "Holding",
+           "PreflightReport"]
+
+#: the detour corners of a route's legs, km east and north of home: one tuple per leg
+#: (``len(sites) + 1``, the last the way home); empty: straight legs
+Legs = tuple[tuple[tuple[float, float], ...], ...]
+
 
 @dataclass(frozen=True)
 class UploadRoute:
-    """Upload the mission of ``sites`` (in visiting order) to member ``sysid``, verified."""
+    """Upload the mission of ``sites`` (in visiting order) to member ``sysid``, verified;
+    ``via_km``: each leg's detour corners (:data:`Legs`); ``home_waypoint``: end with a
+    waypoint at home before the RTL (rally points make RTL go to the nearest of them)."""
 
     sysid: int
     sites: tuple[int, ...]
+    via_km: Legs = ()
+    home_waypoint: bool = False
+
+
+@dataclass(frozen=True)
+class UploadGeofence:
+    """Upload ``fence`` (its FENCE and RALLY missions) to member ``sysid`` and verify both
+    by download; with ``check_first``, download first and upload only what differs
+    (a resumed mission checks that the vehicle still holds them)."""
+
+    sysid: int
+    fence: Geofence
+    check_first: bool = False
 
 
 @dataclass(frozen=True)
@@ -57,9 +80,28 @@ class ReadHolding:
 
     sysid: int
     flight: tuple[int, tuple[int, ...]] | None = None
+    via_km: Legs = ()  # the flight's detour corners, as it was uploaded
+    home_waypoint: bool = False
 
 
-FleetCommand = UploadRoute | ArmVehicle | StartMission | ReturnHome | StepWorld | ReadHolding
+@dataclass(frozen=True)
+class SwapPack:
+    """Have member ``sysid``'s pack swapped (the simulator world's field team)."""
+
+    sysid: int
+
+
+@dataclass(frozen=True)
+class ReadPreflight:
+    """Member ``sysid``'s preflight state (its home asked for; up to ``wait_s`` for the
+    rest)."""
+
+    sysid: int
+    wait_s: float = 3.0
+
+
+FleetCommand = (UploadRoute | UploadGeofence | ArmVehicle | StartMission | ReturnHome
+                | StepWorld | ReadHolding | SwapPack | ReadPreflight)
 
 
 @dataclass(frozen=True)
@@ -72,6 +114,19 @@ class UploadResult:
     mission_id: int = 0
     site_seqs: tuple[tuple[int, int], ...] = ()
     items: int = 0
+
+
+@dataclass(frozen=True)
+class GeofenceResult:
+    """The answer to :class:`UploadGeofence`: ``uploaded`` False when the vehicle already
+    held them (``check_first``); ``fence_items``/``rally_items``: what it holds now."""
+
+    ok: bool
+    retries: int = 0
+    error: str = ""
+    uploaded: bool = False
+    fence_items: int = 0
+    rally_items: int = 0
 
 
 @dataclass(frozen=True)
@@ -103,3 +158,16 @@ class Holding:
     mission_id: int | None = None
     current_seq: int | None = None
     finished: bool = False
+
+
+@dataclass(frozen=True)
+class PreflightReport:
+    """The answer to :class:`ReadPreflight`: ``heard`` (a heartbeat on its link), its
+    pre-arm check (``armable``), GPS_RAW_INT's fix type (0: none heard), its pack
+    (None: none heard) and its home's distance from the mission's (None: none heard)."""
+
+    heard: bool
+    armable: bool = False
+    gps_fix: int = 0
+    battery_pct: int | None = None
+    home_m: float | None = None

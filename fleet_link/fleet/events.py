@@ -11,7 +11,7 @@ from typing import Literal
 
 __all__ = ["FleetEvent", "VehicleSeen", "LinkLost", "LinkBack", "ArmedChanged", "ItemReached",
            "MissionDone", "CurrentItem", "HazardReading", "CleaningReport", "ReadingsRefused",
-           "StatusLine", "ForeignSysid"]
+           "StatusLine", "ForeignSysid", "FenceBreached", "BatteryChanged"]
 
 @dataclass(frozen=True)
 class VehicleSeen:
@@ -113,6 +113,27 @@ class ForeignSysid:
     sysid: int
 
 
+@dataclass(frozen=True)
+class FenceBreached:
+    """A member says it breached its geofence: ArduPilot's FENCE_STATUS turning to
+    breached, or a STATUSTEXT of either firmware saying so (``text``)."""
+
+    sysid: int
+    text: str
+
+
+@dataclass(frozen=True)
+class BatteryChanged:
+    """A member's pack (BATTERY_STATUS) changed its percent or its failsafe state:
+    ``time_left_s`` None where the firmware does not estimate it, ``critical`` once the
+    charge state is critical or worse (its low-battery failsafe)."""
+
+    sysid: int
+    pct: int
+    time_left_s: float | None
+    critical: bool
+
+
 FleetEvent = (VehicleSeen | LinkLost | LinkBack | ArmedChanged | ItemReached | MissionDone
               | CurrentItem | HazardReading | CleaningReport | ReadingsRefused | StatusLine
-              | ForeignSysid)
+              | ForeignSysid | FenceBreached | BatteryChanged)

@@ -14,7 +14,7 @@ message carries:
 - ``time``: the planner's clock (seconds; wall clock unless the service injects
   a simulated one) when the message was made.
 
-The publisher fills these four; callers of :class:`planner.bus.PlannerBus`
+The publisher fills these four; callers of :class:`planner.bus.planner_side.PlannerBus`
 give only the content fields.
 """
 
@@ -128,6 +128,9 @@ class RouteMessage(BusMessage):
     sites: tuple[int, ...]
     distance_km: NonNegative
     loads: tuple[NonNegative, ...] | None = None
+    #: on the team's ground: the route as flown, (east, north) km from the depot through
+    #: each leg's detour corners and sites back to the depot (None: straight legs)
+    path: tuple[tuple[float, float], ...] | None = None
 
     @model_validator(mode="after")
     def _check(self) -> RouteMessage:
@@ -154,6 +157,7 @@ class VehicleMessage(BusMessage):
     lat: float | None = Field(default=None, ge=-90.0, le=90.0)
     lon: float | None = Field(default=None, ge=-180.0, le=180.0)
     battery: float | None = Field(default=None, ge=0.0, le=100.0)
+    pack: str = Field(default="", max_length=40)  # swapping, failsafe, "m:ss left" or ""
 
     @model_validator(mode="after")
     def _check(self) -> VehicleMessage:
@@ -173,11 +177,20 @@ class EventMessage(BusMessage):
 
 
 class SitePosition(BusPayload):
-    """Where one site is: kilometres east (``x_km``) and north (``y_km``) of home."""
+    """Where one site is: kilometres east (``x_km``) and north (``y_km``) of home, and the
+    name the team's sites file gives it (``""``: none)."""
 
     id: int = Field(ge=0)
     x_km: float
     y_km: float
+    name: str = Field("", max_length=100)
+
+
+class ZoneShape(BusPayload):
+    """A no-go zone: its name and outline, (east, north) km of home."""
+
+    name: str = Field(max_length=100)
+    outline: tuple[tuple[float, float], ...] = Field(min_length=3)
 
 
 class HomePosition(BusPayload):
@@ -199,6 +212,11 @@ class AreaMessage(BusMessage):
     half_width_km: float = Field(gt=0.0)
     home: HomePosition
     sites: tuple[SitePosition, ...]
+    #: on the team's ground: the operating area's outline, the no-go zones and the rally
+    #: points, (east, north) km of home (None / empty without an ``[area]``)
+    boundary: tuple[tuple[float, float], ...] | None = None
+    zones: tuple[ZoneShape, ...] = ()
+    rally: tuple[tuple[float, float], ...] = ()
 
     @model_validator(mode="after")
     def _check(self) -> AreaMessage:
@@ -230,7 +248,7 @@ class SnapshotMessage(BusMessage):
     remaining_history: tuple[tuple[int, float], ...] = ()
 
 
-#: the model of each topic (see :func:`planner.bus.classify_key`)
+#: the model of each topic (see :meth:`planner.bus.keys.KeySpace.classify`)
 TOPIC_MODELS: dict[str, type[BusMessage]] = {
     "round": RoundMessage,
     "belief": BeliefMessage,

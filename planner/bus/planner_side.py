@@ -95,6 +95,7 @@ class PlannerBus:
         self._planner_token: zenoh.LivelinessToken | None = None
         self._queryable: zenoh.Queryable | None = None
         self._control: zenoh.Queryable | None = None
+        self._control_check: zenoh.Queryable | None = None
         # the mission's current state, by the reducer every monitor uses
         self._state = MissionState(cfg.mission, events_kept=events_kept)
         self.queries_answered = 0
@@ -133,9 +134,10 @@ class PlannerBus:
                 entities.append(self._planner_token)
             if self._queryable is not None:
                 entities.append(self._queryable)
-            if getattr(self, "_control", None) is not None:
-                entities.append(self._control)
-                self._control = None
+            for queryable in (self._control, self._control_check):
+                if queryable is not None:
+                    entities.append(queryable)
+            self._control = self._control_check = None
             self._link_tokens.clear()
             self._publishers.clear()
             self._planner_token = self._queryable = None
@@ -261,12 +263,16 @@ class PlannerBus:
     def publish_route(
         self, vehicle: str, round_index: int, phase: RoutePhase, sites: Sequence[int],
         distance_km: float, *, loads: Sequence[float] | None = None,
+        path: Sequence[Sequence[float]] | None = None,
     ) -> RouteMessage:
-        """Publish ``hazfleet/M/routes/<vehicle>``: the ordered site ids (depot excluded)."""
+        """Publish ``hazfleet/M/routes/<vehicle>``: the ordered site ids (depot excluded);
+        ``path``: the route as flown around no-go zones (km, depot to depot)."""
         key = self._key(self.keys.route, vehicle)
         fields = dict(vehicle=vehicle, round=round_index, phase=phase,
                       sites=tuple(int(s) for s in sites), distance_km=float(distance_km),
                       loads=None if loads is None else tuple(float(x) for x in loads))
+        if path is not None:
+            fields["path"] = tuple((float(p[0]), float(p[1])) for p in path)
         return self._publish(key, RouteMessage, fields)
 
     def publish_vehicle(
@@ -274,6 +280,7 @@ class PlannerBus:
         flavor: str = "", task: str = "", round_index: int | None = None,
         progress: float | None = None, reached: int = 0, total: int = 0,
         lat: float | None = None, lon: float | None = None, battery: float | None = None,
+        pack: str = "",
     ) -> VehicleMessage:
         """Publish ``hazfleet/M/vehicles/<vehicle>/state``.
 
@@ -284,7 +291,7 @@ class PlannerBus:
             progress = reached / total if total > 0 else 0.0
         fields = dict(vehicle=vehicle, sysid=sysid, kind=kind, flavor=flavor, status=status,
                       task=task, round=round_index, progress=float(progress), reached=reached,
-                      total=total, lat=lat, lon=lon, battery=battery)
+                      total=total, lat=lat, lon=lon, battery=battery, pack=pack)
         return self._publish(key, VehicleMessage, fields)
 
     def publish_event(
@@ -302,11 +309,14 @@ class PlannerBus:
     def publish_area(
         self, half_width_km: float, positions_km: Sequence[Sequence[float]], *,
         home: tuple[float, float, float] | Mapping[str, float],
-        site_ids: Sequence[int] | None = None,
+        site_ids: Sequence[int] | None = None, names: Sequence[str] | None = None,
+        ground: Mapping[str, Any] | None = None,
     ) -> AreaMessage:
         """Publish ``hazfleet/M/area``: the sites' positions (km east, north of home, rows
-        of ``positions_km``; ids default to the row index), home (lat, lon, alt) and the
-        area's half width. Call it once, before the first round."""
+        of ``positions_km``; ids default to the row index) and ``names``, home (lat, lon,
+        alt), the area's half width and, on the team's ground, ``ground``: the
+        ``boundary``, ``zones`` and ``rally`` fields of :class:`AreaMessage`. Call it once,
+        before the first round."""
         rows = [(float(p[0]), float(p[1])) for p in positions_km]
         ids = list(range(len(rows))) if site_ids is None else [int(i) for i in site_ids]
         if len(ids) != len(rows):
@@ -315,13 +325,17 @@ class PlannerBus:
         if not isinstance(home, Mapping):
             lat, lon, alt = home
             home = {"lat": lat, "lon": lon, "alt": alt}
+        labels = list(names) if names is not None else [""] * len(rows)
         try:
-            sites = tuple(SitePosition(id=i, x_km=x, y_km=y) for i, (x, y) in zip(ids, rows))
-        except ValidationError as error:
-            raise BusMessageError(_one_line(error, self.keys.area)) from None
+            sites = tuple(SitePosition(id=i, x_km=x, y_km=y, name=n)
+                          for i, (x, y), n in zip(ids, rows, labels, strict=True))
+        except (ValidationError, ValueError) as error:
+            raise BusMessageError(_one_line(error, self.keys.area)
+                                  if isinstance(error, ValidationError)
+                                  else f"{self.keys.area}: {error}") from None
         return self._publish(self.keys.area, AreaMessage,
                              dict(half_width_km=float(half_width_km), home=dict(home),
-                                  sites=sites))
+                                  sites=sites, **(ground or {})))
 
     def _key(self, make: Callable[[str], str], vehicle: str) -> str:
         try:
@@ -380,7 +394,12 @@ class PlannerBus:
 
         Who may ask is access control's business (:func:`access_control`): with users
         configured only operators' queries reach this handler; ``who`` is what the
-        operator's client says (its Zenoh user name by default)."""
+        operator's client says (its Zenoh user name by default).
+
+        Beside it, ``hazfleet/M/control/check`` answers ``{"control": true}`` to whoever
+        access control lets ask (an operator; anyone on an open bus) and nothing else: a
+        monitor learns there whether to offer controls, without a request that the
+        mission would journal."""
         keys = self.keys
 
         def text(value: object, limit: int) -> str:
@@ -417,9 +436,19 @@ class PlannerBus:
                 except Exception:
                     log.exception("control reply failed")
 
+        def on_check(query: zenoh.Query) -> None:
+            with query:
+                try:
+                    query.reply(keys.control_check, json.dumps({"control": True}),
+                                encoding=zenoh.Encoding.APPLICATION_JSON)
+                except Exception:
+                    log.exception("control check reply failed")
+
         with self._lock:
-            self._control = self._session_or_raise().declare_queryable(keys.control, on_query,
-                                                                       complete=True)
+            session = self._session_or_raise()
+            self._control = session.declare_queryable(keys.control, on_query, complete=True)
+            self._control_check = session.declare_queryable(keys.control_check, on_check,
+                                                            complete=True)
 
     def _on_query(self, query: zenoh.Query) -> None:
         # on a Zenoh thread: build under the lock, serialize and reply outside it

@@ -28,10 +28,12 @@ __all__ = [
     # events
     "FleetFound", "VehicleLost", "VehicleBack", "UploadDone", "CommandDone", "Progress",
     "Armed", "ReadingIn", "ReadingRefused", "VehicleSays", "WorldStepped", "TruthIs",
-    "VerdictIs", "Operator", "TimerFired", "VehicleReport", "Resumed",
+    "VerdictIs", "Operator", "TimerFired", "VehicleReport", "Resumed", "FenceDone",
+    "FenceBreach", "BatteryIs", "PreflightDone",
     # actions
-    "Upload", "Arm", "Start", "SendHome", "SignalRound", "NeedTruth", "NeedVerdict",
-    "Watch", "ReadingAccepted", "RoundBegins", "RoundEnds", "MissionEnded",
+    "Upload", "UploadFence", "Arm", "Start", "SendHome", "SignalRound", "NeedTruth", "NeedVerdict",
+    "Watch", "ReadingAccepted", "RoundBegins", "RoundEnds", "MissionEnded", "SwapPack",
+    "CheckPreflight", "PreflightTable",
 ]
 
 
@@ -270,6 +272,61 @@ class Resumed:
     reports: tuple[VehicleReport, ...]
 
 
+@dataclass(frozen=True)
+class FenceDone:
+    """The result of an :class:`UploadFence`: the vehicle holds the scenario's geofence and
+    rally points (``ok``; ``uploaded`` False: it held them already, a resume's check), with
+    the number of FENCE and RALLY items it holds."""
+
+    KIND: ClassVar[str] = "fence_done"
+    vehicle: str
+    ok: bool
+    retries: int = 0
+    error: str = ""
+    uploaded: bool = True
+    fence_items: int = 0
+    rally_items: int = 0
+
+
+@dataclass(frozen=True)
+class FenceBreach:
+    """The vehicle says it breached its geofence (``text``: how it said so); it is taking
+    its firmware's fence action."""
+
+    KIND: ClassVar[str] = "fence_breach"
+    vehicle: str
+    text: str = ""
+
+
+@dataclass(frozen=True)
+class BatteryIs:
+    """A vehicle's pack as it reports it (fed when the percent or ``critical`` changes):
+    ``pct`` remaining, ``time_left_s`` (None: the firmware does not say), ``critical``:
+    its low-battery failsafe has tripped (or the pack failed)."""
+
+    KIND: ClassVar[str] = "battery"
+    vehicle: str
+    pct: int
+    time_left_s: float | None = None
+    critical: bool = False
+
+
+@dataclass(frozen=True)
+class PreflightDone:
+    """One vehicle's preflight check (:class:`CheckPreflight`): ``heard`` (a heartbeat),
+    ``armable`` (its pre-arm check passes), ``gps_fix`` (GPS_RAW_INT fix type, 0: none
+    heard), ``battery_pct`` (None: none heard), ``home_m`` (its home's distance from the
+    scenario's, None: no home position)."""
+
+    KIND: ClassVar[str] = "preflight_done"
+    vehicle: str
+    heard: bool
+    armable: bool = False
+    gps_fix: int = 0
+    battery_pct: int | None = None
+    home_m: float | None = None
+
+
 # ============================================================================ actions
 
 
@@ -287,6 +344,17 @@ class Upload:
 
     def __post_init__(self) -> None:
         _as_members(self, phase=Phase)
+
+
+@dataclass(frozen=True)
+class UploadFence:
+    """Give ``vehicle`` the scenario's geofence and rally points, verified by download
+    (``check``: download first and upload only what differs; answered by
+    :class:`FenceDone`)."""
+
+    KIND: ClassVar[str] = "upload_fence"
+    vehicle: str
+    check: bool = False
 
 
 @dataclass(frozen=True)
@@ -397,3 +465,31 @@ class MissionEnded:
     finished: bool
     reason: str
     error: str = ""
+
+
+@dataclass(frozen=True)
+class SwapPack:
+    """Have ``vehicle``'s pack swapped at home (the simulator's field team, or the
+    operator); done when the vehicle reports a fresh pack (:class:`BatteryIs`)."""
+
+    KIND: ClassVar[str] = "swap_pack"
+    vehicle: str
+
+
+@dataclass(frozen=True)
+class CheckPreflight:
+    """Check ``vehicle`` before round 1 (answered by :class:`PreflightDone`)."""
+
+    KIND: ClassVar[str] = "check_preflight"
+    vehicle: str
+
+
+@dataclass(frozen=True)
+class PreflightTable:
+    """The preflight check's result: ``columns`` and one row per vehicle (its name, then
+    one cell per column: ``ok`` or why not), ``ok``: every cell passed."""
+
+    KIND: ClassVar[str] = "preflight_table"
+    ok: bool
+    columns: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]

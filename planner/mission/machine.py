@@ -6,8 +6,7 @@ happened (:meth:`MissionRun.handle`), asks when the next timer is due
 actions each call returns (:mod:`planner.mission.events`, the bus messages of
 :mod:`planner.mission.publish`). It reads no clock, does no I/O and owns no randomness:
 the same events at the same times give the same actions, which is what makes the journal,
-resume and ``hazfleet replay`` work. Solves (PyVRP) run inside :meth:`handle`; the asyncio
-shell calls it in an executor.
+resume and ``hazfleet replay`` work. Solves (PyVRP) run inside :meth:`handle`.
 
 Here is the round loop of Algorithm 2 over :class:`planner.core.RoundPlanner`: sense (upload
 every UAV route, then arm all, then start all, then wait), update, clean (the same: all rovers
@@ -15,14 +14,13 @@ armed before any starts, so those sharing a site arrive in the order the ground 
 assumes), update, the stop rule, the world's round signal; the stage changes only through
 :data:`planner.mission.stages.STAGE_TRANSITIONS` (:meth:`MissionRun._move`). Its parts have
 their own state: the phase's flights (:class:`planner.mission.phase.PhaseFlights`), the
-rounds' plans and records (:class:`planner.mission.rounds.RoundBook`) and the operator's
-commands and the reconciliation after a crash (:class:`planner.mission.control.Control`,
-which decides what the machine carries out).
+rounds' records (:class:`planner.mission.rounds.RoundBook`), the operator and a restart
+(:class:`planner.mission.control.Control`), the geofence (:class:`~.fencing.Fencing`), the
+packs (:class:`~.battery.Packs`) and the preflight check (:class:`~.preflight.Preflight`).
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from typing import Any, Literal
 
 import numpy as np
@@ -31,11 +29,16 @@ from hazmodel.scenario import Scenario
 from planner.bus.messages import EventLevel, VehicleStatus
 from planner.core import RoundPlanner
 from planner.errors import MissionError
+from planner.mission.battery import Packs
+from planner.mission.checks import Checks
 from planner.mission.control import Control, Effect
 from planner.mission.data import MissionConfig, MissionCounters, RoundRecord, VehicleState
 from planner.mission.events import (
     Armed,
+    BatteryIs,
     CommandDone,
+    FenceBreach,
+    FenceDone,
     FleetFound,
     HomeReason,
     MissionEnded,
@@ -43,6 +46,7 @@ from planner.mission.events import (
     NeedVerdict,
     Operator,
     Phase,
+    PreflightDone,
     Progress,
     ReadingIn,
     ReadingRefused,
@@ -60,20 +64,22 @@ from planner.mission.events import (
     VerdictIs,
     WorldStepped,
 )
+from planner.mission.fencing import Fencing
 from planner.mission.outbox import Outbox
 from planner.mission.phase import PhaseFlights
+from planner.mission.preflight import Preflight
 from planner.mission.publish import (
     EventKind,
-    PlanOutline,
     PublishBelief,
     PublishLinkAlive,
     PublishLinkLost,
     PublishRound,
-    PublishRoute,
     RoundPhase,
+    plan_publications,
 )
 from planner.mission.rounds import RoundBook
 from planner.mission.stages import STAGE_TRANSITIONS, Stage, StageTrigger
+from planner.mission.summary import state_summary
 from planner.strategies.base import Strategy
 from planner.strategies.registry import make_strategy
 
@@ -82,7 +88,7 @@ __all__ = ["MissionRun"]
 E, G = EventKind, StageTrigger
 
 
-class MissionRun:
+class MissionRun(Checks):
     """One mission (see the module docstring). ``positions_km``: the site layout (n, 2).
     ``strategy``: the strategy to plan with, named ``config.strategy`` (default: a new
     :func:`~planner.strategies.registry.make_strategy` of that name)."""
@@ -113,7 +119,10 @@ class MissionRun:
         self.flights = PhaseFlights(scenario, self.config, self.vehicles, self.counters,
                                     self._out, self.reading_range)
         self.book = RoundBook()
-        self._said: set[tuple[int, str, str]] = set()
+        self.fencing = Fencing(scenario.has_ground, self.config, self.vehicles, self.counters,
+                               self._out)
+        self.packs = Packs(scenario, self.config, self.vehicles, self.counters, self._out)
+        self.preflight = Preflight(self.config.preflight, self.vehicles, self._out)
         self._now = 0.0
 
     # ================================================================ the interface
@@ -134,7 +143,8 @@ class MissionRun:
 
     def next_timer(self) -> float | None:
         """When the earliest timer is due (the events' clock), or None."""
-        return self.flights.next_timer()
+        due = [t for t in (self.flights.next_timer(), self.packs.next_timer()) if t is not None]
+        return min(due, default=None)
 
     def handle(self, event: Any, now: float) -> list[Any]:
         """Feed one event that happened at ``now``; return the actions to carry out."""
@@ -163,28 +173,16 @@ class MissionRun:
         return self.flights.open_flights()
 
     def available(self, kind: Literal["uav", "ugv"]) -> list[str]:
-        """The vehicles of ``kind`` this round plans for (alive, not resting, not recalled)."""
+        """The vehicles of ``kind`` this round plans for (alive, not resting, not recalled,
+        fenced, not waiting for a pack)."""
         return [v.name for v in self.vehicles.values()
-                if v.kind == kind and v.alive and not v.recalled
-                and v.rest_until_round <= self.round]
+                if v.kind == kind and v.alive and not v.recalled and self.packs.allowed(v.name)
+                and v.rest_until_round <= self.round and self.fencing.allowed(v.name)]
 
     def state_summary(self) -> dict[str, Any]:
-        """A plain summary of where the mission stands (equal states give equal summaries)."""
-        b = self.planner.belief if self.planner is not None else None
-        flights, timers = self.flights.summary()
-        return {
-            "stage": self._stage.value, "round": self.round, "phase": self.phase,
-            "paused": self.paused, "counters": self.counters.as_dict(), "flights": flights,
-            "vehicles": {v.name: (v.alive, v.armed, v.rest_until_round, v.recalled, v.homing)
-                         for v in self.vehicles.values()},
-            "timers": timers,
-            "rounds": [(r.round, r.readings, r.reports, r.remaining_belief)
-                       for r in self.records],
-            "sensing_counts": None if b is None else self.planner.sensing_counts.tolist(),
-            "mu": None if b is None else b.mu.tolist(),
-            "var": None if b is None else b.var.tolist(),
-            "ended": None if self.ended is None else asdict(self.ended),
-        }
+        """A plain summary of where the mission stands (equal states give equal summaries):
+        :func:`planner.mission.summary.state_summary`."""
+        return state_summary(self)
 
     # ================================================================ the stage
 
@@ -195,8 +193,6 @@ class MissionRun:
             raise MissionError(f"no stage transition from {self._stage} on {trigger}")
         self._stage = nxt
         return nxt
-
-    # ================================================================ small helpers
 
     def _event(self, kind: EventKind, message: str, *, level: EventLevel = "info",
                vehicle: str | None = None) -> None:
@@ -247,13 +243,12 @@ class MissionRun:
         ugvs = [v.name for v in self.vehicles.values() if v.kind == "ugv"]
         if not uavs or not ugvs:
             raise MissionError(f"a mission needs a UAV and a rover (got {uavs + ugvs})")
-        self.planner = RoundPlanner(self.positions_km, self.scenario,
-                                    self._strategy, self.config.seed,
-                                    uavs=uavs, ugvs=ugvs)
+        self.planner = RoundPlanner(self.positions_km, self.scenario, self._strategy,
+                                    self.config.seed, uavs=uavs, ugvs=ugvs)
         for v in self.vehicles.values():
             self._out.emit(PublishLinkAlive(v.name))
             self._status(v.name, "idle", "waiting for round 1", reached=0, total=0)
-        self._begin_round(1)
+        self._open()
 
     # ================================================================ the round loop
 
@@ -267,12 +262,19 @@ class MissionRun:
         self._plan_phase(Phase.SENSING)
 
     def _plan_phase(self, phase: Phase) -> None:
-        """Plan ``phase`` now, or first ask for the truth if the strategy needs it."""
+        """Plan ``phase`` once the packs it waits for are swapped (:class:`Packs`)."""
         self.phase = phase
+        if self.packs.begin_phase(self._kind, self.round, self._now):
+            self._move(G.WAIT_PACKS)
+            return
+        self._plan_now()
+
+    def _plan_now(self) -> None:
+        """Plan the phase now, or first ask for the truth if the strategy needs it."""
         assert self.planner is not None
         if self.planner.strategy.uses_truth:
             self._move(G.ASK_TRUTH)
-            self._out.emit(NeedTruth(self.round, phase))
+            self._out.emit(NeedTruth(self.round, self.phase))
             return
         self._solve_and_fly(None)
 
@@ -285,20 +287,12 @@ class MissionRun:
         t, phase = self.round, self.phase
         sensing = phase is Phase.SENSING
         solve = self.planner.sensing_plan if sensing else self.planner.cleaning_plan
-        plan = solve(t, truth, self.available("uav" if sensing else "ugv"))
+        names = self.available(self._kind)
+        plan = solve(t, truth, names, self.packs.percents(self._kind, names))
+        self.packs.planned()
         self.book.plans[phase] = plan
-        outline = PlanOutline(float(plan.objective), bool(plan.feasible),
-                              tuple(r.vehicle for r in plan.routes))
-        self._out.emit(PublishRound(t, RoundPhase(phase), sensing=outline if sensing else None,
-                                    cleaning=None if sensing else outline))
-        for route in plan.routes:
-            self._out.emit(PublishRoute(route.vehicle, t, phase, tuple(route.sites),
-                                        float(route.distance_km),
-                                        None if sensing else tuple(route.loads)))
-        text = "; ".join(f"{r.vehicle}: {'-'.join(map(str, r.sites)) or 'stays'}"
-                         for r in plan.routes)
-        self._event(E.PLAN, f"{phase} plan (objective {plan.objective:.1f}): "
-                    f"{text or 'no vehicle'}")
+        for action in plan_publications(plan, phase, t, self.planner.travel):
+            self._out.emit(action)
         self._move(G.FLY)
         self.flights.start(plan, phase, t)
         self._advance()
@@ -332,6 +326,8 @@ class MissionRun:
 
     def _on_timer(self, _ev: TimerFired) -> None:
         self.flights.timers_due(self._now)
+        if self._stage is Stage.PACKS and self.packs.timer_due(self._kind, self._now, self.round):
+            self._plan_now()
         self._advance()
 
     # ---------------------------------------------------------------- vehicles
@@ -344,6 +340,7 @@ class MissionRun:
         if v is None or not v.alive:
             return
         v.alive = False
+        self.fencing.lost(name)
         self.counters.vehicles_lost += 1
         self._out.emit(PublishLinkLost(v.name))
         self._status(v.name, "lost", why)
@@ -351,6 +348,7 @@ class MissionRun:
                     vehicle=v.name)
         if self.flights.lose(v.name, self._now):
             self._advance()
+        self._fenced()
 
     def _on_back(self, ev: VehicleBack) -> None:
         v = self.vehicles.get(ev.vehicle)
@@ -364,12 +362,9 @@ class MissionRun:
                     vehicle=v.name)
 
     def _on_says(self, ev: VehicleSays) -> None:
-        key = (self.round, ev.vehicle, ev.text)  # each text once a round
-        if ev.vehicle not in self.vehicles or key in self._said:
-            return
-        self._said = {k for k in self._said if k[0] == self.round} | {key}
-        self._event(E.VEHICLE_SAYS, ev.text, level="error" if ev.level == "error" else "warning",
-                    vehicle=ev.vehicle)
+        if ev.vehicle in self.vehicles and self.control.first_said(self.round, ev):
+            self._event(E.VEHICLE_SAYS, ev.text, level="error" if ev.level == "error"
+                        else "warning", vehicle=ev.vehicle)
 
     # ---------------------------------------------------------------- operator and resume
 
@@ -399,6 +394,7 @@ class MissionRun:
         self._event(E.RESUMED, f"planner restarted in round {self.round} ({self._stage.value}, "
                     f"{self.phase})", level="warning")
         present, absent = self.control.answering(ev.reports, self.vehicles)
+        self._recheck(present)  # the geofence, the swaps, the preflight (Checks)
         for name, rep in present.items():
             v = self.vehicles[name]
             if not v.alive:
@@ -420,6 +416,7 @@ class MissionRun:
     def _close_phase(self) -> None:
         assert self.planner is not None
         t = self.round
+        self.packs.swap_spent(self._kind, t)  # swapped while the other kind flies
         outcomes = self.flights.outcomes(self.book.plans[self.phase])
         if self.phase is Phase.SENSING:
             self.planner.ingest_readings(t, self.book.sensing_closed(t, outcomes))
@@ -486,7 +483,8 @@ class MissionRun:
         Armed: _on_armed, ReadingIn: _on_reading, ReadingRefused: _on_refused,
         VehicleSays: _on_says, WorldStepped: _on_world, TruthIs: _on_truth,
         VerdictIs: _on_verdict, Operator: _on_operator, TimerFired: _on_timer,
-        Resumed: _on_resumed,
+        Resumed: _on_resumed, FenceDone: Checks._on_fence, FenceBreach: Checks._on_breach,
+        BatteryIs: Checks._on_battery, PreflightDone: Checks._on_preflight,
     }
 
 

@@ -16,12 +16,18 @@ from planner.errors import PlannerError
 from planner.mission.events import (
     Arm,
     Armed,
+    BatteryIs,
+    CheckPreflight,
     CommandDone,
+    FenceBreach,
+    FenceDone,
     FleetFound,
     MissionEnded,
     NeedTruth,
     NeedVerdict,
     Operator,
+    PreflightDone,
+    PreflightTable,
     Progress,
     ReadingAccepted,
     ReadingIn,
@@ -32,10 +38,12 @@ from planner.mission.events import (
     SendHome,
     SignalRound,
     Start,
+    SwapPack,
     TimerFired,
     TruthIs,
     Upload,
     UploadDone,
+    UploadFence,
     VehicleBack,
     VehicleLost,
     VehicleReport,
@@ -58,10 +66,12 @@ PUBLISH = Publication.KIND
 
 EVENTS: dict[str, type] = {c.KIND: c for c in (
     FleetFound, VehicleLost, VehicleBack, UploadDone, CommandDone, Progress, Armed, ReadingIn,
-    ReadingRefused, VehicleSays, WorldStepped, TruthIs, VerdictIs, Operator, TimerFired, Resumed)}
+    ReadingRefused, VehicleSays, WorldStepped, TruthIs, VerdictIs, Operator, TimerFired, Resumed,
+    FenceDone, FenceBreach, BatteryIs, PreflightDone)}
 ACTIONS: dict[str, type] = {c.KIND: c for c in (
-    Upload, Arm, Start, SendHome, SignalRound, NeedTruth, NeedVerdict, Watch, Publication,
-    ReadingAccepted, RoundBegins, RoundEnds, MissionEnded)}
+    Upload, UploadFence, Arm, Start, SendHome, SignalRound, NeedTruth, NeedVerdict, Watch, Publication,
+    ReadingAccepted, RoundBegins, RoundEnds, MissionEnded, SwapPack, CheckPreflight,
+    PreflightTable)}
 
 
 def _plain(value: Any) -> Any:

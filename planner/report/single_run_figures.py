@@ -2,7 +2,10 @@
 
 The initial hazard map, sensing and cleaning activity maps, route snapshots of chosen
 rounds, the run's hazard trend and its per-round curves, each with a title, axis labels
-and a legend, on the canvas of planner/report/canvas.py. Maps place the sites through
+and a legend, on the canvas of planner/report/canvas.py. On the team's ground the maps
+also draw the operating area's outline, the no-go zones and the rally points, routes as
+flown (with their detour corners), and the sites' names; with ``--tiles``, over the
+team's basemap (planner/report/basemap.py). Maps place the sites through
 :class:`hazmodel.projection.AreaProjection` (the same projection as the live web map
 and the terminal monitor): the axes span its ``extent_km`` and sites are drawn at
 their km east/north of home, the depot at the origin.
@@ -19,10 +22,14 @@ from matplotlib.figure import Figure
 from hazmodel.projection import AreaProjection
 from planner.report.canvas import new_figure, wrapped_suptitle
 from planner.report.data import RunView
+from planner.report.route_style import ROUTE_STYLES, route_colour
 
 __all__ = ["fig_site_map", "fig_route_snapshots", "fig_run_hazard_trend", "fig_run_curves"]
 
 def _map_axes(ax, view: RunView, projection: AreaProjection) -> None:
+    for tile in view.basemap:  # under everything (planner/report/basemap.py)
+        ax.imshow(tile.image, extent=(tile.west, tile.east, tile.south, tile.north),
+                  origin="upper", interpolation="bilinear", zorder=0)
     x0, x1, y0, y1 = projection.extent_km
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
@@ -32,6 +39,20 @@ def _map_axes(ax, view: RunView, projection: AreaProjection) -> None:
             linestyle=":")
     ax.set_xlabel("east of home (km)")
     ax.set_ylabel("north of home (km)")
+    ground = view.ground
+    if ground is not None:
+        if ground["boundary"] is not None:
+            xs, ys = zip(*[*ground["boundary"], ground["boundary"][0]])
+            ax.plot(xs, ys, color="#37474f", linewidth=1.4, linestyle="--", zorder=2,
+                    label="operating area")
+        for k, zone in enumerate(ground["zones"]):
+            ax.fill(*zip(*zone["outline"]), facecolor="#e53935", alpha=0.25,
+                    edgecolor="#b71c1c", linewidth=1.0, zorder=2,
+                    label="no-go zone" if k == 0 else None)
+        if ground["rally"]:
+            rx, ry = zip(*ground["rally"])
+            ax.scatter(rx, ry, marker="D", s=70, color="#ffb300", edgecolors="#5d4037",
+                       linewidths=0.8, zorder=5, label="rally point")
 
 
 def _depot(ax):
@@ -54,7 +75,8 @@ def fig_site_map(view: RunView, values: np.ndarray, title: str, colour_label: st
                     vmax=vmax)
     if annotate and len(pos) <= 60:
         for i, (x, y) in enumerate(pos):
-            ax.annotate(str(i), (x, y), xytext=(5, 4), textcoords="offset points", fontsize=7,
+            label = view.names[i] if i < len(view.names) and view.names[i] else str(i)
+            ax.annotate(label, (x, y), xytext=(5, 4), textcoords="offset points", fontsize=7,
                         color="#333333")
     _depot(ax)
     bar = fig.colorbar(sc, ax=ax, label=colour_label, shrink=0.85)
@@ -69,20 +91,24 @@ def fig_site_map(view: RunView, values: np.ndarray, title: str, colour_label: st
     return fig
 
 
-def _route_line(ax, pos: np.ndarray, sites: Sequence[int], **style) -> None:
-    pts = [(0.0, 0.0)] + [tuple(pos[s]) for s in sites if 0 <= s < len(pos)] + [(0.0, 0.0)]
-    xs, ys = zip(*pts)
+def _route_line(ax, view: RunView, sites: Sequence[int], **style) -> None:
+    xs, ys = zip(*view.route_points(sites))  # as flown: around the no-go zones on a ground
     ax.plot(xs, ys, **style)
 
 
-_SENSE_SHADES = ["#d62728", "#ff9896", "#8c1c13", "#f4a582"]
-_CLEAN_SHADES = ["#1f3fb4", "#6baed6", "#08306b", "#4292c6"]
+def _route_style(phase: str, vehicle: str) -> dict:
+    """The line of ``vehicle``'s ``phase`` route, as the live map draws it
+    (:mod:`planner.report.route_style`)."""
+    dash = ROUTE_STYLES[phase].dash
+    return {"color": route_colour(phase, vehicle),
+            "linestyle": "-" if dash is None else (0, dash)}
 
 
 def fig_route_snapshots(view: RunView, rounds: Sequence[int]) -> Figure:
     """The routes of chosen rounds: sites coloured by the hazard at the round's start (the
-    truth where known, else the planner's belief), UAV sensing routes in red, UGV
-    cleaning routes in blue (dashed), the depot a star."""
+    truth where known, else the planner's belief), UAV sensing routes in blues (dashed),
+    UGV cleaning routes in greens, each vehicle in its shade (as on the live map), the
+    depot a star."""
     assert view.positions_km is not None
     projection = AreaProjection(view.half_width_km)
     by_round = {rv.round: rv for rv in view.rounds}
@@ -110,15 +136,12 @@ def fig_route_snapshots(view: RunView, rounds: Sequence[int]) -> Figure:
         else:
             ax.scatter(pos[:, 0], pos[:, 1], color="lightgrey", s=60, edgecolors="black",
                        linewidths=0.5, zorder=4, label="site")
-        for j, (vehicle, sites) in enumerate(sorted(rv.sensing_routes.items())):
-            if sites:
-                _route_line(ax, pos, sites, color=_SENSE_SHADES[j % len(_SENSE_SHADES)],
-                            linewidth=1.8, zorder=3, label=f"{vehicle} sensing")
-        for j, (vehicle, sites) in enumerate(sorted(rv.cleaning_routes.items())):
-            if sites:
-                _route_line(ax, pos, sites, color=_CLEAN_SHADES[j % len(_CLEAN_SHADES)],
-                            linewidth=1.8, linestyle="--", zorder=3,
-                            label=f"{vehicle} cleaning")
+        for phase, routes in (("sensing", rv.sensing_routes),
+                              ("cleaning", rv.cleaning_routes)):
+            for vehicle, sites in sorted(routes.items()):
+                if sites:
+                    _route_line(ax, view, sites, linewidth=1.8, zorder=3,
+                                label=f"{vehicle} {phase}", **_route_style(phase, vehicle))
         _depot(ax)
         ax.set_title(f"round {rv.round}", fontsize=11)
         for h, lab in zip(*ax.get_legend_handles_labels()):
@@ -129,8 +152,8 @@ def fig_route_snapshots(view: RunView, rounds: Sequence[int]) -> Figure:
                frameon=False, ncol=min(len(order), max(2, int(fig.get_figwidth() / 2.0))))
     if sc is not None:
         fig.colorbar(sc, ax=axes, label=f"{what} at the round's start", shrink=0.8)
-    wrapped_suptitle(fig, f"Routes of rounds {', '.join(map(str, chosen))}: UAV sensing (red), "
-                 f"UGV cleaning (blue, dashed); {view.label}")
+    wrapped_suptitle(fig, f"Routes of rounds {', '.join(map(str, chosen))}: UAV sensing (blue, "
+                 f"dashed), UGV cleaning (green); {view.label}")
     return fig
 
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from fleet_link.client import ClientConfig
 from fleet_link.registry import ComponentKind, VehicleInfo
-from hazmodel.layout import draw_positions, layout_generator
+from hazmodel.layout import scenario_positions
 from hazmodel.scenario import Scenario
 from planner.errors import PlannerError
 from planner.mission.data import MissionConfig, RoundRecord
@@ -33,10 +33,9 @@ class ServiceError(PlannerError):
 
 
 def site_positions(scenario: Scenario, seed: int) -> np.ndarray:
-    """The scenario's seeded site layout (km east/north of the depot), shape (n, 2): the
-    simulator's draw too (:mod:`hazmodel.layout`)."""
-    return draw_positions(layout_generator(seed), scenario.sites.count,
-                          scenario.sites.half_width_km)
+    """The scenario's site layout (km east/north of the depot), shape (n, 2): the team's
+    own sites, or the seed's draw, as the simulator places them (:mod:`hazmodel.layout`)."""
+    return scenario_positions(scenario, seed)
 
 
 @dataclass(frozen=True)
@@ -71,7 +70,9 @@ class ServiceConfig:
     no round signal); ``world_required`` False steps it only if it heartbeats
     (``hazfleet run``). ``resume_wait_s``: on a resume, how long to wait for each
     vehicle's MISSION_CURRENT. ``drain_s``: after the end, how long the last requests
-    (vehicles sent home) may take. ``client``: fleet_link's timeouts and retries.
+    (vehicles sent home) may take. ``preflight_wait_s``: how long the preflight check
+    waits for a vehicle's fix, pre-arm check, pack and home. ``client``: fleet_link's
+    timeouts and retries.
     """
 
     mission: MissionConfig = field(default_factory=MissionConfig)
@@ -82,6 +83,7 @@ class ServiceConfig:
     state_period_s: float = 0.5
     resume_wait_s: float = 3.0
     drain_s: float = 10.0
+    preflight_wait_s: float = 3.0
     client: ClientConfig = field(default_factory=ClientConfig)
 
     def __post_init__(self) -> None:

@@ -22,7 +22,7 @@ import contextlib
 import logging
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -38,7 +38,7 @@ from planner.bus.auth import LOCAL_VIEWER, BusAuth
 from planner.bus.config import BusConfig
 from planner.bus.endpoints import free_local_endpoint
 from planner.bus.tls import BusTls
-from planner.metrics import TruthSpan, episode_metrics, round_trace
+from planner.metrics import TruthSpan, episode_metrics, name_columns, round_trace
 from planner.mission.data import MissionConfig, RoundRecord
 from planner.mission.replay import mission_meta
 from planner.service.config import (
@@ -52,11 +52,13 @@ from planner.service.config import (
 from planner.service.shell import PlannerService
 from planner.service.wiring import (
     JournalSpec,
+    chain_key,
     link_signing_summary,
     open_mission,
     run_until_stopped,
     write_mission_files,
 )
+from sitl_sim.config import VehicleFaults
 from sitl_sim.fleet import FleetOptions, SimFleet, telemetry_rates
 from sitl_sim.truth import Truth
 
@@ -86,11 +88,13 @@ class RehearsalOptions:
     ``zenoh_listen``/``zenoh_connect``: the planner bus's endpoints (default: a
     free loopback port). ``monitor``: ``"tui"`` runs the terminal dashboard.
     ``zenoh_auth``/``zenoh_tls``/``zenoh_insecure``: the bus's users, TLS files and
-    consent to an open non-loopback bus (:class:`~planner.bus.BusConfig`); with users,
+    consent to an open non-loopback bus (:class:`~planner.bus.config.BusConfig`); with users,
     the dashboard joins as an extra viewer whose random password never leaves the process.
     ``signing``: one MAVLink 2 signing key for the simulated fleet and the planner's
     links (a :class:`~fleet_link.signing.SigningConfig`); the summary then has the
-    links' signing counters under ``"signing"``.
+    links' signing counters under ``"signing"``. ``preflight``: check every vehicle
+    before round 1 (``--skip-preflight``: False). ``vehicle_faults``: the simulated
+    vehicles' faults by sysid (:class:`sitl_sim.config.VehicleFaults`).
     """
 
     seed: int = 0
@@ -109,6 +113,8 @@ class RehearsalOptions:
     zenoh_tls: BusTls | None = None
     zenoh_insecure: bool = False
     signing: SigningConfig | None = None
+    preflight: bool = True
+    vehicle_faults: Mapping[int, VehicleFaults] = field(default_factory=dict)
 
 
 @dataclass
@@ -147,7 +153,8 @@ def service_config(opts: RehearsalOptions) -> ServiceConfig:
                           command_retries=6, confirm_busy_wait=1.0)
     return ServiceConfig(mission=MissionConfig(strategy=opts.strategy, seed=opts.seed,
                                                time_scale=opts.speedup,
-                                               max_rounds=opts.max_rounds),
+                                               max_rounds=opts.max_rounds,
+                                               preflight=opts.preflight),
                          world_sysid=WORLD_SYSID, client=client)
 
 
@@ -177,7 +184,7 @@ async def rehearse(
                               # swaps packs at home between sorties, as a field team would)
                               uav_battery_endurance_s=BATTERY_ENDURANCE_S,
                               ugv_battery_endurance_s=BATTERY_ENDURANCE_S,
-                              signing=opts.signing)
+                              signing=opts.signing, vehicle_faults=opts.vehicle_faults)
     bus_cfg = _bus_config(scenario, opts)
     monitor_task: asyncio.Task | None = None
     spans: list[TruthSpan] = []
@@ -186,7 +193,7 @@ async def rehearse(
         meta = mission_meta(scenario, positions, cfg.mission_config(stop_rule="external"),
                             command="rehearse", speedup=opts.speedup, loss=opts.loss)
         journal = JournalSpec(Path(opts.journal), meta, opts.journal_sync,
-                              " ".join(sys.argv[1:]))
+                              " ".join(sys.argv[1:]), chain_key(opts.signing))
     async with SimFleet(scenario, fleet_opts) as fleet:
         if not np.array_equal(fleet.world.world.positions_km, positions):
             raise ServiceError("the simulator's layout differs from the planner's")
@@ -282,11 +289,14 @@ def summarise(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutcom
 
 def rounds_rows(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutcome,
                 spans: Sequence[TruthSpan]) -> list[dict[str, Any]]:
-    """rounds.csv rows: the run's keys plus the columns of :class:`planner.metrics.RoundTrace`."""
+    """rounds.csv rows: the run's keys plus the columns of :class:`planner.metrics.RoundTrace`
+    (and, with the team's named sites, the routes by name)."""
     keys = {"scenario": scenario.name, "strategy": opts.strategy, "seed": opts.seed,
             "rho_max": float(scenario.hazard.growth_rate_max)}
-    return [{**keys, **asdict(round_trace(rec, span))}
+    rows = [{**keys, **asdict(round_trace(rec, span))}
             for rec, span in zip(outcome.rounds, spans)]
+    names = scenario.site_names()
+    return [{**row, **name_columns(row, names)} for row in rows] if any(names) else rows
 
 
 def write_outputs(result: RehearsalResult, out_dir: str | Path) -> tuple[Path, Path]:

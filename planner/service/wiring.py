@@ -18,47 +18,58 @@ import csv
 import io
 import json
 import time
-from collections.abc import AsyncIterator, Callable, Mapping, Sequence
+from collections.abc import AsyncIterator, Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from fleet_link.endpoint import LinkConfig
 from fleet_link.fleet.facade import Fleet
-from fleet_link.geo import GeoPoint, sites_from_local_km
+from fleet_link.geo import GeoPoint, Site, sites_from_local_km
 from fleet_link.link import MavlinkLink, open_link
 from fleet_link.routes import RouteConfig
 from fleet_link.signing import KINDS, SigningConfig
 from hazmodel.scenario import Scenario
 from planner.bus.config import BusConfig
 from planner.bus.planner_side import PlannerBus
+from planner.mission.chain import ChainKey
 from planner.mission.journal import Journal
 from planner.mission.machine import MissionRun
 from planner.service.config import MissionOutcome, ServiceConfig
 from planner.service.shell import PlannerService
 
-__all__ = ["JournalSpec", "open_mission", "mission_fleet", "run_until_stopped",
-           "write_mission_files", "link_signing_summary"]
+__all__ = ["JournalSpec", "chain_key", "open_mission", "mission_fleet", "unless_stopped",
+           "run_until_stopped", "write_mission_files", "link_signing_summary"]
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
 class JournalSpec:
     """The mission's journal: a new one at ``path`` with ``meta``, or (``meta`` None) the
-    resumed one at ``path``, appended to. ``argv`` is the command line it records."""
+    resumed one at ``path``, appended to. ``argv`` is the command line it records; ``key``
+    the chain's key (None: SHA-256)."""
 
     path: Path
     meta: Mapping[str, Any] | None
     sync: str = "full"
     argv: str = ""
+    key: ChainKey | None = None  # the signing key's: the rows' chain is an HMAC under it
 
     def open(self) -> Journal:
         if self.meta is None:
             return Journal.append_to(self.path, argv=self.argv, started_at=time.time(),
-                                     sync=self.sync)
+                                     sync=self.sync, key=self.key)
         return Journal.create(self.path, self.meta, argv=self.argv, started_at=time.time(),
-                              sync=self.sync)
+                              sync=self.sync, key=self.key)
+
+
+def chain_key(signing: SigningConfig | None) -> ChainKey | None:
+    """The journal's chain key for a mission signed with ``signing`` (None: unsigned, the
+    chain is SHA-256)."""
+    return None if signing is None else ChainKey(signing.key, signing.fingerprint)
 
 
 def mission_fleet(scenario: Scenario, positions_km: np.ndarray, links: Sequence[MavlinkLink],
@@ -70,6 +81,9 @@ def mission_fleet(scenario: Scenario, positions_km: np.ndarray, links: Sequence[
     positions = np.asarray(positions_km, dtype=float)
     sites = sites_from_local_km(
         {i: (float(e), float(n)) for i, (e, n) in enumerate(positions)}, home)
+    if scenario.sites.points:  # the team's own sites: exactly where their file puts them
+        sites = {i: Site(i, GeoPoint(p.lat, p.lon, home.alt))
+                 for i, p in enumerate(scenario.sites.points)}
     fl = scenario.fleet
     route = RouteConfig(survey_alt_m=fl.survey_altitude_m, sensing_dwell_s=fl.sensing_dwell_s,
                         cleaning_dwell_s=fl.cleaning_dwell_s)
@@ -87,8 +101,11 @@ async def open_mission(
     """``async with open_mission(...) as service:`` -- the journal (if any), the links to
     ``connect``, the fleet, the bus and the service (``machine``: a resumed one;
     ``truth``/``verdict``: a rehearsal's), every one closed on exit. The service's
-    links stay readable after the exit (their counters)."""
+    links stay readable after the exit (their counters). A new journal that got no event
+    (discovery failed, or the run was stopped before it) is removed on the way out: it
+    would block the same command's rerun and holds nothing to resume."""
     opened = journal.open() if journal is not None else None
+    created = opened
     links: list[MavlinkLink] = []
     try:
         for url in connect:
@@ -106,8 +123,34 @@ async def open_mission(
     finally:
         if opened is not None:
             opened.close()
+        if created is not None:
+            created.discard_if_unused()
         for link in links:
             await link.close()
+
+
+async def _done_first(task: asyncio.Task, stop: asyncio.Event) -> bool:
+    """Wait until ``task`` is done or ``stop`` is set; whether ``task`` is done."""
+    waiter = asyncio.get_running_loop().create_task(stop.wait(), name="hazfleet stop")
+    try:
+        await asyncio.wait({task, waiter}, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        waiter.cancel()
+    return task.done()
+
+
+async def unless_stopped(work: Awaitable[T], stop: asyncio.Event | None) -> T | None:
+    """``await work``, or None as soon as ``stop`` is set (Ctrl-C, SIGTERM): ``work`` is
+    then cancelled (finding the fleet, which may wait its whole discovery timeout)."""
+    if stop is None:
+        return await work
+    task = asyncio.ensure_future(work)
+    if await _done_first(task, stop):
+        return task.result()
+    task.cancel()
+    with contextlib.suppress(asyncio.CancelledError):
+        await task
+    return None
 
 
 async def run_until_stopped(service: PlannerService,
@@ -116,14 +159,8 @@ async def run_until_stopped(service: PlannerService,
     the rounds closed, the counters and where the mission stood (the journal keeps the rest)."""
     if stop is None:
         return await service.run()
-    loop = asyncio.get_running_loop()
-    run = loop.create_task(service.run(), name="hazfleet mission")
-    waiter = loop.create_task(stop.wait(), name="hazfleet stop")
-    try:
-        await asyncio.wait({run, waiter}, return_when=asyncio.FIRST_COMPLETED)
-    finally:
-        waiter.cancel()
-    if run.done():
+    run = asyncio.get_running_loop().create_task(service.run(), name="hazfleet mission")
+    if await _done_first(run, stop):
         return run.result()
     m = service.machine
     where = f"round {m.round}, {m.stage.value}" + (f" ({m.phase})" if m.stage.value in

@@ -168,11 +168,16 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "missions" / "examples"
 
 
 def test_example_missions_load_validate_and_agree():
-    """The shipped example files read, validate, and each .plan matches its .waypoints twin."""
+    """The shipped example missions read, validate, and each .plan matches its .waypoints
+    twin; the team's-ground example's .plan (plant_area.plan: its geofence and rally points,
+    read as the area in tests/hazmodel/test_ground_files.py) reads as a mission file too,
+    one without mission items."""
     from fleet_link.routes import validate_items
 
-    files = sorted(EXAMPLES.iterdir())
-    assert len(files) >= 4
+    files = sorted(f for f in EXAMPLES.iterdir()
+                   if f.suffix in (".plan", ".waypoints") and not f.name.startswith("plant"))
+    assert len(files) == 4
+    assert read_mission_file(EXAMPLES / "plant_area.plan").items == ()
     loaded = {f.name: read_mission_file(f) for f in files}
     for mission in loaded.values():
         validate_items(mission.items)

@@ -31,43 +31,22 @@ from planner.bus.monitor_side import (
     MonitorBus,
     SnapshotDone,
     discover_missions,
+    may_control,
     send_control,
 )
 from planner.bus.options import add_zenoh_arguments, bus_config_from_args, credentials_from_args
 from planner.bus.planner_side import PlannerBus
 from planner.bus.tls import BusTls
-from tests.planner.bus.support import wait_for
+from tests.planner.bus.support import PASSWORDS, USERS_TOML, private, wait_for
 
 ROOT = Path(__file__).resolve().parents[3]
 SC1 = ROOT / "missions" / "scenario1.toml"
 MISSION = "scenario1"
-PASSWORDS = {"ops": "correct horse: battery staple", "viewer": "viewer-pw-123"}
-
-USERS_TOML = f"""\
-# who may connect to the planner, and as what
-[users.ops]
-password = "{PASSWORDS['ops']}"
-role = "operator"
-
-[users.viewer]
-password = "{PASSWORDS['viewer']}"
-role = "viewer"
-
-[planner]
-user = "planner"
-password = "planner-own-pw"
-"""
-
-
-def _private(path: Path, text: str) -> Path:
-    path.write_text(text, encoding="utf-8")
-    path.chmod(0o600)
-    return path
 
 
 @pytest.fixture
 def users_file(tmp_path) -> Path:
-    return _private(tmp_path / "users.toml", USERS_TOML)
+    return private(tmp_path / "users.toml", USERS_TOML)
 
 
 @pytest.fixture
@@ -196,7 +175,7 @@ def test_client_password_comes_from_a_file_or_the_environment(tmp_path):
     a user with neither, or a password file with no user, is a usage error."""
     parser = argparse.ArgumentParser()
     add_zenoh_arguments(parser, listen=False)
-    pw = _private(tmp_path / "pw", "s3cret pass\nignored\n")
+    pw = private(tmp_path / "pw", "s3cret pass\nignored\n")
     args = parser.parse_args(["--zenoh-user", "ops", "--zenoh-password-file", str(pw)])
     assert credentials_from_args(args, {}) == Credentials("ops", "s3cret pass")
     args = parser.parse_args(["--zenoh-user", "ops"])
@@ -311,6 +290,36 @@ async def test_operators_control_viewers_watch_wrong_passwords_get_nowhere(auth)
                 await asyncio.gather(*tasks, return_exceptions=True)
 
 
+@pytest.mark.asyncio
+async def test_the_control_check_tells_operators_from_viewers_and_journals_nothing(auth):
+    """``hazfleet/M/control/check`` (what the live map asks before it offers controls):
+    an operator's monitor gets ``may control``, a viewer's query is dropped by access
+    control (no), and on an open loopback bus anyone may; before the planner takes
+    control nobody is told yes. The check never reaches the control handler."""
+    cfg = _planner(auth)
+    calls: list[tuple[str, str | None, str]] = []
+    with PlannerBus(cfg) as bus:
+        async with MonitorBus(_client(cfg, "ops")) as ops, \
+                MonitorBus(_client(cfg, "viewer")) as viewer:
+            assert await ops.may_control(timeout_s=1.0) is False  # no control served yet
+            bus.serve_control(lambda a, v, w: calls.append((a, v, w)) or None)
+            assert await ops.may_control() is True
+            assert await viewer.may_control() is False
+            ack = await ops.send_control("pause", who="ops (web)")
+            assert ack["accepted"] is True
+            with pytest.raises(BusRefusedError, match="no permission for user 'viewer'"):
+                await viewer.send_control("resume")
+    assert calls == [("pause", None, "ops (web)")]
+    open_cfg = _planner(None)
+    with PlannerBus(open_cfg) as bus:
+        bus.serve_control(lambda a, v, w: None)
+        session = open_zenoh(_client(open_cfg, None))
+        try:
+            assert await may_control(session, open_cfg.keys) is True
+        finally:
+            session.close()
+
+
 def _cli(*argv: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
     full_env = {k: v for k, v in os.environ.items() if k != PASSWORD_ENV}
     full_env.update(env or {})
@@ -324,7 +333,7 @@ def test_hazfleet_control_reports_refusals_and_bad_passwords(auth, tmp_path):
     never sees either); exit 2 for a user without a password. No password in the
     output."""
     cfg = _planner(auth)
-    ops_pw = _private(tmp_path / "ops.pw", PASSWORDS["ops"] + "\n")
+    ops_pw = private(tmp_path / "ops.pw", PASSWORDS["ops"] + "\n")
     calls: list[tuple[str, str | None, str]] = []
     base = ("control", "--mission", MISSION, "--zenoh-connect", cfg.listen[0], "--timeout", "3")
     with PlannerBus(cfg) as bus:
@@ -381,8 +390,8 @@ async def test_operator_pauses_between_rounds_and_resumes_viewers_change_nothing
     from planner.mission.stages import Stage
     from planner.service.rehearsal import RehearsalOptions, rehearse
 
-    pw = {u: _private(tmp_path / f"{u}.pw", PASSWORDS[u] + "\n") for u in PASSWORDS}
-    bad = _private(tmp_path / "bad.pw", "guess\n")
+    pw = {u: private(tmp_path / f"{u}.pw", PASSWORDS[u] + "\n") for u in PASSWORDS}
+    bad = private(tmp_path / "bad.pw", "guess\n")
     journal = tmp_path / "journal.sqlite"
     events: list[EventMessage] = []
     steps: list[str] = []

@@ -10,11 +10,19 @@ from pathlib import Path
 
 import pytest
 
+from hazmodel.scenario import load_scenario
 from hazmodel.world_params import world_params
 from planner.errors import MissionError
 from planner.experiment.headless import InstantFleet
 from planner.mission.data import MissionConfig
-from planner.mission.events import FleetFound, Operator, WorldStepped
+from planner.mission.events import (
+    BatteryIs,
+    FenceDone,
+    FleetFound,
+    Operator,
+    PreflightDone,
+    WorldStepped,
+)
 from planner.mission.flights import OPEN, TRANSITIONS, FlightState, FlightTrigger
 from planner.mission.machine import MissionRun
 from planner.mission.stages import STAGE_TRANSITIONS, Stage, StageTrigger, check_table
@@ -23,6 +31,8 @@ from tests.planner.mission.test_machine import TINY
 
 ROOT = Path(__file__).resolve().parents[3]
 S, G = Stage, StageTrigger
+#: a scenario on the team's ground: the geofence is uploaded before round 1
+GROUND = load_scenario(ROOT / "missions" / "examples" / "plant.toml")
 
 
 class _Moves:
@@ -45,9 +55,9 @@ class _Fleet(InstantFleet):
     """Instant vehicles; ``edit(fleet, events) -> events`` rewrites their answers, and every
     step checks that the stage moved only through the recorded moves."""
 
-    def __init__(self, moves: _Moves, config: MissionConfig, edit=None) -> None:
-        world = HazardWorld.draw(TINY.sites.count, world_params(TINY), config.seed)
-        machine = MissionRun(TINY, world.positions_km, config)
+    def __init__(self, moves: _Moves, config: MissionConfig, edit=None, scenario=TINY) -> None:
+        world = HazardWorld.draw(scenario.sites.count, world_params(scenario), config.seed)
+        machine = MissionRun(scenario, world.positions_km, config)
         super().__init__(machine, world, step=self._checked)
         self.moves, self.edit = moves, edit
         self.marks: set[str] = set()
@@ -96,7 +106,46 @@ def _world_fails(fleet, events):
     return [WorldStepped(e.round, False) if isinstance(e, WorldStepped) else e for e in events]
 
 
+def _fences_fail(fleet, events):
+    return [FenceDone(e.vehicle, False, error="DENIED") if isinstance(e, FenceDone) else e
+            for e in events]
+
+
+def _slow_swaps(fleet, events):
+    """The fresh packs of the swaps are reported only once a phase waits for them."""
+    held = fleet.__dict__.setdefault("held", [])
+    fresh = [e for e in events if isinstance(e, BatteryIs) and e.pct == 100]
+    held.extend(fresh)
+    events = [e for e in events if e not in fresh]
+    if held and fleet.machine.stage is Stage.PACKS:
+        events, held[:] = [*held, *events], []
+    return events
+
+
+def _never_swapped(fleet, events):
+    """No fresh pack is ever reported: each wait for one times out."""
+    return [e for e in events if not (isinstance(e, BatteryIs) and e.pct == 100)]
+
+
+def _abort_waiting_for_packs(fleet, events):
+    if fleet.machine.stage is Stage.PACKS:
+        return [Operator("abort")]
+    return _slow_swaps(fleet, events)
+
+
+def _pause_with_packs(fleet, events):
+    return _pause_once(fleet, _slow_swaps(fleet, events))
+
+
+def _low_pack(fleet, events):
+    return [PreflightDone(e.vehicle, True, True, 3, 40, 0.0) if isinstance(e, PreflightDone)
+            else e for e in events]
+
+
 ORACLE = "oracle"  # a strategy that asks for the true hazards
+#: packs that a sortie spends, swapped in a minute
+PACKED = TINY.with_overrides(fleet={"uav_endurance_min": 4, "ugv_endurance_min": 20,
+                                    "battery_swap_min": 1})
 RUNS = {
     "world and verdict": (dict(world=True, stop_rule="external"), None),
     "belief stop rule and world": (dict(world=True, max_rounds=3), None),
@@ -113,17 +162,33 @@ RUNS = {
                                       _abort_in(Stage.TRUTH)),
     "aborted while paused": (dict(max_rounds=3), _pause_then_abort),
     "the world fails": (dict(world=True, stop_rule="external"), _world_fails),
+    "on the team's ground": (dict(world=True, stop_rule="external"), None, GROUND),
+    "on the team's ground, the truth": (dict(strategy=ORACLE, max_rounds=2), None, GROUND),
+    "no vehicle given its fence": (dict(max_rounds=2), _fences_fail, GROUND),
+    "packs: world and verdict": (dict(world=True, stop_rule="external"), _slow_swaps, PACKED),
+    "packs: belief, no world": (dict(max_rounds=3), _slow_swaps, PACKED),
+    "packs: verdict, no world": (dict(stop_rule="external", max_rounds=3), _slow_swaps,
+                                 PACKED),
+    "packs: the truth": (dict(strategy=ORACLE, max_rounds=3), _slow_swaps, PACKED),
+    "packs: paused": (dict(max_rounds=3), _pause_with_packs, PACKED),
+    "packs: never swapped": (dict(max_rounds=3), _never_swapped, PACKED),
+    "packs: aborted waiting": (dict(max_rounds=3), _abort_waiting_for_packs, PACKED),
+    "preflight": (dict(preflight=True, max_rounds=2), None),
+    "preflight, the truth": (dict(preflight=True, strategy=ORACLE, max_rounds=2), None),
+    "preflight on the team's ground": (dict(preflight=True, max_rounds=2), None, GROUND),
+    "preflight fails": (dict(preflight=True, max_rounds=2), _low_pack),
 }
 
 
 def test_every_stage_change_goes_through_the_table(monkeypatch):
     """Missions of every kind (world or none, verdict or belief, the truth asked for, the
-    operator's pause, abort, a failing world): each step's stage change is a chain of
+    operator's pause, abort, a failing world, the geofence first, its uploads failing):
+    each step's stage change is a chain of
     moves in STAGE_TRANSITIONS, and together they use every pair of the table but the
     operator's abort before round 1 (the next test's)."""
     moves = _Moves(monkeypatch)
-    for name, (config, edit) in RUNS.items():
-        fleet = _Fleet(moves, MissionConfig(**config), edit)
+    for name, (config, edit, *scenario) in RUNS.items():
+        fleet = _Fleet(moves, MissionConfig(**config), edit, *scenario)
         ended = fleet.run()
         assert fleet.machine.stage is Stage.ENDED, name
         assert ended is not None, name

@@ -74,8 +74,9 @@ def test_each_action_goes_to_its_bus_method():
             "sensing": {"objective": 12.5, "feasible": True, "vehicles": ["uav1"],
                         "solve_seconds": 0.25}}),
         ("publish_belief", (2, [1.0, 2.0], [0.5, 0.0], [False, True]), {}),
-        ("publish_route", ("ugv1", 2, "cleaning", [3, 1], 1.75), {"loads": [10.0, 5.0]}),
-        ("publish_route", ("uav1", 2, "sensing", [4], 0.5), {"loads": None}),
+        ("publish_route", ("ugv1", 2, "cleaning", [3, 1], 1.75), {"loads": [10.0, 5.0],
+                                                                      "path": None}),
+        ("publish_route", ("uav1", 2, "sensing", [4], 0.5), {"loads": None, "path": None}),
         ("publish_event", ("vehicle_lost", "gone"), {"level": "warning", "vehicle": "uav1",
                                                      "round_index": 2}),
         ("link_alive", ("uav1",), {}),
@@ -96,7 +97,7 @@ def test_a_vehicle_state_joins_the_missions_word_with_its_telemetry():
     pub.publish(PublishVehicle("uav9", "active", "", 1, 0, 0))
     uav1 = {"sysid": 4, "kind": "uav", "status": "active", "flavor": "px4",
             "task": "sensing round 1: 3 site(s)", "round_index": 1, "reached": 4, "total": 4,
-            "lat": 47.1, "lon": 8.2, "battery": 100.0}
+            "lat": 47.1, "lon": 8.2, "battery": 100.0, "pack": ""}
     assert bus.calls == [("publish_vehicle", ("uav1",), uav1)]
     bus.calls.clear()
     pub.publish_vehicles()
@@ -105,7 +106,7 @@ def test_a_vehicle_state_joins_the_missions_word_with_its_telemetry():
         ("publish_vehicle", ("ugv1",), {"sysid": 7, "kind": "ugv", "status": "idle",
                                         "flavor": "ardupilot", "task": "", "round_index": None,
                                         "reached": 0, "total": 0, "lat": None, "lon": None,
-                                        "battery": None})]
+                                        "battery": None, "pack": ""})]
 
 
 def test_the_area_goes_on_the_bus_once_asked():
@@ -113,7 +114,8 @@ def test_the_area_goes_on_the_bus_once_asked():
     positions = np.array([[0.5, -0.25], [1.0, 1.0]])
     _publisher(bus).publish_area(1.5, positions, (47.0, 8.0, 400.0))
     ((name, args, kw),) = bus.calls
-    assert (name, args[0], kw) == ("publish_area", 1.5, {"home": (47.0, 8.0, 400.0)})
+    assert (name, args[0], kw) == ("publish_area", 1.5, {"home": (47.0, 8.0, 400.0),
+                                                            "names": None, "ground": None})
     assert args[1] is positions
 
 
