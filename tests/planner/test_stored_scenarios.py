@@ -18,7 +18,10 @@ from planner.report.data import stored_run
 from tests.hazmodel.test_routing import FLAT_DEFAULTS
 
 ROOT = Path(__file__).resolve().parents[2]
-SC1 = load_scenario(ROOT / "missions" / "scenario1.toml")
+# what was stored before issue 23 ran the team-orienteering search, the default then (the
+# flat layout has no other sensing solver's keys)
+SC1 = load_scenario(ROOT / "missions" / "scenario1.toml").with_overrides(
+    routing={"sensing": {"solver": "ils"}})
 TINY = SC1.with_overrides(sites={"count": 6}, run={"max_rounds": 2},
                           routing={"sensing": {"iterations": 30}, "cleaning": {"iterations": 8}})
 

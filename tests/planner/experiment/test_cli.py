@@ -39,7 +39,7 @@ def test_set_switches_the_sensing_solver_and_refuses_keys_it_lacks_in_one_line(t
         (["routing.sensing.solver=pyvrp", "routing.sensing.restart_after=5"],
          ("routing.sensing.restart_after", 'not a key of solver "pyvrp"')),
         (["routing.sensing.neighbours=5"], ("routing.sensing.neighbours",
-                                            'not a key of solver "ils"')),
+                                            'not a key of solver "sisr"')),
         (["routing.sensing.solver=greedy"], ("routing.sensing.solver", "unknown solver")),
         (["routing.sensing_iterations=40"], ("routing.sensing_iterations",
                                              "now routing.sensing.iterations")),
