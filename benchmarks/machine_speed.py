@@ -10,8 +10,7 @@ search of 400 iterations, the default until the team-orienteering search replace
 (``time.process_time``), the median of ``--repeats`` runs. Only the machine changes it.
 Printed before and after a measurement it brackets the machine's speed during it, and a
 CPU time divided by it compares across sessions (as far as the drift is the same for all
-of this kind of work). ``benchmarks/routing.py`` and ``benchmarks/sensing_settings.py``
-print it at their start and end.
+of this kind of work). ``benchmarks/routing.py`` prints it at their start and end.
 
     python benchmarks/machine_speed.py [--repeats 3]
 """
