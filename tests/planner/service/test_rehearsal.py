@@ -212,17 +212,22 @@ async def test_a_vehicles_failsafe_warning_reaches_the_events_topic_once():
 @pytest.mark.asyncio
 @pytest.mark.timeout(120)
 async def test_a_lossy_round_is_counted_not_fatal():
-    """20% loss on every link (vehicles and world), one round of scenario 1: every flight
-    finishes, and the summary counts protocol retries and lost readings/reports."""
-    sc = load_scenario(SC1).with_overrides(run={"max_rounds": 1})
+    """20% loss on every link (vehicles and world), three rounds of scenario 1: every
+    flight finishes, and the summary counts protocol retries and lost readings/reports
+    (three rounds: in one round's 13 readings and 8 reports, with the string-removal
+    search's routes, some runs lost none)."""
+    sc = load_scenario(SC1).with_overrides(run={"max_rounds": 3})
     result = await rehearse(sc, RehearsalOptions(seed=1, speedup=FAST, loss=0.2))
     s = result.summary
-    rec = result.outcome.rounds[0]
-    assert all(o.status == "finished" for o in rec.sensing + rec.cleaning)
+    recs = result.outcome.rounds
+    assert len(recs) == 3
+    assert all(o.status == "finished" for rec in recs for o in rec.sensing + rec.cleaning)
     assert s["retries"] > 0
     assert s["readings_lost"] + s["reports_lost"] > 0
     assert s["readings_received"] + s["readings_lost"] == sum(
-        len(r.sites) for r in rec.sensing_plan.routes)
+        len(r.sites) for rec in recs for r in rec.sensing_plan.routes)
+    assert s["reports_received"] + s["reports_lost"] == sum(
+        len(r.sites) for rec in recs for r in rec.cleaning_plan.routes)
 
 
 @SLOW
