@@ -76,12 +76,33 @@ class SISRSettings(_Settings):
     max_string: Annotated[int, Field(ge=1)] = 15
     empty_patience: EmptyPatience = 20
     exact_max_sites: ExactMaxSites = 13
+    # where the range binds: more than ``bound_above_sites`` sites offered and the first
+    # plan leaves at least ``bound_unvisited`` of them out (which to leave out is the hard
+    # part: 6-13% at 200 sites, at most 0.4% at 500 and 1,000), ``bound_starts`` searches
+    # in all, the ones after the first ``starts`` with ``bound_share`` of the iterations,
+    # the best kept (docs/scale.md); 1 = never
+    bound_above_sites: Annotated[int, Field(ge=0)] = 100
+    bound_unvisited: Annotated[float, Field(gt=0, le=1)] = 0.01
+    bound_starts: Starts = 2
+    bound_share: Annotated[float, Field(gt=0, le=1)] = 0.7
 
     def iterations_for(self, sites: int) -> int:
         """The iterations of one search over ``sites`` sites offered."""
         if self.iterations:
             return self.iterations
         return min(self.max_iterations, self.iterations_per_site * max(sites, 1))
+
+    def starts_for(self, sites: int, unvisited: int) -> int:
+        """The searches of a solve over ``sites`` sites offered whose first ``starts``
+        searches' best plan leaves ``unvisited`` of them out: ``starts``, or
+        ``bound_starts`` where the range binds on more than ``bound_above_sites``."""
+        if sites > self.bound_above_sites and unvisited >= self.bound_unvisited * sites:
+            return max(self.starts, self.bound_starts)
+        return self.starts
+
+    def bound_iterations_for(self, sites: int) -> int:
+        """The iterations of each search added where the range binds."""
+        return max(1, round(self.bound_share * self.iterations_for(sites)))
 
 
 class ILSSettings(_Settings):

@@ -7,7 +7,11 @@ iterations for the sites offered (``iterations``, or ``iterations_per_site``, at
 ``max_iterations``), ``candidates`` (its ``neighbours``), ``mean_removed``, ``max_string``, ``empty_patience`` (0 = never) and
 ``starts``. With several starts, independent searches run from seeds derived from the
 solve's (``planner/routing/starts.py``; on threads: the search runs without the GIL), and
-the most profitable plan is kept (ties: the first start).
+the most profitable plan is kept (ties: the first start). Where the range binds on a large
+instance (``bound_above_sites``, ``bound_unvisited``: the first plan leaves sites out),
+the searches up to ``bound_starts`` follow from the next derived seeds with
+``bound_share`` of the iterations (:meth:`~hazmodel.routing.SISRSettings.starts_for`),
+the best plan kept (ties: the first).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from pyvrp import Solution as PyVRPSolution
 
 from hazmodel.routing import SISRSettings
 from planner.routing.problems import Plan
-from planner.routing.sensing_ils import best_of_starts
+from planner.routing.sensing_ils import best_of_starts, plan_profit
 from planner.routing.sensing_instance import SensingInstance, sensing_arrays
 from planner.routing.starts import start_seed
 
@@ -33,11 +37,19 @@ class StringRemovals:
         vehicles = instance.vehicles
         iterations = settings.iterations_for(len(prizes))
 
-        def search(start: int) -> list[list[int]]:
+        def search(start: int, iterations: int = iterations) -> list[list[int]]:
             return solve_strings(dist, prizes, vehicles, max_dist, iterations,
                                  start_seed(seed, start), settings.candidates,
                                  settings.mean_removed, settings.max_string,
                                  settings.empty_patience or None)
 
         routes = best_of_starts(search, settings.starts, dist, prizes)
+        visited = sum(len(r) for r in routes)
+        starts = settings.starts_for(len(prizes), len(prizes) - visited)
+        if starts > settings.starts:  # the range binds: more searches, the best kept
+            added = settings.bound_iterations_for(len(prizes))
+            more = best_of_starts(lambda j: search(settings.starts + j, added),
+                                  starts - settings.starts, dist, prizes)
+            if plan_profit(dist, prizes, more) > plan_profit(dist, prizes, routes):
+                routes = more
         return instance.decode(PyVRPSolution(instance.data, [r for r in routes if r]))

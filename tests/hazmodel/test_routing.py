@@ -40,7 +40,8 @@ def test_each_solver_has_its_own_keys_with_the_defaults_of_the_flat_keys():
     has a home in one of their models; the default is ruin and recreate (issue 28)."""
     assert set(SISRSettings.model_fields) == {
         "solver", "iterations", "iterations_per_site", "max_iterations", "starts",
-        "candidates", "mean_removed", "max_string", "empty_patience", "exact_max_sites"}
+        "candidates", "mean_removed", "max_string", "empty_patience", "exact_max_sites",
+        "bound_above_sites", "bound_unvisited", "bound_starts", "bound_share"}
     assert set(ILSSettings.model_fields) == {
         "solver", "iterations", "starts", "restart_after", "empty_patience",
         "exact_max_sites"}
@@ -77,6 +78,23 @@ def test_the_default_search_scales_its_iterations_with_the_sites():
     kept = parse_scenario('name = "x"\n[routing.sensing]\nstarts = 2\n').with_overrides(
         routing={"sensing": {"solver": "pyvrp"}})
     assert kept.routing.sensing == PyVRPSettings(starts=2)
+
+
+def test_a_second_search_only_where_the_range_binds_above_a_hundred_sites():
+    """At most 100 sites offered: ``starts`` whatever the first plan leaves out (the
+    paper's scenarios plan as before); above, 2 searches when the first plan leaves at
+    least 1% of the sites out, ``starts`` when it visits more; never fewer than
+    ``starts``; ``bound_starts = 1`` turns it off; the added search gets 70% of the
+    iterations."""
+    s = SISRSettings()
+    assert [s.starts_for(n, n // 5) for n in (13, 50, 100)] == [1, 1, 1]
+    assert [s.starts_for(200, u) for u in (0, 1, 2, 13, 200)] == [1, 1, 2, 2, 2]
+    assert [s.starts_for(1000, u) for u in (0, 4, 9, 10)] == [1, 1, 1, 2]
+    assert SISRSettings(starts=3).starts_for(200, 50) == 3
+    assert SISRSettings(starts=3).starts_for(50, 20) == 3
+    assert SISRSettings(bound_starts=1).starts_for(200, 50) == 1
+    assert SISRSettings(bound_starts=4, bound_above_sites=20).starts_for(50, 20) == 4
+    assert [s.bound_iterations_for(n) for n in (150, 200, 1000)] == [6300, 7000, 7000]
 
 
 def test_the_models_are_frozen_refuse_unknown_keys_and_keep_the_bounds():
@@ -137,7 +155,8 @@ def test_a_key_of_another_solver_or_an_unknown_solver_is_one_line_naming_it(tmp_
         '[routing.sensing]\nneighbours = 20\n':
             'routing.sensing.neighbours: not a key of solver "sisr" (its keys: solver, '
             'iterations, iterations_per_site, max_iterations, starts, candidates, '
-            'mean_removed, max_string, empty_patience, exact_max_sites)',
+            'mean_removed, max_string, empty_patience, exact_max_sites, bound_above_sites, '
+            'bound_unvisited, bound_starts, bound_share)',
         '[routing.sensing]\nsolver = "ils"\nneighbours = 20\n':
             'routing.sensing.neighbours: not a key of solver "ils" (its keys: solver, '
             'iterations, starts, restart_after, empty_patience, exact_max_sites)',

@@ -15,7 +15,7 @@ from planner.routing.sensing import solve_sensing
 from planner.routing.sensing_exact import exact_sensing_solution
 from planner.routing.sensing_ils import plan_profit
 from planner.routing.sisr import solve_strings
-from planner.routing.starts import Seeded
+from planner.routing.starts import Seeded, start_seed
 from tests.planner.routing.orienteering import check_plan, random_instance
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -121,6 +121,45 @@ def test_solve_sensing_runs_the_iterations_of_the_sites_offered(monkeypatch):
     one_thread = solve_sensing(problem, three)
     monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "2")
     assert solve_sensing(problem, three) == one_thread
+
+
+def test_where_the_range_binds_on_more_than_100_sites_a_second_search_runs(monkeypatch):
+    """A solve over more than 100 sites whose first plan leaves sites out (2 UAVs of
+    scenario 2's range for 120 sites) runs a second search from the second start's seed
+    with 70% of the iterations and plans as the better of the two; over 90 such sites, or
+    over 120 that 40 UAVs nearly all visit (over 99%), one search, the plan of 1 start."""
+    import planner.routing.sisr as sisr
+
+    calls = []
+    real = sisr.solve_strings
+
+    def spy(*args):
+        calls.append((args[4], args[5]))
+        return real(*args)
+
+    monkeypatch.setattr(sisr, "solve_strings", spy)
+
+    def plans(problem):
+        calls.clear()
+        plan = solve_sensing(problem, Seeded(SISRSettings(iterations=300), 4))
+        searches = list(calls)
+        one = solve_sensing(problem, Seeded(SISRSettings(iterations=300, bound_starts=1), 4))
+        second = solve_sensing(problem, Seeded(SISRSettings(iterations=210, bound_starts=1),
+                                               start_seed(4, 1)))
+        return plan, searches, one, second
+
+    bound = random_instance(120, 8)[0]
+    plan, searches, one, second = plans(bound)
+    assert searches == [(300, 4), (210, start_seed(4, 1))]
+    assert plan == max(one, second, key=lambda p: p.objective)
+    assert len(one.visited) < 0.99 * 120
+    small = random_instance(90, 8)[0]
+    plan, searches, one, _ = plans(small)
+    assert len(searches) == 1 and plan == one
+    assert len(plan.visited) < 0.99 * 90
+    wide = random_instance(120, 8, 40, 3.0)[0]
+    plan, searches, one, _ = plans(wide)
+    assert len(searches) == 1 and plan == one and len(plan.visited) > 0.99 * 120
 
 
 def test_every_scenario_file_senses_with_the_default_search():
