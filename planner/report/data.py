@@ -3,46 +3,24 @@
 * :func:`load_experiment` reads an experiment's ``runs.csv`` and ``rounds.csv``
   (``hazfleet experiment``) into :class:`Experiment`: every run with its keys
   (scenario, strategy, seed, rho_max, baseline score scale) and per-round traces.
-* :class:`RunView` is one run as the single-run figures see it: the site layout
-  (km east/north of home, drawn through :class:`hazmodel.projection.AreaProjection`),
-  each round's sensing and cleaning routes, the hazard at each round's start
-  (true where the source knows it, else the planner's belief), the initial hazard
-  and the per-round traces. Three sources give one:
-
-  - an experiment's run: :func:`run_view_from_experiment` runs it again from the
-    scenario (and a parameter set's policy parameters) kept in ``DIR/runs/<key>.json``
-    (:func:`planner.experiment.headless.run_episode_detail`
-    is deterministic: the same seed gives the same run, which is checked against the
-    stored termination round);
-  - a mission journal (``hazfleet run`` / ``rehearse`` write ``journal.sqlite``):
-    :func:`run_view_from_journal` restores the machine from it (:func:`planner.mission.replay.restore`);
-    the layout and the beliefs are the planner's, the truth is not in a journal;
-  - a rehearsal's or mission's ``rounds.csv`` alone: :func:`run_view_from_rounds_csv`;
-    its routes are in the file, the layout comes from the scenario file and seed
-    (:func:`planner.service.config.site_positions`, the simulator's draw too), and a
-    journal beside the file is used when there is one.
+* :mod:`planner.report.run_view` makes one run's view (:class:`~planner.report.run_view.RunView`)
+  from an experiment's run, a journal or a ``rounds.csv``.
 """
 
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
-from hazmodel.ground import Network
-from hazmodel.ground_files import scenario_ground, scenario_network
-from hazmodel.scenario import Scenario
 from planner.errors import PlannerError
-from planner.strategies.model import PolicyParams
 
-__all__ = ["ReportError", "RunRow", "Experiment", "RunView", "RoundView", "load_experiment",
-           "parse_routes", "run_view_from_experiment", "run_view_from_journal",
-           "run_view_from_rounds_csv", "read_rounds_csv", "PAPER_TABLE6", "DEFAULT_RHO"]
+__all__ = ["ReportError", "RunRow", "Experiment", "load_experiment", "parse_routes",
+           "removed_per_ugv", "read_rounds_csv", "parse_number", "PAPER_TABLE6", "DEFAULT_RHO"]
 
 #: the paper's rho_max of Table 5 (and the scenarios' default)
 DEFAULT_RHO = 0.1
@@ -62,13 +40,26 @@ class ReportError(PlannerError):
     """The folder or file holds nothing a report can be drawn from."""
 
 
-def _num(text: str | None, default: float = math.nan) -> float:
+def parse_number(text: str | None, default: float = math.nan) -> float:
+    """A CSV cell as a number (``default`` when empty or not one)."""
     if text is None or text == "":
         return default
     try:
         return float(text)
     except ValueError:
         return default
+
+
+def _short(text: str) -> str:
+    value = parse_number(text)
+    return text if math.isnan(value) else f"{value:g}"
+
+
+def _truth_of_row(row: dict) -> tuple[tuple[str, str, str], ...]:
+    """A runs.csv/rounds.csv row's truth: its non-empty ``truth_KEY`` columns, each with
+    its ``assumed_KEY``."""
+    return tuple((k[6:], v, row.get(f"assumed_{k[6:]}", "")) for k, v in row.items()
+                 if k.startswith("truth_") and v not in (None, ""))
 
 
 def _bool(text: str | None) -> bool:
@@ -113,14 +104,28 @@ class RunRow:
     cleaning_rate: float
     final_mae: float
     rounds: list[dict] = field(default_factory=list)
+    # the world's [truth]: (key, the world's value, the planner's) as runs.csv writes them
+    # (its truth_KEY and assumed_KEY columns); () without one
+    truth: tuple[tuple[str, str, str], ...] = ()
 
     @property
-    def key(self) -> tuple[str, str, float, float]:
-        return (self.scenario, self.strategy, self.rho_max, self.scale)
+    def key(self) -> tuple:
+        return (self.scenario, self.strategy, self.rho_max, self.scale, self.truth)
+
+    @property
+    def truth_label(self) -> str:
+        """``"truth growth_rate_max 0.2 (planner 0.1)"``; ``""`` without a [truth]."""
+        return ("truth " + ", ".join(f"{k} {_short(w)} (planner {_short(a)})"
+                                     for k, w, a in self.truth)) if self.truth else ""
+
+    @property
+    def world_growth(self) -> bool:
+        """Whether the world's growth rate (rho_max) is the run's [truth]'s."""
+        return any(k == "growth_rate_max" for k, _, _ in self.truth)
 
     def series(self, column: str) -> np.ndarray:
         """One rounds.csv column as floats, round 1 first."""
-        return np.array([_num(r.get(column)) for r in self.rounds], dtype=float)
+        return np.array([parse_number(r.get(column)) for r in self.rounds], dtype=float)
 
 
 @dataclass
@@ -140,7 +145,23 @@ class Experiment:
 
     @property
     def rhos(self) -> list[float]:
-        return sorted({r.rho_max for r in self.runs})
+        """The rho_max swept (a [truth]'s growth rate is shown with its truth instead)."""
+        return sorted({r.rho_max for r in self.runs if not r.world_growth}) or sorted(
+            {float(a) for r in self.runs for k, _, a in r.truth if k == "growth_rate_max"})
+
+    @property
+    def truths(self) -> list[tuple]:
+        """The worlds' [truth]s of the runs, first-seen order (``[()]``: none)."""
+        return list(dict.fromkeys(r.truth for r in self.runs))
+
+    def labelled(self) -> Experiment:
+        """The experiment with each strategy named with its run's [truth] beside the
+        planner's values (``"bucb, truth noise_std 10 (planner 5)"``), so that tables and
+        figures keep each truth apart and say it; the experiment itself without truths."""
+        if self.truths == [()]:
+            return self
+        return Experiment(self.folder, [replace(r, strategy=f"{r.strategy}, {r.truth_label}")
+                                        if r.truth else r for r in self.runs])
 
     @property
     def scales(self) -> list[float]:
@@ -161,8 +182,9 @@ class Experiment:
         """The runs of the main tables and figures: at :attr:`main_rho`, with BUCB and the
         Oracle (scale-free) at any scale and the baselines at :attr:`main_scale`."""
         rho, scale = self.main_rho, self.main_scale
-        return [r for r in self.runs if math.isclose(r.rho_max, rho)
-                and (r.strategy in ("bucb", "oracle") or math.isclose(r.scale, scale))]
+        return [r for r in self.runs if (math.isclose(r.rho_max, rho) or r.world_growth)
+                and (r.strategy.split(", ")[0] in ("bucb", "oracle")
+                     or math.isclose(r.scale, scale))]
 
     def cells(self, runs: Iterable[RunRow] | None = None) -> dict[tuple, list[RunRow]]:
         """Runs grouped by (scenario, strategy, rho_max, scale), first-seen order."""
@@ -210,20 +232,22 @@ def load_experiment(folder: str | Path) -> Experiment:
         try:
             run = RunRow(
                 scenario=row["scenario"], strategy=row["strategy"], seed=int(row["seed"]),
-                rho_max=float(row["rho_max"]), scale=_num(row.get("baseline_score_scale"), 1.0),
+                rho_max=float(row["rho_max"]), scale=parse_number(row.get("baseline_score_scale"), 1.0),
                 termination_round=int(row["termination_round"]), cleared=_bool(row["cleared"]),
-                cumulative_hazard=_num(row["cumulative_hazard"]),
-                cleaning_rate=_num(row["cleaning_rate"]), final_mae=_num(row["final_mae"]))
+                cumulative_hazard=parse_number(row["cumulative_hazard"]),
+                cleaning_rate=parse_number(row["cleaning_rate"]), final_mae=parse_number(row["final_mae"]),
+                truth=_truth_of_row(row))
         except (KeyError, ValueError) as error:
             raise ReportError(f"{runs_path}: unreadable row ({error})") from None
         runs.append(run)
-        index[(run.scenario, run.strategy, run.seed, run.rho_max, run.scale)] = run
+        index[(run.scenario, run.strategy, run.seed, run.rho_max, run.scale, run.truth)] = run
     rounds_path = folder / "rounds.csv"
     if rounds_path.is_file():
         for row in read_rounds_csv(rounds_path):
             try:
                 key = (row["scenario"], row["strategy"], int(row["seed"]),
-                       float(row["rho_max"]), _num(row.get("baseline_score_scale"), 1.0))
+                       float(row["rho_max"]), parse_number(row.get("baseline_score_scale"), 1.0),
+                       _truth_of_row(row))
             except (KeyError, ValueError):
                 continue
             run = index.get(key)
@@ -232,256 +256,3 @@ def load_experiment(folder: str | Path) -> Experiment:
     if not runs:
         raise ReportError(f"{runs_path}: no runs")
     return Experiment(folder, runs)
-
-
-# ----------------------------------------------------------------- one run
-
-
-@dataclass(frozen=True)
-class RoundView:
-    """One round on the map."""
-
-    round: int
-    sensing_routes: dict[str, list[int]]
-    cleaning_routes: dict[str, list[int]]
-    hazard: np.ndarray | None  # per site at the round's start (true or believed), or None
-
-
-@dataclass
-class RunView:
-    """One run as the single-run figures draw it."""
-
-    label: str  # "scenario2 bucb seed 0"
-    half_width_km: float
-    positions_km: np.ndarray | None  # (n, 2), or None when the layout is unknown
-    rounds: list[RoundView]
-    traces: list[dict]  # rounds.csv-like rows, round 1 first
-    initial_hazard: np.ndarray | None = None
-    initial_is_truth: bool = False  # the initial hazard: the truth (else the first belief)
-    hazard_is_truth: bool = False  # the rounds' hazards: the truth (else the planner's belief)
-    true_hazard_by_round: list[np.ndarray] | None = None  # at each round's start, if known
-    note: str = ""
-    # the team's ground (hazmodel.ground): its outlines (boundary, zones, rally) and the
-    # paths routes fly around the zones; the sites' names from the team's file
-    ground: dict | None = None
-    network: Network | None = None
-    names: tuple[str, ...] = ()
-    home: tuple[float, float, float] | None = None  # lat, lon, alt (None: not known)
-    # the maps' basemap (planner.report.basemap.BasemapTile), when --tiles gave one
-    basemap: list = field(default_factory=list)
-
-    def route_points(self, sites: Sequence[int]) -> list[tuple[float, float]]:
-        """A route as flown (km): from the depot through each leg's detour corners (on the
-        team's ground) and its sites back to the depot."""
-        assert self.positions_km is not None
-        pos = self.positions_km
-        legs = self.network.route_corners(tuple(sites)) if self.network is not None else None
-        points: list[tuple[float, float]] = [(0.0, 0.0)]
-        ends = [tuple(pos[s]) for s in sites if 0 <= s < len(pos)] + [(0.0, 0.0)]
-        for k, end in enumerate(ends):
-            if legs is not None and k < len(legs):
-                points.extend(legs[k])
-            points.append((float(end[0]), float(end[1])))
-        return points
-
-    @property
-    def n_rounds(self) -> int:
-        return len(self.rounds) or len(self.traces)
-
-    def visit_counts(self, phase: str) -> np.ndarray | None:
-        """Visits per site over the whole run by the phase's vehicles."""
-        if self.positions_km is None:
-            return None
-        counts = np.zeros(len(self.positions_km), dtype=int)
-        for rv in self.rounds:
-            routes = rv.sensing_routes if phase == "sensing" else rv.cleaning_routes
-            for sites in routes.values():
-                for s in sites:
-                    if 0 <= s < len(counts):
-                        counts[s] += 1
-        return counts
-
-
-def _rounds_from_traces(traces: Sequence[dict]) -> list[RoundView]:
-    return [RoundView(int(_num(t.get("round"), i + 1)), parse_routes(t.get("sensing_routes")),
-                      parse_routes(t.get("cleaning_routes")), None)
-            for i, t in enumerate(traces)]
-
-
-def stored_run(folder: Path, key: str) -> tuple[Scenario, PolicyParams | None]:
-    """The scenario an experiment's run was run with (``DIR/runs/<key>.json``), and the
-    model policy's parameters when it ran a parameter set (an ablation's; else None)."""
-    path = Path(folder) / "runs" / f"{key}.json"
-    try:
-        body = json.loads(path.read_text(encoding="utf-8"))
-        policy = body.get("policy")
-        return (Scenario.model_validate(body["scenario"]),
-                None if policy is None else PolicyParams(**policy))
-    except FileNotFoundError:
-        raise ReportError(f"{path}: no stored run (the runs/ folder of the experiment is "
-                          "needed to draw one run's maps)") from None
-    except Exception as error:  # JSON, KeyError, pydantic: a stored run we cannot read
-        raise ReportError(f"{path}: unreadable stored run: {str(error).splitlines()[0]}") \
-            from None
-
-
-def _stored_key(folder: Path, run: RunRow) -> str:
-    """The key the run was stored under: rho_max as given or the scenario's default, with
-    or without a scale (only a score-scale sweep names it)."""
-    rho_names = [repr(float(run.rho_max)), "default"]
-    scales = [f"__scale-{float(run.scale)!r}", ""]
-    for rho in rho_names:
-        for scale in scales:
-            key = f"{run.scenario}__{run.strategy}__rho-{rho}{scale}__seed{run.seed}"
-            if (Path(folder) / "runs" / f"{key}.json").is_file():
-                return key
-    return f"{run.scenario}__{run.strategy}__rho-default__seed{run.seed}"
-
-
-def run_view_from_experiment(exp: Experiment, run: RunRow) -> RunView:
-    """One experiment run, run again headless from its stored scenario (deterministic)."""
-    from planner.experiment.headless import run_episode_detail
-
-    key = _stored_key(exp.folder, run)
-    scenario, policy = stored_run(exp.folder, key)
-    rho = None if key.split("__rho-")[1].startswith("default") else run.rho_max
-    detail = run_episode_detail(scenario, run.strategy, run.seed, rho, policy=policy)
-    again = detail.result.metrics.termination_round
-    note = ""
-    if again != run.termination_round:
-        note = (f"run again, this run ended in round {again}, not {run.termination_round} as "
-                "stored: the code changed since the experiment")
-    rounds = []
-    for rec, span in zip(detail.records, detail.truths):
-        rounds.append(RoundView(
-            rec.round, {r.vehicle: list(r.sites) for r in rec.sensing_plan.routes},
-            {r.vehicle: list(r.sites) for r in rec.cleaning_plan.routes},
-            np.asarray(span.hazard_start, dtype=float)))
-    traces = [dict(row) for row in detail.result.round_rows()]
-    return RunView(
-        label=f"{run.scenario} {run.strategy} seed {run.seed}",
-        half_width_km=scenario.sites.half_width_km, positions_km=detail.positions_km,
-        rounds=rounds, traces=traces, initial_hazard=np.asarray(detail.initial_hazard),
-        initial_is_truth=True, hazard_is_truth=True,
-        true_hazard_by_round=[np.asarray(s.hazard_start, dtype=float) for s in detail.truths],
-        note=note, **_ground_of(scenario, detail.positions_km))
-
-
-def run_view_from_journal(path: str | Path, traces: Sequence[dict] | None = None) -> RunView:
-    """One mission from its journal: the planner's layout, routes and beliefs (the belief
-    before each round colours its map; a journal holds no truth)."""
-    from planner.mission.replay import restore
-
-    restored = restore(path)
-    machine, meta = restored.machine, restored.meta
-    scenario = machine.scenario
-    positions = np.asarray(meta["positions_km"], dtype=float)
-    config = meta.get("config", {})
-    n = len(positions)
-    prior = np.full(n, float(scenario.belief.prior_mean))
-    rounds = []
-    before = prior
-    for rec in machine.records:
-        rounds.append(RoundView(rec.round,
-                                {r.vehicle: list(r.sites) for r in rec.sensing_plan.routes},
-                                {r.vehicle: list(r.sites) for r in rec.cleaning_plan.routes},
-                                before))
-        before = np.asarray(rec.mu_after, dtype=float)
-    if traces is None:
-        from planner.metrics import belief_row
-
-        traces = [belief_row(rec) for rec in machine.records]
-    strategy = config.get("strategy", "?")
-    seed = config.get("seed", "?")
-    initial = simulated_initial_hazard(scenario, seed, positions) \
-        if meta.get("command") == "rehearse" else None
-    truth = initial is not None
-    if truth:
-        note = ("from the rehearsal's journal: the route maps show the planner's beliefs (a "
-                "journal holds no truth); the initial map is the simulator's seeded draw")
-    else:
-        initial = (np.asarray(machine.records[0].mu_after, dtype=float) if machine.records
-                   else None)
-        note = ("from the mission journal: hazards are the planner's beliefs (a journal holds "
-                "no truth); the initial map is the belief after round 1's readings")
-    return RunView(
-        label=f"{scenario.name} {strategy} seed {seed} ({meta.get('command', 'mission')})",
-        half_width_km=scenario.sites.half_width_km, positions_km=positions, rounds=rounds,
-        traces=list(traces), initial_hazard=initial, initial_is_truth=truth,
-        hazard_is_truth=False, note=note, **_ground_of(scenario, positions))
-
-
-def _ground_of(scenario: Scenario, positions: np.ndarray) -> dict:
-    """The RunView fields of a scenario's home and own ground (none without one)."""
-    names = scenario.site_names()
-    home = (scenario.home.lat, scenario.home.lon, scenario.home.alt)
-    ground = scenario_ground(scenario)
-    if ground is None:
-        return {"names": names if any(names) else (), "home": home}
-    return {"ground": ground.outlines(), "network": scenario_network(scenario, positions),
-            "names": names if any(names) else (), "home": home}
-
-
-def simulated_initial_hazard(scenario: Scenario, seed, positions_km: np.ndarray):
-    """The simulator's initial hazards of a seeded run, ``H_i(0) ~ U(0, initial_max)``: the
-    layout stream's draw after the positions (:mod:`hazmodel.layout`, as
-    ``sitl_sim.world.draw_layout`` draws them); None when the layout is not that seed's."""
-    from hazmodel.layout import draw_positions, layout_generator, scenario_positions
-
-    try:
-        rng = layout_generator(int(seed))
-    except (TypeError, ValueError):
-        return None
-    n = len(positions_km)
-    drawn = draw_positions(rng, n, scenario.sites.half_width_km)
-    if scenario.sites.points:  # the team's sites: the square's draw is set aside
-        drawn = scenario_positions(scenario, int(seed))
-    if not np.array_equal(drawn, np.asarray(positions_km, dtype=float)):
-        return None
-    return rng.uniform(0.0, scenario.hazard.initial_max, size=n)
-
-
-def run_view_from_rounds_csv(path: str | Path, scenario: Scenario | None = None,
-                             seed: int | None = None) -> RunView:
-    """One run from a rehearsal's or mission's rounds.csv (a journal beside it is used when
-    there is one; else the layout needs the scenario, and the seed from the file or
-    ``seed``)."""
-    path = Path(path)
-    traces = read_rounds_csv(path)
-    if not traces:
-        raise ReportError(f"{path}: no rounds")
-    journal = path.with_name("journal.sqlite")
-    if journal.is_file():
-        try:
-            view = run_view_from_journal(journal, traces)
-            view.note = (f"layout, routes and beliefs from {journal.name}, per-round metrics "
-                         f"from {path.name}; {view.note}")
-            return view
-        except PlannerError:
-            pass  # an unreadable journal: the file alone still draws the curves
-    first = traces[0]
-    name = first.get("scenario") or (scenario.name if scenario else path.parent.name)
-    strategy = first.get("strategy", "")
-    if seed is None and first.get("seed") not in (None, ""):
-        seed = int(first["seed"])
-    summary = path.with_name("summary.json")
-    if (seed is None or not strategy) and summary.is_file():
-        try:
-            body = json.loads(summary.read_text(encoding="utf-8"))
-            seed = int(body["seed"]) if seed is None and "seed" in body else seed
-            strategy = strategy or str(body.get("strategy", ""))
-        except (ValueError, KeyError, TypeError):
-            pass
-    positions = None
-    half_width = scenario.sites.half_width_km if scenario else 0.5
-    note = ""
-    if scenario is not None and seed is not None:
-        from planner.service.config import site_positions
-
-        positions = site_positions(scenario, seed)
-    else:
-        note = ("no journal beside rounds.csv and no --scenario: the layout is unknown, the "
-                "maps are not drawn")
-    return RunView(label=f"{name} {strategy} seed {seed if seed is not None else '?'}".strip(),
-                   half_width_km=half_width, positions_km=positions,
-                   rounds=_rounds_from_traces(traces), traces=traces, note=note)

@@ -1,4 +1,4 @@
-"""One run's figures: each a function of a :class:`~planner.report.data.RunView` returning a Figure.
+"""One run's figures: each a function of a :class:`~planner.report.run_view.RunView` returning a Figure.
 
 The initial hazard map, sensing and cleaning activity maps, route snapshots of chosen
 rounds, the run's hazard trend and its per-round curves, each with a title, axis labels
@@ -21,8 +21,8 @@ from matplotlib.figure import Figure
 
 from hazmodel.projection import AreaProjection
 from planner.report.canvas import new_figure, wrapped_suptitle
-from planner.report.data import RunView
 from planner.report.route_style import ROUTE_STYLES, route_colour
+from planner.report.run_view import RunView
 
 __all__ = ["fig_site_map", "fig_route_snapshots", "fig_run_hazard_trend", "fig_run_curves"]
 

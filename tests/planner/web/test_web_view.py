@@ -16,8 +16,8 @@ from hazmodel.scenario import load_scenario
 from planner.bus.messages import RoundMessage
 from planner.bus.monitor_side import LivelinessUpdate
 from planner.bus.state import MissionState
-from planner.report.data import RoundView, RunView
 from planner.report.route_style import ROUTE_STYLES, route_colour
+from planner.report.run_view import RoundView, RunView
 from planner.report.single_run_figures import fig_route_snapshots
 from planner.web.view import SIGMA_RING_MAX, SITE_R, natural_key, view_model
 from tests.planner.web.support import fleet_messages
