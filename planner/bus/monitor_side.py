@@ -211,7 +211,7 @@ class MonitorBus:
         if self._session is None:
             raise BusClosedError("the monitor bus is not open")
         return await control_request(self._session, self.cfg, action, vehicle, who=who,
-                                     timeout_s=timeout_s)
+                                     timeout_s=timeout_s, planner_seen=self._planner_alive)
 
     def pending(self) -> list[BusUpdate]:
         """Take the updates already waiting, without blocking."""
@@ -398,9 +398,12 @@ async def _ask(session: zenoh.Session, key: str, payload: str | None,
 
 async def control_request(session: zenoh.Session, cfg: BusConfig, action: str,
                           vehicle: str | None = None, *, who: str = "",
-                          timeout_s: float = 5.0) -> dict[str, Any]:
+                          timeout_s: float = 5.0,
+                          planner_seen: bool | None = None) -> dict[str, Any]:
     """:func:`send_control` on an open ``session`` of ``cfg`` (a monitor's): the same
-    request, the same acknowledgement, the same errors."""
+    request, the same acknowledgement, the same errors. ``planner_seen``: what the
+    session's own liveliness subscriber last saw of the planner's token (a monitor's),
+    taken before a liveliness query when the request gets no answer."""
     if not who and cfg.credentials is not None:
         who = cfg.credentials.user
     body = json.dumps({"action": action, "vehicle": vehicle, "who": who})
@@ -411,8 +414,7 @@ async def control_request(session: zenoh.Session, cfg: BusConfig, action: str,
         # a query access control drops gets no reply, like one nobody serves: the
         # planner's token (which viewers may see) tells the two apart
         as_user = f" for user {cfg.credentials.user!r}" if cfg.credentials else ""
-        # (as long as the request had: on a loaded machine 2 s was once too little)
-        if await _planner_alive(session, cfg.keys, timeout_s):
+        if planner_seen or await _planner_alive(session, cfg.keys, min(timeout_s, 2.0)):
             if cfg.credentials is None:  # an open bus: no access control to blame
                 raise BusError(f"the planner of mission {cfg.mission} is alive but did "
                                "not answer the control request (it does not take control "
