@@ -4,6 +4,7 @@ sensing searches (test_ils.py, test_sisr.py)."""
 import numpy as np
 
 from planner.routing.problems import SensingProblem
+from planner.routing.sensing_exact import exact_sensing_solution
 from planner.routing.sensing_ils import plan_profit
 from planner.routing.sensing_instance import sensing_arrays, sensing_instance
 
@@ -29,3 +30,16 @@ def check_plan(routes, dist, prizes, vehicles, max_dist):
         seq = [0, *(c + 1 for c in r), 0]
         assert sum(int(dist[a, b]) for a, b in zip(seq, seq[1:])) <= max_dist
     return plan_profit(dist, prizes, routes)
+
+
+def assert_optimal_on_small_instances(solve, seed: int) -> None:
+    """On 10-12 random sites with one and two UAVs, ``solve(dist, prizes, vehicles, range,
+    seed)``'s plan is worth exactly the optimum by enumeration (Held-Karp over every
+    subset, PyVRP's integer units)."""
+    for vehicles in (1, 2):
+        _, inst, dist, prizes, max_dist = random_instance(10 + seed % 3, seed, vehicles)
+        routes = solve(dist, prizes, vehicles, max_dist, seed)
+        exact = exact_sensing_solution(inst.data, dist, vehicles, max_dist)
+        best = [[v.idx for v in r if v.is_client()] for r in exact.routes()]
+        assert (check_plan(routes, dist, prizes, vehicles, max_dist)
+                == plan_profit(dist, prizes, best))

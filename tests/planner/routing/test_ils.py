@@ -15,7 +15,11 @@ from planner.routing.sensing_exact import exact_sensing_solution
 from planner.routing.sensing_ils import plan_profit
 from planner.routing.sensing_instance import sensing_arrays, sensing_instance
 from planner.routing.starts import Seeded
-from tests.planner.routing.orienteering import check_plan, random_instance
+from tests.planner.routing.orienteering import (
+    assert_optimal_on_small_instances,
+    check_plan,
+    random_instance,
+)
 
 
 def ils(iterations: int, seed: int, **keys) -> Seeded[ILSSettings]:
@@ -32,13 +36,9 @@ ILS = ils(800, 3)
 def test_the_search_finds_the_optimum_of_small_instances(seed):
     """On 10-12 random sites with one and two UAVs the search's plan is worth exactly the
     optimum by enumeration (Held-Karp over every subset, PyVRP's integer units)."""
-    for vehicles in (1, 2):
-        _, inst, dist, prizes, max_dist = random_instance(10 + seed % 3, seed, vehicles)
-        routes = solve_orienteering(dist, prizes, vehicles, max_dist, 300, seed)
-        exact = exact_sensing_solution(inst.data, dist, vehicles, max_dist)
-        best = [[v.idx for v in r if v.is_client()] for r in exact.routes()]
-        assert (check_plan(routes, dist, prizes, vehicles, max_dist)
-                == plan_profit(dist, prizes, best))
+    assert_optimal_on_small_instances(
+        lambda dist, prizes, vehicles, max_dist, seed: solve_orienteering(
+            dist, prizes, vehicles, max_dist, 300, seed), seed)
 
 
 @pytest.mark.parametrize("vehicles", [1, 2, 3])

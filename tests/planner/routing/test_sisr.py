@@ -12,11 +12,13 @@ from hazmodel.routing import SISRSettings
 from hazmodel.scenario import load_scenario
 from planner.errors import RoutingError
 from planner.routing.sensing import solve_sensing
-from planner.routing.sensing_exact import exact_sensing_solution
-from planner.routing.sensing_ils import plan_profit
 from planner.routing.sisr import solve_strings
 from planner.routing.starts import Seeded, start_seed
-from tests.planner.routing.orienteering import check_plan, random_instance
+from tests.planner.routing.orienteering import (
+    assert_optimal_on_small_instances,
+    check_plan,
+    random_instance,
+)
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -25,13 +27,9 @@ ROOT = Path(__file__).resolve().parents[3]
 def test_the_search_finds_the_optimum_of_small_instances(seed):
     """On 10-12 random sites with one and two UAVs the search's plan is worth exactly the
     optimum by enumeration (Held-Karp over every subset, PyVRP's integer units)."""
-    for vehicles in (1, 2):
-        _, inst, dist, prizes, max_dist = random_instance(10 + seed % 3, seed, vehicles)
-        routes = solve_strings(dist, prizes, vehicles, max_dist, 1000, seed)
-        exact = exact_sensing_solution(inst.data, dist, vehicles, max_dist)
-        best = [[v.idx for v in r if v.is_client()] for r in exact.routes()]
-        assert (check_plan(routes, dist, prizes, vehicles, max_dist)
-                == plan_profit(dist, prizes, best))
+    assert_optimal_on_small_instances(
+        lambda dist, prizes, vehicles, max_dist, seed: solve_strings(
+            dist, prizes, vehicles, max_dist, 1000, seed), seed)
 
 
 @pytest.mark.parametrize("vehicles", [1, 2, 3])
