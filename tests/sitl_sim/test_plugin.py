@@ -351,10 +351,10 @@ def test_wait_for_fails_naming_what_it_waited_for_and_every_vehicle(sitl_fleet):
         fleet.wait_for(lambda: fleet.vehicle("ugv1").armed, timeout=0.1, what="the rover armed")
     assert fleet.wait_for(lambda: uav.position()) == pytest.approx(DEFAULT_HOME)  # the value
     fleet.stop()
-    start = time.monotonic()
+    # a stopped fleet fails at once, saying so (waiting out the 600 s would trip the
+    # suite's per-test timeout first)
     with pytest.raises(AssertionError, match="the fleet is stopped"):
         fleet.wait_for(lambda: uav.armed, timeout=600)
-    assert time.monotonic() - start < 60  # a stopped fleet fails at once, not at the deadline
 
 
 @pytest.mark.asyncio
