@@ -225,3 +225,16 @@ def fleet_messages(scenario, seed: int = 0, *, out: int = 0, rounds: int = 1) ->
             task=f"sensing round {rounds}" if k < out else "waiting", lat=p.lat, lon=p.lon,
             battery=100.0 - k))
     return messages
+
+
+class Started:
+    """A rehearsal's ``on_start`` hook for the map's tests: ``event`` is set, and
+    ``bus_cfgs`` holds the planner bus's config, once the rehearsal has started."""
+
+    def __init__(self) -> None:
+        self.event = asyncio.Event()
+        self.bus_cfgs: list = []
+
+    def __call__(self, _service, _fleet, bus_cfg) -> None:
+        self.bus_cfgs.append(bus_cfg)
+        self.event.set()

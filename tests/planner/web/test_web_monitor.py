@@ -43,7 +43,7 @@ from tests.planner.bus.support import (
     publish_round,
     wait_for,
 )
-from tests.planner.web.support import get, http, local_only, stop_all, suppress, until
+from tests.planner.web.support import Started, get, http, local_only, stop_all, suppress, until
 from tests.processes import stop
 
 ROOT = Path(__file__).resolve().parents[3]
@@ -62,20 +62,15 @@ async def test_the_live_map_follows_a_rehearsal_in_a_browser(browser, tmp_path):
     sc = load_scenario(SC1).with_overrides(run={"max_rounds": 4})
     seed = 0
     positions = site_positions(sc, seed)
-    started = asyncio.Event()
-    bus_cfgs: list[BusConfig] = []
-
-    def on_start(_service, _fleet, bus_cfg):
-        bus_cfgs.append(bus_cfg)
-        started.set()
-
+    started = Started()
     rehearsal = asyncio.create_task(
-        rehearse(sc, RehearsalOptions(seed=seed, speedup=250.0), on_start=on_start))
+        rehearse(sc, RehearsalOptions(seed=seed, speedup=250.0), on_start=started))
     monitor: WebMonitor | None = None
     follow: asyncio.Task | None = None
     try:
-        await asyncio.wait_for(started.wait(), 90)
-        client = BusConfig(sc.name, "client", connect=bus_cfgs[0].listen, connect_timeout_s=3.0)
+        await asyncio.wait_for(started.event.wait(), 90)
+        client = BusConfig(sc.name, "client", connect=started.bus_cfgs[0].listen,
+                           connect_timeout_s=3.0)
         monitor = WebMonitor(client, host="127.0.0.1", port=0)
         url = await monitor.start()
         assert urlparse(url).port not in (None, 0)
@@ -159,31 +154,22 @@ async def test_the_live_map_draws_the_teams_ground_and_the_routes_as_flown(brows
     from hazmodel.ground_files import scenario_ground
 
     sc = load_scenario(ROOT / "missions" / "examples" / "plant.toml")
-    started = asyncio.Event()
-    bus_cfgs: list[BusConfig] = []
-
-    def on_start(_service, _fleet, bus_cfg):
-        bus_cfgs.append(bus_cfg)
-        started.set()
-
+    started = Started()
     rehearsal = asyncio.create_task(
-        rehearse(sc, RehearsalOptions(seed=0, speedup=250.0), on_start=on_start))
+        rehearse(sc, RehearsalOptions(seed=0, speedup=250.0), on_start=started))
     monitor: WebMonitor | None = None
     follow: asyncio.Task | None = None
     try:
-        await asyncio.wait_for(started.wait(), 90)
-        client = BusConfig(sc.name, "client", connect=bus_cfgs[0].listen, connect_timeout_s=3.0)
+        await asyncio.wait_for(started.event.wait(), 90)
+        client = BusConfig(sc.name, "client", connect=started.bus_cfgs[0].listen,
+                           connect_timeout_s=3.0)
         monitor = WebMonitor(client, host="127.0.0.1", port=0)
         url = await monitor.start()
         follow = asyncio.create_task(monitor.follow())
         await asyncio.to_thread(browser.get, url)
-        deadline = time.monotonic() + 120
-        while True:
-            page = await asyncio.to_thread(browser.execute_script, _READ_GROUND)
-            if page["detours"] and len(page["zones"]) == 2 and page["boundary"]:
-                break
-            assert time.monotonic() < deadline, f"the ground and a detour never drawn: {page}"
-            await asyncio.sleep(0.1)
+        page = await until(browser, lambda p: p["detours"] and len(p["zones"]) == 2
+                           and p["boundary"], "the ground and a detour drawn", timeout=120,
+                           script=_READ_GROUND)
         outlines = scenario_ground(sc).outlines()
         projection = AreaProjection(sc.sites.half_width_km)
         for drawn, zone in zip(page["zones"], outlines["zones"], strict=True):

@@ -20,7 +20,15 @@ from planner.bus.messages import BeliefMessage, VehicleMessage
 from planner.bus.state import MissionState
 from planner.service.rehearsal import RehearsalOptions, rehearse
 from planner.web.server import WebMonitor
-from tests.planner.web.support import HOME, fleet_messages, local_only, read, stop_all, until
+from tests.planner.web.support import (
+    HOME,
+    Started,
+    fleet_messages,
+    local_only,
+    read,
+    stop_all,
+    until,
+)
 
 ROOT = Path(__file__).resolve().parents[3]
 SC500 = load_scenario(ROOT / "missions" / "scenario500.toml")
@@ -167,20 +175,14 @@ async def test_the_500_site_rehearsal_in_a_browser(browser):
     highlights its route; after the end the planner reads "ended" and the links
     "finished", not "gone" and red "lost"."""
     sc = SC500.with_overrides(run={"max_rounds": 1})
-    started = asyncio.Event()
-    bus_cfgs: list[BusConfig] = []
-
-    def on_start(_service, _fleet, bus_cfg):
-        bus_cfgs.append(bus_cfg)
-        started.set()
-
+    started = Started()
     rehearsal = asyncio.create_task(
-        rehearse(sc, RehearsalOptions(seed=0, speedup=250.0), on_start=on_start))
+        rehearse(sc, RehearsalOptions(seed=0, speedup=250.0), on_start=started))
     monitor: WebMonitor | None = None
     follow: asyncio.Task | None = None
     try:
-        await asyncio.wait_for(started.wait(), 120)
-        monitor = WebMonitor(BusConfig(sc.name, "client", connect=bus_cfgs[0].listen,
+        await asyncio.wait_for(started.event.wait(), 120)
+        monitor = WebMonitor(BusConfig(sc.name, "client", connect=started.bus_cfgs[0].listen,
                                        connect_timeout_s=3.0))
         await monitor.start()
         follow = asyncio.create_task(monitor.follow())
