@@ -80,8 +80,10 @@ class EndpointCounters:
     messages_in: int = 0
     parse_errors: int = 0
     lost_in: int = 0  # dropped by the loss fault, towards the vehicle
+    delayed_in: int = 0  # held back by the latency fault, towards the vehicle
     datagrams_out: int = 0
     lost_out: int = 0  # dropped by the loss fault, from the vehicle
+    delayed_out: int = 0  # held back by the latency fault, from the vehicle
     send_errors: int = 0
     socket_errors: int = 0
     # signing (all zero without a key): see fleet_link.signing

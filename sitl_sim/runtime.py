@@ -336,6 +336,7 @@ class SimRuntime:
             return
         delay = self._delay(port)
         if delay > 0:
+            port.counters.delayed_in += 1
             self._later(delay, lambda: self._deliver(port, data, peer, learn))
         else:
             self._deliver(port, data, peer, learn)
@@ -430,6 +431,7 @@ class SimRuntime:
             return
         delay = self._delay(port)
         if delay > 0:
+            port.counters.delayed_out += 1
             self._later(delay, lambda: self._sendto(port, buf, dest))
         else:
             self._sendto(port, buf, dest)

@@ -504,11 +504,21 @@ def test_injected_latency_delays_both_ways_until_it_is_taken_off(sitl_fleet, gro
     uav = fleet.vehicles[0]
     g = ground()
     fleet.inject(uav, "latency", latency_s=0.3)
+    before = uav.counters()
     sent = time.monotonic()
     g.command(uav.address, 1, 400, 1)
     g.listen(lambda m: m.get_type() == "COMMAND_ACK")
-    assert time.monotonic() - sent >= 0.6  # 0.3 s to the vehicle, 0.3 s back: at least
+    # a lower bound only (load can only add to it): 0.3 s to the vehicle, 0.3 s back
+    assert time.monotonic() - sent >= 0.6
+    during = uav.counters()
+    assert during.delayed_in > before.delayed_in and during.delayed_out > before.delayed_out
     fleet.inject(uav, "latency", latency_s=0.0)
     assert uav.armed
+    off = uav.counters()
+    g.command(uav.address, 1, 400, 1)
+    g.listen(lambda m: m.get_type() == "COMMAND_ACK")
+    after = uav.counters()
+    assert (after.delayed_in, after.delayed_out) == (off.delayed_in, off.delayed_out)
+    assert after.datagrams_in > off.datagrams_in  # the command came, undelayed
     with pytest.raises(SimConfigError, match="duration_s must be positive"):
         fleet.inject(uav, "latency", latency_s=0.1, duration_s=0)
