@@ -34,6 +34,7 @@ from planner.routing.sensing import solve_sensing
 from planner.routing.starts import Seeded
 from planner.routing.travel import Travel, mission_travel
 from planner.strategies.base import PlannerView, ScoreContext, Strategy, read_only
+from planner.strategies.estimates import WorldEstimates
 from planner.strategies.paper import distance_adjusted_score
 
 log = logging.getLogger(__name__)
@@ -285,6 +286,11 @@ class RoundPlanner:
         before = self.travel
         self.travel = before.without(0 if a is None else a + 1, 0 if b is None else b + 1)
         return self.travel is not before
+
+    def world_estimates(self) -> WorldEstimates | None:
+        """What the strategy estimates of the world's parameters after the last round's
+        reports (:mod:`planner.strategies.estimates`), or None if it learns none."""
+        return self.strategy.world_estimates()
 
     # -- step 9-10 -----------------------------------------------------------------------
     def ingest_reports(self, round_index: int, reports: Iterable[CleanReport]) -> None:

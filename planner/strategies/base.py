@@ -8,7 +8,9 @@ the planner (``planner/core.py``):
 3. :meth:`Strategy.observe_readings`, after the round's readings reached the belief;
 4. :meth:`Strategy.cleaning_plan`, the round's cleaning plan, or None for the
    planner's own (the paper's prizes ``mu R``);
-5. :meth:`Strategy.observe_reports`, with the UGVs' reports, before the belief takes them.
+5. :meth:`Strategy.observe_reports`, with the UGVs' reports, before the belief takes them;
+6. :meth:`Strategy.world_estimates`, after them: what a learning policy now believes of
+   the world's parameters (:mod:`planner.strategies.estimates`), or None.
 
 The paper's strategies (:mod:`planner.strategies.paper`) only score; they take the
 other hooks' defaults from :class:`StrategyBase`. The model policy
@@ -27,6 +29,7 @@ import numpy as np
 
 from hazmodel.scenario import Scenario
 from planner.beliefs import BeliefState, CleanReport, Reading
+from planner.strategies.estimates import WorldEstimates
 
 if TYPE_CHECKING:
     from planner.core import CleaningVisit
@@ -117,6 +120,11 @@ class Strategy(Protocol):
         """The round's cleaning reports, before the paper's belief takes them."""
         ...
 
+    def world_estimates(self) -> WorldEstimates | None:
+        """The world's parameters as the strategy now estimates them (after the last
+        round's reports), or None for a strategy that learns none."""
+        ...
+
 
 class StrategyBase:
     """The defaults of every hook but :meth:`scores`: bind nothing, observe nothing,
@@ -139,4 +147,7 @@ class StrategyBase:
         return None
 
     def observe_reports(self, round_index: int, reports: Sequence[CleanReport]) -> None:
+        return None
+
+    def world_estimates(self) -> WorldEstimates | None:
         return None
