@@ -80,6 +80,8 @@ from planner.beliefs import CleanReport, Reading
 from planner.routing.cleaning import solve_cleaning
 from planner.routing.problems import Plan, Route
 from planner.strategies.base import PlannerView, ScoreContext, StrategyBase
+from planner.strategies.estimates import WorldEstimates
+from planner.strategies.learning import LearningBelief, LearningParams
 from planner.strategies.particles import ParticleBelief
 from planner.strategies.prizes import (
     GivenCopiesProblem,
@@ -100,7 +102,7 @@ __all__ = ["PolicyParams", "BEST", "ORACLE_PLUS", "ModelPolicy"]
 
 
 _PF_STREAM = 0x50464C54  # "PFLT"
-_INIT, _READ, _CLEAN = 0, 1, 2
+_INIT, _READ, _CLEAN, _LEARN = 0, 1, 2, 3
 
 
 # --- the policy -----------------------------------------------------------------------
@@ -144,6 +146,9 @@ class PolicyParams:
     # routes that share a site driven the way round the model belief expects to clear
     # most: every site below h_safe in most particles, then the most removed
     orient: bool = False
+    # learn the world's parameters online (planner.strategies.learning): the configured
+    # ranges, spread, capacity and noise become a prior (None: they are taken as the truth)
+    learning: LearningParams | None = None
 
 
 #: the policy as shipped (``best``; tuned on seeds 0-99): the model belief, growth-aware
@@ -172,6 +177,7 @@ class ModelPolicy(StrategyBase):
         self.pf: ParticleBelief | None = None
         self._planner: PlannerView | None = None
         self._plan: Plan | None = None
+        self._estimates: WorldEstimates | None = None
 
     # -- binding and keyed randomness ----------------------------------------------------
     def bind(self, planner: PlannerView) -> None:
@@ -179,10 +185,13 @@ class ModelPolicy(StrategyBase):
         sc = planner.scenario
         self._planner = planner
         kernel = spread_kernel(planner.positions_km, sc.hazard.spread_distance_unit)
-        self.pf = ParticleBelief(
-            planner.n_sites, self.params.particles, sc.hazard.initial_max,
-            sc.hazard.growth_rate_max, kernel, sc.hazard.spread_coefficient,
-            sc.hazard.carrying_capacity, sc.belief.noise_std, self._rng(0, _INIT))
+        args = (planner.n_sites, self.params.particles, sc.hazard.initial_max,
+                sc.hazard.growth_rate_max, kernel, sc.hazard.spread_coefficient,
+                sc.hazard.carrying_capacity, sc.belief.noise_std, self._rng(0, _INIT))
+        if self.params.learning is not None and not self.uses_truth:
+            self.pf = LearningBelief(*args, params=self.params.learning)
+        else:
+            self.pf = ParticleBelief(*args)
 
     def _rng(self, round_index: int, phase: int) -> np.random.Generator:
         assert self._planner is not None or phase == _INIT
@@ -222,6 +231,14 @@ class ModelPolicy(StrategyBase):
         for r in readings:
             # readings cross MAVLink as float32: the same value headless and over the link
             self.pf.observe(int(r.site), float(np.float32(r.value)), rng)
+        if isinstance(self.pf, LearningBelief):
+            self.pf.learn(round_index, [(int(r.site), float(np.float32(r.value)))
+                                        for r in readings], self._rng(round_index, _LEARN))
+            self._estimates = self.pf.estimates(round_index)
+
+    def world_estimates(self) -> WorldEstimates | None:
+        """What the learning belief estimates of the world (``learn``), else None."""
+        return self._estimates
 
     # -- cleaning ------------------------------------------------------------------------
     def _endgame(self, m: np.ndarray, s: np.ndarray, n_veh: int) -> bool:
@@ -264,7 +281,7 @@ class ModelPolicy(StrategyBase):
         sc = planner.scenario
         m, s, rho = self._stats()
         amounts, endgame, slack = self._cleaning_amounts(m, s, vehicles)
-        growth = marginal_growth(m, rho, sc.hazard.carrying_capacity, self.pf.outflow())
+        growth = marginal_growth(m, rho, self.pf.k, self.pf.outflow())
         value = unit_prize(np.maximum(amounts, 1.0), growth, self.params.horizon,
                            self.params.prize_power)
         p = self.params

@@ -51,6 +51,7 @@ class ParticleBelief:
         self.h = rng.uniform(0.0, initial_max, size=(n_sites, n_particles))
         self.rho = rng.uniform(0.0, 1.0, size=(n_sites, n_particles)) * rho_max
         self.rho_max = rho_max
+        self.rho_cap = rho_max  # the largest growth rate a particle may take
         self.kernel, self.phi, self.k, self.noise_std = kernel, phi, k, noise_std
         self.resolved = np.zeros(n_sites, dtype=bool)
 
@@ -81,10 +82,14 @@ class ParticleBelief:
         u = (rng.uniform() + np.arange(self.m)) / self.m
         idx = np.minimum(np.searchsorted(cdf, u), self.m - 1)
         h, rho = self.h[site, idx], self.rho[site, idx]
+        self._take(site, idx)
         spread = max(float(h.std()), 0.2)
         self.h[site] = np.clip(h + rng.normal(0.0, 0.1 * spread, self.m), 0.0, self.k)
         self.rho[site] = np.clip(rho + rng.normal(0.0, 0.02 * self.rho_max, self.m),
-                                 0.0, self.rho_max)
+                                 0.0, self.rho_cap)
+
+    def _take(self, site: int, idx: np.ndarray) -> None:
+        """What else a resample of ``site``'s particles must carry (a subclass's arrays)."""
 
     def observe_exact(self, site: int, h: float, rng: np.random.Generator) -> None:
         """The bound's reading: the true hazard. Growth rates are weighted by how well
