@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 import numbers
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 
@@ -17,8 +17,10 @@ from planner.errors import MissionError
 from planner.mission.events import HomeReason, ReadingKind
 from planner.mission.flights import FlightOutcome
 from planner.routing.problems import Plan
+from planner.strategies.estimates import WorldEstimates
 
-__all__ = ["MissionConfig", "RoundRecord", "MissionCounters", "VehicleState", "plausible_reading"]
+__all__ = ["MissionConfig", "RoundRecord", "WorldEstimated", "MissionCounters", "VehicleState",
+           "plausible_reading"]
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,28 @@ class RoundRecord:
     mean_variance: float
     sites_resolved_belief: int
     remaining_belief: float
+    #: what the strategy estimates of the world's parameters after the round's reports
+    #: (:mod:`planner.strategies.estimates`); None for a strategy that learns none
+    estimates: WorldEstimates | None = None
+
+
+@dataclass(frozen=True)
+class WorldEstimated:
+    """An action: what the strategy estimates of the world's parameters after round
+    ``round``'s reports (journaled after :class:`~planner.mission.events.RoundEnds`; never
+    for a strategy that learns none). ``estimates``: :meth:`WorldEstimates.as_dict`."""
+
+    KIND: ClassVar[str] = "world_estimates"
+    round: int
+    estimates: dict[str, dict[str, float]]
+
+    @classmethod
+    def of(cls, estimates: WorldEstimates) -> WorldEstimated:
+        return cls(int(estimates.round), {name: {k: float(v) for k, v in e.items()}
+                                          for name, e in estimates.as_dict().items()})
+
+    def world(self) -> WorldEstimates:
+        return WorldEstimates.from_dict(self.round, self.estimates)
 
 
 @dataclass

@@ -33,6 +33,7 @@ from planner.mission.battery import Packs
 from planner.mission.checks import Checks
 from planner.mission.control import Control, Effect
 from planner.mission.data import MissionConfig, MissionCounters, RoundRecord, VehicleState
+from planner.mission.data import WorldEstimated as Estimated
 from planner.mission.events import (
     Armed,
     BatteryIs,
@@ -432,8 +433,12 @@ class MissionRun(Checks):
         self._publish_belief()
         self.flights.clear()
         b = self.planner.belief
-        record = self.book.close(t, reports, outcomes, mu_before, b.mu, b.var, b.resolved)
-        self._out.emit(PublishRound(t, RoundPhase.CLOSED))
+        record = self.book.close(t, reports, outcomes, mu_before, b.mu, b.var, b.resolved,
+                                 self.planner.world_estimates())
+        est = None if record.estimates is None else Estimated.of(record.estimates)
+        self._out.emit(PublishRound(t, RoundPhase.CLOSED, estimates=est and est.estimates))
+        if est is not None:  # a strategy that learns the world: its estimates, journaled
+            self._out.emit(est)
         self._event(E.ROUND_CLOSED, f"round {t}: {len(record.readings)} reading(s), "
                     f"{len(reports)} cleaning report(s), {record.sites_resolved_belief} site(s) "
                     "resolved in the belief")

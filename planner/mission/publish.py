@@ -95,16 +95,19 @@ class Publication:
 @dataclass(frozen=True)
 class PublishRound(Publication):
     """``hazfleet/M/round``: the round begins (``total_rounds``), a phase is planned (its
-    outline), the cleaning phase begins, the round closes, the mission is finished."""
+    outline), the cleaning phase begins, the round closes (with what a learning strategy
+    now estimates of the world, ``estimates``: :meth:`WorldEstimates.as_dict`), the
+    mission is finished."""
 
     TOPIC: ClassVar[str] = "round"
     OMITTED_WHEN_NONE: ClassVar[frozenset[str]] = frozenset(
-        {"total_rounds", "sensing", "cleaning"})
+        {"total_rounds", "sensing", "cleaning", "estimates"})
     round: int
     phase: RoundPhase
     total_rounds: int | None = None
     sensing: PlanOutline | None = None
     cleaning: PlanOutline | None = None
+    estimates: dict[str, dict[str, float]] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "phase", RoundPhase(self.phase))

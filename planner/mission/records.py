@@ -13,6 +13,7 @@ import enum
 from typing import Any
 
 from planner.errors import PlannerError
+from planner.mission.data import WorldEstimated
 from planner.mission.events import (
     Arm,
     Armed,
@@ -70,8 +71,8 @@ EVENTS: dict[str, type] = {c.KIND: c for c in (
     FenceDone, FenceBreach, BatteryIs, PreflightDone)}
 ACTIONS: dict[str, type] = {c.KIND: c for c in (
     Upload, UploadFence, Arm, Start, SendHome, SignalRound, NeedTruth, NeedVerdict, Watch, Publication,
-    ReadingAccepted, RoundBegins, RoundEnds, MissionEnded, SwapPack, CheckPreflight,
-    PreflightTable)}
+    ReadingAccepted, RoundBegins, RoundEnds, WorldEstimated, MissionEnded, SwapPack,
+    CheckPreflight, PreflightTable)}
 
 
 def _plain(value: Any) -> Any:

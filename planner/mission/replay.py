@@ -281,7 +281,8 @@ def replay(path: str | Path, *, key: ChainKey | None = None) -> ReplayResult:
 
 
 def rounds_summary(machine: MissionRun) -> dict[str, Any]:
-    """``hazfleet replay --json``: per round what was read, reported and planned."""
+    """``hazfleet replay --json``: per round what was read, reported and planned (and what
+    a learning strategy estimated of the world)."""
     rounds = []
     for rec in machine.records:
         rounds.append({
@@ -291,6 +292,8 @@ def rounds_summary(machine: MissionRun) -> dict[str, Any]:
             "remaining_belief": rec.remaining_belief,
             "sensing_routes": {r.vehicle: list(r.sites) for r in rec.sensing_plan.routes},
             "cleaning_routes": {r.vehicle: list(r.sites) for r in rec.cleaning_plan.routes},
+            # a learning strategy's estimates of the world after the round (else none)
+            **({} if rec.estimates is None else {"estimates": rec.estimates.as_dict()}),
         })
     return {"rounds": rounds,
             "last_closed_round": machine.records[-1].round if machine.records else 0,

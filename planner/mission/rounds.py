@@ -20,6 +20,7 @@ from planner.mission.data import RoundRecord
 from planner.mission.events import Phase
 from planner.mission.flights import FlightOutcome
 from planner.routing.problems import Plan
+from planner.strategies.estimates import WorldEstimates
 
 __all__ = ["RoundBook", "remaining_belief"]
 
@@ -62,15 +63,19 @@ class RoundBook:
 
     def close(self, t: int, reports: tuple[CleanReport, ...],
               cleaning: tuple[FlightOutcome, ...], mu_before: np.ndarray, mu: np.ndarray,
-              var: np.ndarray, resolved: np.ndarray) -> RoundRecord:
+              var: np.ndarray, resolved: np.ndarray,
+              estimates: WorldEstimates | None = None) -> RoundRecord:
         """Round ``t`` is closed (the belief after its reports is ``mu``, ``var``,
-        ``resolved``): its record."""
+        ``resolved``; the strategy's estimates of the world then, ``estimates``, are
+        recorded as round ``t``'s): its record."""
+        if estimates is not None and estimates.round != t:
+            estimates = WorldEstimates(t, estimates.estimates)
         record = RoundRecord(
             round=t, sensing_plan=self.plans[Phase.SENSING],
             cleaning_plan=self.plans[Phase.CLEANING], readings=self.readings, reports=reports,
             sensing=self.sensing, cleaning=cleaning, mu_before_reports=mu_before,
             mu_after=mu.copy(), mean_variance=float(var.mean()),
             sites_resolved_belief=int(resolved.sum()),
-            remaining_belief=remaining_belief(mu, resolved))
+            remaining_belief=remaining_belief(mu, resolved), estimates=estimates)
         self.records.append(record)
         return record
