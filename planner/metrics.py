@@ -20,10 +20,11 @@ from hazmodel.scenario import Scenario
 from planner.beliefs import CleanReport
 from planner.mission.data import RoundRecord
 from planner.routing.problems import Plan
+from planner.strategies.estimates import ESTIMATED, WorldEstimates
 
 __all__ = ["RoundTrace", "EpisodeMetrics", "TruthSpan", "final_mae", "final_mae_belief",
            "routes_text", "round_trace", "episode_metrics", "belief_row", "truth_of",
-           "truth_columns"]
+           "truth_columns", "estimate_columns", "estimate_header"]
 
 
 @dataclass(frozen=True)
@@ -179,6 +180,7 @@ def belief_row(record: RoundRecord) -> dict:
         "sensing_routes": routes_text(record.sensing_plan),
         "cleaning_routes": routes_text(record.cleaning_plan),
         "readings": len(record.readings), "reports": len(record.reports),
+        **estimate_columns(record.estimates),
     }
 
 
@@ -197,3 +199,24 @@ def truth_columns(truth: Iterable[Sequence[Any]]) -> dict[str, Any]:
         out[f"truth_{key}"] = world
         out[f"assumed_{key}"] = assumed
     return out
+
+
+def estimate_columns(estimates: WorldEstimates | None) -> dict[str, float]:
+    """A round's estimates of the world (:mod:`planner.strategies.estimates`) as rounds.csv
+    columns: per parameter ``est_NAME`` (the posterior mean), ``est_NAME_sd`` (its standard
+    deviation) and ``est_NAME_prior`` (the configured value it started from); none for a
+    strategy that learns none."""
+    out: dict[str, float] = {}
+    for e in () if estimates is None else estimates.estimates:
+        out[f"est_{e.name}"] = e.mean
+        out[f"est_{e.name}_sd"] = e.std
+        out[f"est_{e.name}_prior"] = e.prior
+    return out
+
+
+def estimate_header(columns: Iterable[str]) -> list[str]:
+    """The estimate columns among ``columns`` (:func:`estimate_columns`'), in the order
+    rounds.csv writes them: by parameter (:data:`ESTIMATED`), mean, sd, prior."""
+    have = set(columns)
+    return [c for name in ESTIMATED for c in (f"est_{name}", f"est_{name}_sd",
+                                              f"est_{name}_prior") if c in have]

@@ -31,6 +31,7 @@ from planner.metrics import (
     RoundTrace,
     TruthSpan,
     episode_metrics,
+    estimate_columns,
     round_trace,
     truth_columns,
     truth_of,
@@ -84,6 +85,9 @@ class EpisodeResult:
     # the keys of [hazard] the scenario's [truth] sets: (key, the world's value, the
     # planner's); () without a [truth] (the world is what the planner assumes)
     truth: tuple[tuple[str, Any, Any], ...] = ()
+    # a learning strategy's estimates of the world: each round's est_ columns
+    # (planner.metrics.estimate_columns; {} for a round without); () when it learns none
+    estimates: tuple[dict[str, float], ...] = ()
 
     def truth_columns(self) -> dict[str, Any]:
         return truth_columns(self.truth)
@@ -96,7 +100,8 @@ class EpisodeResult:
         keys = {"scenario": self.scenario, "strategy": self.strategy, "seed": self.seed,
                 "rho_max": self.rho_max}
         truth = self.truth_columns()
-        return [{**keys, **asdict(r), **truth} for r in self.rounds]
+        est = self.estimates or ({},) * len(self.rounds)
+        return [{**keys, **asdict(r), **truth, **e} for r, e in zip(self.rounds, est)]
 
 
 class InstantFleet:
@@ -280,9 +285,11 @@ def run_episode_detail(
     traces = tuple(round_trace(rec, span) for rec, span in zip(machine.records, fleet.truths))
     metrics = episode_metrics(machine.records, fleet.truths, ended.termination_round)
     truth = tuple((k, getattr(params, k), a) for k, _, a in truth_of(scenario))  # as run
+    estimates = tuple(estimate_columns(rec.estimates) for rec in machine.records)
     result = EpisodeResult(scenario=scenario.name, strategy=strategy, seed=int(seed),
                            rho_max=float(params.growth_rate_max), metrics=metrics,
-                           rounds=traces, truth=truth)
+                           rounds=traces, truth=truth,
+                           estimates=estimates if any(estimates) else ())
     return EpisodeDetail(result, np.asarray(world.positions_km, dtype=float), initial,
                          tuple(machine.records), tuple(fleet.truths))
 

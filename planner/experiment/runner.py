@@ -30,7 +30,13 @@ from hazmodel.errors import ScenarioError
 from hazmodel.scenario import Scenario, scenario_from_stored
 from planner.errors import PlannerError
 from planner.experiment.headless import EpisodeResult, run_episode
-from planner.metrics import EpisodeMetrics, RoundTrace, name_columns, truth_columns
+from planner.metrics import (
+    EpisodeMetrics,
+    RoundTrace,
+    estimate_header,
+    name_columns,
+    truth_columns,
+)
 from planner.report.paper import paper_termination
 from planner.routing.starts import solver_threads
 from planner.strategies.model import PolicyParams
@@ -147,7 +153,7 @@ def _sweep_result(task: Task, result: EpisodeResult) -> SweepResult:
         return result
     return SweepResult(scenario=result.scenario, strategy=result.strategy, seed=result.seed,
                        rho_max=result.rho_max, metrics=result.metrics, rounds=result.rounds,
-                       truth=result.truth,
+                       truth=result.truth, estimates=result.estimates,
                        baseline_score_scale=float(task.scenario.scoring.baseline_score_scale))
 
 
@@ -175,8 +181,9 @@ class RunStore:
     def save(self, task: Task, result: EpisodeResult) -> None:
         self.dir.mkdir(parents=True, exist_ok=True)
         stored = asdict(result)
-        if not stored.get("truth"):  # a run without a [truth] is stored as before it existed
-            stored.pop("truth", None)
+        for key in ("truth", "estimates"):  # a run without is stored as before they existed
+            if not stored.get(key):
+                stored.pop(key, None)
         body = {"scenario": task.scenario.model_dump(mode="json"), "result": stored}
         if task.policy is not None:
             body["policy"] = asdict(task.policy)
@@ -204,7 +211,8 @@ class RunStore:
                 scenario=r["scenario"], strategy=r["strategy"], seed=r["seed"],
                 rho_max=r["rho_max"], metrics=EpisodeMetrics(**r["metrics"]),
                 rounds=tuple(RoundTrace(**t) for t in r["rounds"]),
-                truth=tuple(tuple(t) for t in r.get("truth", ()))))
+                truth=tuple(tuple(t) for t in r.get("truth", ())),
+                estimates=tuple(dict(e) for e in r.get("estimates", ()))))
         except StoreError:
             raise
         except (ValueError, KeyError, TypeError) as error:
@@ -435,6 +443,8 @@ def write_outputs(out: Path, results: Sequence[EpisodeResult],
     named = {k: v for k, v in (names or {}).items() if any(v)}
     # a sweep with a [truth]: its keys' columns, the world's and the planner's, at the end
     truth = list(dict.fromkeys(k for r in results for k in r.truth_columns()))
+    # a learning strategy's estimates (est_ columns), empty in the rows of the others
+    est = estimate_header(k for r in results for e in r.estimates for k in e)
     out.mkdir(parents=True, exist_ok=True)
     with (out / "runs.csv").open("w", newline="") as fh:
         w = csv.DictWriter(fh, RUN_COLUMNS + truth, restval="")
@@ -442,7 +452,7 @@ def write_outputs(out: Path, results: Sequence[EpisodeResult],
         for r in results:
             w.writerow({k: _csv_value(v) for k, v in r.run_row().items()})
     with (out / "rounds.csv").open("w", newline="") as fh:
-        w = csv.DictWriter(fh, ROUND_COLUMNS + (NAME_COLUMNS if named else []) + truth,
+        w = csv.DictWriter(fh, ROUND_COLUMNS + (NAME_COLUMNS if named else []) + truth + est,
                            restval="")
         w.writeheader()
         for r in results:

@@ -41,6 +41,7 @@ from planner.bus.tls import BusTls
 from planner.metrics import (
     TruthSpan,
     episode_metrics,
+    estimate_columns,
     name_columns,
     round_trace,
     truth_columns,
@@ -302,7 +303,8 @@ def rounds_rows(scenario: Scenario, opts: RehearsalOptions, outcome: MissionOutc
     keys = {"scenario": scenario.name, "strategy": opts.strategy, "seed": opts.seed,
             "rho_max": float(scenario.world_hazard.growth_rate_max)}  # the world's
     truth = truth_columns(truth_of(scenario))  # the world's [truth] beside the planner's
-    rows = [{**keys, **asdict(round_trace(rec, span)), **truth}
+    rows = [{**keys, **asdict(round_trace(rec, span)), **truth,
+             **estimate_columns(rec.estimates)}  # a learning strategy's estimates
             for rec, span in zip(outcome.rounds, spans)]
     names = scenario.site_names()
     return [{**row, **name_columns(row, names)} for row in rows] if any(names) else rows

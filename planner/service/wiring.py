@@ -183,7 +183,10 @@ def write_mission_files(out: str | Path, summary: Mapping[str, Any],
     rounds_path = folder / "rounds.csv"
     buf = io.StringIO()
     if rows:
-        writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        # every row's columns, in their first row's order (a learning strategy's est_
+        # columns may begin after round 1)
+        columns = list(dict.fromkeys(k for row in rows for k in row))
+        writer = csv.DictWriter(buf, fieldnames=columns, restval="")
         writer.writeheader()
         writer.writerows(rows)
     rounds_path.write_text(buf.getvalue(), encoding="utf-8")
