@@ -79,8 +79,33 @@ class PlanSummary(BusPayload):
     solve_seconds: NonNegative | None = None
 
 
+class ParameterEstimate(BusPayload):
+    """One world parameter as a learning strategy estimates it: the configured value it
+    started from (``prior``), the posterior ``mean`` and standard deviation ``std``."""
+
+    name: str = Field(pattern=r"^[a-z][a-z0-9_]{0,39}$")
+    prior: float
+    mean: float
+    std: NonNegative
+
+
+class WorldEstimates(BusPayload):
+    """What a learning strategy estimates of the world after round ``round``'s reports."""
+
+    round: int = Field(ge=0)
+    parameters: tuple[ParameterEstimate, ...]
+
+    @model_validator(mode="after")
+    def _check(self) -> WorldEstimates:
+        names = [p.name for p in self.parameters]
+        if len(set(names)) != len(names):
+            raise ValueError("parameter names repeat")
+        return self
+
+
 class RoundMessage(BusMessage):
-    """``hazfleet/M/round``: where the mission is."""
+    """``hazfleet/M/round``: where the mission is (and, under a strategy that learns the
+    world, its latest estimates; left out of the JSON otherwise, as before they existed)."""
 
     round: int = Field(ge=0)
     phase: Phase
@@ -89,6 +114,7 @@ class RoundMessage(BusMessage):
     total_rounds: int | None = Field(default=None, ge=1)
     sensing: PlanSummary | None = None
     cleaning: PlanSummary | None = None
+    estimates: WorldEstimates | None = Field(default=None, exclude_if=lambda v: v is None)
 
 
 class SiteBelief(BusPayload):

@@ -39,6 +39,7 @@ from planner.bus.messages import (
     VehicleKind,
     VehicleMessage,
     VehicleStatus,
+    WorldEstimates,
 )
 from planner.bus.state import MissionState
 
@@ -206,13 +207,16 @@ class PlannerBus:
         total_rounds: int | None = None,
         sensing: PlanSummary | Mapping[str, Any] | None = None,
         cleaning: PlanSummary | Mapping[str, Any] | None = None,
+        estimates: WorldEstimates | Mapping[str, Any] | None = None,
     ) -> RoundMessage:
         """Publish ``hazfleet/M/round``.
 
         ``started_at`` defaults to the previous message's if the round is the
         same, else now; ``phase_started_at`` likewise per (round, phase). A
         plan summary left out is carried over from the previous message of the
-        same round (so publishing the cleaning phase keeps the sensing plan).
+        same round (so publishing the cleaning phase keeps the sensing plan);
+        ``estimates`` (a learning strategy's, of the round they were made after) left
+        out are carried over from the previous message of any round.
         """
         now = float(self._now())
         with self._lock:
@@ -231,6 +235,8 @@ class PlannerBus:
                 else (last.sensing if same_round else None),
                 cleaning=cleaning if cleaning is not None
                 else (last.cleaning if same_round else None),
+                estimates=estimates if estimates is not None
+                else (last.estimates if last is not None else None),
             )
             return self._publish(self.keys.round, RoundMessage, fields)
 

@@ -39,13 +39,14 @@ from planner.bus.messages import (
     PlanSummary,
     RoundMessage,
     RouteMessage,
+    WorldEstimates,
 )
 from planner.bus.monitor_side import MonitorBus, SnapshotDone
 from planner.bus.state import MissionState
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MonitorState", "render", "run_monitor", "site_cells", "area_map"]
+__all__ = ["MonitorState", "render", "run_monitor", "site_cells", "area_map", "estimates_text"]
 
 
 @dataclass
@@ -121,9 +122,24 @@ def _header(state: MonitorState) -> RenderableType:
     if r is not None and (r.sensing or r.cleaning):
         lines.append(_plan_text("sensing", r.sensing))
         lines.append(_plan_text("cleaning", r.cleaning))
+    if r is not None and r.estimates is not None and r.estimates.parameters:
+        lines.append(estimates_text(r.estimates))
     if state.connection:
         lines.append(Text(state.connection, style="yellow"))
     return Group(*lines)
+
+
+def estimates_text(estimates: WorldEstimates) -> Text:
+    """A learning strategy's estimates of the world, one short line: ``estimates after
+    round 3: growth_rate_max 0.12±0.01 (configured 0.1), ...``."""
+    text = Text(f"estimates after round {estimates.round}: ", style="dim")
+    for i, p in enumerate(estimates.parameters):
+        if i:
+            text.append(", ", style="dim")
+        text.append(f"{p.name} ")
+        text.append(f"{p.mean:.3g}±{p.std:.2g}", style="bold")
+        text.append(f" ({p.prior:.3g})", style="dim")
+    return text
 
 
 def _num(x: float) -> str:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -110,9 +111,14 @@ class MissionPublisher:
         sensing, cleaning = (None if o is None else {
             "objective": o.objective, "feasible": o.feasible, "vehicles": list(o.vehicles),
             "solve_seconds": solve_s} for o in (a.sensing, a.cleaning))
+        # the bus takes finite numbers only: a parameter not yet estimated (an infinite
+        # deviation) is left out rather than the round's message lost
+        estimates = None if a.estimates is None else {"round": a.round, "parameters": [
+            {"name": name, **e} for name, e in a.estimates.items()
+            if all(math.isfinite(v) for v in e.values()) and e["std"] >= 0]}
         self._send("publish_round", lambda bus: bus.publish_round(
             a.round, a.phase.value, total_rounds=a.total_rounds, sensing=sensing,
-            cleaning=cleaning))
+            cleaning=cleaning, estimates=estimates))
 
     def _belief(self, a: PublishBelief, _solve_s: float) -> None:
         self._send("publish_belief", lambda bus: bus.publish_belief(

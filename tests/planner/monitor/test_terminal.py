@@ -143,6 +143,23 @@ def test_render_fits_fifty_sites_and_shows_everything(width):
         assert needle in text, needle
 
 
+def test_the_header_has_a_line_of_the_world_s_estimates_only_when_there_are_some():
+    """A learning strategy's estimates (the round message's): one short line, each
+    parameter's estimate +- sd and its configured value; none without."""
+    state = MonitorState(MISSION)
+    state.apply(_round(1, 2))
+    assert "estimates" not in _text(render(state), 100)
+    state.apply(RoundMessage(
+        seq=2, run="run-a", time=2.0, round=2, phase="closed", started_at=0.0,
+        phase_started_at=0.0, estimates={"round": 2, "parameters": [
+            {"name": "growth_rate_max", "prior": 0.1, "mean": 0.1234, "std": 0.0211},
+            {"name": "noise_std", "prior": 5.0, "mean": 6.5, "std": 0.5}]}))
+    lines = [line for line in _text(render(state), 100).splitlines() if "estimates" in line]
+    assert len(lines) == 1
+    assert ("estimates after round 2: growth_rate_max 0.123±0.021 (0.1), "
+            "noise_std 6.5±0.5 (5)") in lines[0]
+
+
 def test_render_of_an_empty_state_does_not_fail():
     """A monitor that knows nothing yet renders placeholders."""
     text = _text(render(MonitorState(MISSION)), 80)
