@@ -67,6 +67,8 @@ RUN_FIGURES = {
     "routes": "route snapshots of chosen rounds",
     "hazard_trend": "true hazard over rounds: median, maximum, quantile bands (needs truth)",
     "curves": "the run's per-round curves",
+    "estimates": "a learning strategy's estimates of the world's parameters per round, +- 1 "
+                 "sd, beside the configured value (dashed) and the truth's (dotted)",
 }
 
 #: the paper's route snapshots (Figure of the route evolution, scenario 2)
@@ -121,6 +123,7 @@ def run_figures(view: RunView, rounds: Sequence[int] | None = None) -> dict[str,
     """The single-run figures of ``view`` (stem -> Figure): the maps need its layout, the
     hazard trend its truth."""
     from planner.report import single_run_figures as rf
+    from planner.report.estimate_figures import fig_run_estimates
 
     figs: dict[str, object] = {}
     if view.positions_km is not None:
@@ -144,6 +147,9 @@ def run_figures(view: RunView, rounds: Sequence[int] | None = None) -> dict[str,
         figs["hazard_trend"] = rf.fig_run_hazard_trend(view)
     if view.traces:
         figs["curves"] = rf.fig_run_curves(view)
+        estimates = fig_run_estimates(view)  # None: the strategy learns nothing
+        if estimates is not None:
+            figs["estimates"] = estimates
     return figs
 
 

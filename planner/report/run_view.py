@@ -198,13 +198,14 @@ def run_view_from_journal(path: str | Path, traces: Sequence[dict] | None = None
                                 {r.vehicle: list(r.sites) for r in rec.cleaning_plan.routes},
                                 before))
         before = np.asarray(rec.mu_after, dtype=float)
+    world = Scenario.model_validate(meta["scenario"])  # with the world's [truth], if any
     if traces is None:
-        from planner.metrics import belief_row
+        from planner.metrics import belief_row, truth_columns, truth_of
 
-        traces = [belief_row(rec) for rec in machine.records]
+        told = truth_columns(truth_of(world))  # the world's [truth] beside the planner's
+        traces = [{**belief_row(rec), **told} for rec in machine.records]
     strategy = config.get("strategy", "?")
     seed = config.get("seed", "?")
-    world = Scenario.model_validate(meta["scenario"])  # with the world's [truth], if any
     initial = simulated_initial_hazard(world, seed, positions) \
         if meta.get("command") == "rehearse" else None
     truth = initial is not None
