@@ -53,6 +53,7 @@ _STATIC = {
     "zoom.js": "text/javascript",
     "controls.js": "text/javascript",
     "chart.js": "text/javascript",
+    "estimates.js": "text/javascript",
     "style.css": "text/css",
     "favicon.svg": "image/svg+xml",
 }

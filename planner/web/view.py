@@ -213,6 +213,17 @@ def _ground(projection: AreaProjection, area: Any, size: float) -> dict[str, Any
     }
 
 
+def _estimates(r: Any) -> dict[str, Any] | None:
+    """The side panel's table of a learning strategy's estimates of the world (None: the
+    strategy learns none, the table is hidden): per parameter its configured value and the
+    estimate with its standard deviation, after round ``round``."""
+    if r is None or r.estimates is None or not r.estimates.parameters:
+        return None
+    return {"round": r.estimates.round,
+            "rows": [{"name": p.name, "configured": p.prior, "mean": p.mean, "std": p.std}
+                     for p in r.estimates.parameters]}
+
+
 def view_model(state: MissionState, *, tiles: str | None = None,
                size: float = CANVAS) -> dict[str, Any]:
     """Everything the page shows, as JSON-ready data (see the module docstring)."""
@@ -239,6 +250,7 @@ def view_model(state: MissionState, *, tiles: str | None = None,
         "events": [{"time": e.time, "round": e.round, "level": e.level, "kind": e.kind,
                     "vehicle": e.vehicle, "message": e.message}
                    for e in state.events[-EVENTS_SHOWN:]],
+        "estimates": _estimates(r),
     }
     beliefs = {s.id: s for s in state.belief.sites} if state.belief is not None else {}
     scale = state.mu_scale

@@ -461,6 +461,7 @@ function render(v) {
   drawMap(v);
   drawVehicles(v);
   drawChart(v);
+  drawEstimates(v);
   drawEvents(v);
   Controls.update(v);
   showSelection();

@@ -68,9 +68,9 @@ def test_each_action_goes_to_its_bus_method():
     pub.publish(PublishLinkLost("uav1"))
     assert bus.calls == [
         ("publish_round", (2, "sensing"), {"total_rounds": 9, "sensing": None,
-                                           "cleaning": None}),
+                                           "cleaning": None, "estimates": None}),
         ("publish_round", (2, "sensing"), {
-            "total_rounds": None, "cleaning": None,
+            "total_rounds": None, "cleaning": None, "estimates": None,
             "sensing": {"objective": 12.5, "feasible": True, "vehicles": ["uav1"],
                         "solve_seconds": 0.25}}),
         ("publish_belief", (2, [1.0, 2.0], [0.5, 0.0], [False, True]), {}),

@@ -228,8 +228,8 @@ async def test_the_server_pushes_the_reduced_state_on_connect_and_after_changes(
                 page = (await asyncio.to_thread(get, monitor)).decode()
                 assert 'id="round"' in page and "/static/app.js" in page
                 assert "http" not in page.replace("http://www.w3.org", "")  # no CDN
-                for asset in ("app.js", "zoom.js", "controls.js", "chart.js", "style.css",
-                              "favicon.svg"):
+                for asset in ("app.js", "zoom.js", "controls.js", "chart.js", "estimates.js",
+                              "style.css", "favicon.svg"):
                     assert await asyncio.to_thread(get, monitor, "static/" + asset)
                 assert await asyncio.to_thread(get, monitor, "favicon.ico")
                 status, _, _ = await asyncio.to_thread(http, monitor.origin + "static/nothing.js",
