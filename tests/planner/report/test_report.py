@@ -90,7 +90,7 @@ def test_every_figure_has_a_title_axis_labels_and_a_legend(experiment):
     view = run_view_from_experiment(exp, exp.find("scenario1", "bucb", 0))
     assert not view.note  # run again, it ends where the stored run ended
     run_figs = run_figures(view, [1, 2, 3])
-    assert set(run_figs) == set(RUN_FIGURES)
+    assert set(run_figs) == set(RUN_FIGURES) - {"estimates"}  # BUCB learns nothing
     for name, fig in run_figs.items():
         _check_figure(name, fig)
 
@@ -99,7 +99,8 @@ def test_report_writes_real_pngs_of_a_sensible_size_and_the_tables(experiment, t
     out = tmp_path / "report"
     report = experiment_report(experiment, out, run="scenario3:bucb:1", rounds=[1, 3])
     names = {p.stem for p in report.figures}
-    assert names == set(AGGREGATE_FIGURES) | {f"run_{n}" for n in RUN_FIGURES}
+    assert names == set(AGGREGATE_FIGURES) | {f"run_{n}" for n in RUN_FIGURES
+                                              if n != "estimates"}  # BUCB learns nothing
     for path in report.figures:
         data = path.read_bytes()
         assert data[:8] == PNG_MAGIC, path

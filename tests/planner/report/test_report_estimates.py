@@ -23,6 +23,7 @@ from planner.report.estimate_figures import fig_run_estimates
 from planner.report.run_view import run_view_from_experiment, run_view_from_journal
 from sitl_sim.world import HazardWorld
 from tests.planner.estimating import NAME, PARAMETERS, TINY, expected, register
+from tests.planner.report.test_report import _check_figure
 
 
 def _journal(path: Path, strategy: str, scenario=TINY, seed: int = 2) -> Path:
@@ -71,6 +72,7 @@ def test_a_journal_s_run_with_estimates_has_the_figure_and_one_without_has_not(t
     view = run_view_from_journal(mine)
     rounds = [int(t["round"]) for t in view.traces]
     fig = fig_run_estimates(view)
+    _check_figure("estimates", fig)  # a title, axis labels, a legend
     assert [ax.get_title() for ax in _panels(fig)] == list(PARAMETERS)
     for ax, name in zip(_panels(fig), PARAMETERS):
         _check_panel(ax, name, rounds, None)
