@@ -23,7 +23,15 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    ValidationError,
+    model_serializer,
+    model_validator,
+)
 
 SCHEMA_VERSION = 1
 
@@ -114,7 +122,14 @@ class RoundMessage(BusMessage):
     total_rounds: int | None = Field(default=None, ge=1)
     sensing: PlanSummary | None = None
     cleaning: PlanSummary | None = None
-    estimates: WorldEstimates | None = Field(default=None, exclude_if=lambda v: v is None)
+    estimates: WorldEstimates | None = None
+
+    @model_serializer(mode="wrap")
+    def _without_no_estimates(self, handler: SerializerFunctionWrapHandler) -> dict:
+        data = handler(self)
+        if self.estimates is None:  # as before estimates existed: older monitors read it
+            data.pop("estimates", None)
+        return data
 
 
 class SiteBelief(BusPayload):
