@@ -37,12 +37,14 @@ import logging
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from hazmodel.errors import ScenarioError
 from hazmodel.scenario import Scenario, load_scenario
 from planner.experiment.runner import Task, run_tasks
+from planner.strategies.model import BEST
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIOS = [ROOT / "missions" / f"scenario{i}.toml" for i in (1, 2, 3)]
@@ -64,6 +66,10 @@ CELLS: dict[str, dict[str, float]] = {
 #: the strategies with the wrong values, then ``best`` told the truth
 WRONG = ("best", "bucb", "oracle")
 TOLD = "best_told"
+#: the previous default beside it: ``best`` taking the configured values as the truth (no
+#: learning), with the wrong values
+FIXED = "best_fixed"
+FIXED_POLICY = replace(BEST, learning=None)
 
 
 def told(scenario: Scenario, truth: dict[str, float]) -> Scenario:
@@ -87,6 +93,8 @@ def study_tasks(scenarios: list[Scenario], cells: dict[str, dict[str, float]],
             for strategy in WRONG:
                 out.extend((sc.name, cell, strategy, Task(world, strategy, seed, None,
                                                           truth=named)) for seed in seeds)
+            out.extend((sc.name, cell, FIXED, Task(world, FIXED, seed, None, policy=FIXED_POLICY,
+                                                   truth=named)) for seed in seeds)
             if truth:  # in the paper's cell best is told the truth already
                 ref = told(sc, truth)
                 out.extend((sc.name, cell, TOLD, Task(ref, "best", seed, None)) for seed in seeds)
@@ -110,8 +118,8 @@ def table(summary: list[dict[str, Any]]) -> str:
     """The study as one Markdown table: a row per (scenario, cell)."""
     by = {(e["scenario"], e["cell"], e["strategy"]): e for e in summary}
     head = ("| scenario | cell | best | BUCB | Oracle | best told | best vs BUCB | "
-            "best vs told | goal |")
-    lines = [head, "|---|---|---|---|---|---|---|---|---|"]
+            "best vs told | goal | best before (no learning) | before vs told |")
+    lines = [head, "|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def cellfmt(e: dict[str, Any] | None) -> str:
         if e is None:
@@ -130,8 +138,12 @@ def table(summary: list[dict[str, Any]]) -> str:
             vs_bucb, vs_told = f"{100 * sooner:+.1f}%", f"{100 * off:+.1f}%"
             goal = "met" if sooner >= 0.10 and off <= 0.03 and best["cleared"] == 1 else "not met"
         told_text = cellfmt(by.get((scenario, cell, TOLD))) if cell != "paper" else "(= best)"
+        fixed = by.get((scenario, cell, FIXED))
+        fixed_off = ("–" if not (fixed and ref) else
+                     f"{100 * (fixed['termination_round'] / ref['termination_round'] - 1):+.1f}%")
         lines.append(f"| {scenario} | {cell} | {cellfmt(best)} | {cellfmt(bucb)} | "
-                     f"{cellfmt(oracle)} | {told_text} | {vs_bucb} | {vs_told} | {goal} |")
+                     f"{cellfmt(oracle)} | {told_text} | {vs_bucb} | {vs_told} | {goal} | "
+                     f"{cellfmt(fixed)} | {fixed_off} |")
     return "\n".join(lines)
 
 

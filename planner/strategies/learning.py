@@ -4,7 +4,8 @@ The model policy's particle belief (:mod:`planner.strategies.particles`) moves e
 particles of ``(H, rho)`` by the scenario's dynamics. Nobody in the field knows that
 dynamics' parameters; :class:`LearningBelief` keeps a posterior over each of them on a
 grid of factors of the configured value (``0.3 ... 3``, a log-normal prior with the
-configured value at its centre, :class:`LearningParams`) and updates it every round from
+configured value at its centre and a factor of two off as often as not,
+:class:`LearningParams`) and updates it every round from
 what the vehicles reported:
 
 * **The initial hazard's range** ``initial_max`` and **the growth rates' range**
@@ -56,7 +57,9 @@ class LearningParams:
     grid_low: float = 1.0 / 3.0  # the grid is symmetric in log: 1 (the configured value) is on it
     grid_high: float = 3.0
     grid_points: int = 15
-    prior_sd_log: float = math.log(2.0)  # a factor of two is one deviation
+    # the guess is off by a factor of two as often as not: |log c| has median log 2, a
+    # deviation of log 2 / 0.674 = 1.03 (rounded)
+    prior_sd_log: float = 1.0
     edge: float = 0.1  # the ranges' soft upper edge, a fraction of the range
     noise_span: int = 4  # the noise's three readings of a site lie within this many rounds
     # a noise residual's readings are all above this many configured noises (lower, the

@@ -160,7 +160,8 @@ class PolicyParams:
 #: the routes that share a site driven the way round that clears most (``orient``)
 BEST = PolicyParams(horizon=20.0, prize_power=0.5, overbook=0.1, endgame=True,
                     slack_copy_value=50.0, robust_fill=True, robust_min_sigmas=1.0,
-                    endgame_overbook=0.1, critical_weight=3.0, orient=True)
+                    endgame_overbook=0.1, critical_weight=3.0, orient=True,
+                    learning=LearningParams())
 #: ``best``'s bound (``oracle_plus``): ``best`` fed the exact hazard of every site each round
 ORACLE_PLUS = replace(BEST, exact_readings=True)
 
