@@ -24,6 +24,7 @@ import logging
 import sys
 from dataclasses import replace
 
+from planner.strategies.learning import LearningParams
 from planner.strategies.model import BEST, PolicyParams
 
 #: the previous ``best``: model belief, growth-aware prizes, 10% overbooked tanks, loads at
@@ -33,9 +34,11 @@ BEST_V2 = PolicyParams(horizon=20.0, prize_power=0.5, overbook=0.1, endgame=True
                        expected_loads=True, slack_copy_value=50.0)
 #: ``best`` as it grew from ``best_v2``: rounds with slack, tanks 10% over in them, the
 #: critical path, the routes' orientation, without the expected loads (with the orientation
-#: they cost rounds on every tuning range: ``best_expected_loads``)
+#: they cost rounds on every tuning range: ``best_expected_loads``), and the world's
+#: parameters learned online (``best_v4`` takes the configured ones as the truth)
 BEST_FROM_V2 = replace(BEST_V2, robust_fill=True, robust_min_sigmas=1.0, endgame_overbook=0.1,
-                       critical_weight=3.0, orient=True, expected_loads=False)
+                       critical_weight=3.0, orient=True, expected_loads=False,
+                       learning=LearningParams())
 #: the model belief alone, with the paper's cleaning (prizes mu R, tanks at Q_m, no endgame)
 MODEL_ONLY = PolicyParams(horizon=0.0, prize_power=1.0, overbook=0.0, endgame=False)
 
@@ -60,7 +63,9 @@ SETS: dict[str, PolicyParams] = {
     "best_no_orient": replace(BEST, orient=False),
     # the earlier versions
     "best_v2": BEST_V2,
-    "best_v3": replace(BEST, orient=False, expected_loads=True),  # before the orientation
+    "best_v3": replace(BEST, orient=False, expected_loads=True, learning=None),  # before the
+    # orientation
+    "best_v4": replace(BEST, learning=None),  # before learning the world (issue 27)
     "best_v2_critical": replace(BEST_V2, critical_weight=3.0),
     "best_v2_robust_fill": replace(BEST_V2, robust_fill=True),
 }

@@ -122,7 +122,7 @@ def stored_run(folder: Path, key: str) -> tuple[Scenario, PolicyParams | None]:
         body = json.loads(path.read_text(encoding="utf-8"))
         policy = body.get("policy")
         return (Scenario.model_validate(body["scenario"]),
-                None if policy is None else PolicyParams(**policy))
+                None if policy is None else PolicyParams.from_dict(policy))
     except FileNotFoundError:
         raise ReportError(f"{path}: no stored run (the runs/ folder of the experiment is "
                           "needed to draw one run's maps)") from None

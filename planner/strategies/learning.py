@@ -39,7 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hazmodel.dynamics import next_hazard, spatial_spread
+from hazmodel.dynamics import spatial_spread
 from planner.strategies.estimates import ESTIMATED, Estimate, WorldEstimates
 from planner.strategies.particles import ParticleBelief
 
@@ -57,15 +57,16 @@ class LearningParams:
     grid_low: float = 1.0 / 3.0  # the grid is symmetric in log: 1 (the configured value) is on it
     grid_high: float = 3.0
     grid_points: int = 15
-    # the guess is off by a factor of two as often as not: |log c| has median log 2, a
-    # deviation of log 2 / 0.674 = 1.03 (rounded)
-    prior_sd_log: float = 1.0
+    # a factor of two off is one deviation (a team's guess is off by that as often as not;
+    # wider priors, 1.0, cost the paper's world more than they bought where it is off)
+    prior_sd_log: float = math.log(2.0)
     edge: float = 0.1  # the ranges' soft upper edge, a fraction of the range
     noise_span: int = 4  # the noise's three readings of a site lie within this many rounds
     # a noise residual's readings are all above this many configured noises (lower, the
     # readings' clip at 0 would hide the negative errors)
     noise_floor: float = 2.0
-    capacity_near: float = 0.5  # readings above this fraction of K inform the capacity
+    settled: float = 0.3  # the spread moves the belief once its log's deviation is this
+    growth_points: int = 121  # the growth rates' grid per site (0 to the largest range's edge)
 
 
 # --- the grid and its posterior ---------------------------------------------------------
@@ -178,6 +179,22 @@ def log_noise_evidence(residuals: list[tuple[float, float]], noises: np.ndarray)
     return (-0.5 * r[None, :] ** 2 / var - 0.5 * np.log(var)).sum(axis=1)
 
 
+def growth_loglik(y1: float, y2: float, dt: int, rhos: np.ndarray, inflows: np.ndarray,
+                  k: float, noise: float) -> np.ndarray:
+    """``log p(y2 | y1, phi, rho)`` of two readings of a site ``dt`` rounds apart with no
+    cleaning between, for each spread inflow (``phi`` times the site's ``sum_j W_ij H_j``,
+    held) and each growth rate: shape ``(len(inflows), len(rhos))``. ``y1`` is moved ``dt``
+    rounds by the dynamics (:mod:`hazmodel.dynamics`); both readings' noise is in the
+    difference, the first one's grown with it."""
+    h = np.full((len(inflows), len(rhos)), float(y1))
+    slope = np.ones_like(h)
+    for _ in range(dt):
+        slope = slope * (1.0 + rhos * (1.0 - 2.0 * h / k))
+        h = np.clip(h + rhos * h * (1.0 - h / k) + inflows[:, None], 0.0, k)
+    var = noise**2 * (1.0 + slope**2)
+    return -0.5 * (y2 - h) ** 2 / var - 0.5 * np.log(var)
+
+
 def resample_rows(log_w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """Systematic resampling of each row of ``log_w`` (sites x particles) at once: the
     indices of the particles each row keeps (one uniform draw a row)."""
@@ -231,19 +248,21 @@ class LearningBelief(ParticleBelief):
         self.noise_std = float(self.p_noise @ self.noises)  # the posterior mean
         self._runs: list[list[tuple[list[int], list[float]]]] = [[([], [])]
                                                                  for _ in range(n_sites)]
-        # the dynamics' parameters: prequential log scores per grid value
-        self.score_phi = np.zeros(g)
+        # the capacity: the grid's values the readings allow (a reading is at most K plus
+        # its noise)
         self.score_k = np.zeros(g)
-        self._before: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.n_read = np.zeros(n_sites, dtype=int)
+        # the growth rates' evidence per site, on a fine grid, from pairs of readings (not from
+        # the particles: resampling thins out their growth rates)
+        self.rho_axis = np.linspace(0.0, self.rho_cap, params.growth_points)
+        self.growth_ll = np.zeros((n_sites, g, params.growth_points))  # (site, phi, rho)
+        self._inflow = np.zeros(n_sites)  # sum_j W_ij H_j at each site's last reading
+        self.p_phi = p0.copy()
 
     # -- what a resample must carry ------------------------------------------------------
     def _take(self, site: int, idx: np.ndarray) -> None:
         self.h0[site] = self.h0[site, idx]
         self.loglik[site] = self.loglik[site, idx]
-        if self._before is not None:
-            h, rho, _ = self._before
-            h[site], rho[site] = h[site, idx], rho[site, idx]
 
     def observe(self, site: int, y: float, rng: np.random.Generator,
                 noise_std: float | None = None) -> None:
@@ -254,8 +273,11 @@ class LearningBelief(ParticleBelief):
         if self.resolved[site]:
             return
         self.n_read[site] += 1
-        if self._before is not None:
-            self._score_dynamics(site, y)
+        # no capacity below what was read; the grid's largest stays possible
+        ks = self.grid * self.configured["carrying_capacity"]
+        below = ks < y - 4.0 * self.noise_std
+        below[-1] = False
+        self.score_k[below] = -np.inf
         ll = reading_loglik_grid(self.h[site], y, self.noises)  # (grid, particles)
         self.loglik[site] += ll.T
         with np.errstate(divide="ignore"):
@@ -269,35 +291,6 @@ class LearningBelief(ParticleBelief):
             self._runs[site].append(([], []))
         super().clean(site, unit, tank_left, remains, safe, rng)
 
-    def _score_dynamics(self, site: int, y: float) -> None:
-        h, rho, inflow = self._before
-        phis = self.grid * self.configured["spread_coefficient"]
-        ks = self.grid * self.configured["carrying_capacity"]
-        s = np.array([self.noise_std])
-        pred_phi = next_hazard(h[site][None, :], rho[site][None, :],
-                               phis[:, None] * inflow[site], self.k)
-        pred_k = next_hazard(h[site][None, :], rho[site][None, :], self.phi * inflow[site],
-                             ks[:, None])
-        scored = [(self.score_phi, pred_phi)]
-        if y >= self.learning.capacity_near * self.k:  # the capacity shows only in hazards near it
-            scored.append((self.score_k, pred_k))
-            # no capacity below what was read (a reading is at most K plus its noise)
-            below = ks < y - 3.0 * self.noise_std
-            below[-1] = False  # the grid's largest stays possible
-            self.score_k[below] = -np.inf
-        for score, pred in scored:
-            ll = reading_loglik_grid(pred, y, s)[0]  # (grid, particles)
-            top = ll.max(axis=1, keepdims=True)
-            with np.errstate(invalid="ignore"):
-                score += (top[:, 0] + np.log(np.exp(ll - top).mean(axis=1)))
-
-    def evolve(self) -> None:
-        """Keep the particles before the move (the next readings score the dynamics'
-        grids by them), then move them."""
-        self._before = (self.h.copy(), self.rho.copy(),
-                        spatial_spread(self.mean, self.kernel, 1.0))
-        super().evolve()
-
     # -- the round's update ----------------------------------------------------------------
     def learn(self, round_index: int, readings: list[tuple[int, float]],
               rng: np.random.Generator) -> None:
@@ -305,10 +298,19 @@ class LearningBelief(ParticleBelief):
         parameter from every site ever read (a cleaned site's particles keep their initial
         hazard and growth rate), then every site's particles re-weighted to the new priors
         and noise (a resolved site's hazard stays 0)."""
+        floor = self.learning.noise_floor * self.configured["noise_std"]
+        phis = self.grid * self.configured["spread_coefficient"]
         for site, y in readings:
             rounds, ys = self._runs[site][-1]
+            if rounds and rounds[-1] < round_index and min(ys[-1], y) > floor:
+                self.growth_ll[site] += growth_loglik(
+                    ys[-1], y, round_index - rounds[-1], self.rho_axis,
+                    phis * self._inflow[site], self.k, self.noise_std)
             rounds.append(round_index)
             ys.append(y)
+        base = spatial_spread(self.mean, self.kernel, 1.0)
+        for site, _ in readings:
+            self._inflow[site] = base[site]
         seen = self.n_read > 0
         log_w = np.zeros((self.n, self.m))
         v, edge = self.configured, self.learning.edge
@@ -317,15 +319,20 @@ class LearningBelief(ParticleBelief):
             if not seen.any():
                 break
             cur = np.maximum(mixture_density(x, values, getattr(self, attr), edge), 1e-300)
-            ratio = range_density(x[seen], values, edge) / cur[seen]
-            post = self.log_p0 + log_site_evidence(ratio).sum(axis=1)
+            if attr == "p_init":
+                ratio = range_density(x[seen], values, edge) / cur[seen]
+                post = self.log_p0 + log_site_evidence(ratio).sum(axis=1)
+            else:
+                joint = self._growth_evidence(values)  # (phi, range)
+                post = self.log_p0 + np.logaddexp.reduce(joint + self.log_p0[:, None], axis=0)
+                self.p_phi = normalised(self.log_p0 + np.logaddexp.reduce(
+                    joint + self.log_p0[None, :], axis=1))
             if not np.isfinite(post).any():
                 continue  # nothing on the grid explains the particles: keep the prior
             new = normalised(np.where(np.isfinite(post), post, -np.inf))
             with np.errstate(divide="ignore"):
                 log_w += np.log(mixture_density(x, values, new, edge)) - np.log(cur)
             setattr(self, attr, new)
-        floor = self.learning.noise_floor * v["noise_std"]
         residuals = [r for runs in self._runs for rounds, ys in runs
                      for r in noise_residuals(rounds, ys, self.learning.noise_span,
                                               floor)]
@@ -335,11 +342,30 @@ class LearningBelief(ParticleBelief):
                       - np.logaddexp.reduce(self.loglik + np.log(self.p_noise), axis=2))
         self.p_noise = new
         self.noise_std = float(new @ self.noises)
-        self.phi = grid_summary(self.grid, normalised(self.log_p0 + self.score_phi))[2] \
-            * v["spread_coefficient"]
-        self.k = grid_summary(self.grid, normalised(self.log_p0 + self.score_k))[2] \
-            * v["carrying_capacity"]
+        # the spread is weakly identified: the belief moves by it only once its posterior
+        # is narrow
+        log_sd = grid_summary(np.log(self.grid), self.p_phi)[1]
+        median = grid_summary(self.grid, self.p_phi)[2]
+        self.phi = v["spread_coefficient"] * (median if log_sd <= self.learning.settled else 1.0)
+        # the capacity moves only when the readings rule the configured one out: to the
+        # smallest they allow (the posterior's median would move with the prior's width)
+        allowed = np.isfinite(self.score_k) & (self.grid >= 1.0 - 1e-12)
+        self.k = float(self.grid[np.flatnonzero(allowed)[0]] * v["carrying_capacity"])
         self._resample(log_w, rng)
+
+    def _growth_evidence(self, uppers: np.ndarray) -> np.ndarray:
+        """``sum_i log int L_i(phi, rho) p(rho | u) drho`` for each spread ``phi`` and range
+        ``u`` (shape ``(phi, u)``): the sites' pairs of readings (:func:`growth_loglik`)
+        against each range of the growth rates and each spread."""
+        rows = np.flatnonzero(self.growth_ll.any(axis=(1, 2)))
+        if not rows.size:
+            return np.zeros((len(self.grid), len(uppers)))
+        prior = range_density(self.rho_axis, uppers, self.learning.edge)  # (u, rhos)
+        prior = prior / prior.sum(axis=1, keepdims=True)
+        ll = self.growth_ll[rows]  # (sites, phi, rhos)
+        top = ll.max(axis=2, keepdims=True)
+        with np.errstate(divide="ignore"):
+            return (np.log(np.exp(ll - top) @ prior.T) + top).sum(axis=0)
 
     def _resample(self, log_w: np.ndarray, rng: np.random.Generator) -> None:
         log_w = np.where(np.isfinite(log_w), log_w, _LOG_TINY)
@@ -350,9 +376,6 @@ class LearningBelief(ParticleBelief):
         take = rows[:, None]
         self.h[rows], self.rho[rows] = self.h[take, idx], self.rho[take, idx]
         self.h0[rows], self.loglik[rows] = self.h0[take, idx], self.loglik[take, idx]
-        if self._before is not None:
-            h, rho, _ = self._before
-            h[rows], rho[rows] = h[take, idx], rho[take, idx]
         spread = np.maximum(self.h[rows].std(axis=1, keepdims=True), 0.2)
         self.h[rows] = np.clip(self.h[rows] + rng.normal(0.0, 1.0, idx.shape) * 0.1 * spread,
                                0.0, self.k)
@@ -365,7 +388,7 @@ class LearningBelief(ParticleBelief):
         """Each parameter's posterior mean and deviation (the configured value its prior)."""
         v = self.configured
         posts = {"growth_rate_max": self.p_rho,
-                 "spread_coefficient": normalised(self.log_p0 + self.score_phi),
+                 "spread_coefficient": self.p_phi,
                  "carrying_capacity": normalised(self.log_p0 + self.score_k),
                  "initial_max": self.p_init, "noise_std": self.p_noise}
         out = {}

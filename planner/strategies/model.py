@@ -151,6 +151,15 @@ class PolicyParams:
     learning: LearningParams | None = None
 
 
+    @classmethod
+    def from_dict(cls, data: dict) -> PolicyParams:
+        """The parameters from :func:`dataclasses.asdict` of them (a stored run's)."""
+        data = dict(data)
+        if isinstance(data.get("learning"), dict):
+            data["learning"] = LearningParams(**data["learning"])
+        return cls(**data)
+
+
 #: the policy as shipped (``best``; tuned on seeds 0-99): the model belief, growth-aware
 #: prizes (``m^(1/2) (1 + 20 g)``), 10% overbooked tanks and the endgame (each copy then
 #: worth at least 50), rounds with slack planned at ``m + z s`` where ``z >= 1`` fits, with

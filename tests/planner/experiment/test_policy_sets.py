@@ -60,7 +60,7 @@ def test_the_store_keeps_a_sets_parameters_and_tells_other_ones_apart(tmp_path):
     store = RunStore(tmp_path)
     store.save(task, result)
     body = json.loads(next(store.dir.glob("*.json")).read_text())
-    assert PolicyParams(**body["policy"]) == SETS["best_no_orient"]
+    assert PolicyParams.from_dict(body["policy"]) == SETS["best_no_orient"]
     assert store.load(task).metrics == result.metrics
     with pytest.raises(StoreError, match="other parameters of best_no_orient"):
         store.load(replace(task, policy=BEST))

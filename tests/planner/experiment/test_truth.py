@@ -238,8 +238,9 @@ def test_a_journal_records_the_worlds_truth_and_the_planner_restored_has_none(tm
 def test_the_robustness_study_runs_its_cells_with_the_planner_at_the_papers_values():
     """benchmarks/robustness.py: the issue's cells; in each, best, BUCB and the Oracle plan
     with the paper's values in a world of the cell's, and best told the truth plans with
-    the world's values (its belief's noise too) in a world without a [truth]."""
-    from benchmarks.robustness import CELLS, TOLD, study_tasks
+    the world's values (its belief's noise too) in a world without a [truth]; the previous
+    default (best without learning) runs beside best with the wrong values."""
+    from benchmarks.robustness import CELLS, FIXED, FIXED_POLICY, TOLD, study_tasks
 
     assert CELLS["all"] == {"growth_rate_max": 0.15, "spread_coefficient": 0.02,
                             "noise_std": 10.0}
@@ -247,9 +248,14 @@ def test_the_robustness_study_runs_its_cells_with_the_planner_at_the_papers_valu
     sc = load_scenario(SC1)
     runs = study_tasks([sc], {"paper": {}, "noise 10": {"noise_std": 10.0}}, range(2))
     assert [(c, k) for _, c, k, _ in runs[::2]] == [
-        ("paper", "best"), ("paper", "bucb"), ("paper", "oracle"), ("noise 10", "best"),
-        ("noise 10", "bucb"), ("noise 10", "oracle"), ("noise 10", TOLD)]
+        ("paper", "best"), ("paper", "bucb"), ("paper", "oracle"), ("paper", FIXED),
+        ("noise 10", "best"), ("noise 10", "bucb"), ("noise 10", "oracle"),
+        ("noise 10", FIXED), ("noise 10", TOLD)]
     for _, cell, strategy, task in runs:
+        if strategy == FIXED:
+            assert task.policy == FIXED_POLICY and task.policy.learning is None
+        else:
+            assert task.policy is None
         if strategy == TOLD:
             assert task.strategy == "best" and task.scenario.truth is None
             assert task.scenario.hazard.noise_std == task.scenario.belief.noise_std == 10.0

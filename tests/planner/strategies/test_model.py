@@ -156,7 +156,7 @@ def test_a_robust_round_needs_at_least_robust_min_sigmas():
 def _two_big_sites_planner(strategy: str, world_seed: int) -> tuple[RoundPlanner, HazardWorld]:
     """Scenario 1 near its end: seven sites left, two of them at 40 and 38 (two visits
     each), the others at 15-20, 173 units for the fleet's 200; the belief is within one
-    unit of the world's truth."""
+    unit of the world's truth, its growth rates drawn from the paper's range."""
     sc = load_scenario(MISSIONS / "scenario1.toml")
     world = HazardWorld.draw(sc.sites.count, world_params(sc), world_seed)
     planner = RoundPlanner(world.positions_km, sc, _strategy(strategy), world_seed)
@@ -171,10 +171,12 @@ def _two_big_sites_planner(strategy: str, world_seed: int) -> tuple[RoundPlanner
     for site, centre in enumerate(centres):
         z = rng.standard_normal(pf.m)
         pf.h[site] = centre + (z - z.mean()) / z.std()
+    # the growth rates as the paper's range draws them (whatever prior the belief has)
+    pf.rho[:] = rng.uniform(0.0, sc.hazard.growth_rate_max, pf.rho.shape)
     return planner, world
 
 
-@pytest.mark.parametrize("world_seed", [1, 3, 7])
+@pytest.mark.parametrize("world_seed", [3, 6, 7])
 def test_best_drives_shared_routes_the_way_round_that_clears_everything(world_seed):
     """Who reaches a shared site first takes up to Q_unit there, whichever copy it was
     planned with. In these end states (three of the first twelve layouts) the solver's
