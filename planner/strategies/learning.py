@@ -112,6 +112,15 @@ def mixture_density(x: np.ndarray, uppers: np.ndarray, weights: np.ndarray,
     return np.tensordot(weights, range_density(x, uppers, edge), axes=1)
 
 
+def log_mix(ll: np.ndarray, weights: np.ndarray, axis: int) -> np.ndarray:
+    """``log sum_g w_g exp(ll_g)`` along ``axis`` (``weights`` broadcast along it): a
+    mixture's log-likelihood, by one exponential an element."""
+    top = ll.max(axis=axis, keepdims=True)
+    top = np.where(np.isfinite(top), top, 0.0)
+    with np.errstate(divide="ignore"):
+        return np.log((np.exp(ll - top) * weights).sum(axis=axis)) + np.squeeze(top, axis)
+
+
 def log_site_evidence(ratio: np.ndarray) -> np.ndarray:
     """``log E_post[ratio]`` per grid value and site, for ``ratio`` of shape
     ``(grid, sites, particles)``: each site's marginal likelihood of the grid's value
@@ -280,9 +289,7 @@ class LearningBelief(ParticleBelief):
         self.score_k[below] = -np.inf
         ll = reading_loglik_grid(self.h[site], y, self.noises)  # (grid, particles)
         self.loglik[site] += ll.T
-        with np.errstate(divide="ignore"):
-            mix = np.logaddexp.reduce(ll + np.log(self.p_noise)[:, None], axis=0)
-        self._reweight(site, mix, rng)
+        self._reweight(site, log_mix(ll, self.p_noise[:, None], axis=0), rng)
 
     def clean(self, site: int, unit: float, tank_left: float, remains: bool, safe: float,
               rng: np.random.Generator) -> None:
@@ -318,9 +325,10 @@ class LearningBelief(ParticleBelief):
                                 ("p_rho", self.grid * v["growth_rate_max"], self.rho)):
             if not seen.any():
                 break
-            cur = np.maximum(mixture_density(x, values, getattr(self, attr), edge), 1e-300)
+            dens = range_density(x, values, edge)  # (grid, sites, particles)
+            cur = np.maximum(np.tensordot(getattr(self, attr), dens, axes=1), 1e-300)
             if attr == "p_init":
-                ratio = range_density(x[seen], values, edge) / cur[seen]
+                ratio = dens[:, seen] / cur[seen]
                 post = self.log_p0 + log_site_evidence(ratio).sum(axis=1)
             else:
                 joint = self._growth_evidence(values)  # (phi, range)
@@ -331,15 +339,15 @@ class LearningBelief(ParticleBelief):
                 continue  # nothing on the grid explains the particles: keep the prior
             new = normalised(np.where(np.isfinite(post), post, -np.inf))
             with np.errstate(divide="ignore"):
-                log_w += np.log(mixture_density(x, values, new, edge)) - np.log(cur)
+                log_w += np.log(np.tensordot(new, dens, axes=1)) - np.log(cur)
             setattr(self, attr, new)
         residuals = [r for runs in self._runs for rounds, ys in runs
                      for r in noise_residuals(rounds, ys, self.learning.noise_span,
                                               floor)]
         new = normalised(self.log_p0 + log_noise_evidence(residuals, self.noises))
         with np.errstate(divide="ignore"):
-            log_w += (np.logaddexp.reduce(self.loglik + np.log(new), axis=2)
-                      - np.logaddexp.reduce(self.loglik + np.log(self.p_noise), axis=2))
+            log_w += (log_mix(self.loglik, new, axis=2)
+                      - log_mix(self.loglik, self.p_noise, axis=2))
         self.p_noise = new
         self.noise_std = float(new @ self.noises)
         # the spread is weakly identified: the belief moves by it only once its posterior
