@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import combinations
 from pathlib import Path
 
 import numpy as np
@@ -137,9 +138,10 @@ def _stored_key(folder: Path, run: RunRow) -> str:
     rho_names = [repr(float(run.rho_max)), "default"]
     scales = [f"__scale-{float(run.scale)!r}", ""]
     # a truth sweep names its values (the CSV writes them as the key does); a file's own
-    # [truth] is not in the key
-    truths = ["__truth-" + "-".join(f"{k}-{w}" for k, w, _ in run.truth), ""] if run.truth \
-        else [""]
+    # [truth] is not in the key, so with both the key names some of the run's truth
+    named = [f"{k}-{w}" for k, w, _ in run.truth]
+    truths = ["__truth-" + "-".join(sub) for n in range(len(named), 0, -1)
+              for sub in combinations(named, n)] + [""]
     for truth in truths:
         for rho in rho_names:
             for scale in scales:

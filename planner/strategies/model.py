@@ -56,6 +56,10 @@ belief (the mission records and the monitor show it) but plans from its own:
 * **Sensing** (:func:`~planner.strategies.prizes.sensing_value`): ``m + beta s`` from the
   model belief, or, with ``sensing="cleaning"``, the deviation of sites the cleaning plan
   would touch.
+* **Learning the world** (``learning``; :class:`planner.strategies.learning.LearningBelief`):
+  the configured initial range, growth range, spread, capacity and noise are a prior, and
+  the model belief learns them from the readings each round
+  (:meth:`ModelPolicy.world_estimates` gives the posteriors).
 
 :data:`BEST` is the policy as shipped (``best``), :data:`ORACLE_PLUS` its bound. The
 ablation's parameter sets (each part switched off, and the earlier versions) are named

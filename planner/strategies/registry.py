@@ -54,7 +54,8 @@ STRATEGIES: dict[str, StrategyChoice] = _choices(
                    RoundRobin),
     StrategyChoice("oracle", "the paper's bound: the true hazards (simulated world only)",
                    Oracle),
-    StrategyChoice("best", "beyond the paper: a particle model and growth-aware cleaning",
+    StrategyChoice("best", "beyond the paper: a particle model that learns the world's "
+                   "parameters, growth-aware cleaning",
                    partial(ModelPolicy, BEST, "best")),
     StrategyChoice("oracle_plus", "best's bound: best with the true hazards (simulated only)",
                    partial(ModelPolicy, ORACLE_PLUS, "oracle_plus")),

@@ -205,6 +205,27 @@ def test_truth_set_sweeps_every_combination_of_its_values(tmp_path):
     assert "growth_rate_max=0.2 (0.1) noise_std=10.0 (5.0)" in proc.stdout
 
 
+def test_a_report_finds_the_runs_of_a_truth_sweep_over_a_files_own_truth(tmp_path):
+    """A scenario with its own ``[truth]`` swept by ``--truth-set`` over another key: the
+    runs' keys name the swept key only, their rows both; the report still finds each run
+    (its single-run figures are drawn, not skipped with "no stored run")."""
+    pytest.importorskip("matplotlib")
+    sc = tmp_path / "small.toml"
+    sc.write_text('name = "small"\n[sites]\ncount = 8\n[run]\nmax_rounds = 4\n'
+                  "[routing.sensing]\niterations = 80\n[routing.cleaning]\niterations = 20\n"
+                  "[truth]\nnoise_std = 7.0\n")
+    out = tmp_path / "o"
+    proc = _hazfleet("experiment", str(sc), "--strategies", "bucb", "--seeds", "1",
+                     "--workers", "1", "--truth-set", "growth_rate_max=0.15", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert [p.name for p in (out / "runs").glob("*.json")] == [
+        "small__bucb__truth-growth_rate_max-0.15__rho-default__seed0.json"]
+    proc = _hazfleet("report", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "no stored run" not in proc.stdout + proc.stderr
+    assert (out / "report" / "run_routes.png").is_file()
+
+
 def test_a_journal_records_the_worlds_truth_and_the_planner_restored_has_none(tmp_path):
     """A journaled mission against a world with a [truth] (as a rehearsal journals it):
     the meta's scenario has the truth (what the world ran), the restored machine plans

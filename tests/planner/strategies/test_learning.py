@@ -3,6 +3,8 @@ world nobody described to it from noisy readings alone."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -19,6 +21,7 @@ from planner.strategies.learning import (
     scale_grid,
 )
 
+MISSIONS = Path(__file__).resolve().parents[3] / "missions"
 PAPER = {"initial_max": 100.0, "growth_rate_max": 0.1, "spread_coefficient": 0.01,
          "carrying_capacity": 200.0, "noise_std": 5.0}
 
@@ -128,3 +131,23 @@ def test_where_the_world_is_the_configured_one_the_estimates_stay_there():
 def test_the_same_seeds_give_the_same_estimates():
     world = dict(PAPER, initial_max=50.0, noise_std=10.0)
     assert _learned(world, 4, seed=5) == _learned(world, 4, seed=5)
+
+
+def test_best_learns_a_world_that_starts_higher_than_its_scenario_says():
+    """A headless run of ``best`` on scenario 2 whose world ([truth]) starts at up to 150
+    against the scenario's 100: each round's estimates are in the run's rounds, priors at
+    the scenario's values; after the first round the initial hazards' range has left 100
+    for more than 120, and at the end it is within 10% of the world's 150 (the range's soft
+    edge puts it a little low), surer than after round 1; BUCB estimates nothing."""
+    from hazmodel.scenario import load_scenario
+    from planner.experiment.headless import run_episode
+
+    sc = load_scenario(MISSIONS / "scenario2.toml").with_overrides(truth={"initial_max": 150.0})
+    result = run_episode(sc, "best", 0)
+    assert len(result.estimates) == len(result.rounds) and result.metrics.cleared
+    first, last = result.estimates[0], result.estimates[-1]
+    assert first["est_initial_max_prior"] == 100.0 and first["est_noise_std_prior"] == 5.0
+    assert first["est_initial_max"] > 120.0
+    assert abs(last["est_initial_max"] - 150.0) <= 0.10 * 150.0
+    assert last["est_initial_max_sd"] < first["est_initial_max_sd"] < 15.0
+    assert run_episode(sc, "bucb", 0).estimates == ()
