@@ -54,8 +54,7 @@ STRATEGIES: dict[str, StrategyChoice] = _choices(
                    RoundRobin),
     StrategyChoice("oracle", "the paper's bound: the true hazards (simulated world only)",
                    Oracle),
-    StrategyChoice("best", "beyond the paper: a particle model that learns the world's "
-                   "parameters, growth-aware cleaning",
+    StrategyChoice("best", "beyond the paper: learns the world, growth-aware cleaning",
                    partial(ModelPolicy, BEST, "best")),
     StrategyChoice("oracle_plus", "best's bound: best with the true hazards (simulated only)",
                    partial(ModelPolicy, ORACLE_PLUS, "oracle_plus")),
