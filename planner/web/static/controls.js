@@ -56,6 +56,8 @@ const Controls = (() => {
       else show("cancelled", label(action, vehicle) + ": cancelled, nothing sent");
     };
     dialog.returnValue = "";
+    // until the dialog's close is handled, the status is this question's, not the last answer's
+    show("asking", label(action, vehicle) + ": waiting for confirmation");
     dialog.showModal();
   }
 

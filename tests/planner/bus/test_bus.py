@@ -63,18 +63,6 @@ from tests.planner.bus.support import (
 ROOT = Path(__file__).resolve().parents[3]
 
 
-@pytest.fixture
-def planner():
-    """A PlannerBus on a free loopback port with a fake clock; always closed."""
-    clock = FakeClock()
-    bus = PlannerBus(planner_config(), now=clock)
-    bus.open()
-    try:
-        yield bus, clock
-    finally:
-        bus.close()
-
-
 def _raw_client(cfg: BusConfig) -> zenoh.Session:
     return zenoh.open(zenoh_config(monitor_config(cfg)))
 

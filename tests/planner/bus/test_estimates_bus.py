@@ -15,30 +15,16 @@ import zenoh
 from planner.bus.config import zenoh_config
 from planner.bus.messages import RoundMessage
 from planner.bus.monitor_side import MonitorBus
-from planner.bus.planner_side import PlannerBus
 from planner.mission.publish import PublishRound, RoundPhase
 from planner.monitor.terminal import MonitorState
 from planner.service.publisher import MissionPublisher
 from tests.planner.bus.support import (
     MISSION,
-    FakeClock,
     follow,
     monitor_config,
-    planner_config,
     wait_for,
 )
 from tests.planner.estimating import TINY, expected, mission_publications, register
-
-
-@pytest.fixture
-def planner():
-    clock = FakeClock()
-    bus = PlannerBus(planner_config(), now=clock)
-    bus.open()
-    try:
-        yield bus, clock
-    finally:
-        bus.close()
 
 
 def _as_bus(t: int) -> dict:
