@@ -106,12 +106,6 @@ def draw_range(uppers: np.ndarray, edge: float, rng: np.random.Generator) -> np.
     return np.abs(x)
 
 
-def mixture_density(x: np.ndarray, uppers: np.ndarray, weights: np.ndarray,
-                    edge: float) -> np.ndarray:
-    """``sum_c P(c) p(x | c v)``: the hierarchical prior of ``x`` (shape of ``x``)."""
-    return np.tensordot(weights, range_density(x, uppers, edge), axes=1)
-
-
 def log_mix(ll: np.ndarray, weights: np.ndarray, axis: int) -> np.ndarray:
     """``log sum_g w_g exp(ll_g)`` along ``axis`` (``weights`` broadcast along it): a
     mixture's log-likelihood, by one exponential an element."""
