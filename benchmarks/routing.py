@@ -1,17 +1,19 @@
-"""Routing benchmark: the default sensing search beside the previous one, against long PyVRP runs.
+"""Routing benchmark: the default sensing search beside the previous ones, against long PyVRP runs.
 
 For each size (``--sizes``: 20 = scenario 1, 50 = scenario 2, 200, 500, 1000 = the
 ``missions/scenario*.toml`` of that many sites), at once:
 
 * **instances**: the sensing and cleaning problems BUCB meets in headless runs of the
-  previous default (``BASELINES``: the search the scenario had before issue 28), seeds
+  search the scenario had before issue 28 (``BASELINES``), seeds
   ``--seed-start`` on (``--seeds``), every round (``--max-rounds``); cached in
   ``--cache`` by scenario and seeds. Of those the search takes (more sites offered than
   the exact solve's 13), ``--instances`` spread over the runs' rounds, early to late
   (sorted by round, the middle one of each equal stretch); of the cleaning ones,
   ``--cleaning-instances``;
 * **solves**: every sensing instance by the default (the scenario as it is, with
-  ``--set``) and by the previous default, from the seed the planner gave it, one at a
+  ``--set``), by the previous default (``PREVIOUS``: ruin and recreate with one search
+  and no polish on small instances) and by the search of before issue 28
+  (``BASELINES``), from the seed the planner gave it, one at a
   time on one solver thread: wall and CPU time, and the gap to the reference
   (ref - ours) / ref with the better of the two as the reference (never negative); with
   ``--exact-max-sites``, the gap to the optimum of sub-instances of that many sites;
@@ -310,12 +312,20 @@ BASELINES: dict[int, dict] = {
     1000: {**_PYVRP_LARGE, "iterations": 750}}
 
 
-def scenarios(n: int, overrides: dict) -> tuple[Any, Any]:
-    """(the default, the previous default) at ``n`` sites."""
+#: the sensing default before small instances ran two searches a start
+#: and polished their plans (one search of all the iterations, as issue 28 left it)
+PREVIOUS: dict = {"solver": "sisr", "small_starts": 1, "polish_max_sites": 0}
+#: the rows of the table: the default, the previous default, before issue 28
+SETTINGS = ("default", "previous", "before")
+
+
+def scenarios(n: int, overrides: dict) -> dict[str, Any]:
+    """The default, the previous default and the search of before issue 28 at ``n`` sites."""
     base = load_scenario(MISSIONS / FILES[n])
     default = base.with_overrides(**overrides) if overrides else base
-    previous = base.with_overrides(routing={"sensing": BASELINES[n]})
-    return default, previous
+    return {"default": default,
+            "previous": base.with_overrides(routing={"sensing": PREVIOUS}),
+            "before": base.with_overrides(routing={"sensing": BASELINES[n]})}
 
 
 def cached_capture(scenario, seeds: range, cache: Path) -> tuple[list, list]:
@@ -385,11 +395,11 @@ def exact_gaps(items: list[Captured], settings, sites: int) -> list[float]:
     return out
 
 
-def round_times(default, previous, seeds: int, rounds: int) -> dict[str, tuple[list, list]]:
+def round_times(settings: dict, seeds: int, rounds: int) -> dict[str, tuple[list, list]]:
     """The planner's round in BUCB runs of each setting, interleaved: (wall, CPU) lists."""
-    out: dict[str, tuple[list, list]] = {"default": ([], []), "previous": ([], [])}
+    out: dict[str, tuple[list, list]] = {name: ([], []) for name in settings}
     for seed in range(seeds):
-        for name, sc in (("default", default), ("previous", previous)):
+        for name, sc in settings.items():
             cpu: list[float] = []
             _, _, wall = capture(sc.with_overrides(run={"max_rounds": rounds}), [seed],
                                  cpu=cpu)
@@ -406,9 +416,9 @@ def pct(values: list[float]) -> str:
 
 def measure(n: int, args, overrides: dict) -> dict:
     """One size: instances, both searches' solves, the cleaning solves, the rounds."""
-    default, previous = scenarios(n, overrides)
+    settings = scenarios(n, overrides)
     t0 = time.perf_counter()
-    sensing, cleaning = cached_capture(previous, range(args.seed_start,
+    sensing, cleaning = cached_capture(settings["before"], range(args.seed_start,
                                                        args.seed_start + args.seeds),
                                        args.cache)
     sens = spread([c for c in sensing if searched(c)], args.instances)
@@ -416,12 +426,12 @@ def measure(n: int, args, overrides: dict) -> dict:
     row: dict[str, Any] = {"n": n, "sens": sens, "clean": clean, "runs": args.seeds,
                            "seeds": len({c.seed for c in sens}),
                            "rounds_span": (sens[0].round, sens[-1].round) if sens else (0, 0)}
-    for name, sc in (("default", default), ("previous", previous)):
+    for name, sc in settings.items():
         row[name] = timed([with_settings(c, sc.routing.sensing) for c in sens])
         if args.exact_max_sites:
             row[name]["exact"] = exact_gaps(sens, sc.routing.sensing, args.exact_max_sites)
     row["cleaning"] = timed(clean)
-    row["rounds"] = round_times(default, previous, args.round_seeds, args.round_rounds)
+    row["rounds"] = round_times(settings, args.round_seeds, args.round_rounds)
     row["load"] = os.getloadavg()[0]
     print(f"{n} sites: {len(sens)} sensing instances ({row['seeds']} seeds, rounds "
           f"{row['rounds_span'][0]}-{row['rounds_span'][1]}), {len(clean)} cleaning, in "
@@ -438,16 +448,17 @@ def report(rows: list[dict], refs: dict, args) -> None:
     for row in rows:
         problems = [c.problem for c in row["sens"]]
         cg = gaps(row["cleaning"]["objectives"], [c.problem for c in row["clean"]], refs, s)
-        for name in ("default", "previous"):
+        for name in SETTINGS:
             r, (wall, cpu) = row[name], row["rounds"][name]
-            label = "sisr (default)" if name == "default" else BASELINES[row["n"]]["solver"]
+            label = {"default": "sisr (default)", "previous": "sisr, one search (previous)",
+                     "before": f"{BASELINES[row['n']]['solver']} (before issue 28)"}[name]
             print(f"| {row['n']} | {label} | {ms(wall)} ({ms(cpu)}) | {ms(r['wall'])} "
                   f"({ms(r['cpu'])}) | {pct(gaps(r['objectives'], problems, refs, s))} | "
                   f"{pct(r.get('exact', []))} | {ms(row['cleaning']['wall'])} "
                   f"({ms(row['cleaning']['cpu'])}) | {pct(cg)} |")
     runs = ", ".join(f"{row['n']}: {row['runs']}" for row in rows)
-    print(f"\nreference: plain PyVRP for {s:g} s of CPU (seed 1); instances from the previous "
-          f"default's BUCB runs from seed {args.seed_start} ({runs} runs); rounds from "
+    print(f"\nreference: plain PyVRP for {s:g} s of CPU (seed 1); instances from the "
+          f"BUCB runs of before issue 28 from seed {args.seed_start} ({runs} runs); rounds from "
           f"{args.round_seeds} seeds x {args.round_rounds} rounds of each; load "
           f"{os.getloadavg()[0]:.1f}", flush=True)
 

@@ -85,12 +85,26 @@ class SISRSettings(_Settings):
     bound_unvisited: Annotated[float, Field(gt=0, le=1)] = 0.01
     bound_starts: Starts = 2
     bound_share: Annotated[float, Field(gt=0, le=1)] = 0.7
+    # at most ``small_max_sites`` sites offered: each start is ``small_starts`` searches
+    # of all the iterations from derived seeds (on threads), the best kept: a small
+    # instance's search ends now and then in another region of the area than the best
+    # plan, and costs little (docs/routing.md); 1 = never
+    small_max_sites: Annotated[int, Field(ge=0)] = 100
+    small_starts: Starts = 2
+    # at most this many sites offered: each search's plan polished by the
+    # team-orienteering local search and drop-and-refill (planner/routing/polish.py; its
+    # cost grows with the square of the sites); 0 = never
+    polish_max_sites: Annotated[int, Field(ge=0)] = 100
 
     def iterations_for(self, sites: int) -> int:
         """The iterations of one search over ``sites`` sites offered."""
         if self.iterations:
             return self.iterations
         return min(self.max_iterations, self.iterations_per_site * max(sites, 1))
+
+    def searches_per_start(self, sites: int) -> int:
+        """The searches each start runs with ``sites`` sites offered."""
+        return self.small_starts if sites <= self.small_max_sites else 1
 
     def starts_for(self, sites: int, unvisited: int) -> int:
         """The searches of a solve over ``sites`` sites offered whose first ``starts``

@@ -7,7 +7,10 @@ iterations for the sites offered (``iterations``, or ``iterations_per_site``, at
 ``max_iterations``), ``candidates`` (its ``neighbours``), ``mean_removed``, ``max_string``, ``empty_patience`` (0 = never) and
 ``starts``. With several starts, independent searches run from seeds derived from the
 solve's (``planner/routing/starts.py``; on threads: the search runs without the GIL), and
-the most profitable plan is kept (ties: the first start). Where the range binds on a large
+the most profitable plan is kept (ties: the first start). On a small instance (at most
+``small_max_sites`` sites offered) each start is ``small_starts`` searches, and each
+search's plan is polished (``planner/routing/polish.py``) with at most
+``polish_max_sites`` offered. Where the range binds on a large
 instance (``bound_above_sites``, ``bound_unvisited``: the first plan leaves sites out),
 the searches up to ``bound_starts`` follow from the next derived seeds with
 ``bound_share`` of the iterations (:meth:`~hazmodel.routing.SISRSettings.starts_for`),
@@ -35,20 +38,23 @@ class StringRemovals:
 
         dist, prizes, max_dist = sensing_arrays(instance.data)
         vehicles = instance.vehicles
-        iterations = settings.iterations_for(len(prizes))
+        sites = len(prizes)
+        iterations = settings.iterations_for(sites)
+        polish = sites <= settings.polish_max_sites
 
         def search(start: int, iterations: int = iterations) -> list[list[int]]:
             return solve_strings(dist, prizes, vehicles, max_dist, iterations,
                                  start_seed(seed, start), settings.candidates,
                                  settings.mean_removed, settings.max_string,
-                                 settings.empty_patience or None)
+                                 settings.empty_patience or None, polish)
 
-        routes = best_of_starts(search, settings.starts, dist, prizes)
+        first = settings.starts * settings.searches_per_start(sites)  # small: more
+        routes = best_of_starts(search, first, dist, prizes)
         visited = sum(len(r) for r in routes)
-        starts = settings.starts_for(len(prizes), len(prizes) - visited)
+        starts = settings.starts_for(sites, sites - visited)
         if starts > settings.starts:  # the range binds: more searches, the best kept
-            added = settings.bound_iterations_for(len(prizes))
-            more = best_of_starts(lambda j: search(settings.starts + j, added),
+            added = settings.bound_iterations_for(sites)
+            more = best_of_starts(lambda j: search(first + j, added),
                                   starts - settings.starts, dist, prizes)
             if plan_profit(dist, prizes, more) > plan_profit(dist, prizes, routes):
                 routes = more

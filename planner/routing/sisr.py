@@ -398,7 +398,7 @@ def _search(D, P, K, L, nb, iterations, seed, max_string, mean_removed, empty_pa
 def solve_strings(dist, prizes, vehicles: int, max_distance: int, iterations: int,
                   seed: int = 0, neighbours: int = 20, mean_removed: float = 15.0,
                   max_string: int = 15, empty_patience: int | None = None,
-                  ) -> list[list[int]]:
+                  polish: bool = False) -> list[list[int]]:
     """The best plan found in ``iterations`` iterations: one route per vehicle, each a list
     of client indices (0-based; node ``i + 1`` of ``dist``), every route within
     ``max_distance``. Pure: the same arguments give the same routes.
@@ -406,8 +406,10 @@ def solve_strings(dist, prizes, vehicles: int, max_distance: int, iterations: in
     ``neighbours``: the nearest sites each site's insertions and ruins look at;
     ``mean_removed``, ``max_string``: the sites a ruin takes out on average, and at most
     in one string; ``empty_patience``: stop once the best plan has visited nothing for
-    that many iterations (None: never). Raises :class:`~planner.errors.RoutingError` on
-    bad input.
+    that many iterations (None: never); ``polish``: the best plan polished at the end
+    (:func:`planner.routing.polish.polish_plan`: the team-orienteering local search and
+    drop-and-refill; its cost grows with the square of the sites). Raises
+    :class:`~planner.errors.RoutingError` on bad input.
     """
     D, p = checked_instance(dist, prizes, vehicles, max_distance, empty_patience)
     n = p.shape[0]
@@ -428,6 +430,10 @@ def solve_strings(dist, prizes, vehicles: int, max_distance: int, iterations: in
     route, rlen = _search(D, P, int(vehicles), np.int64(max_distance), nb, int(iterations),
                           int(seed) & (2**63 - 1), int(max_string), float(mean_removed),
                           int(empty_patience or 0))
+    if polish:
+        from planner.routing.polish import polish_plan
+
+        polish_plan(D, P, np.int64(max_distance), route, rlen)
     return [[int(order[x - 1]) - 1 for x in route[k, :rlen[k]]] for k in range(vehicles)]
 
 
@@ -436,4 +442,4 @@ def warm_up() -> None:
     so that the first real solve, or a process started right after, does not wait for the
     compiler (a few seconds on a fresh install)."""
     dist = np.array([[0, 2, 3], [2, 0, 2], [3, 2, 0]], dtype=np.int64)
-    solve_strings(dist, np.array([5, 5], dtype=np.int64), 2, 8, 2, 0, 20, 15.0, 15, 1)
+    solve_strings(dist, np.array([5, 5], dtype=np.int64), 2, 8, 2, 0, 20, 15.0, 15, 1, True)

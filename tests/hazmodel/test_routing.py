@@ -41,7 +41,8 @@ def test_each_solver_has_its_own_keys_with_the_defaults_of_the_flat_keys():
     assert set(SISRSettings.model_fields) == {
         "solver", "iterations", "iterations_per_site", "max_iterations", "starts",
         "candidates", "mean_removed", "max_string", "empty_patience", "exact_max_sites",
-        "bound_above_sites", "bound_unvisited", "bound_starts", "bound_share"}
+        "bound_above_sites", "bound_unvisited", "bound_starts", "bound_share",
+        "small_max_sites", "small_starts", "polish_max_sites"}
     assert set(ILSSettings.model_fields) == {
         "solver", "iterations", "starts", "restart_after", "empty_patience",
         "exact_max_sites"}
@@ -156,7 +157,8 @@ def test_a_key_of_another_solver_or_an_unknown_solver_is_one_line_naming_it(tmp_
             'routing.sensing.neighbours: not a key of solver "sisr" (its keys: solver, '
             'iterations, iterations_per_site, max_iterations, starts, candidates, '
             'mean_removed, max_string, empty_patience, exact_max_sites, bound_above_sites, '
-            'bound_unvisited, bound_starts, bound_share)',
+            'bound_unvisited, bound_starts, bound_share, small_max_sites, small_starts, '
+            'polish_max_sites)',
         '[routing.sensing]\nsolver = "ils"\nneighbours = 20\n':
             'routing.sensing.neighbours: not a key of solver "ils" (its keys: solver, '
             'iterations, starts, restart_after, empty_patience, exact_max_sites)',

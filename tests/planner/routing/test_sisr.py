@@ -91,7 +91,8 @@ def test_bad_input_is_refused_with_a_precise_error():
 
 def test_solve_sensing_runs_the_iterations_of_the_sites_offered(monkeypatch):
     """Through solve_sensing the search gets ``iterations_per_site`` iterations per site
-    offered (at most ``max_iterations``, or a fixed ``iterations``) and the settings'
+    offered (at most ``max_iterations``, or a fixed ``iterations``), in each of two
+    searches on this small instance (one with ``small_starts = 1``), and the settings'
     neighbourhood; the plan is feasible, its objective its value less its length, and
     several starts give the same plan on one thread as on two."""
     import planner.routing.sisr as sisr
@@ -110,7 +111,12 @@ def test_solve_sensing_runs_the_iterations_of_the_sites_offered(monkeypatch):
     solve_sensing(problem, Seeded(SISRSettings(iterations_per_site=7, candidates=9), 3))
     solve_sensing(problem, Seeded(SISRSettings(max_iterations=100), 3))
     solve_sensing(problem, Seeded(SISRSettings(iterations=77), 3))
-    assert calls == [(60 * offered, 20), (7 * offered, 9), (100, 20), (77, 20)]
+    # at most 100 sites offered: two searches a start
+    assert calls == [(60 * offered, 20)] * 2 + [(7 * offered, 9)] * 2 + [(100, 20)] * 2 \
+        + [(77, 20)] * 2
+    calls.clear()
+    solve_sensing(problem, Seeded(SISRSettings(small_starts=1), 3))
+    assert calls == [(60 * offered, 20)]
     assert plan.feasible and all(r.distance_km <= 1.5 + 1e-9 for r in plan.routes)
     km = sum(r.distance_km for r in plan.routes)
     assert plan.objective == pytest.approx(problem.values[list(plan.visited)].sum() - km)
@@ -124,8 +130,9 @@ def test_solve_sensing_runs_the_iterations_of_the_sites_offered(monkeypatch):
 def test_where_the_range_binds_on_more_than_100_sites_a_second_search_runs(monkeypatch):
     """A solve over more than 100 sites whose first plan leaves sites out (2 UAVs of
     scenario 2's range for 120 sites) runs a second search from the second start's seed
-    with 70% of the iterations and plans as the better of the two; over 90 such sites, or
-    over 120 that 40 UAVs nearly all visit (over 99%), one search, the plan of 1 start."""
+    with 70% of the iterations and plans as the better of the two; over 90 such sites no
+    search is added (the two searches of a small instance), over 120 that 40 UAVs nearly
+    all visit (over 99%) one search, the plan of 1 start."""
     import planner.routing.sisr as sisr
 
     calls = []
@@ -136,6 +143,7 @@ def test_where_the_range_binds_on_more_than_100_sites_a_second_search_runs(monke
         return real(*args)
 
     monkeypatch.setattr(sisr, "solve_strings", spy)
+    monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "1")  # the calls in start order
 
     def plans(problem):
         calls.clear()
@@ -153,11 +161,48 @@ def test_where_the_range_binds_on_more_than_100_sites_a_second_search_runs(monke
     assert len(one.visited) < 0.99 * 120
     small = random_instance(90, 8)[0]
     plan, searches, one, _ = plans(small)
-    assert len(searches) == 1 and plan == one
+    assert searches == [(300, 4), (300, start_seed(4, 1))]  # a small one's two, none added
     assert len(plan.visited) < 0.99 * 90
     wide = random_instance(120, 8, 40, 3.0)[0]
     plan, searches, one, _ = plans(wide)
     assert len(searches) == 1 and plan == one and len(plan.visited) > 0.99 * 120
+
+
+def test_a_small_instance_runs_two_polished_searches_a_start(monkeypatch):
+    """At most 100 sites offered (45 here): two searches of all the iterations from the
+    solve's seed and the next derived one, each polished, the plan the better of the
+    two (each solved alone with one search from its seed); with ``starts = 2``, four.
+    Over 100 sites (120 that 40 UAVs nearly all visit): one search, not polished (no
+    search added where the range binds: ``bound_starts = 1``). ``small_starts = 1`` and
+    ``polish_max_sites = 0`` are the search before: one search, not polished."""
+    import planner.routing.sisr as sisr
+
+    calls = []
+    real = sisr.solve_strings
+
+    def spy(*args):
+        calls.append((args[4], args[5], args[10]))
+        return real(*args)
+
+    monkeypatch.setattr(sisr, "solve_strings", spy)
+    monkeypatch.setenv("HAZFLEET_SOLVER_THREADS", "1")  # the calls in start order
+    problem = random_instance(45, 21)[0]
+    plan = solve_sensing(problem, Seeded(SISRSettings(iterations=200), 3))
+    assert calls == [(200, 3, True), (200, start_seed(3, 1), True)]
+    alone = [solve_sensing(problem, Seeded(SISRSettings(iterations=200, small_starts=1), s))
+             for s in (3, start_seed(3, 1))]
+    assert plan == max(alone, key=lambda p: p.objective)
+    calls.clear()
+    solve_sensing(problem, Seeded(SISRSettings(iterations=200, starts=2), 3))
+    assert calls == [(200, start_seed(3, j), True) for j in range(4)]
+    calls.clear()
+    solve_sensing(problem, Seeded(SISRSettings(iterations=200, small_starts=1,
+                                               polish_max_sites=0), 3))
+    assert calls == [(200, 3, False)]
+    calls.clear()
+    wide = random_instance(120, 8, 40, 3.0)[0]
+    solve_sensing(wide, Seeded(SISRSettings(iterations=400, bound_starts=1), 3))
+    assert calls == [(400, 3, False)]
 
 
 def test_every_scenario_file_senses_with_the_default_search():

@@ -97,7 +97,9 @@ def test_each_solver_searches_from_the_solves_seed_and_repeats_its_plan(monkeypa
     monkeypatch.setattr(ils, "solve_orienteering", spy_ils)
     monkeypatch.setattr(sensing_pyvrp, "iterated_local_search", spy_pyvrp)
     problem = _problem(30, seed=4)
-    for settings in (SISRSettings(iterations=60, starts=2), ILSSettings(iterations=60, starts=2),
+    # sisr: one search a start (a small instance's two: test_sisr.py)
+    for settings in (SISRSettings(iterations=60, starts=2, small_starts=1),
+                     ILSSettings(iterations=60, starts=2),
                      PyVRPSettings(iterations=60, starts=2)):
         seeds.clear()
         plans = [solve_sensing(problem, Seeded(settings, 11)) for _ in range(2)]
