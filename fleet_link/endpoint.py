@@ -87,6 +87,11 @@ class LinkConfig:
     link_loss_timeout: float = 3.0
     housekeeping_interval: float = 0.25
     max_peers: int = 256  # parsers kept per peer address (LRU beyond this)
+    # the socket's receive buffer asked of the kernel, in bytes (Linux grants at most
+    # net.core.rmem_max; 0 = the system's default, about 208 KiB on Linux): one socket
+    # takes every vehicle's stream, and 80 simulated vehicles at 1000x overflowed the
+    # default while a round was being planned (docs/scale.md)
+    receive_buffer: int = 4 * 1024 * 1024
 
     def __post_init__(self) -> None:
         check_sysid(self.source_system)
@@ -95,6 +100,8 @@ class LinkConfig:
             raise ValueError("intervals must be positive")
         if self.max_peers < 1:
             raise ValueError("max_peers must be >= 1")
+        if self.receive_buffer < 0:
+            raise ValueError("receive_buffer must be >= 0 (0: the system's default)")
 
 
 @dataclass

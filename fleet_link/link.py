@@ -40,6 +40,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import socket
 import time
 from collections.abc import Callable, Iterable
 from typing import Any
@@ -156,6 +157,15 @@ class MavlinkLink:
             lambda: _Protocol(self), local_addr=local
         )
         self._transport = transport  # type: ignore[assignment]
+        if self.config.receive_buffer:
+            sock = transport.get_extra_info("socket")
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, self.config.receive_buffer)
+            except OSError as exc:  # a platform that refuses the size: its default
+                log.warning("link %s: receive buffer of %d bytes refused (%s)",
+                            self.endpoint, self.config.receive_buffer, exc)
+            log.debug("link %s: receive buffer %d bytes", self.endpoint,
+                      sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
         sockname = transport.get_extra_info("sockname")
         self.local_address = (sockname[0], sockname[1])
         log.info("link %s open on %s:%d", self.endpoint, *self.local_address)

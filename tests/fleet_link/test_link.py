@@ -157,6 +157,53 @@ async def test_udpout_heartbeats_from_start_and_routes_replies():
         await link.close()
 
 
+def _rmem(name):
+    try:
+        with open(f"/proc/sys/net/core/{name}") as f:
+            return int(f.read())
+    except OSError:
+        return None
+
+
+@pytest.mark.asyncio
+@pytest.mark.skipif((_rmem("rmem_max") or 0) < 4 * 1024 * 1024
+                    or (_rmem("rmem_default") or 1 << 30) > 512 * 1024,
+                    reason="needs Linux with net.core.rmem_max >= 4 MiB above a default "
+                           "receive buffer of at most 512 KiB")
+async def test_a_burst_while_the_loop_is_busy_waits_in_the_receive_buffer():
+    """5,000 datagrams (a position report each) sent while the link's event loop is held
+    (as by a long round's plan) all reach the link once it runs again: it asks the
+    kernel for a 4 MiB receive buffer. The same burst into a link on the system's
+    default buffer (``receive_buffer = 0``) loses some."""
+    received = {}
+    for name, config in (("asked", LinkConfig()), ("default", LinkConfig(receive_buffer=0))):
+        link = MavlinkLink("udpin:127.0.0.1:0", config)
+        await link.start()
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            packet = _pos(7, 4242)
+            for _ in range(5000):  # the loop does not run meanwhile: the kernel queues them
+                sender.sendto(packet, link.local_address)
+            deadline = asyncio.get_running_loop().time() + 30.0
+            last = -1
+            while link.counters.datagrams_received != last:  # until nothing more comes
+                last = link.counters.datagrams_received
+                if last == 5000 or asyncio.get_running_loop().time() > deadline:
+                    break
+                await asyncio.sleep(0.2)
+            received[name] = link.counters.datagrams_received
+        finally:
+            sender.close()
+            await link.close()
+    assert received["asked"] == 5000
+    assert received["default"] < 5000
+
+
+def test_a_negative_receive_buffer_is_refused():
+    with pytest.raises(ValueError, match="receive_buffer must be >= 0"):
+        LinkConfig(receive_buffer=-1)
+
+
 @pytest.mark.asyncio
 async def test_wait_for_message_cleans_up_on_timeout_and_cancel():
     """A reply matcher removes its subscription on timeout and on cancellation."""
