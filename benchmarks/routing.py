@@ -13,7 +13,8 @@ For each size (``--sizes``: 20 = scenario 1, 50 = scenario 2, 200, 500, 1000 = t
 * **solves**: every sensing instance by the default (the scenario as it is, with
   ``--set``), by the previous default (``PREVIOUS``: ruin and recreate with one search
   and no polish on small instances) and by the search of before issue 28
-  (``BASELINES``), from the seed the planner gave it, one at a
+  (``BASELINES``), from the seed the planner gave it (and that seed plus each of
+  ``--seed-offsets``, the gaps over all the solves), one at a
   time on one solver thread: wall and CPU time, and the gap to the reference
   (ref - ours) / ref with the better of the two as the reference (never negative); with
   ``--exact-max-sites``, the gap to the optimum of sub-instances of that many sites;
@@ -21,13 +22,14 @@ For each size (``--sizes``: 20 = scenario 1, 50 = scenario 2, 200, 500, 1000 = t
   ``--reference-seconds`` of CPU (not of wall clock: the machine is shared), seed 1,
   ``--jobs`` at a time, cached in ``--cache``;
 * **the round**: the planner's four RoundPlanner steps in BUCB runs of each setting,
-  ``--round-seeds`` seeds of ``--round-rounds`` rounds, the two settings interleaved:
+  ``--round-seeds`` seeds of ``--round-rounds`` rounds, the settings interleaved:
   the median wall and CPU time.
 
 Usage::
 
     python benchmarks/routing.py [--sizes 50] [--instances 60] [--seeds 10]
-        [--reference-seconds 10] [--jobs 2] [--set SECTION[.TABLE].KEY=VALUE ...]
+        [--reference-seconds 10] [--jobs 2] [--seed-offsets 0,1,2,3]
+        [--set SECTION[.TABLE].KEY=VALUE ...]
 """
 
 from __future__ import annotations
@@ -356,10 +358,11 @@ def searched(item: Captured) -> bool:
     return inst is not None and inst.data.num_clients > 13
 
 
-def with_settings(item: Captured, settings) -> Captured:
-    """The same solve with another solver's settings, from the seed the planner gave it."""
+def with_settings(item: Captured, settings, offset: int = 0) -> Captured:
+    """The same solve with another solver's settings, from the seed the planner gave it
+    (plus ``offset``: the same instance from other seeds)."""
     solve = item.args[0]
-    return Captured(item.problem, (Seeded(settings, solve.seed), *item.args[1:]),
+    return Captured(item.problem, (Seeded(settings, solve.seed + offset), *item.args[1:]),
                     item.kwargs, item.seed, item.round)
 
 
@@ -427,7 +430,8 @@ def measure(n: int, args, overrides: dict) -> dict:
                            "seeds": len({c.seed for c in sens}),
                            "rounds_span": (sens[0].round, sens[-1].round) if sens else (0, 0)}
     for name, sc in settings.items():
-        row[name] = timed([with_settings(c, sc.routing.sensing) for c in sens])
+        row[name] = timed([with_settings(c, sc.routing.sensing, off)
+                           for off in args.offsets for c in sens])
         if args.exact_max_sites:
             row[name]["exact"] = exact_gaps(sens, sc.routing.sensing, args.exact_max_sites)
     row["cleaning"] = timed(clean)
@@ -446,7 +450,7 @@ def report(rows: list[dict], refs: dict, args) -> None:
           f"ms (CPU) | cleaning gap mean (worst) |")
     print("|---|---|---|---|---|---|---|---|")
     for row in rows:
-        problems = [c.problem for c in row["sens"]]
+        problems = [c.problem for c in row["sens"]] * len(args.offsets)
         cg = gaps(row["cleaning"]["objectives"], [c.problem for c in row["clean"]], refs, s)
         for name in SETTINGS:
             r, (wall, cpu) = row[name], row["rounds"][name]
@@ -457,7 +461,9 @@ def report(rows: list[dict], refs: dict, args) -> None:
                   f"{pct(r.get('exact', []))} | {ms(row['cleaning']['wall'])} "
                   f"({ms(row['cleaning']['cpu'])}) | {pct(cg)} |")
     runs = ", ".join(f"{row['n']}: {row['runs']}" for row in rows)
-    print(f"\nreference: plain PyVRP for {s:g} s of CPU (seed 1); instances from the "
+    solves = f"; each solved from {len(args.offsets)} seeds (the planner's plus " \
+        f"{args.seed_offsets})" if args.offsets != [0] else ""
+    print(f"\nreference: plain PyVRP for {s:g} s of CPU (seed 1){solves}; instances from the "
           f"BUCB runs of before issue 28 from seed {args.seed_start} ({runs} runs); rounds from "
           f"{args.round_seeds} seeds x {args.round_rounds} rounds of each; load "
           f"{os.getloadavg()[0]:.1f}", flush=True)
@@ -472,6 +478,8 @@ def parser(sizes: str, instances: int) -> argparse.ArgumentParser:
     ap.add_argument("--seeds", default="10", help="BUCB runs per size (one, or one per size)")
     ap.add_argument("--seed-start", type=int, default=0)
     ap.add_argument("--reference-seconds", type=float, default=10.0, help="of CPU")
+    ap.add_argument("--seed-offsets", default="0", help="solve every instance from the "
+                    "planner's seed plus each of these (the gaps over all the solves)")
     ap.add_argument("--exact-max-sites", type=int, default=0)
     ap.add_argument("--round-seeds", type=int, default=2)
     ap.add_argument("--round-rounds", type=int, default=8)
@@ -492,6 +500,10 @@ def run(ap: argparse.ArgumentParser, argv=None) -> int:
     if any(n not in FILES for n in sizes):
         ap.error(f"--sizes: each one of {', '.join(map(str, FILES))}")
     per = {k: [int(x) for x in getattr(args, k).split(",")] for k in ("instances", "seeds")}
+    try:
+        args.offsets = [int(x) for x in args.seed_offsets.split(",")]
+    except ValueError:
+        ap.error(f"--seed-offsets: integers separated by commas (got {args.seed_offsets!r})")
     print(f"load average {os.getloadavg()[0]:.2f} at the start", flush=True)
     print(machine_speed.describe(1), "(at the start)", flush=True)
     rows = []

@@ -60,9 +60,11 @@ def test_a_large_round_plans_feasible_routes_for_the_whole_fleet(name, vehicles)
 @SLOW
 @pytest.mark.asyncio
 @pytest.mark.timeout(1500)
-async def test_the_200_site_scenario_rehearses_end_to_end():
-    """8 UAVs and 8 rovers over MAVLink and Zenoh: no reading or report lost, the
-    mission cleared within one round of the headless engine, round 1 planned as headless.
+@pytest.mark.parametrize("name", ["scenario200", "scenario1000"])
+async def test_the_large_scenarios_rehearse_end_to_end(name):
+    """8 UAVs and 8 rovers (200 sites), 40 and 40 (1,000 sites) over MAVLink and Zenoh:
+    no reading or report lost, the mission cleared within one round of the headless
+    engine, round 1 planned as headless.
 
     Not route for route every round, as scenario 1 is (test_rehearsal.py): where several
     UGVs serve one site, the engine orders their visits by distance along the routes plus
@@ -74,7 +76,7 @@ async def test_the_200_site_scenario_rehearses_end_to_end():
     assignment the removals differed in round 14 and the routes parted from round 15."""
     from planner.service.rehearsal import RehearsalOptions, rehearse
 
-    sc = load_scenario(ROOT / "missions" / "scenario200.toml")
+    sc = load_scenario(ROOT / "missions" / f"{name}.toml")
     ref = run_episode(sc, "bucb", 0)
     result = await rehearse(sc, RehearsalOptions(seed=0, speedup=1000.0))
     assert result.summary["readings_lost"] == result.summary["reports_lost"] == 0
