@@ -8,7 +8,8 @@ For each size (``--sizes``: 20 = scenario 1, 50 = scenario 2, 200, 500, 1000 = t
   ``--seed-start`` on (``--seeds``), every round (``--max-rounds``); cached in
   ``--cache`` by scenario and seeds. Of those the search takes (more sites offered than
   the exact solve's 13), ``--instances`` spread over the runs' rounds, early to late
-  (sorted by round, the middle one of each equal stretch); of the cleaning ones,
+  (sorted by round, the middle one of each equal stretch, swapped for one of another run
+  where that brings in a run not yet represented); of the cleaning ones,
   ``--cleaning-instances``;
 * **solves**: every sensing instance by the default (the scenario as it is, with
   ``--set``), by the previous default (``PREVIOUS``: ruin and recreate with one search
@@ -344,12 +345,26 @@ def cached_capture(scenario, seeds: range, cache: Path) -> tuple[list, list]:
 
 
 def spread(pool: list, k: int) -> list:
-    """``k`` of ``pool`` sorted by (round, seed): the middle one of each equal stretch."""
+    """``k`` of ``pool`` sorted by (round, seed): the middle one of each equal stretch;
+    then, while fewer runs are represented than ``k`` allows, a stretch whose pick shares
+    its run with another pick takes instead its instance nearest the middle from a run
+    not yet represented (early stretches first)."""
     pool = sorted(pool, key=lambda c: (c.round, c.seed))
     if len(pool) <= k:
         return pool
     edges = np.linspace(0, len(pool), k + 1).astype(int)
-    return [pool[(a + b) // 2] for a, b in zip(edges[:-1], edges[1:])]
+    picks = [(a + b) // 2 for a, b in zip(edges[:-1], edges[1:])]
+    want = min(k, len({c.seed for c in pool}))
+    for j, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        seeds = [pool[i].seed for i in picks]
+        if len(set(seeds)) >= want:
+            break
+        if seeds.count(pool[picks[j]].seed) < 2:
+            continue
+        others = [i for i in range(a, b) if pool[i].seed not in seeds]
+        if others:
+            picks[j] = min(others, key=lambda i: (abs(i - picks[j]), i))
+    return [pool[i] for i in picks]
 
 
 def searched(item: Captured) -> bool:
